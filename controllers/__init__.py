@@ -1,0 +1,1 @@
+"""Tracking controllers behind one contract (controllers.base) and a lazy registry."""

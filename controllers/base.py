@@ -1,0 +1,65 @@
+"""The one controller contract shared by classical and learned controllers.
+
+Lifecycle (as in do-mpc): build once, ``reset(seed)`` before every run (clears all internal
+state: integrators, warm starts, recurrent memory), then ``act(obs)`` once per 0.1-s
+control period. A controller sees only the estimate, never the true state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+class ReferenceLike(Protocol):
+    """What a controller needs of a reference: its state at any times.
+
+    ``state(t)`` takes a float or an array of times (s) and returns ``[x_r, y_r, psi_r, v_r,
+    omega_r]`` with shape ``(..., 5)``. ``psi_r`` is continuous (unwrapped); wrap errors.
+    """
+
+    def state(self, t) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class ControllerInput:
+    """What a controller receives each control period.
+
+    Attributes
+    ----------
+    t : float
+        Time since the start of the run, s.
+    estimate : array (5,)
+        Estimated state [x, y, psi, v, omega] (m, m, rad, m/s, rad/s).
+    covariance : array (5, 5)
+        Estimate covariance (zeros under the oracle estimator).
+    reference : ReferenceLike
+        The reference; sample ``reference.state(t + k * dt)`` for a preview.
+    dt : float
+        Control period, s.
+    """
+
+    t: float
+    estimate: np.ndarray
+    covariance: np.ndarray
+    reference: ReferenceLike
+    dt: float = 0.1
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A tracking controller: ``reset`` then ``act`` each period.
+
+    ``act`` returns ``u = [u_v, u_omega]`` (m/s, rad/s) as a float array of shape (2,),
+    inside the plant's input limits. ``solver_failures`` counts fallbacks (0 for
+    controllers without a solver).
+    """
+
+    name: str
+    solver_failures: int
+
+    def reset(self, seed: int | None = None) -> None: ...
+
+    def act(self, obs: ControllerInput) -> np.ndarray: ...

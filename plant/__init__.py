@@ -1,0 +1,1 @@
+"""The skid-steer robot plant: model, terrain slip, sensors, EKF and the one plant interface."""
