@@ -1,0 +1,221 @@
+"""Cascade PI tracking controller: kinematic point tracker, then two PI speed loops.
+
+Outer (kinematic) loop, after Martins et al. (Control Eng. Practice 16, 2008). The state's
+position ``p = (x, y)`` is the point whose lateral body-frame speed is ``x_c omega``, so
+
+    p' = A(psi) eta,   A(psi) = [[cos psi, -x_c sin psi],
+                                 [sin psi,  x_c cos psi]],   eta = (v, omega),
+
+and ``A`` is invertible for ``x_c != 0`` (det A = x_c). With the reference point velocity
+``p_r' = v_r (cos psi_r, sin psi_r)`` as feedforward and the position error ``e = p_r - p``
+(m), the desired speeds are
+
+    w     = p_r' + L tanh(k e / L)          (componentwise; L in m/s, k in 1/s)
+    eta_d = A(psi)^-1 w,
+
+which gives ``e' = -L tanh(k e / L)`` once the speed loops follow. The heading is not an
+output of this law: it is the stable zero dynamics of the forward-moving point, so steps in
+the reference heading (square corners) need no wrapping and no special case.
+
+Inner (dynamic) loops: inverse dynamics of the speed equations of paper Eq. 10 on the
+nominal beta, applied to the desired speeds, plus a PI on the speed error:
+
+    u_v     = b1 v_d'     + b4 v_d     - b3 omega_d^2     + PI_v(v_d - v)
+    u_omega = b2 omega_d' + b6 omega_d + b5 v_d omega_d   + PI_omega(omega_d - omega)
+
+``eta_d'`` is differentiated analytically (no finite differences of the command). Each
+speed-error loop then is the identified first-order model ``G(s) = (1/b1) / (s + b4/b1)``
+(likewise ``(1/b2) / (s + b6/b2)``), and the PI gains come from pole placement on it
+(:func:`design_speed_loop`). The integrators use back-calculation anti-windup.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from controllers.base import ControllerInput
+from plant.params import ModelParams
+
+#: Step of the central difference that gives the reference's tangential acceleration, s.
+_REF_DIFF_STEP = 0.01
+
+
+@dataclass(frozen=True)
+class SpeedLoopDesign:
+    """PI gains of one speed loop and the margins of the sampled loop they give.
+
+    Attributes
+    ----------
+    kp : float
+        Proportional gain (input units per speed unit: m/s per m/s, or rad/s per rad/s).
+    ki : float
+        Integral gain, the same per second.
+    gain_margin_db : float
+        Gain margin of ``C(z) G(z)`` (ZOH plant, forward-Euler PI), dB; ``inf`` if the phase
+        never crosses -180 deg below the Nyquist frequency.
+    phase_margin_deg : float
+        Phase margin, deg.
+    crossover : float
+        Gain-crossover frequency, rad/s.
+    delay_margin : float
+        Extra pure delay the loop tolerates, ``phase_margin / crossover``, s.
+    """
+
+    kp: float
+    ki: float
+    gain_margin_db: float
+    phase_margin_deg: float
+    crossover: float
+    delay_margin: float
+
+
+@lru_cache(maxsize=32)
+def design_speed_loop(
+    inertia: float, damping: float, dt: float, bandwidth: float, zeta: float = 1.0
+) -> SpeedLoopDesign:
+    """Place the poles of a PI loop around ``G(s) = (1/inertia) / (s + damping/inertia)``.
+
+    The closed loop of the error model with ``u = kp e + ki int e`` has the characteristic
+    polynomial ``s^2 + (damping + kp)/inertia s + ki/inertia``; the gains put its roots at
+    ``s^2 + 2 zeta bandwidth s + bandwidth^2`` (Ackermann's formula, python-control). The
+    margins are those of the sampled loop actually run: the plant discretised with a
+    zero-order hold at ``dt`` and ``C(z) = kp + ki dt / (z - 1)``.
+
+    Parameters
+    ----------
+    inertia, damping : float
+        b1 and b4 (or b2 and b6) of paper Eq. 10; ``inertia`` in s, ``damping`` dimensionless.
+    dt : float
+        Control period, s.
+    bandwidth : float
+        Natural frequency of the closed speed loop, rad/s.
+    zeta : float
+        Its damping ratio.
+    """
+    import control as ct  # heavy (scipy.signal, matplotlib): only when a gain is designed
+
+    pole = damping / inertia
+    a_aug = np.array([[-pole, 0.0], [-1.0, 0.0]])  # state (speed, integral of -speed)
+    b_aug = np.array([[1.0 / inertia], [0.0]])
+    char_poly = [1.0, 2.0 * zeta * bandwidth, bandwidth**2]
+    gains = np.asarray(ct.acker(a_aug, b_aug, np.roots(char_poly))).ravel()
+    kp, ki = float(gains[0]), float(-gains[1])
+    plant = ct.c2d(ct.tf([1.0 / inertia], [1.0, pole]), dt, "zoh")
+    pi_z = ct.tf([kp + ki * dt, -kp], [1.0, -1.0], dt)
+    with warnings.catch_warnings():  # python-control divides by zero at z = 1
+        warnings.simplefilter("ignore", RuntimeWarning)
+        gm, pm, _, _, wc, _ = ct.stability_margins(pi_z * plant)
+    return SpeedLoopDesign(
+        kp=kp,
+        ki=ki,
+        gain_margin_db=float(20.0 * np.log10(gm)),
+        phase_margin_deg=float(pm),
+        crossover=float(wc),
+        delay_margin=float(math.radians(pm) / wc),
+    )
+
+
+def reference_point_motion(reference, t: float) -> tuple[float, ...]:
+    """Position, velocity and acceleration of the reference point at ``t``.
+
+    ``p_r' = v_r (cos psi_r, sin psi_r)`` and ``p_r'' = v_r' (cos, sin) + v_r omega_r
+    (-sin, cos)``, with ``v_r'`` from a central difference of the reference's speed. At a
+    heading step (square corner) ``omega_r = 0`` and ``p_r''`` stays finite.
+
+    Returns
+    -------
+    tuple of 6 floats
+        ``(x_r, y_r, x_r', y_r', x_r'', y_r'')`` in m, m/s, m/s^2.
+    """
+    h = _REF_DIFF_STEP
+    rows = reference.state(np.array([t, t - h, t + h]))
+    x_r, y_r, psi_r, v_r, omega_r = (float(c) for c in rows[0])
+    dv_r = float(rows[2, 3] - rows[1, 3]) / (2.0 * h)
+    c, s = math.cos(psi_r), math.sin(psi_r)
+    return x_r, y_r, v_r * c, v_r * s, dv_r * c - v_r * omega_r * s, dv_r * s + v_r * omega_r * c
+
+
+class PIController:
+    """Kinematic point tracker feeding two PI speed loops with dynamic compensation.
+
+    Parameters
+    ----------
+    params : ModelParams
+        Nominal model: beta for the inverse dynamics and the loop design, x_c, limits.
+    gain : float
+        Small-error gain ``k`` of the kinematic law, 1/s.
+    max_correction : float
+        Saturation ``L`` of the kinematic correction velocity, m/s.
+    bandwidth_v, bandwidth_omega : float
+        Closed-loop natural frequencies of the speed loops, rad/s (critically damped).
+    dt : float
+        Control period the loops are designed for, s.
+    """
+
+    def __init__(
+        self,
+        params: ModelParams,
+        gain: float = 1.2,
+        max_correction: float = 0.4,
+        bandwidth_v: float = 5.0,
+        bandwidth_omega: float = 5.0,
+        dt: float = 0.1,
+    ) -> None:
+        b1, b2, _, b4, _, b6 = params.beta
+        self.name = "pi"
+        self.solver_failures = 0
+        self.params = params
+        self.gain = gain
+        self.max_correction = max_correction
+        self.loop_v = design_speed_loop(b1, b4, dt, bandwidth_v)
+        self.loop_omega = design_speed_loop(b2, b6, dt, bandwidth_omega)
+        self.margins = {"v": self.loop_v, "omega": self.loop_omega}
+        self._integral = np.zeros(2)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Clear the integrators (``seed`` is unused: the controller is deterministic)."""
+        self._integral = np.zeros(2)
+
+    def act(self, obs: ControllerInput) -> np.ndarray:
+        """Speed commands ``[u_v, u_omega]`` (m/s, rad/s) for one control period."""
+        x, y, psi, v, omega = (float(c) for c in obs.estimate)
+        eta_d, deta_d = self._desired_speeds(obs.reference, obs.t, x, y, psi, v, omega)
+        b1, b2, b3, b4, b5, b6 = self.params.beta
+        v_d, omega_d = eta_d
+        feedforward = np.array(
+            [
+                b1 * deta_d[0] + b4 * v_d - b3 * omega_d**2,
+                b2 * deta_d[1] + b6 * omega_d + b5 * v_d * omega_d,
+            ]
+        )
+        return self._pi_step(feedforward, eta_d - np.array([v, omega]), obs.dt)
+
+    def _desired_speeds(self, reference, t, x, y, psi, v, omega):
+        """``eta_d = A^-1 w`` and its time derivative, both (2,) arrays."""
+        x_r, y_r, dx_r, dy_r, ddx_r, ddy_r = reference_point_motion(reference, t)
+        x_c, k, lim = self.params.x_c, self.gain, self.max_correction
+        c, s = math.cos(psi), math.sin(psi)
+        sat = np.tanh(k * np.array([x_r - x, y_r - y]) / lim)
+        w = np.array([dx_r, dy_r]) + lim * sat
+        de = np.array([dx_r - (v * c - x_c * omega * s), dy_r - (v * s + x_c * omega * c)])
+        dw = np.array([ddx_r, ddy_r]) + k * (1.0 - sat**2) * de
+        a_inv = np.array([[c, s], [-s / x_c, c / x_c]])
+        da_inv = omega * np.array([[-s, c], [-c / x_c, -s / x_c]])
+        return a_inv @ w, da_inv @ w + a_inv @ dw
+
+    def _pi_step(self, feedforward, error, dt):
+        """PI on the speed errors with back-calculation anti-windup; returns clipped u."""
+        kp = np.array([self.loop_v.kp, self.loop_omega.kp])
+        ki = np.array([self.loop_v.ki, self.loop_omega.ki])
+        limits = self.params.limits
+        bound = np.array([limits.v_max, limits.omega_max])
+        u_raw = feedforward + kp * error + self._integral
+        u = np.clip(u_raw, -bound, bound)
+        tracking_time = kp / ki  # Astrom's choice T_t = T_i for a PI
+        self._integral = self._integral + dt * (ki * error + (u - u_raw) / tracking_time)
+        return u
