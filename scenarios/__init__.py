@@ -1,0 +1,1 @@
+"""Reference trajectories (lemniscate, square, waypoint paths) and the shipped mine map."""
