@@ -44,15 +44,16 @@ _FLOAT_MATH = SimpleNamespace(cos=math.cos, sin=math.sin, tanh=math.tanh)
 _NUMPY_MATH = SimpleNamespace(cos=np.cos, sin=np.sin, tanh=np.tanh)
 
 
-def rhs_components(s, u, beta, x_c, slip, lib):
+def rhs_components(s, u, coefficients, x_c, slip, lib):
     """The one definition of the model: time derivatives as a tuple of 5 expressions.
 
     ``s``, ``u``, ``slip`` are sequences of components (floats, NumPy arrays of any common
-    shape, or CasADi symbols); ``lib`` supplies ``cos``, ``sin`` and ``tanh`` for that type.
+    shape, or CasADi symbols); ``coefficients`` come from :func:`model_coefficients`;
+    ``lib`` supplies ``cos``, ``sin`` and ``tanh`` for that type.
     """
     _, _, psi, v, omega = s
     u_v, u_omega = u
-    b1, b2, b3, b4, b5, b6 = beta
+    a3, a4, a_u, a5, a6, a_w = coefficients
     i_long, i_yaw, v_drift, c_roll, d_v, d_omega = slip
     u_g = (1.0 - i_long) * v
     r_g = (1.0 - i_yaw) * omega
@@ -62,13 +63,15 @@ def rhs_components(s, u, beta, x_c, slip, lib):
         u_g * cos_psi - w_g * sin_psi,
         u_g * sin_psi + w_g * cos_psi,
         r_g,
-        (b3 / b1) * omega**2
-        - (b4 / b1) * v
-        + u_v / b1
-        - c_roll * lib.tanh(v / ROLLING_V_EPS)
-        + d_v,
-        -(b5 / b2) * v * omega - (b6 / b2) * omega + u_omega / b2 + d_omega,
+        a3 * omega * omega - a4 * v + a_u * u_v - c_roll * lib.tanh(v / ROLLING_V_EPS) + d_v,
+        -a5 * v * omega - a6 * omega + a_w * u_omega + d_omega,
     )
+
+
+def model_coefficients(beta) -> tuple:
+    """(b3/b1, b4/b1, 1/b1, b5/b2, b6/b2, 1/b2): the coefficients of the speed equations."""
+    b1, b2, b3, b4, b5, b6 = beta
+    return (b3 / b1, b4 / b1, 1.0 / b1, b5 / b2, b6 / b2, 1.0 / b2)
 
 
 def rhs(state, u, params: ModelParams, slip=NO_SLIP) -> np.ndarray:
@@ -88,7 +91,12 @@ def rhs(state, u, params: ModelParams, slip=NO_SLIP) -> np.ndarray:
     """
     state, u, slip = _as_batch(state, u, slip)
     comps = rhs_components(
-        _split(state), _split(u), params.beta, params.x_c, _split(slip), _NUMPY_MATH
+        _split(state),
+        _split(u),
+        model_coefficients(params.beta),
+        params.x_c,
+        _split(slip),
+        _NUMPY_MATH,
     )
     return np.stack(np.broadcast_arrays(*comps), axis=-1)
 
@@ -103,8 +111,10 @@ def rk4_step(state, u, params: ModelParams, slip=NO_SLIP, dt: float = 0.1, subst
     _check_step(dt, substeps)
     us, slips = _split(u), _split(slip)
 
+    coeffs = model_coefficients(params.beta)
+
     def f(comps):
-        return rhs_components(comps, us, params.beta, params.x_c, slips, _NUMPY_MATH)
+        return rhs_components(comps, us, coeffs, params.x_c, slips, _NUMPY_MATH)
 
     comps = _rk4(f, _split(state), dt / substeps, substeps)
     return np.stack(np.broadcast_arrays(*comps), axis=-1)
@@ -113,24 +123,26 @@ def rk4_step(state, u, params: ModelParams, slip=NO_SLIP, dt: float = 0.1, subst
 def rk4_step_scalar(state, u, params: ModelParams, slip=NO_SLIP, dt=0.1, substeps=4):
     """Fast path of :func:`rk4_step` for one robot with plain floats; returns a tuple of 5."""
 
+    coeffs = model_coefficients(params.beta)
+
     def f(comps):
-        return rhs_components(comps, u, params.beta, params.x_c, slip, _FLOAT_MATH)
+        return rhs_components(comps, u, coeffs, params.x_c, slip, _FLOAT_MATH)
 
     return _rk4(f, tuple(state), dt / substeps, substeps)
 
 
-def _rk4(f: Callable, comps: tuple, h: float, substeps: int) -> tuple:
-    """Classic fourth-order Runge-Kutta on tuples of components."""
+def _rk4(f: Callable, comps, h: float, substeps: int) -> tuple:
+    """Classic fourth-order Runge-Kutta on sequences of components (floats or arrays)."""
     for _ in range(substeps):
         k1 = f(comps)
-        k2 = f(tuple(c + 0.5 * h * k for c, k in zip(comps, k1, strict=True)))
-        k3 = f(tuple(c + 0.5 * h * k for c, k in zip(comps, k2, strict=True)))
-        k4 = f(tuple(c + h * k for c, k in zip(comps, k3, strict=True)))
-        comps = tuple(
-            c + (h / 6.0) * (a + 2.0 * b + 2.0 * cc + d)
-            for c, a, b, cc, d in zip(comps, k1, k2, k3, k4, strict=True)
-        )
-    return comps
+        k2 = f([c + 0.5 * h * k for c, k in zip(comps, k1)])
+        k3 = f([c + 0.5 * h * k for c, k in zip(comps, k2)])
+        k4 = f([c + h * k for c, k in zip(comps, k3)])
+        comps = [
+            c + (h / 6.0) * (a + 2.0 * b + 2.0 * bb + d)
+            for c, a, b, bb, d in zip(comps, k1, k2, k3, k4)
+        ]
+    return tuple(comps)
 
 
 def casadi_rhs(params: ModelParams, with_slip: bool = False):
@@ -146,8 +158,12 @@ def casadi_rhs(params: ModelParams, with_slip: bool = False):
     slip = ca.SX.sym("slip", 6) if with_slip else ca.DM(NO_SLIP)
     lib = SimpleNamespace(cos=ca.cos, sin=ca.sin, tanh=ca.tanh)
     comps = rhs_components(
-        [s[i] for i in range(5)], [u[0], u[1]], params.beta, params.x_c,
-        [slip[i] for i in range(6)], lib,
+        [s[i] for i in range(5)],
+        [u[0], u[1]],
+        model_coefficients(params.beta),
+        params.x_c,
+        [slip[i] for i in range(6)],
+        lib,
     )
     inputs = [s, u, slip] if with_slip else [s, u]
     names = ["s", "u", "slip"] if with_slip else ["s", "u"]

@@ -1,0 +1,178 @@
+"""The one plant interface that the scenario runner and the Gymnasium environment both drive.
+
+Usage::
+
+    from plant.interface import Plant, PlantConfig
+    from plant.terrain import Terrain
+
+    plant = Plant(PlantConfig(terrain=Terrain.from_preset("mud")))
+    out = plant.reset(seed=0, initial_state=[0, 0, 0, 0, 0])
+    while out.t < 10.0:
+        out = plant.step(controller_output)   # u = [u_v, u_omega]
+        out.state, out.estimate, out.covariance, out.measurements, out.wheels
+
+One :class:`numpy.random.SeedSequence` per reset feeds independent streams for the terrain,
+each sensor and the estimator's initial draw, so the same seed gives every controller the
+same noise, outliers, dropouts and terrain realisation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from plant.dynamics import rk4_step_scalar
+from plant.ekf import SSMREKF, EKFConfig
+from plant.params import ModelParams
+from plant.sensors import Measurement, SensorConfig, SensorSuite
+from plant.terrain import SlipPatch, Terrain, Unevenness, WheelSlip, wheel_slip
+
+ESTIMATORS = ("ekf", "oracle")
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Everything that defines a simulated robot.
+
+    Attributes
+    ----------
+    params : ModelParams
+        The TRUE model parameters (a controller is built on nominal ones).
+    terrain : Terrain
+    sensors : SensorConfig
+    estimator : {"ekf", "oracle"}
+        "oracle" passes the true state (zero covariance): an ablation only.
+    ekf : EKFConfig
+    dt : float
+        Control period, s (paper: 0.1 s).
+    substeps : int
+        RK4 sub-steps per control period.
+    """
+
+    params: ModelParams = field(default_factory=ModelParams)
+    terrain: Terrain = field(default_factory=Terrain)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    estimator: str = "ekf"
+    ekf: EKFConfig = field(default_factory=EKFConfig)
+    dt: float = 0.1
+    substeps: int = 4
+
+    def __post_init__(self) -> None:
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"unknown estimator {self.estimator!r}; choose one of {ESTIMATORS}")
+        if not (math.isfinite(self.dt) and 0 < self.dt <= 1.0):
+            raise ValueError(f"control period dt must be in (0, 1] s, got {self.dt}")
+        if int(self.substeps) != self.substeps or self.substeps < 1:
+            raise ValueError(f"substeps must be a positive integer, got {self.substeps}")
+
+
+class PlantStep(NamedTuple):
+    """All that a trace needs after a reset or a step.
+
+    t : float, s. state : true [x, y, psi, v, omega]. estimate : the estimator's state.
+    covariance : (5, 5). measurements : list of Measurement delivered this period.
+    wheels : per-wheel slip (WheelSlip). patch : the ground under the robot (SlipPatch).
+    u : the input applied over the period that ended (zeros after reset).
+    """
+
+    t: float
+    state: np.ndarray
+    estimate: np.ndarray
+    covariance: np.ndarray
+    measurements: list[Measurement]
+    wheels: WheelSlip
+    patch: SlipPatch
+    u: np.ndarray
+
+
+class Plant:
+    """Simulated SSMR with terrain, sensors and estimator."""
+
+    def __init__(self, config: PlantConfig | None = None):
+        self.config = config or PlantConfig()
+        p = self.config
+        self._ekf = SSMREKF(p.params, p.sensors, p.ekf, p.dt) if p.estimator == "ekf" else None
+        self._state: tuple | None = None
+        self._step_index = 0
+
+    @property
+    def t(self) -> float:
+        return self._step_index * self.config.dt
+
+    def reset(self, seed: int, initial_state) -> PlantStep:
+        """Start a run at ``initial_state`` [x, y, psi, v, omega] with random streams from ``seed``."""
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        state = _checked_vector(initial_state, 5, "initial_state")
+        terrain_rng, sensor_rng, ekf_rng = np.random.default_rng(int(seed)).spawn(3)
+        self._unevenness = Unevenness(terrain_rng)
+        self._sensors = SensorSuite(
+            self.config.sensors, self.config.params.geometry.half_track, sensor_rng
+        )
+        self._state = tuple(float(s) for s in state)
+        self._step_index = 0
+        if self._ekf is not None:
+            self._ekf.reset(state, ekf_rng)
+        patch = self._patch()
+        measurements = self._sensors.sample(0.0, 0.0, self._state, self._ground_yaw(patch))
+        if self._ekf is not None:
+            self._ekf.update(measurements)
+        return self._output(measurements, patch, np.zeros(2))
+
+    def step(self, u) -> PlantStep:
+        """Apply u = [u_v, u_omega] (saturated at the input limits) for one control period."""
+        if self._state is None:
+            raise RuntimeError("call reset(seed, initial_state) before step()")
+        u = self._saturate(_checked_vector(u, 2, "control input u"))
+        p = self.config
+        patch = self._patch()
+        noise = self._unevenness.step(patch.unevenness_bandwidth, p.dt)
+        slip = patch.slip_vector(float(noise[0]), float(noise[1]))
+        t0 = self.t
+        u_float = (float(u[0]), float(u[1]))
+        self._state = rk4_step_scalar(self._state, u_float, p.params, slip, p.dt, p.substeps)
+        self._step_index += 1
+        if not all(math.isfinite(s) for s in self._state):
+            raise FloatingPointError(f"plant state diverged at t={self.t:.1f} s: {self._state}")
+        patch = self._patch()
+        measurements = self._sensors.sample(t0, self.t, self._state, self._ground_yaw(patch))
+        if self._ekf is not None:
+            self._ekf.predict(u)
+            self._ekf.update(measurements)
+        return self._output(measurements, patch, u)
+
+    def _patch(self) -> SlipPatch:
+        x, y = self._state[0], self._state[1]
+        return self.config.terrain.patch_at(self.t, x, y)
+
+    def _ground_yaw(self, patch: SlipPatch) -> float:
+        """The chassis' yaw rate over the ground, (1 - i_yaw) omega, what a gyro measures."""
+        return (1.0 - patch.yaw_slip) * self._state[4]
+
+    def _saturate(self, u: np.ndarray) -> np.ndarray:
+        lim = self.config.params.limits
+        return np.array(
+            [np.clip(u[0], -lim.v_max, lim.v_max), np.clip(u[1], -lim.omega_max, lim.omega_max)]
+        )
+
+    def _output(self, measurements, patch: SlipPatch, u: np.ndarray) -> PlantStep:
+        state = np.array(self._state)
+        if self._ekf is None:
+            estimate, cov = state.copy(), np.zeros((5, 5))
+        else:
+            estimate, cov = self._ekf.estimate, self._ekf.covariance
+        p = self.config.params
+        wheels = wheel_slip(state[3], state[4], patch, p.geometry, p.x_c)
+        return PlantStep(self.t, state, estimate, cov, measurements, wheels, patch, u)
+
+
+def _checked_vector(value, n: int, what: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (n,):
+        raise ValueError(f"{what} must have shape ({n},), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} must be finite, got {arr.tolist()}")
+    return arr

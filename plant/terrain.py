@@ -1,0 +1,228 @@
+"""Terrain: where and when the ground slips, and the per-wheel slip it causes.
+
+A :class:`Terrain` is a base :class:`SlipPatch` plus an optional time schedule and optional
+rectangular regions, each with its own patch. The patch in force at time t and position
+(x, y) is the last region that contains (x, y); else the last schedule entry whose start
+time is <= t; else the base. Unevenness is band-limited noise: two unit-variance
+first-order Gauss-Markov processes with bandwidth ``unevenness_bandwidth``, scaled by the
+patch's ``unevenness`` and added to the speed dynamics (d_v, d_omega of paper Eq. 10).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from plant.params import Geometry
+
+
+@dataclass(frozen=True)
+class SlipPatch:
+    """Slip parameters of one kind of ground.
+
+    Attributes
+    ----------
+    name : str
+    slip_ratio : float
+        Longitudinal slip ratio i in [0, 1): the chassis moves at (1 - i) of the track speed.
+    yaw_slip : float
+        Yaw slip in [0, 1): the chassis turns at (1 - i_yaw) of the commanded turning speed.
+    lateral_drift : float
+        Constant sideways ground velocity (side slope, loose soil), m/s, body frame, + left.
+    rolling_resistance : float
+        Extra deceleration c_roll (m/s^2) opposing the forward speed.
+    unevenness : float
+        Standard deviation of the band-limited disturbance on v' (m/s^2); the one on
+        omega' is twice that (rad/s^2), since short wheelbases turn rough ground into yaw.
+    unevenness_bandwidth : float
+        Bandwidth of that disturbance, Hz.
+    """
+
+    name: str = "flat"
+    slip_ratio: float = 0.0
+    yaw_slip: float = 0.0
+    lateral_drift: float = 0.0
+    rolling_resistance: float = 0.0
+    unevenness: float = 0.0
+    unevenness_bandwidth: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("slip_ratio", "yaw_slip"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 <= value < 1.0):
+                raise ValueError(f"{name} of terrain {self.name!r} must be in [0, 1), got {value}")
+        if not math.isfinite(self.lateral_drift) or abs(self.lateral_drift) > 1.0:
+            raise ValueError(
+                f"lateral_drift of terrain {self.name!r} must be within +-1 m/s, "
+                f"got {self.lateral_drift}"
+            )
+        for name in ("rolling_resistance", "unevenness"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} of terrain {self.name!r} must be >= 0, got {value}")
+        if not (math.isfinite(self.unevenness_bandwidth) and self.unevenness_bandwidth > 0):
+            raise ValueError(
+                f"unevenness_bandwidth of terrain {self.name!r} must be > 0 Hz, "
+                f"got {self.unevenness_bandwidth}"
+            )
+
+    def slip_vector(self, noise_v: float = 0.0, noise_omega: float = 0.0) -> tuple:
+        """Slip parameters in the order of ``plant.dynamics.SLIP_NAMES``."""
+        return (
+            self.slip_ratio,
+            self.yaw_slip,
+            self.lateral_drift,
+            self.rolling_resistance,
+            self.unevenness * noise_v,
+            2.0 * self.unevenness * noise_omega,
+        )
+
+
+#: Terrain presets (ours; slip ratios of this order are reported for tracked and skid-steer
+#: vehicles on gravel, loose soil and mud). ``slippery_uneven`` is the robustness tests'
+#: "low-friction uneven" ground (paper 7.7).
+PRESETS: dict[str, SlipPatch] = {
+    p.name: p
+    for p in (
+        SlipPatch("flat"),
+        SlipPatch("gravel", 0.05, 0.05, 0.0, 0.05, 0.10),
+        SlipPatch("loose_soil", 0.15, 0.15, 0.02, 0.10, 0.20),
+        SlipPatch("mud", 0.30, 0.30, 0.05, 0.20, 0.30),
+        SlipPatch("slippery_uneven", 0.20, 0.25, 0.03, 0.10, 0.40),
+    )
+}
+
+
+def preset(name: str) -> SlipPatch:
+    """Return the terrain preset ``name``; raises with the list of presets if unknown."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown terrain preset {name!r}; presets: {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+@dataclass(frozen=True)
+class Region:
+    """An axis-aligned rectangle of ground [x_min, x_max] x [y_min, y_max] (m) with a patch."""
+
+    x_min: float
+    x_max: float
+    y_min: float
+    y_max: float
+    patch: SlipPatch
+
+    def __post_init__(self) -> None:
+        if not (self.x_min < self.x_max and self.y_min < self.y_max):
+            raise ValueError(f"region needs x_min < x_max and y_min < y_max, got {self}")
+
+    def contains(self, x: float, y: float) -> bool:
+        return self.x_min <= x <= self.x_max and self.y_min <= y <= self.y_max
+
+
+@dataclass(frozen=True)
+class Terrain:
+    """Ground model: a base patch, a time schedule ((t_start, patch), ...) and regions."""
+
+    base: SlipPatch = field(default_factory=SlipPatch)
+    schedule: tuple[tuple[float, SlipPatch], ...] = ()
+    regions: tuple[Region, ...] = ()
+
+    def __post_init__(self) -> None:
+        starts = [t for t, _ in self.schedule]
+        if any(not math.isfinite(t) or t < 0 for t in starts) or starts != sorted(starts):
+            raise ValueError(f"schedule start times must be >= 0 and increasing, got {starts}")
+
+    @classmethod
+    def from_preset(cls, name: str) -> Terrain:
+        """Uniform ground of one preset."""
+        return cls(base=preset(name))
+
+    @classmethod
+    def transitions(cls, times, names, base: str = "flat") -> Terrain:
+        """Ground that changes at the given times (s) to the given presets (paper 7.7)."""
+        times, names = list(times), list(names)
+        if len(times) != len(names):
+            raise ValueError(f"{len(times)} transition times but {len(names)} presets")
+        return cls(base=preset(base), schedule=tuple(zip(times, map(preset, names), strict=True)))
+
+    def patch_at(self, t: float, x: float, y: float) -> SlipPatch:
+        """The patch in force at time t (s) and position (x, y) (m)."""
+        for region in reversed(self.regions):
+            if region.contains(x, y):
+                return region.patch
+        for start, patch in reversed(self.schedule):
+            if t >= start:
+                return patch
+        return self.base
+
+    @property
+    def name(self) -> str:
+        if not self.schedule and not self.regions:
+            return self.base.name
+        parts = [self.base.name] + [f"{p.name}@{t:g}s" for t, p in self.schedule]
+        return "->".join(parts) + (f"+{len(self.regions)}regions" if self.regions else "")
+
+
+class Unevenness:
+    """Two unit-variance Gauss-Markov processes, sampled exactly at the control period.
+
+    n[k+1] = a n[k] + sqrt(1 - a^2) w[k], a = exp(-2 pi B dt), w ~ N(0, 1) (seeded).
+    One draw per channel per step whatever the ground, so random streams stay aligned
+    across controllers.
+    """
+
+    def __init__(self, rng: np.random.Generator):
+        self._rng = rng
+        self.state = rng.standard_normal(2)
+
+    def step(self, bandwidth_hz: float, dt: float) -> np.ndarray:
+        a = math.exp(-2.0 * math.pi * bandwidth_hz * dt)
+        self.state = a * self.state + math.sqrt(1.0 - a * a) * self._rng.standard_normal(2)
+        return self.state
+
+
+class WheelSlip(NamedTuple):
+    """Per-wheel quantities, each an array (4,) ordered front-left, front-right, rear-left,
+    rear-right.
+
+    Attributes
+    ----------
+    wheel_speed : surface speed of the wheel, omega_wheel * r (m/s), what the encoders see.
+    contact_vx, contact_vy : chassis velocity at the wheel's contact point, body frame (m/s).
+    slip_ratio : (wheel_speed - contact_vx) / max(|wheel_speed|, |contact_vx|, eps).
+    lateral_slip : contact_vy (m/s), the wheel's sideways skid.
+    """
+
+    wheel_speed: np.ndarray
+    contact_vx: np.ndarray
+    contact_vy: np.ndarray
+    slip_ratio: np.ndarray
+    lateral_slip: np.ndarray
+
+
+#: Wheel contact positions relative to the reference point, in units of (axle_offset,
+#: half_track): FL, FR, RL, RR.
+_WHEEL_SIGNS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
+SLIP_EPS = 1e-3
+
+
+def wheel_slip(v: float, omega: float, patch: SlipPatch, geometry: Geometry, x_c: float):
+    """Per-wheel slip for traction speeds (v, omega) on ground ``patch``.
+
+    Wheel surface speed: v -+ c omega (left/right, c = half track). Chassis ground velocity
+    at the reference point: u_g = (1 - i) v, r_g = (1 - i_yaw) omega, w_g = x_c r_g + drift;
+    at a contact point (p_x, p_y): (u_g - r_g p_y, w_g + r_g p_x). The reference point is
+    taken at the centre of mass. Without slip the longitudinal slip ratio is 0 and only the
+    skid-steer's inherent sideways skid remains.
+    """
+    pos = _WHEEL_SIGNS * np.array([geometry.axle_offset, geometry.half_track])
+    wheel = v - omega * pos[:, 1]
+    u_g = (1.0 - patch.slip_ratio) * v
+    r_g = (1.0 - patch.yaw_slip) * omega
+    w_g = x_c * r_g + patch.lateral_drift
+    vx = u_g - r_g * pos[:, 1]
+    vy = w_g + r_g * pos[:, 0]
+    denom = np.maximum(np.maximum(np.abs(wheel), np.abs(vx)), SLIP_EPS)
+    return WheelSlip(wheel, vx, vy, (wheel - vx) / denom, vy)
