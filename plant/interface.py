@@ -103,7 +103,7 @@ class Plant:
         return self._step_index * self.config.dt
 
     def reset(self, seed: int, initial_state) -> PlantStep:
-        """Start a run at ``initial_state`` [x, y, psi, v, omega] with random streams from ``seed``."""
+        """Start at ``initial_state`` [x, y, psi, v, omega], random streams from ``seed``."""
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
         state = _checked_vector(initial_state, 5, "initial_state")
