@@ -189,36 +189,50 @@ def casadi_rk4(params: ModelParams, dt: float = 0.1, substeps: int = 4):
     return ca.Function("ssmr_rk4", [s, u], [x], ["s", "u"], ["s_next"])
 
 
-def jacobians(state, u, params: ModelParams, dt: float = 0.1):
-    """Jacobians of one explicit-Euler period ``s + dt f(s, u)`` with respect to s and u.
+def continuous_jacobians(state, params: ModelParams):
+    """Jacobians A = df/ds (5 x 5) and B = df/du (5 x 2) of the nominal model at ``state``."""
+    _, _, psi, v, omega = (float(c) for c in state)
+    a3, a4, a_u, a5, a6, a_w = model_coefficients(params.beta)
+    x_c = params.x_c
+    c, s = math.cos(psi), math.sin(psi)
+    a = np.zeros((5, 5))
+    a[0, 2:] = (-v * s - x_c * omega * c, c, -x_c * s)
+    a[1, 2:] = (v * c - x_c * omega * s, s, x_c * c)
+    a[2, 4] = 1.0
+    a[3, 3:] = (-a4, 2.0 * a3 * omega)
+    a[4, 3:] = (-a5 * omega, -a5 * v - a6)
+    b = np.zeros((5, 2))
+    b[3, 0] = a_u
+    b[4, 1] = a_w
+    return a, b
 
-    Used by the EKF's prediction (the mean itself is propagated with RK4). Closed form
-    of the nominal model; checked against finite differences in the tests.
+
+def jacobians(state, u, params: ModelParams, dt: float = 0.1):
+    """Jacobians of one control period s[k+1] = Phi(s[k], u[k]) for the EKF covariance.
+
+    With the continuous Jacobians A, B at s[k], the period's transition is approximated by
+    the fourth-order series of the matrix exponential (what one RK4 step gives for a
+    linear system):
+
+        F = I + A dt + (A dt)^2/2 + (A dt)^3/6 + (A dt)^4/24
+        G = (I + A dt/2 + (A dt)^2/6 + (A dt)^3/24) B dt
+
+    (explicit Euler, F = I + A dt, under-propagates the speed covariance by ~10 % at
+    dt = 0.1 s because b4/b1 is about 3.8/s.) ``u`` is unused: the model is affine in u.
 
     Returns
     -------
     F : array (5, 5), G : array (5, 2)
     """
-    _, _, psi, v, omega = (float(c) for c in state)
-    b1, b2, b3, b4, b5, b6 = params.beta
-    x_c = params.x_c
-    c, s = math.cos(psi), math.sin(psi)
-    a = np.zeros((5, 5))
-    a[0, 2] = -v * s - x_c * omega * c
-    a[0, 3] = c
-    a[0, 4] = -x_c * s
-    a[1, 2] = v * c - x_c * omega * s
-    a[1, 3] = s
-    a[1, 4] = x_c * c
-    a[2, 4] = 1.0
-    a[3, 3] = -b4 / b1
-    a[3, 4] = 2.0 * b3 / b1 * omega
-    a[4, 3] = -b5 / b2 * omega
-    a[4, 4] = -(b5 / b2) * v - b6 / b2
-    b = np.zeros((5, 2))
-    b[3, 0] = 1.0 / b1
-    b[4, 1] = 1.0 / b2
-    return np.eye(5) + dt * a, dt * b
+    del u
+    a, b = continuous_jacobians(state, params)
+    ad = a * dt
+    ad2 = ad @ ad
+    ad3 = ad2 @ ad
+    eye = np.eye(5)
+    f = eye + ad + ad2 / 2.0 + ad3 / 6.0 + ad3 @ ad / 24.0
+    g = (eye + ad / 2.0 + ad2 / 6.0 + ad3 / 24.0) @ b * dt
+    return f, g
 
 
 def _split(arr: np.ndarray) -> tuple:

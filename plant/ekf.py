@@ -99,6 +99,7 @@ class SSMREKF:
         self.filter.P = np.diag(std**2)
         self.filter.Q = self._q
         self.rejected = 0
+        self.last_nis: tuple[float, int] | None = None
         self._streak = dict.fromkeys(SENSOR_DIMS, 0)
 
     @property
@@ -145,6 +146,7 @@ class SSMREKF:
             hs.append(h)
             rs.append(r)
         if not rows:
+            self.last_nis = None
             return 0
         h_all = np.vstack(hs)
         y_all = np.concatenate(zs).reshape(-1, 1)
@@ -158,6 +160,8 @@ class SSMREKF:
             residual=lambda z, _hx: z,
         )
         self.filter.x[2, 0] = wrap_angle(self.filter.x[2, 0])
+        nis = (self.filter.y.T @ self.filter.SI @ self.filter.y).item()
+        self.last_nis = (nis, len(y_all))
         return len(rows)
 
     def _residual(self, sensor: str, z: np.ndarray, h: np.ndarray) -> np.ndarray:

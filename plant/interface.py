@@ -99,6 +99,11 @@ class Plant:
         self._step_index = 0
 
     @property
+    def estimator(self) -> SSMREKF | None:
+        """The EKF (None under the oracle estimator), for diagnostics such as NIS."""
+        return self._ekf
+
+    @property
     def t(self) -> float:
         return self._step_index * self.config.dt
 

@@ -134,16 +134,14 @@ class SensorSuite:
         self.half_track = half_track
         self._rngs = dict(zip(SENSOR_DIMS, rng.spawn(len(SENSOR_DIMS)), strict=True))
         self._specs = config.specs()
-        self._next_sample = dict.fromkeys(SENSOR_DIMS, 0.0)
+        self._sample_index = dict.fromkeys(SENSOR_DIMS, 0)
 
     def sample(self, t0: float, t1: float, state, ground_yaw_rate: float) -> list[Measurement]:
         """Measurements of every sensor whose sample times fall in (t0, t1] (t1 at t0 == 0)."""
         out = []
         for name, spec in self._specs.items():
-            period = 1.0 / spec.rate_hz
-            while self._next_sample[name] <= t1 + 1e-9:
-                t_s = self._next_sample[name]
-                self._next_sample[name] = t_s + period
+            while (t_s := self._sample_index[name] / spec.rate_hz) <= t1 + 1e-9:
+                self._sample_index[name] += 1
                 z = self._draw(name, spec, state, ground_yaw_rate)
                 if t_s > t0 - 1e-9 and spec.available(t_s, state[0], state[1]):
                     out.append(Measurement(name, t_s, z))
