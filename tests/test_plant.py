@@ -147,10 +147,10 @@ def test_continuous_jacobians_match_finite_differences():
         s, u = random_states(1)[0], random_inputs(1)[0]
         a, b = dynamics.continuous_jacobians(s, P)
         np.testing.assert_allclose(
-            a, _central_difference(lambda x: dynamics.rhs(x, u, P), s), atol=1e-8
+            a, _central_difference(lambda x, u=u: dynamics.rhs(x, u, P), s), atol=1e-8
         )
         np.testing.assert_allclose(
-            b, _central_difference(lambda x: dynamics.rhs(s, x, P), u), atol=1e-8
+            b, _central_difference(lambda x, s=s: dynamics.rhs(s, x, P), u), atol=1e-8
         )
 
 
@@ -158,8 +158,8 @@ def test_discrete_jacobians_match_finite_differences_of_the_rk4_period():
     for _ in range(10):
         s, u = random_states(1)[0], random_inputs(1)[0]
         f_mat, g_mat = dynamics.jacobians(s, u, P, dt=0.1)
-        fd_f = _central_difference(lambda x: dynamics.rk4_step(x, u, P), s)
-        fd_g = _central_difference(lambda x: dynamics.rk4_step(s, x, P), u)
+        fd_f = _central_difference(lambda x, u=u: dynamics.rk4_step(x, u, P), s)
+        fd_g = _central_difference(lambda x, s=s: dynamics.rk4_step(s, x, P), u)
         # the series ignores the variation of A over the period: O(dt^2) terms remain
         np.testing.assert_allclose(f_mat, fd_f, atol=3e-2)
         np.testing.assert_allclose(g_mat, fd_g, atol=3e-3)
