@@ -32,6 +32,8 @@ _HEADING_ROWS = {"heading"}
 
 def wrap_angle(a):
     """Wrap angles to (-pi, pi] (works on floats and arrays)."""
+    if isinstance(a, float):
+        return math.pi - (math.pi - a) % (2.0 * math.pi)
     return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
 
 
@@ -159,7 +161,7 @@ class SSMREKF:
             R=r_all,
             residual=lambda z, _hx: z,
         )
-        self.filter.x[2, 0] = wrap_angle(self.filter.x[2, 0])
+        self.filter.x[2, 0] = wrap_angle(float(self.filter.x[2, 0]))
         nis = (self.filter.y.T @ self.filter.SI @ self.filter.y).item()
         self.last_nis = (nis, len(y_all))
         return len(rows)

@@ -159,9 +159,9 @@ class Plant:
 
     def _saturate(self, u: np.ndarray) -> np.ndarray:
         lim = self.config.params.limits
-        return np.array(
-            [np.clip(u[0], -lim.v_max, lim.v_max), np.clip(u[1], -lim.omega_max, lim.omega_max)]
-        )
+        u_v = min(max(float(u[0]), -lim.v_max), lim.v_max)
+        u_omega = min(max(float(u[1]), -lim.omega_max), lim.omega_max)
+        return np.array([u_v, u_omega])
 
     def _output(self, measurements, patch: SlipPatch, u: np.ndarray) -> PlantStep:
         state = np.array(self._state)

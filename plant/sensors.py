@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+from scipy.special import ndtri
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,9 @@ class SensorSuite:
         self.half_track = half_track
         self._rngs = dict(zip(SENSOR_DIMS, rng.spawn(len(SENSOR_DIMS)), strict=True))
         self._specs = config.specs()
+        self._outlier_quantile = {
+            name: float(ndtri(spec.outlier_prob)) for name, spec in self._specs.items()
+        }
         self._sample_index = dict.fromkeys(SENSOR_DIMS, 0)
 
     def sample(self, t0: float, t1: float, state, ground_yaw_rate: float) -> list[Measurement]:
@@ -148,10 +152,12 @@ class SensorSuite:
         return out
 
     def _draw(self, name, spec: SensorSpec, state, ground_yaw_rate) -> np.ndarray:
-        rng = self._rngs[name]
+        """One sample: truth + bias + N(0, noise_std^2), plus N(0, outlier_std^2) with
+        probability outlier_prob (decided by a third standard normal below its quantile)."""
         dim = SENSOR_DIMS[name]
-        noise = rng.standard_normal(dim) * spec.noise_std
-        outlier = rng.random() < spec.outlier_prob
-        jump = rng.standard_normal(dim) * spec.outlier_std
-        z = true_measurement(name, state, ground_yaw_rate, self.half_track) + noise + spec.bias
-        return z + jump if outlier else z
+        draws = self._rngs[name].standard_normal(2 * dim + 1)
+        z = true_measurement(name, state, ground_yaw_rate, self.half_track)
+        z += draws[:dim] * spec.noise_std + spec.bias
+        if draws[-1] < self._outlier_quantile[name]:
+            z += draws[dim:-1] * spec.outlier_std
+        return z
