@@ -253,7 +253,8 @@ def run_cli(
         controllers, experiment,
         progress=lambda name, seed: print(f"running {name:10s} seed {seed}", file=sys.stderr),
     )  # fmt: skip
-    tables.print_table(tables.aggregate(rows), TERMINAL_METRICS)
+    extra = [k for k in rows[0] if k not in METRIC_COLUMNS]
+    tables.print_table(tables.aggregate(rows), [*TERMINAL_METRICS, *extra])
     write_outputs(out, rows, traces, experiment, not args.no_plot, background)
     print(
         f"wrote {out}/ (metrics.csv, summary.md, traces/"
