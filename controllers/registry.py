@@ -20,6 +20,14 @@ _REGISTRY: dict[str, str] = {
     "pi": "controllers.pi:PIController",
     "smc": "controllers.smc:SlidingModeController",
     "nmpc": "controllers.nmpc:NMPCController",
+    "ppo": "controllers.learned:ppo",
+    "ddpg": "controllers.learned:ddpg",
+    "td3": "controllers.learned:td3",
+    "sac": "controllers.learned:sac",
+    "ppo_lstm": "controllers.learned:ppo_lstm",
+    "ddpg_lstm": "controllers.learned:ddpg_lstm",
+    "td3_lstm": "controllers.learned:td3_lstm",
+    "sac_lstm": "controllers.learned:sac_lstm",
 }
 
 

@@ -1,0 +1,154 @@
+"""Learned controllers: a trained agent behind the controller contract.
+
+:class:`LearnedController` turns each :class:`controllers.base.ControllerInput` into the
+observation the agent was trained on (:func:`learning.observations.build_observation`, the
+same function the environment calls, with the previous action it applied), asks
+``model.predict(obs, state, episode_start, deterministic=True)`` for a normalised action
+``a`` in [-1, 1]^2 and returns ``u = (a_0 v_max, a_1 omega_max)``. A recurrent agent's
+memory is carried between ``act`` calls through that protocol, with ``episode_start``
+True on the first call after ``reset`` (exactly as during training), and cleared by
+``reset``.
+
+A checkpoint is a folder holding ``model.zip`` and the run's ``config.yaml`` (which names
+the agent and the observation layout), or the path of a zip with ``config.yaml`` beside it.
+The shipped agents live in ``learning/agents/<name>/``; the registry's factories
+(:data:`ppo`, :data:`td3`, ...) load them, or ``checkpoint=`` instead. torch is imported
+only when a checkpoint is loaded.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from controllers.base import ControllerInput
+from plant.params import InputLimits
+
+AGENT_DIR = Path(__file__).resolve().parents[1] / "learning" / "agents"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, unreadable or does not match its config."""
+
+
+def checkpoint_files(path) -> tuple[Path, Path]:
+    """``(model.zip, config.yaml)`` of a checkpoint folder or zip; CheckpointError if absent."""
+    path = Path(path)
+    model, config = (
+        (path / "model.zip", path / "config.yaml")
+        if path.is_dir() or path.suffix != ".zip"
+        else (path, path.parent / "config.yaml")
+    )
+    for file in (model, config):
+        if not file.is_file():
+            raise CheckpointError(
+                f"no checkpoint at {path}: missing {file.name} (a checkpoint is a folder "
+                "with model.zip and config.yaml, e.g. written by python -m learning.train)"
+            )
+    return model, config
+
+
+class LearnedController:
+    """A trained agent as a :class:`controllers.base.Controller`.
+
+    Parameters
+    ----------
+    model : object
+        Anything with ``predict(obs, state, episode_start, deterministic)`` (see
+        :mod:`learning.algorithms`).
+    observation : learning.observations.ObservationConfig
+        The layout the agent was trained on.
+    name : str
+    """
+
+    solver_failures = 0
+
+    def __init__(self, model, observation, name: str = "learned"):
+        from learning.observations import build_observation, reference_sampler
+
+        self.model, self.observation, self.name = model, observation, name
+        self._build, self._sampler = build_observation, reference_sampler
+        self._limits = InputLimits()
+        self._u_scale = np.array([self._limits.v_max, self._limits.omega_max])
+        self.reset()
+
+    @classmethod
+    def from_checkpoint(cls, path, expect_agent: str | None = None) -> LearnedController:
+        """Load a checkpoint (see the module docstring); CheckpointError says what is wrong."""
+        from learning.algorithms import UnknownAgentError, get_spec
+        from learning.config import ConfigError, load_run_config
+
+        model_path, config_path = checkpoint_files(path)
+        try:
+            config = load_run_config(config_path)
+        except ConfigError as error:
+            raise CheckpointError(f"checkpoint {path}: bad config.yaml: {error}") from None
+        if expect_agent is not None and config.agent != expect_agent:
+            raise CheckpointError(
+                f"checkpoint {path} holds a {config.agent!r} agent, not {expect_agent!r}"
+            )
+        try:
+            model = get_spec(config.agent).load(str(model_path))
+        except UnknownAgentError as error:
+            raise CheckpointError(f"checkpoint {path}: {error}") from None
+        except Exception as error:  # any unreadable zip gets one clear message
+            raise CheckpointError(
+                f"cannot load the {config.agent} checkpoint {model_path}: "
+                f"{type(error).__name__}: {error}"
+            ) from None
+        _check_spaces(model, config.env.observation.size, model_path)
+        return cls(model, config.env.observation, name=config.agent)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the previous action and any recurrent memory."""
+        self._prev_action = np.zeros(2)
+        self._state = None
+        self._episode_start = np.ones(1, dtype=bool)
+
+    def act(self, obs: ControllerInput) -> np.ndarray:
+        """u = (a_0 v_max, a_1 omega_max) for the deterministic action a of the agent."""
+        o = self._build(
+            self.observation, self._limits, obs.t, obs.estimate,
+            self._sampler(obs.reference), self._prev_action,
+        )  # fmt: skip
+        action, self._state = self.model.predict(
+            o[None], state=self._state, episode_start=self._episode_start, deterministic=True
+        )
+        self._episode_start = np.zeros(1, dtype=bool)
+        self._prev_action = np.clip(np.asarray(action, dtype=float).reshape(-1)[:2], -1.0, 1.0)
+        return self._prev_action * self._u_scale
+
+
+def _check_spaces(model, obs_size: int, path: Path) -> None:
+    obs_shape = tuple(model.observation_space.shape)
+    act_shape = tuple(model.action_space.shape)
+    if obs_shape != (obs_size,) or act_shape != (2,):
+        raise CheckpointError(
+            f"checkpoint {path} does not match its config: the model takes observations "
+            f"{obs_shape} and actions {act_shape}, the config builds ({obs_size},) and (2,)"
+        )
+
+
+class ShippedAgent:
+    """Registry factory for the agent shipped in ``learning/agents/<agent>/``."""
+
+    def __init__(self, agent: str):
+        self.agent = agent
+
+    def __call__(self, params=None, checkpoint=None) -> LearnedController:
+        """Load the shipped agent, or ``checkpoint`` (a folder or zip) instead.
+
+        ``params`` (the nominal model) is accepted for the registry contract; a learned
+        policy does not use it.
+        """
+        return LearnedController.from_checkpoint(
+            checkpoint if checkpoint is not None else AGENT_DIR / self.agent,
+            expect_agent=self.agent,
+        )
+
+
+ppo, ddpg, td3, sac = (ShippedAgent(n) for n in ("ppo", "ddpg", "td3", "sac"))
+ppo_lstm, ddpg_lstm, td3_lstm, sac_lstm = (
+    ShippedAgent(n) for n in ("ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm")
+)

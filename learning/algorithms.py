@@ -1,0 +1,87 @@
+"""The table from agent name to a lazily imported :class:`AgentSpec`.
+
+An agent is anything with the stable-baselines3 model protocol that the training command,
+the evaluation callback and :class:`controllers.learned.LearnedController` rely on:
+
+* ``learn(total_timesteps, callback=None, progress_bar=False, reset_num_timesteps=True)``
+  with ``callback`` an SB3 ``BaseCallback`` (called as SB3 calls it: ``init_callback``,
+  ``on_training_start``, ``on_step`` after every vectorised step, ``on_training_end``);
+* ``predict(obs, state=None, episode_start=None, deterministic=True) -> (action, state)``
+  for ``obs`` of shape (n_envs, obs_dim), ``episode_start`` a bool array (n_envs,);
+  an MLP agent returns ``state=None``, a recurrent one its memory, fed back next call;
+* ``save(path)``, ``num_timesteps``, ``get_env()`` and ``logger`` (an SB3 Logger);
+* optionally ``save_replay_buffer(path)`` / ``load_replay_buffer(path)`` (off-policy), used
+  when a run is resumed.
+
+:class:`AgentSpec` builds and loads one: ``build(env, config, seed, tensorboard_log)``
+gets an SB3 ``VecEnv`` (``TrainSettings.n_envs`` Monitor-wrapped copies of
+:class:`learning.env.SSMRTrackingEnv`), the agent's frozen config dataclass instance (read
+from the ``algorithm:`` section of the YAML, unknown keys rejected), the integer seed and a
+TensorBoard folder (or None); ``load(path, env=None)`` reads a checkpoint zip written by
+``save``. Entries are ``"module:attr"`` strings, imported only when asked for, so listing
+the agents imports no torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+AGENTS: dict[str, str] = {
+    "ppo": "learning.sb3_agents:PPO_SPEC",
+    "ddpg": "learning.sb3_agents:DDPG_SPEC",
+    "td3": "learning.sb3_agents:TD3_SPEC",
+    "sac": "learning.sb3_agents:SAC_SPEC",
+    "ppo_lstm": "learning.recurrent.ppo_lstm:SPEC",
+    "ddpg_lstm": "learning.recurrent.offpolicy:DDPG_SPEC",
+    "td3_lstm": "learning.recurrent.offpolicy:TD3_SPEC",
+    "sac_lstm": "learning.recurrent.offpolicy:SAC_SPEC",
+}
+
+
+class UnknownAgentError(ValueError):
+    """An agent name that is not in :data:`AGENTS` (or whose module is not available)."""
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """How to build and load one agent.
+
+    Attributes
+    ----------
+    name : str
+        The key in :data:`AGENTS`.
+    recurrent : bool
+        True if ``predict`` carries a memory state between calls.
+    config : type
+        Frozen dataclass of the agent's hyperparameters (the YAML ``algorithm:`` section).
+    build : callable
+        ``build(env, config, seed, tensorboard_log) -> model``.
+    load : callable
+        ``load(path, env=None) -> model``.
+    """
+
+    name: str
+    recurrent: bool
+    config: type
+    build: Callable[..., Any]
+    load: Callable[..., Any]
+
+
+def get_spec(name: str) -> AgentSpec:
+    """Import and return the :class:`AgentSpec` registered as ``name``."""
+    if name not in AGENTS:
+        raise UnknownAgentError(f"unknown agent {name!r}; agents: {', '.join(AGENTS)}")
+    module_name, attr = AGENTS[name].split(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as error:
+        raise UnknownAgentError(
+            f"agent {name!r} is registered but its module is not available ({error})"
+        ) from None
+    spec = getattr(module, attr)
+    if not isinstance(spec, AgentSpec) or spec.name != name:
+        raise UnknownAgentError(f"{AGENTS[name]} is not the AgentSpec of {name!r}")
+    return spec

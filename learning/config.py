@@ -1,0 +1,197 @@
+"""Run configuration: frozen dataclasses read from YAML, unknown keys rejected.
+
+A run config file (one per agent in ``learning/configs/``) has five top-level keys::
+
+    agent: td3                  # a name of learning.algorithms.AGENTS
+    seed: 0
+    train: {...}                # TrainSettings
+    env: {...}                  # learning.env.EnvConfig (observation, reward, distribution)
+    algorithm: {...}            # the agent's own config dataclass, AgentSpec.config
+
+Every section may set only the fields its dataclass declares (anything else is a
+:class:`ConfigError` naming the key and the known ones); omitted fields keep their
+defaults. Values are checked against the field's annotation (``float`` accepts integers,
+``int`` rejects fractions and booleans, ``tuple[...]`` accepts YAML lists) and then by the
+dataclass' own ``__post_init__``. :func:`to_dict` writes a config back in the same form, so
+``load_run_config(save_run_config(cfg))`` round-trips. The agent's section is parsed with
+the dataclass its :class:`learning.algorithms.AgentSpec` names, so a recurrent agent's
+config works here unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from learning.env import EnvConfig
+
+
+class ConfigError(ValueError):
+    """A config file or value that cannot be used; the message says where and why."""
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """How long to train and how to evaluate.
+
+    Attributes
+    ----------
+    total_steps : int
+        Environment steps (0.1 s each, summed over environment copies).
+    n_envs : int
+        Environment copies stepped together (a DummyVecEnv).
+    eval_freq : int
+        Environment steps between tracking evaluations.
+    eval_seeds : tuple of int
+        Seeds of each periodic evaluation (nominal lemniscate and square, EKF in the loop).
+    final_seeds : tuple of int
+        Seeds of the final evaluation of the best checkpoint (the manifest's table).
+    lemniscate_duration, square_duration : float
+        Evaluation run lengths, s (the nominal 168 s and 333.3 s).
+    target_lemniscate, target_square : float
+        Position-RMSE targets after 10 s, m; the best checkpoint minimises
+        max(rmse_lemniscate / target_lemniscate, rmse_square / target_square).
+    check_seeds : tuple of int
+        Seeds of the short reproduction check stored in the manifest (tests replay it).
+    check_duration : float
+        Length of each reproduction run, s.
+    """
+
+    total_steps: int = 150_000
+    n_envs: int = 1
+    eval_freq: int = 10_000
+    eval_seeds: tuple[int, ...] = (0,)
+    final_seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    lemniscate_duration: float = 168.0
+    square_duration: float = 333.3
+    target_lemniscate: float = 0.15
+    target_square: float = 0.30
+    check_seeds: tuple[int, ...] = (0,)
+    check_duration: float = 40.0
+
+    def __post_init__(self) -> None:
+        for name in ("total_steps", "n_envs", "eval_freq"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.eval_seeds or not self.final_seeds or not self.check_seeds:
+            raise ValueError("eval_seeds, final_seeds and check_seeds must not be empty")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One training run: the agent, its seed, training settings, environment, algorithm."""
+
+    agent: str
+    seed: int = 0
+    train: TrainSettings = field(default_factory=TrainSettings)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    algorithm: Any = None
+
+
+def from_dict(cls, data, where: str = "config"):
+    """Build dataclass ``cls`` from a mapping, rejecting unknown keys and bad values."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping of {cls.__name__} fields, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    known = [f.name for f in dataclasses.fields(cls) if f.init]
+    unknown = sorted(set(data) - set(known))
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; "
+            f"known keys: {', '.join(known)}"
+        )
+    values = {key: _convert(hints[key], value, f"{where}.{key}") for key, value in data.items()}
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"{where}: {error}") from None
+
+
+def _convert(hint, value, where: str):
+    """Check/convert one YAML value against a field annotation."""
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        return from_dict(hint, value, where)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+        if len(args) != len(value):
+            raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
+        return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if origin is typing.Union or hint is Any:
+        return value
+    return _scalar(hint, value, where)
+
+
+def _scalar(hint, value, where: str):
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return int(value)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if hint is str and not isinstance(value, str):
+        raise ConfigError(f"{where}: expected a string, got {value!r}")
+    return value
+
+
+def to_dict(config) -> dict:
+    """A dataclass as plain YAML-ready data (tuples become lists)."""
+    return _plain(dataclasses.asdict(config))
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def parse_run_config(data, where: str = "config") -> RunConfig:
+    """A :class:`RunConfig` from parsed YAML; the agent's section uses its spec's dataclass."""
+    from learning.algorithms import UnknownAgentError, get_spec
+
+    if not isinstance(data, dict) or "agent" not in data:
+        raise ConfigError(f"{where}: needs a top-level 'agent' key")
+    try:
+        spec = get_spec(data["agent"])
+    except UnknownAgentError as error:
+        raise ConfigError(f"{where}: {error}") from None
+    sections = {k: v for k, v in data.items() if k != "algorithm"}
+    base = from_dict(RunConfig, sections, where)
+    algorithm = from_dict(spec.config, data.get("algorithm") or {}, f"{where}.algorithm")
+    return dataclasses.replace(base, algorithm=algorithm)
+
+
+def load_run_config(path) -> RunConfig:
+    """Read a run config YAML file (see the module docstring)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{path}: not valid YAML ({error})") from None
+    return parse_run_config(data, str(path))
+
+
+def save_run_config(config: RunConfig, path) -> Path:
+    """Write ``config`` as YAML to ``path``; returns the path."""
+    path = Path(path)
+    path.write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+    return path

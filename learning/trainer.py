@@ -1,0 +1,195 @@
+"""The training loop behind ``python -m learning.train``: build or resume, learn, evaluate.
+
+:class:`Trainer` drives any :class:`learning.algorithms.AgentSpec` through the SB3 model
+protocol only (``learn``, ``save``, ``num_timesteps``, ``predict`` via the evaluation, and
+``save_replay_buffer``/``load_replay_buffer`` where the model has them), so the eight
+agents share it unchanged. See :mod:`learning.train` for the files it writes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import platform
+import subprocess
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+from controllers.learned import LearnedController
+from learning.algorithms import get_spec
+from learning.config import RunConfig, save_run_config, to_dict
+from learning.env import SSMRTrackingEnv
+from learning.evaluation import TrackingEvalCallback, durations, evaluate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def git_commit() -> str:
+    """HEAD of the repository (with ``-dirty`` if tracked files changed), or "unknown"."""
+    try:
+        head, dirty = (
+            subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True).stdout
+            for cmd in (["git", "rev-parse", "HEAD"], ["git", "status", "--porcelain", "-uno"])
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head.strip() + ("-dirty" if dirty.strip() else "")
+
+
+class Trainer:
+    """One training run (new or resumed) writing to ``out`` and ``workdir``.
+
+    Parameters
+    ----------
+    config : RunConfig
+    out, workdir : Path
+        Shipped files and bulky files (see :mod:`learning.train`).
+    manifest : dict
+        The run's manifest so far (empty for a new run).
+    """
+
+    def __init__(self, config: RunConfig, out: Path, workdir: Path, manifest: dict):
+        self.config, self.out, self.workdir = config, Path(out), Path(workdir)
+        self.manifest = dict(manifest)
+        self.spec = get_spec(config.agent)
+        self.resumed = bool(manifest)
+        self._wall_before = float(manifest.get("wall_time_s", 0.0))
+        self._wall_frozen: float | None = None
+
+    def run(self, command: str) -> int:
+        """Train to ``train.total_steps``, then evaluate the best checkpoint; exit status."""
+        import torch
+
+        torch.set_num_threads(1)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        if not self.resumed:
+            save_run_config(self.config, self.out / "config.yaml")
+        self.manifest.setdefault("commands", []).append(command)
+        model = self._model()
+        callback = TrackingEvalCallback(
+            self.config.env.observation, self.config.train,
+            best_path=self.out / "model.zip", last_path=self.workdir / "last.zip",
+            history_csv=self.out / "evaluations.csv", name=self.config.agent,
+            best_score=self.manifest.get("best_score", math.inf), on_checkpoint=self._checkpoint,
+        )  # fmt: skip
+        self._tic = time.perf_counter()
+        remaining = max(self.config.train.total_steps - model.num_timesteps, 0)
+        try:
+            model.learn(
+                total_timesteps=remaining, callback=callback, progress_bar=True,
+                reset_num_timesteps=not self.resumed,
+            )  # fmt: skip
+        except KeyboardInterrupt:
+            self._save_bulky(model)
+            self._write_manifest(model, callback, "interrupted")
+            return 130
+        self._save_bulky(model)
+        self._wall_frozen = self._wall()
+        self._write_manifest(model, callback, "trained")
+        self._final_evaluation()
+        self._write_manifest(model, callback, "complete")
+        return 0
+
+    def _env(self, start_episode: int, seed: int):
+        from stable_baselines3.common.env_util import make_vec_env
+
+        cfg = self.config.env
+        cfg = dataclasses.replace(
+            cfg,
+            distribution=dataclasses.replace(
+                cfg.distribution, curriculum_start_episode=start_episode
+            ),
+        )
+        return make_vec_env(
+            SSMRTrackingEnv, n_envs=self.config.train.n_envs, seed=seed,
+            env_kwargs={"config": cfg},
+        )  # fmt: skip
+
+    def _model(self):
+        """Build a new model, or load the last checkpoint (and replay buffer) to resume."""
+        if not self.resumed:
+            env = self._env(self.config.env.distribution.curriculum_start_episode, self.config.seed)
+            return self.spec.build(
+                env, self.config.algorithm, self.config.seed, str(self.workdir / "tb")
+            )
+        steps = int(self.manifest.get("steps", 0))
+        env = self._env(min(self.manifest.get("episodes_per_env", [0])), self.config.seed + steps)
+        model = self.spec.load(str(self.workdir / "last.zip"), env=env)
+        buffer = self.workdir / "replay_buffer.pkl"
+        if buffer.is_file() and hasattr(model, "load_replay_buffer"):
+            model.load_replay_buffer(str(buffer))
+        return model
+
+    def _save_bulky(self, model) -> None:
+        model.save(str(self.workdir / "last.zip"))
+        if hasattr(model, "save_replay_buffer"):
+            model.save_replay_buffer(str(self.workdir / "replay_buffer.pkl"))
+
+    def _checkpoint(self, callback: TrackingEvalCallback) -> None:
+        model = callback.model
+        with (self.workdir / "progress.log").open("a") as log:
+            log.write(json.dumps(self._progress_row(callback)) + "\n")
+        print(json.dumps(self._progress_row(callback)), flush=True)
+        self._write_manifest(model, callback, "running")
+
+    def _progress_row(self, callback) -> dict:
+        return {
+            "steps": callback.model.num_timesteps,
+            "wall_s": round(self._wall(), 1),
+            "best_score": round(callback.best_score, 4),
+            "eval": callback.last_row,
+        }
+
+    def _wall(self) -> float:
+        """Training wall time so far, s (summed over resumes; the final evaluation excluded)."""
+        if self._wall_frozen is not None:
+            return self._wall_frozen
+        return self._wall_before + time.perf_counter() - self._tic
+
+    def _write_manifest(self, model, callback, status: str) -> None:
+        """Record the run's state; keeps evaluations already in the manifest."""
+        env = model.get_env()
+        wall = self._wall()
+        n_updates = getattr(model, "_n_updates", None)
+        self.manifest.update(
+            agent=self.config.agent,
+            status=status,
+            seed=self.config.seed,
+            steps=int(model.num_timesteps),
+            wall_time_s=round(wall, 1),
+            env_steps_per_s=round(model.num_timesteps / max(wall, 1e-9), 1),
+            n_updates=n_updates,
+            updates_per_s=None if n_updates is None else round(n_updates / max(wall, 1e-9), 1),
+            git_commit=git_commit(),
+            updated=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            host=platform.node(),
+            workdir=str(self.workdir),
+            episodes_per_env=[int(n) for n in env.get_attr("episode_index")],
+            best_score=callback.best_score,
+            config=to_dict(self.config),
+        )
+        path = self.out / "manifest.json"
+        path.write_text(json.dumps(self.manifest, indent=2) + "\n")
+
+    def _final_evaluation(self) -> None:
+        """The best checkpoint on ``final_seeds`` (full runs) and the short check runs."""
+        train = self.config.train
+        controller = LearnedController.from_checkpoint(self.out, expect_agent=self.config.agent)
+        tic = time.perf_counter()
+        full = evaluate(controller, train.final_seeds, durations(train))
+        check_durations = {"lemniscate": train.check_duration, "square": train.check_duration}
+        check = evaluate(controller, train.check_seeds, check_durations)
+        self.manifest["evaluation"] = {
+            "metric": "pos_rmse after 10 s (m), nominal plant, flat ground, EKF",
+            "seeds": list(train.final_seeds),
+            "durations_s": durations(train),
+            **full,
+            "worst": {name: max(values) for name, values in full.items()},
+            "wall_s": round(time.perf_counter() - tic, 1),
+        }
+        self.manifest["check"] = {
+            "seeds": list(train.check_seeds), "durations_s": check_durations, **check,
+        }  # fmt: skip
