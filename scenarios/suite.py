@@ -1,0 +1,247 @@
+"""``python -m scenarios.suite``: every controller over every test of the study, in parallel.
+
+Each run (test variant x controller x seed) is cached as one JSON file under
+``<output>/cache/`` as soon as it finishes, so an interrupted suite resumes without redoing
+it. The folder's ``suite.json`` records the settings; a folder holding another suite's
+results (other settings) is refused. Outputs: ``metrics.csv`` (every run), ``tables/``
+(Markdown, CSV and LaTeX per test), ``figures/`` and, with ``--report``, a results report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from controllers import registry
+from scenarios.suite_tests import Variant, build_tests
+
+SUITE_VERSION = 1
+_CONTROLLERS: dict = {}  # per worker process: controllers built once, reused across runs
+
+
+@dataclass(frozen=True)
+class Task:
+    """One run: a variant, a controller and a seed; ``key`` names its cache file."""
+
+    variant: Variant
+    controller: str
+    seed: int
+    save_trace: bool
+
+    @property
+    def key(self) -> str:
+        v = self.variant
+        return f"{v.test}__{v.name}__{self.controller}__seed{self.seed}"
+
+
+class SuiteError(ValueError):
+    """A usage error: reported in one line with exit status 2."""
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(
+        prog="python -m scenarios.suite",
+        description="Run the study's comparison: every registered controller over the "
+        "lemniscate, square, mine, terrain-disturbance, parameter and oracle-estimator tests.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument(
+        "--controllers", default=",".join(registry.names()), help="comma-separated controllers"
+    )
+    parser.add_argument(
+        "--tests", default=",".join(build_tests(False)), help="comma-separated tests"
+    )
+    parser.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per run")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="short runs, one seed unless --seeds is given, two beta scales",
+    )
+    parser.add_argument(
+        "--workers", type=int, default=os.cpu_count() or 1, help="parallel worker processes"
+    )
+    parser.add_argument(
+        "--output",
+        type=Path,
+        default=Path("runs/suite"),
+        help="results folder (resumed if it holds this suite's cache)",
+    )
+    parser.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        help="also write the results report (Markdown) here, with its "
+        "figures beside it in figures/",
+    )
+    args = parser.parse_args(argv)
+    if args.quick and "--seeds" not in " ".join(argv or sys.argv[1:]):
+        args.seeds = 1
+    return args
+
+
+def plan(args) -> tuple[list[Task], dict]:
+    """The tasks to run and the settings that identify this suite."""
+    tests = build_tests(args.quick)
+    chosen = [t.strip() for t in args.tests.split(",") if t.strip()]
+    unknown = [t for t in chosen if t not in tests]
+    if unknown or not chosen:
+        raise SuiteError(f"unknown test(s) {unknown}; tests: {', '.join(tests)}")
+    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    if not names:
+        raise SuiteError("--controllers needs at least one name")
+    for name in names:
+        try:
+            registry.check(name)
+        except registry.UnknownControllerError as err:
+            raise SuiteError(str(err)) from None
+    if args.seeds < 1:
+        raise SuiteError(f"--seeds must be at least 1, got {args.seeds}")
+    if args.workers < 1:
+        raise SuiteError(f"--workers must be at least 1, got {args.workers}")
+    tasks = [
+        Task(variant, name, seed, save_trace=(seed == 0))
+        for test in chosen
+        for variant in tests[test]
+        for name in names
+        for seed in range(args.seeds)
+    ]
+    settings = {
+        "suite_version": SUITE_VERSION,
+        "quick": args.quick,
+        "variants": {t: [v.as_dict() for v in tests[t]] for t in tests},
+    }
+    return tasks, settings
+
+
+def prepare_output(out: Path, settings: dict) -> None:
+    """Create or resume ``out``; refuse a folder that holds anything else."""
+    manifest = out / "suite.json"
+    if manifest.exists():
+        if json.loads(manifest.read_text()) != json.loads(json.dumps(settings)):
+            raise SuiteError(
+                f"{out} holds results of another suite (different settings, e.g. --quick); "
+                "choose another --output or delete it"
+            )
+    elif out.exists() and any(out.iterdir()):
+        raise SuiteError(f"{out} is not empty and holds no suite results; choose another --output")
+    try:
+        (out / "cache").mkdir(parents=True, exist_ok=True)
+        (out / "traces").mkdir(exist_ok=True)
+        manifest.write_text(json.dumps(settings, indent=1) + "\n")
+    except OSError as err:
+        raise SuiteError(f"cannot write to {out}: {err.strerror}") from None
+
+
+def run_task(task: Task, out: str) -> tuple[str, dict]:
+    """Worker: one run, its metrics row cached (and its trace kept for seed 0)."""
+    import torch
+
+    from analysis.metrics import compute_metrics
+    from scenarios.mine_map import MineMap, clearance_metrics
+    from scenarios.runner import run_episode
+
+    torch.set_num_threads(1)
+    if task.controller not in _CONTROLLERS:
+        _CONTROLLERS[task.controller] = registry.make(task.controller)
+    controller = _CONTROLLERS[task.controller]
+    v = task.variant
+    tic = time.perf_counter()
+    trace = run_episode(
+        controller,
+        v.make_reference(),
+        v.make_plant(),
+        task.seed,
+        duration=v.duration,
+        scenario=f"{v.test}/{v.name}",
+    )
+    extra = dict(v.labels())
+    if v.reference == "mine":
+        import numpy as np
+
+        extra.update(clearance_metrics(np.column_stack([trace.x, trace.y]), MineMap.load()))
+    row = compute_metrics(trace, extra=extra)
+    row["wall_s"] = time.perf_counter() - tic
+    if task.save_trace:
+        folder = Path(out) / "traces" / f"{v.test}__{v.name}"
+        folder.mkdir(parents=True, exist_ok=True)
+        trace.to_csv(folder / f"{task.controller}_seed{task.seed}.csv")
+    path = Path(out) / "cache" / f"{task.key}.json"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(row))
+    tmp.replace(path)  # atomic: an interrupted write never leaves a half cache entry
+    return task.key, row
+
+
+def execute(tasks: list[Task], out: Path, workers: int) -> dict[str, dict]:
+    """Run the tasks not yet cached, in parallel, with a progress bar; returns all rows."""
+    rows = {}
+    todo = []
+    for task in tasks:
+        cached = out / "cache" / f"{task.key}.json"
+        if cached.exists():
+            rows[task.key] = json.loads(cached.read_text())
+        else:
+            todo.append(task)
+    print(
+        f"{len(tasks)} runs: {len(rows)} cached, {len(todo)} to run on {workers} worker(s)",
+        file=sys.stderr,
+    )
+    if not todo:
+        return rows
+    # slowest first (long runs, NMPC, recurrent agents) so the pool finishes together
+    todo.sort(key=lambda t: -(t.variant.duration * (3 if t.controller == "nmpc" else 1)))
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(run_task, task, str(out)) for task in todo]
+        for future in tqdm(as_completed(futures), total=len(futures), desc="suite", unit="run"):
+            key, row = future.result()
+            rows[key] = row
+    return rows
+
+
+def git_commit() -> str:
+    try:
+        result = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        )
+        return result.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        tasks, settings = plan(args)
+        prepare_output(args.output, settings)
+    except SuiteError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    tic = time.perf_counter()
+    rows = execute(tasks, args.output, args.workers)
+    wall = time.perf_counter() - tic
+    ordered = [rows[t.key] for t in tasks]
+    from scenarios.suite_report import write_outputs
+
+    write_outputs(
+        ordered,
+        args.output,
+        args.report,
+        wall,
+        git_commit(),
+        " ".join(["python -m scenarios.suite", *(argv if argv is not None else sys.argv[1:])]),
+    )
+    print(f"suite finished in {wall:.0f} s wall; results in {args.output}/", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

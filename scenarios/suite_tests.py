@@ -1,0 +1,142 @@
+"""The experiment suite's tests as plain, picklable run specifications.
+
+A :class:`Variant` fixes everything but the controller and the seed: reference, terrain,
+true parameter scale, estimator and duration. A test is a list of variants:
+
+- ``lemniscate``, ``square``, ``mine``: nominal tracking (paper 7.4-7.6, Tables 4-6);
+- ``terrain``: flat ground turning into low-friction uneven ground and then mud at
+  t = 100.6 s and 680.4 s on the lemniscate, 12.6 s and 12.8 s on the square (paper 7.7);
+- ``params``: the true b1 and b2 raised from +0 % to +25 % in 5 % steps (paper 7.8);
+- ``oracle``: lemniscate and square with the true state instead of the EKF estimate, to
+  measure what partial observability costs each controller;
+- ``memory``: the study's question, MLP against LSTM agents where memory should help:
+  lemniscate and square on slippery uneven ground with b1 and b2 at +25 %.
+
+``--quick`` keeps every test but shortens the runs (and moves the transitions into them)
+so that the whole suite fits in CI.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+from plant.interface import PlantConfig
+from plant.params import ModelParams
+from plant.terrain import Terrain
+from scenarios.mine_map import MineMap
+from scenarios.references import Lemniscate, Square
+
+BETA_SCALES = (1.0, 1.05, 1.10, 1.15, 1.20, 1.25)
+QUICK_BETA_SCALES = (1.0, 1.25)
+#: The two ground types the robot meets in the terrain test, in order.
+TRANSITION_PRESETS = ("slippery_uneven", "mud")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One scenario variant of a test (all fields plain values, so it pickles and hashes).
+
+    reference : "lemniscate" | "square" | "mine"
+    duration : run length, s
+    transitions : ((t_s, preset), ...) terrain changes from flat ground
+    beta_scale : factor on the true b1 and b2
+    estimator : "ekf" | "oracle"
+    """
+
+    test: str
+    name: str
+    reference: str
+    duration: float
+    transitions: tuple = ()
+    beta_scale: float = 1.0
+    estimator: str = "ekf"
+
+    def labels(self) -> dict:
+        """Constant columns for this variant's metric rows."""
+        return {
+            "test": self.test,
+            "variant": self.name,
+            "beta_scale": self.beta_scale,
+            "estimator": self.estimator,
+        }
+
+    def make_reference(self):
+        if self.reference == "lemniscate":
+            return Lemniscate(duration=self.duration)
+        if self.reference == "square":
+            return Square()
+        return MineMap.load().mine_reference()
+
+    def make_plant(self) -> PlantConfig:
+        if self.transitions:
+            times, names = zip(*self.transitions, strict=True)
+            terrain = Terrain.transitions(times, names)
+        else:
+            terrain = Terrain.from_preset("flat")
+        return PlantConfig(
+            params=ModelParams().scaled(self.beta_scale), terrain=terrain, estimator=self.estimator
+        )
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _durations(quick: bool) -> dict:
+    if quick:
+        return {
+            "lemniscate": 30.0,
+            "square": 30.0,
+            "mine": 40.0,
+            "terrain_lemniscate": 30.0,
+            "terrain_square": 30.0,
+        }
+    mine = MineMap.load().mine_reference().duration
+    return {
+        "lemniscate": 168.0,
+        "square": 333.3,
+        "mine": mine,
+        "terrain_lemniscate": 800.0,
+        "terrain_square": 333.3,
+    }
+
+
+def build_tests(quick: bool = False) -> dict[str, list[Variant]]:
+    """Every test of the suite, by name, as lists of variants."""
+    d = _durations(quick)
+    lem_times = (12.6, 20.0) if quick else (100.6, 680.4)
+    sq_times = (12.6, 12.8)
+    scales = QUICK_BETA_SCALES if quick else BETA_SCALES
+    return {
+        "lemniscate": [Variant("lemniscate", "nominal", "lemniscate", d["lemniscate"])],
+        "square": [Variant("square", "nominal", "square", d["square"])],
+        "mine": [Variant("mine", "nominal", "mine", d["mine"])],
+        "terrain": [
+            Variant(
+                "terrain",
+                "lemniscate",
+                "lemniscate",
+                d["terrain_lemniscate"],
+                tuple(zip(lem_times, TRANSITION_PRESETS, strict=True)),
+            ),
+            Variant(
+                "terrain",
+                "square",
+                "square",
+                d["terrain_square"],
+                tuple(zip(sq_times, TRANSITION_PRESETS, strict=True)),
+            ),
+        ],
+        "params": [
+            Variant("params", f"{ref}_b{scale:.2f}", ref, d[ref], beta_scale=scale)
+            for ref in ("lemniscate", "square")
+            for scale in scales
+        ],
+        "oracle": [
+            Variant("oracle", ref, ref, d[ref], estimator="oracle")
+            for ref in ("lemniscate", "square")
+        ],
+        "memory": [
+            Variant("memory", ref, ref, d[ref], ((0.0, TRANSITION_PRESETS[0]),), 1.25)
+            for ref in ("lemniscate", "square")
+        ],
+    }
