@@ -1,6 +1,7 @@
-"""Rewrite tests/golden/classical.json from tests/golden/cases.py.
+"""Rewrite the golden regression values.
 
-    python tests/golden/regenerate.py
+    python tests/golden/regenerate.py           # classical.json from tests/golden/cases.py
+    python tests/golden/regenerate.py --suite   # suite_quick.json from the quick suite
 
 Run it only when a change of behaviour is intended, and say why in the commit.
 """
@@ -9,13 +10,29 @@ from __future__ import annotations
 
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from cases import CASES, run_case  # noqa: E402
+from cases import CASES, CHECKED, run_case  # noqa: E402
+
+
+def classical() -> tuple[dict, Path]:
+    return {name: run_case(name) for name in CASES}, Path(__file__).with_name("classical.json")
+
+
+def quick_suite() -> tuple[dict, Path]:
+    """Run the quick suite in a temporary folder and keep the checked metrics of every run."""
+    from scenarios import suite
+
+    with tempfile.TemporaryDirectory() as tmp:
+        assert suite.main(["--quick", "--output", tmp]) == 0
+        rows = {p.stem: json.loads(p.read_text()) for p in Path(tmp, "cache").glob("*.json")}
+    golden = {key: {m: row[m] for m in CHECKED} for key, row in rows.items()}
+    return golden, Path(__file__).with_name("suite_quick.json")
+
 
 if __name__ == "__main__":
-    golden = {name: run_case(name) for name in CASES}
-    path = Path(__file__).with_name("classical.json")
+    golden, path = quick_suite() if "--suite" in sys.argv[1:] else classical()
     path.write_text(json.dumps(golden, indent=2, sort_keys=True) + "\n")
     print(f"wrote {len(golden)} cases to {path}")

@@ -1,0 +1,122 @@
+"""The experiment suite: the quick suite end to end, its regression values, resuming, and bad
+input. The quick suite runs every registered controller over every test (one seed, short
+runs); ``python tests/golden/regenerate.py --suite`` rewrites its golden values."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from controllers import registry
+from scenarios import suite
+from scenarios.suite_tests import build_tests
+
+sys.path.insert(0, str(Path(__file__).parent / "golden"))
+from cases import CHECKED  # noqa: E402
+
+GOLDEN = Path(__file__).parent / "golden" / "suite_quick.json"
+RTOL = 2e-3
+
+
+@pytest.fixture(scope="module")
+def quick_suite(tmp_path_factory):
+    out = tmp_path_factory.mktemp("suite") / "quick"
+    report = out.parent / "report" / "results.md"
+    code = suite.main(["--quick", "--output", str(out), "--report", str(report)])
+    assert code == 0
+    return out, report
+
+
+def test_quick_suite_writes_tables_figures_and_report(quick_suite):
+    out, report = quick_suite
+    for test in build_tests(quick=True):
+        for ext in ("md", "csv", "tex"):
+            assert (out / "tables" / f"{test}.{ext}").stat().st_size > 0
+    assert (out / "figures" / "params_lemniscate_pos_rmse.png").exists()
+    assert (out / "figures" / "mine__nominal_paths.png").exists()
+    text = report.read_text()
+    assert "paper's findings" in text and "Oracle ablation" in text
+    rows = (out / "metrics.csv").read_text().splitlines()
+    runs = sum(len(v) for v in build_tests(quick=True).values()) * len(registry.names())
+    assert len(rows) == 1 + runs
+
+
+def _cached_rows(out: Path) -> dict:
+    return {p.stem: json.loads(p.read_text()) for p in sorted((out / "cache").glob("*.json"))}
+
+
+def test_quick_suite_metrics_match_golden(quick_suite):
+    out, _ = quick_suite
+    golden = json.loads(GOLDEN.read_text())
+    rows = _cached_rows(out)
+    assert sorted(rows) == sorted(golden)
+    worst = ("", 0.0)
+    for key, want in golden.items():
+        for metric in CHECKED:
+            got = rows[key][metric]
+            if metric == "solver_failures":
+                assert got == want[metric], f"{key}: solver_failures {got} != {want[metric]}"
+                continue
+            ratio = abs(got - want[metric]) / max(abs(want[metric]), 1e-9) / RTOL
+            if ratio > worst[1]:
+                worst = (f"{key} {metric}: got {got!r}, golden {want[metric]!r}", ratio)
+    assert worst[1] <= 1.0, f"largest difference: {worst[0]} ({worst[1]:.1f}x rtol={RTOL})"
+
+
+def test_resume_recomputes_nothing(quick_suite, capsys):
+    out, _ = quick_suite
+    before = {p: p.stat().st_mtime_ns for p in (out / "cache").glob("*.json")}
+    assert suite.main(["--quick", "--output", str(out)]) == 0
+    assert "0 to run" in capsys.readouterr().err
+    assert {p: p.stat().st_mtime_ns for p in (out / "cache").glob("*.json")} == before
+
+
+def test_interrupted_suite_runs_only_what_is_missing(quick_suite, tmp_path, capsys):
+    out, _ = quick_suite
+    partial = tmp_path / "partial"
+    (partial / "cache").mkdir(parents=True)
+    (partial / "suite.json").write_text((out / "suite.json").read_text())
+    cached = sorted((out / "cache").glob("*.json"))
+    for path in cached[1:]:  # all but one run "finished before the interruption"
+        (partial / "cache" / path.name).write_text(path.read_text())
+    assert (
+        suite.main(
+            [
+                "--quick",
+                "--output",
+                str(partial),
+                "--tests",
+                "lemniscate,square,mine,terrain,params,oracle,memory",
+            ]
+        )
+        == 0
+    )
+    assert f"{len(cached) - 1} cached, 1 to run" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--tests", "lemniscate,moon"], "unknown test(s) ['moon']"),
+        (["--controllers", "pi,warp"], "unknown controller 'warp'"),
+        (["--seeds", "0"], "--seeds must be at least 1"),
+    ],
+)
+def test_bad_input(args, message, tmp_path, capsys):
+    assert suite.main(["--quick", "--output", str(tmp_path / "o"), *args]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_refuses_a_folder_with_another_suite(quick_suite, capsys):
+    out, _ = quick_suite
+    assert suite.main(["--output", str(out), "--tests", "lemniscate"]) == 2  # not --quick
+    assert "holds results of another suite" in capsys.readouterr().err
+
+
+def test_refuses_a_non_suite_folder(tmp_path, capsys):
+    (tmp_path / "notes.txt").write_text("mine")
+    assert suite.main(["--quick", "--output", str(tmp_path)]) == 2
+    assert "holds no suite results" in capsys.readouterr().err
