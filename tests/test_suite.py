@@ -82,18 +82,7 @@ def test_interrupted_suite_runs_only_what_is_missing(quick_suite, tmp_path, caps
     cached = sorted((out / "cache").glob("*.json"))
     for path in cached[1:]:  # all but one run "finished before the interruption"
         (partial / "cache" / path.name).write_text(path.read_text())
-    assert (
-        suite.main(
-            [
-                "--quick",
-                "--output",
-                str(partial),
-                "--tests",
-                "lemniscate,square,mine,terrain,params,oracle,memory",
-            ]
-        )
-        == 0
-    )
+    assert suite.main(["--quick", "--output", str(partial)]) == 0
     assert f"{len(cached) - 1} cached, 1 to run" in capsys.readouterr().err
 
 
