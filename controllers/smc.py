@@ -1,0 +1,111 @@
+"""Sliding-mode tracking controller on the full (kinematic + speed) nominal model.
+
+The tracked output is the point ``p = (x, y)`` of the state, with ``p' = A(psi) eta``,
+``eta = (v, omega)`` and ``A`` as in :mod:`controllers.pi`. The speeds obey paper Eq. 10,
+``eta' = f(eta) + B u`` with
+
+    f(eta) = ((b3/b1) omega^2 - (b4/b1) v,  -(b5/b2) v omega - (b6/b2) omega),
+    B      = diag(1/b1, 1/b2),
+
+so ``p`` has relative degree two in ``u``. With the position error ``e = p_r - p`` (m) and
+its rate ``e' = p_r' - A eta`` (m/s):
+
+Sliding surfaces (two, one per world axis), m/s:
+
+    sigma = e' + lambda e
+
+On ``sigma = 0`` the error decays as ``e(t) = e(0) exp(-lambda t)``.
+
+Reaching law (exponential reaching with a boundary layer, Gao and Hung 1993), m/s^2:
+
+    sigma' = -q sigma - kappa sat(sigma / phi)
+
+``sat`` (unit saturation) replaces ``sign`` inside the layer ``|sigma| < phi``, so the
+control is continuous and does not chatter; outside it the switching term ``kappa`` keeps a
+finite-time reach despite bounded model error. Solving ``sigma' = p_r'' - A' eta - A eta' +
+lambda e'`` for ``u`` on the nominal model gives the control law
+
+    eta'_cmd = A^-1 (p_r'' - A' eta + lambda e' + q sigma + kappa sat(sigma / phi))
+    u        = B^-1 (eta'_cmd - f(eta)),
+
+clipped to the input limits. ``A' eta = omega (-v sin psi - x_c omega cos psi,
+v cos psi - x_c omega sin psi)``. Like the PI's kinematic law, it never forms a heading
+error: steps in the reference heading need no wrapping.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from controllers.base import ControllerInput
+from controllers.pi import reference_point_motion
+from plant.params import ModelParams
+
+
+class SlidingModeController:
+    """Boundary-layer sliding-mode controller for the reference point.
+
+    Parameters
+    ----------
+    params : ModelParams
+        Nominal model: beta, x_c and the input limits.
+    surface_slope : float
+        ``lambda``, the error decay rate on the sliding surface, 1/s.
+    reaching_rate : float
+        ``q``, the proportional rate of the reaching law, 1/s.
+    switching_gain : float
+        ``kappa``, the switching gain of the reaching law, m/s^2.
+    boundary_layer : float
+        ``phi``, the half-width of the boundary layer, m/s.
+    """
+
+    def __init__(
+        self,
+        params: ModelParams,
+        surface_slope: float = 1.5,
+        reaching_rate: float = 3.0,
+        switching_gain: float = 0.2,
+        boundary_layer: float = 0.05,
+    ) -> None:
+        self.name = "smc"
+        self.solver_failures = 0
+        self.params = params
+        self.surface_slope = surface_slope
+        self.reaching_rate = reaching_rate
+        self.switching_gain = switching_gain
+        self.boundary_layer = boundary_layer
+
+    def reset(self, seed: int | None = None) -> None:
+        """Nothing to clear: the law is static (``seed`` is unused, it is deterministic)."""
+
+    def act(self, obs: ControllerInput) -> np.ndarray:
+        """Speed commands ``[u_v, u_omega]`` (m/s, rad/s) for one control period."""
+        x, y, psi, v, omega = (float(c) for c in obs.estimate)
+        x_r, y_r, dx_r, dy_r, ddx_r, ddy_r = reference_point_motion(obs.reference, obs.t)
+        x_c = self.params.x_c
+        c, s = math.cos(psi), math.sin(psi)
+        e = np.array([x_r - x, y_r - y])
+        de = np.array([dx_r - (v * c - x_c * omega * s), dy_r - (v * s + x_c * omega * c)])
+        sigma = de + self.surface_slope * e
+        reach = self.reaching_rate * sigma + self.switching_gain * np.clip(
+            sigma / self.boundary_layer, -1.0, 1.0
+        )
+        da_eta = omega * np.array([-v * s - x_c * omega * c, v * c - x_c * omega * s])
+        rhs = np.array([ddx_r, ddy_r]) - da_eta + self.surface_slope * de + reach
+        a_inv = np.array([[c, s], [-s / x_c, c / x_c]])
+        return self._inverse_dynamics(a_inv @ rhs, v, omega)
+
+    def _inverse_dynamics(self, deta_cmd: np.ndarray, v: float, omega: float) -> np.ndarray:
+        """``u = B^-1 (eta'_cmd - f(eta))`` on the nominal beta, clipped to the limits."""
+        b1, b2, b3, b4, b5, b6 = self.params.beta
+        limits = self.params.limits
+        u_v = b1 * deta_cmd[0] + b4 * v - b3 * omega**2
+        u_omega = b2 * deta_cmd[1] + b6 * omega + b5 * v * omega
+        return np.array(
+            [
+                min(max(u_v, -limits.v_max), limits.v_max),
+                min(max(u_omega, -limits.omega_max), limits.omega_max),
+            ]
+        )
