@@ -142,6 +142,7 @@ class SSMRTrackingEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.episode_index = self.config.distribution.curriculum_start_episode
         self.reference = None
+        self.plant_step = None  # the last PlantStep (true state, estimate, wheels)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Draw a reference and a start state (module docstring); returns ``(obs, {})``."""
@@ -175,7 +176,13 @@ class SSMRTrackingEnv(gym.Env):
         info.update(distance=distance, t=out.t)
         return self._observe(out), float(reward), terminated, truncated, info
 
+    @property
+    def reference_time(self) -> float:
+        """Time (s) on the reference of the current step: entry phase plus elapsed time."""
+        return self._t0 + self.plant_step.t
+
     def _observe(self, out) -> np.ndarray:
+        self.plant_step = out
         return build_observation(
             self.config.observation, self._limits, self._t0 + out.t, out.estimate,
             self._sample, self._prev_action,

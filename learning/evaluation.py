@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import math
+import time
 from pathlib import Path
 
 from stable_baselines3.common.callbacks import BaseCallback
@@ -99,11 +100,15 @@ class TrackingEvalCallback(BaseCallback):
     best_score : float
         Score to beat (``inf`` for a new run; the saved best when resuming).
     on_checkpoint : callable, optional
+    wall_offset : float
+        Training wall time (s) before this callback started (resumed runs); each row's
+        ``wall_s`` is that plus the time since training started.
     """
 
     def __init__(
         self, observation, settings: TrainSettings, best_path, last_path, history_csv,
         name: str = "agent", best_score: float = math.inf, on_checkpoint=None,
+        wall_offset: float = 0.0,
     ):  # fmt: skip
         super().__init__(verbose=0)
         self.observation, self.settings, self.name = observation, settings, name
@@ -112,9 +117,11 @@ class TrackingEvalCallback(BaseCallback):
         self.best_score, self.on_checkpoint = best_score, on_checkpoint
         self._last_eval = None
         self.last_row: dict | None = None
+        self.wall_offset = wall_offset
 
     def _on_training_start(self) -> None:
         self._last_eval = self.model.num_timesteps
+        self._tic = time.perf_counter()
 
     def _on_step(self) -> bool:
         if self.model.num_timesteps - self._last_eval >= self.settings.eval_freq:
@@ -128,13 +135,14 @@ class TrackingEvalCallback(BaseCallback):
     def run_evaluation(self) -> dict:
         """Evaluate now, log, save last/best; returns the history row."""
         self._last_eval = self.model.num_timesteps
+        wall = self.wall_offset + time.perf_counter() - self._tic
         controller = LearnedController(self.model, self.observation, name=self.name)
         results = evaluate(controller, self.settings.eval_seeds, durations(self.settings))
         value = score(results, self.settings)
-        row = {"steps": self.model.num_timesteps, "score": value}
+        row = {"steps": self.model.num_timesteps, "wall_s": wall, "score": value}
         row.update({f"{k}_pos_rmse": max(v) for k, v in results.items()})
         for key, val in row.items():
-            if key != "steps":
+            if key not in ("steps", "wall_s"):
                 self.logger.record(f"eval/{key}", val)
         self.model.save(str(self.last_path))
         if value < self.best_score:

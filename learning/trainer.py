@@ -56,7 +56,9 @@ class Trainer:
         self.spec = get_spec(config.agent)
         self.resumed = bool(manifest)
         self._wall_before = float(manifest.get("wall_time_s", 0.0))
+        self._cpu_before = float(manifest.get("cpu_time_s", 0.0))
         self._wall_frozen: float | None = None
+        self._cpu_frozen: float | None = None
 
     def run(self, command: str) -> int:
         """Train to ``train.total_steps``, then evaluate the best checkpoint; exit status."""
@@ -74,8 +76,9 @@ class Trainer:
             best_path=self.out / "model.zip", last_path=self.workdir / "last.zip",
             history_csv=self.out / "evaluations.csv", name=self.config.agent,
             best_score=self.manifest.get("best_score", math.inf), on_checkpoint=self._checkpoint,
+            wall_offset=self._wall_before,
         )  # fmt: skip
-        self._tic = time.perf_counter()
+        self._tic, self._cpu_tic = time.perf_counter(), time.process_time()
         remaining = max(self.config.train.total_steps - model.num_timesteps, 0)
         try:
             model.learn(
@@ -87,7 +90,7 @@ class Trainer:
             self._write_manifest(model, callback, "interrupted")
             return 130
         self._save_bulky(model)
-        self._wall_frozen = self._wall()
+        self._wall_frozen, self._cpu_frozen = self._wall(), self._cpu()
         self._write_manifest(model, callback, "trained")
         self._final_evaluation()
         self._write_manifest(model, callback, "complete")
@@ -149,6 +152,12 @@ class Trainer:
             return self._wall_frozen
         return self._wall_before + time.perf_counter() - self._tic
 
+    def _cpu(self) -> float:
+        """CPU time of this process so far, s (what the run costs on one core)."""
+        if self._cpu_frozen is not None:
+            return self._cpu_frozen
+        return self._cpu_before + time.process_time() - self._cpu_tic
+
     def _write_manifest(self, model, callback, status: str) -> None:
         """Record the run's state; keeps evaluations already in the manifest."""
         env = model.get_env()
@@ -160,6 +169,7 @@ class Trainer:
             seed=self.config.seed,
             steps=int(model.num_timesteps),
             wall_time_s=round(wall, 1),
+            cpu_time_s=round(self._cpu(), 1),
             env_steps_per_s=round(model.num_timesteps / max(wall, 1e-9), 1),
             n_updates=n_updates,
             updates_per_s=None if n_updates is None else round(n_updates / max(wall, 1e-9), 1),

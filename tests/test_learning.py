@@ -1,0 +1,172 @@
+"""Training command, configs and checkpoints: smoke runs of every MLP agent and bad inputs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+import yaml
+
+from controllers import registry
+from controllers.base import ControllerInput
+from controllers.learned import CheckpointError, LearnedController
+from learning.algorithms import AGENTS, UnknownAgentError, get_spec
+from learning.config import ConfigError, load_run_config, parse_run_config
+from learning.train import main
+from scenarios.references import Lemniscate, initial_state
+
+MLP_AGENTS = ["ppo", "ddpg", "td3", "sac"]
+TINY_ALGORITHM = {
+    "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 1},
+    "ddpg": {"buffer_size": 2000, "batch_size": 32, "learning_starts": 100},
+    "td3": {"buffer_size": 2000, "batch_size": 32, "learning_starts": 100},
+    "sac": {"buffer_size": 2000, "batch_size": 32, "learning_starts": 100},
+}
+
+
+def _tiny_config(tmp_path, agent, **train):
+    data = {
+        "agent": agent,
+        "train": {
+            "total_steps": 256, "eval_freq": 128, "lemniscate_duration": 11.0,
+            "square_duration": 11.0, "final_seeds": [0], "check_duration": 11.0, **train,
+        },
+        "env": {"episode_length": 10.0},
+        "algorithm": TINY_ALGORITHM[agent],
+    }  # fmt: skip
+    path = tmp_path / f"{agent}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _train(tmp_path, agent, *extra):
+    out, work = tmp_path / f"{agent}-out", tmp_path / f"{agent}-work"
+    args = ["--agent", agent, "--config", str(_tiny_config(tmp_path, agent)), "--out", str(out)]
+    return main([*args, "--workdir", str(work), *extra]), out, work
+
+
+@pytest.mark.parametrize("agent", MLP_AGENTS)
+def test_train_save_load_and_act_through_the_adapter(tmp_path, agent):
+    status, out, work = _train(tmp_path, agent)
+    assert status == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "complete" and manifest["steps"] >= 256
+    assert manifest["commands"][0].startswith(f"python -m learning.train --agent {agent}")
+    assert len(manifest["evaluation"]["lemniscate"]) == 1 and "square" in manifest["check"]
+    assert {p.name for p in out.iterdir()} == {
+        "model.zip", "config.yaml", "manifest.json", "evaluations.csv",
+    }  # fmt: skip
+    assert (work / "tb").is_dir() and (work / "last.zip").is_file()
+    controller = registry.make(agent, checkpoint=out)
+    reference = Lemniscate()
+    controller.reset(0)
+    state = initial_state(reference)
+    u = controller.act(ControllerInput(0.0, state, np.zeros((5, 5)), reference))
+    assert u.shape == (2,) and abs(u[0]) <= 1.0 and abs(u[1]) <= 2.0
+
+
+def test_resume_continues_to_the_new_step_count(tmp_path):
+    status, out, _ = _train(tmp_path, "td3")
+    assert status == 0
+    assert main(["--resume", str(out), "--steps", "384"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["steps"] >= 384 and len(manifest["commands"]) == 2
+
+
+def test_existing_output_is_not_overwritten_without_force(tmp_path, capsys):
+    assert _train(tmp_path, "td3")[0] == 0
+    before = (tmp_path / "td3-out" / "model.zip").read_bytes()
+    assert _train(tmp_path, "td3")[0] == 2
+    assert "--force" in capsys.readouterr().err
+    assert (tmp_path / "td3-out" / "model.zip").read_bytes() == before
+
+
+def test_the_table_names_all_eight_agents():
+    assert set(AGENTS) == {*MLP_AGENTS, "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm"}
+    with pytest.raises(UnknownAgentError, match="agents: ppo"):
+        get_spec("a2c")
+    for agent in MLP_AGENTS:
+        assert get_spec(agent).name == agent and not get_spec(agent).recurrent
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"agent": "td3", "colour": 1}, "unknown key.*'colour'"),
+        ({"agent": "td3", "env": {"reward": {"k_q": 1.0}}}, r"config\.env\.reward.*'k_q'"),
+        ({"agent": "td3", "algorithm": {"lr": 1e-3}}, r"algorithm.*'lr'"),
+        ({"agent": "td3", "algorithm": {"batch_size": 1.5}}, "expected an integer"),
+        ({"agent": "td3", "train": {"n_envs": "two"}}, "expected an integer"),
+        ({"agent": "td3", "env": {"observation": {"layout": "global"}}}, "layout"),
+        ({"agent": "td3", "algorithm": {"gamma": 2.0}}, "gamma"),
+        ({"agent": "dqn"}, "unknown agent"),
+        ({"seed": 1}, "'agent'"),
+    ],
+)
+def test_bad_config_is_rejected_with_its_location(data, message):
+    with pytest.raises(ConfigError, match=message):
+        parse_run_config(data)
+
+
+def test_shipped_yaml_configs_load():
+    for agent in MLP_AGENTS:
+        path = f"learning/configs/{agent}.yaml"
+        assert load_run_config(path).agent == agent
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--agent", "td3", "--config", "/nonexistent.yaml"],
+        ["--resume", "/nonexistent-run"],
+    ],
+)
+def test_cli_bad_input_exits_nonzero_with_a_message(argv, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "Traceback" not in err
+
+
+def test_cli_unknown_agent_and_bad_key_in_a_subprocess(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("agent: td3\nalgorithm: {learning_rate: 0.1}\n")
+    for args in (["--agent", "dqn"], ["--agent", "td3", "--config", str(bad)]):
+        result = subprocess.run(
+            [sys.executable, "-m", "learning.train", *args], capture_output=True, text=True
+        )
+        assert result.returncode == 2 and "Traceback" not in result.stderr
+        assert "dqn" in result.stderr or "learning_rate" in result.stderr
+
+
+def test_missing_corrupt_and_mismatched_checkpoints_give_clear_errors(tmp_path):
+    with pytest.raises(CheckpointError, match="missing model.zip"):
+        LearnedController.from_checkpoint(tmp_path / "nothing")
+    status, out, _ = _train(tmp_path, "td3")
+    assert status == 0
+    with pytest.raises(CheckpointError, match="holds a 'td3' agent, not 'sac'"):
+        registry.make("sac", checkpoint=out)
+    corrupt = tmp_path / "corrupt"
+    corrupt.mkdir()
+    (corrupt / "config.yaml").write_text((out / "config.yaml").read_text())
+    (corrupt / "model.zip").write_bytes(b"not a zip")
+    with pytest.raises(CheckpointError, match="cannot load the td3 checkpoint"):
+        LearnedController.from_checkpoint(corrupt)
+    other = tmp_path / "other-layout"
+    other.mkdir()
+    config = yaml.safe_load((out / "config.yaml").read_text())
+    config["env"]["observation"]["layout"] = "paper"
+    (other / "config.yaml").write_text(yaml.safe_dump(config))
+    (other / "model.zip").write_bytes((out / "model.zip").read_bytes())
+    with pytest.raises(CheckpointError, match="does not match its config"):
+        LearnedController.from_checkpoint(other)
+    assert zipfile.is_zipfile(out / "model.zip")
+
+
+def test_registry_import_does_not_import_torch():
+    code = "import sys, controllers.registry, learning; print('torch' in sys.modules)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.stdout.strip() == "False", result.stderr

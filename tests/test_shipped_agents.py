@@ -1,0 +1,69 @@
+"""The shipped agents in learning/agents/<name>/ load by name and reproduce their manifests.
+
+Fast checks replay each manifest's short ``check`` runs (``check_seeds`` x
+``check_duration`` s on the nominal lemniscate and square, EKF in the loop) and compare
+the position RMSE after 10 s within TOLERANCE: the loop is deterministic for a given seed,
+so only floating-point differences between machines (BLAS, torch builds) remain, and a
+closed loop amplifies them a little. The slow check replays the full 5-seed evaluation.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from controllers import registry
+from controllers.learned import AGENT_DIR
+from learning.evaluation import evaluate
+
+SHIPPED = ["ppo", "ddpg", "td3", "sac"]
+TOLERANCE = {"rel": 0.02, "abs": 2e-3}  # m: 2 % or 2 mm, whichever is larger
+MAX_ZIP_BYTES = 400_000
+TARGETS = {"lemniscate": 0.15, "square": 0.30}
+
+
+def _manifest(name: str) -> dict:
+    path = AGENT_DIR / name / "manifest.json"
+    if not path.is_file():
+        pytest.fail(f"{name} is not shipped: no {path}")
+    return json.loads(path.read_text())
+
+
+@pytest.fixture(params=SHIPPED)
+def name(request):
+    return request.param
+
+
+def test_shipped_files_are_small_and_complete(name):
+    folder = AGENT_DIR / name
+    assert {"model.zip", "config.yaml", "manifest.json"} <= {p.name for p in folder.iterdir()}
+    assert (folder / "model.zip").stat().st_size < MAX_ZIP_BYTES
+    manifest = _manifest(name)
+    assert manifest["status"] == "complete" and manifest["agent"] == name
+    assert manifest["commands"][0].startswith(f"python -m learning.train --agent {name}")
+    for key in ("seed", "steps", "wall_time_s", "git_commit", "config", "evaluation"):
+        assert key in manifest
+
+
+def test_manifest_meets_the_tracking_targets_in_every_seed(name):
+    evaluation = _manifest(name)["evaluation"]
+    assert len(evaluation["seeds"]) == 5
+    for scenario, target in TARGETS.items():
+        assert max(evaluation[scenario]) <= target, (scenario, evaluation[scenario])
+
+
+def test_shipped_agent_reproduces_its_check_runs(name):
+    check = _manifest(name)["check"]
+    controller = registry.make(name)
+    results = evaluate(controller, check["seeds"], check["durations_s"])
+    for scenario in ("lemniscate", "square"):
+        assert results[scenario] == pytest.approx(check[scenario], **TOLERANCE), scenario
+
+
+@pytest.mark.slow
+def test_shipped_agent_reproduces_its_full_evaluation(name):
+    evaluation = _manifest(name)["evaluation"]
+    results = evaluate(registry.make(name), evaluation["seeds"], evaluation["durations_s"])
+    for scenario in ("lemniscate", "square"):
+        assert results[scenario] == pytest.approx(evaluation[scenario], **TOLERANCE), scenario
