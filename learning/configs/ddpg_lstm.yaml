@@ -1,0 +1,30 @@
+# DDPG-LSTM on SSMRTracking-v0. Reference settings: paper Table 3; deviations are marked DEVIATION.
+agent: ddpg_lstm
+seed: 0
+train:
+  total_steps: 150000        # DEVIATION: the paper trains up to 3000 episodes; our budget is ~15 min on one core
+  n_envs: 1
+  eval_freq: 10000
+env:
+  episode_length: 60.0
+  distribution:
+    # DEVIATION: pi/3600 rad per episode would reach only ~0.2 rad in our ~250 episodes;
+    # the curriculum is compressed to reach 2 pi/3 after ~120 episodes.
+    heading_offset_step: 0.0175
+    rectangle_fraction: 0.0
+algorithm:
+  actor_learning_rate: 5.1e-4
+  critic_learning_rate: 3.3e-4
+  gamma: 0.95
+  buffer_size: 1000000
+  batch_size: 500
+  tau: 0.0095
+  action_noise_std: 0.1
+  learning_starts: 2000
+  train_freq: 1
+  gradient_steps: 1
+  actor_net: [32, 32]
+  critic_net: [64, 64]
+  # LSTM (ours): a 0.5-s history window (LSTM-TD3); one small LSTM in the actor, one in the critic
+  window: 5
+  lstm_hidden: 32
