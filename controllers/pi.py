@@ -56,8 +56,8 @@ class SpeedLoopDesign:
     ki : float
         Integral gain, the same per second.
     gain_margin_db : float
-        Gain margin of ``C(z) G(z)`` (ZOH plant, forward-Euler PI), dB; ``inf`` if the phase
-        never crosses -180 deg below the Nyquist frequency.
+        Gain margin of ``C(z) G(z)`` (ZOH plant, forward-Euler PI), dB, including a phase
+        crossing of -180 deg at the Nyquist frequency ``pi / dt``.
     phase_margin_deg : float
         Phase margin, deg.
     crossover : float
@@ -106,10 +106,16 @@ def design_speed_loop(
     gains = np.asarray(ct.acker(a_aug, b_aug, np.roots(char_poly))).ravel()
     kp, ki = float(gains[0]), float(-gains[1])
     plant = ct.c2d(ct.tf([1.0 / inertia], [1.0, pole]), dt, "zoh")
-    pi_z = ct.tf([kp + ki * dt, -kp], [1.0, -1.0], dt)
+    pi_z = ct.tf([kp, ki * dt - kp], [1.0, -1.0], dt)  # kp + ki dt / (z - 1)
+    loop = pi_z * plant
     with warnings.catch_warnings():  # python-control divides by zero at z = 1
         warnings.simplefilter("ignore", RuntimeWarning)
-        gm, pm, _, _, wc, _ = ct.stability_margins(pi_z * plant)
+        gm, pm, _, _, wc, _ = ct.stability_margins(loop)
+    # stability_margins skips a phase crossing at the Nyquist frequency itself (z = -1),
+    # where a real-coefficient loop is real: count it.
+    at_nyquist = complex(loop(-1.0)).real
+    if at_nyquist < 0.0:
+        gm = min(gm, -1.0 / at_nyquist)
     return SpeedLoopDesign(
         kp=kp,
         ki=ki,
@@ -160,10 +166,10 @@ class PIController:
     def __init__(
         self,
         params: ModelParams,
-        gain: float = 1.2,
+        gain: float = 1.0,
         max_correction: float = 0.4,
-        bandwidth_v: float = 5.0,
-        bandwidth_omega: float = 5.0,
+        bandwidth_v: float = 4.0,
+        bandwidth_omega: float = 4.0,
         dt: float = 0.1,
     ) -> None:
         b1, b2, _, b4, _, b6 = params.beta
@@ -219,3 +225,20 @@ class PIController:
         tracking_time = kp / ki  # Astrom's choice T_t = T_i for a PI
         self._integral = self._integral + dt * (ki * error + (u - u_raw) / tracking_time)
         return u
+
+
+def design_report(controller: PIController | None = None) -> str:
+    """The PI speed-loop gains and the margins of the sampled loops, as printable text."""
+    controller = controller or PIController(ModelParams())
+    lines = ["PI speed loops (ZOH plant at the control period, forward-Euler PI):"]
+    for loop, d in controller.margins.items():
+        lines.append(
+            f"  {loop:5s}: kp = {d.kp:.4f}, ki = {d.ki:.4f} 1/s; gain margin "
+            f"{d.gain_margin_db:.1f} dB, phase margin {d.phase_margin_deg:.1f} deg at "
+            f"{d.crossover:.2f} rad/s, delay margin {d.delay_margin:.3f} s"
+        )
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(design_report())

@@ -65,9 +65,9 @@ class SlidingModeController:
         self,
         params: ModelParams,
         surface_slope: float = 1.5,
-        reaching_rate: float = 3.0,
-        switching_gain: float = 0.2,
-        boundary_layer: float = 0.05,
+        reaching_rate: float = 2.5,
+        switching_gain: float = 0.15,
+        boundary_layer: float = 0.1,
     ) -> None:
         self.name = "smc"
         self.solver_failures = 0
