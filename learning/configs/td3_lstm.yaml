@@ -2,15 +2,19 @@
 agent: td3_lstm
 seed: 0
 train:
-  total_steps: 150000        # DEVIATION: the paper trains up to 3000 episodes; our budget is ~15 min on one core
+  # DEVIATION: the paper trains up to 3000 episodes (~1e6 steps at 60 s each); our budget is
+  # ~15 min on one core. A TD3 trial met both targets from ~40k steps.
+  total_steps: 80000
   n_envs: 1
-  eval_freq: 10000
+  eval_freq: 8000
 env:
   episode_length: 60.0
   distribution:
-    # DEVIATION: pi/3600 rad per episode would reach only ~0.2 rad in our ~250 episodes;
+    # DEVIATION: pi/3600 rad per episode would reach only ~0.1 rad in our ~150 episodes;
     # the curriculum is compressed to reach 2 pi/3 after ~120 episodes.
     heading_offset_step: 0.0175
+    # lemniscates only, as in the paper: a trial with 30 % random squares tracked both the
+    # lemniscate and the square worse (TD3, 60k steps: 0.134/0.169 m vs 0.053/0.115 m)
     rectangle_fraction: 0.0
 algorithm:
   actor_learning_rate: 5.1e-4

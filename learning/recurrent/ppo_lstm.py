@@ -1,0 +1,70 @@
+"""PPO-LSTM: sb3-contrib's RecurrentPPO, the standard recurrent PPO, with a small LSTM.
+
+Paper 6.3 puts the LSTM of a stochastic agent before the distribution head and into the
+state-value critic: here the actor and the critic each own an LSTM (``shared_lstm=False``,
+``enable_critic_lstm=True``) read by the dense layers ``actor_net`` / ``critic_net`` that
+produce the Gaussian's mean and V. Unlike the off-policy agents' windows, the hidden state
+runs over the whole episode, carried by ``predict`` and reset at each episode start; the
+rollouts are trained on as sequences cut at episode starts (sb3-contrib's recurrent buffer).
+Hyperparameters are the MLP PPO's (:class:`learning.sb3_agents.PPOConfig`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sb3_contrib import RecurrentPPO
+
+from learning.algorithms import AgentSpec
+from learning.sb3_agents import ACTIVATIONS, PPOConfig
+
+
+@dataclass(frozen=True)
+class RecurrentPPOConfig(PPOConfig):
+    """:class:`~learning.sb3_agents.PPOConfig` plus ``lstm_hidden``, the LSTM size (ours)."""
+
+    lstm_hidden: int = 32
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.lstm_hidden < 1:
+            raise ValueError("lstm_hidden must be >= 1")
+
+
+def build(env, config: RecurrentPPOConfig, seed: int, tensorboard_log=None) -> RecurrentPPO:
+    """RecurrentPPO with separate actor and critic LSTMs and dense heads."""
+    return RecurrentPPO(
+        "MlpLstmPolicy",
+        env,
+        learning_rate=config.learning_rate,
+        n_steps=config.n_steps,
+        batch_size=config.batch_size,
+        n_epochs=config.n_epochs,
+        gamma=config.gamma,
+        gae_lambda=config.gae_lambda,
+        clip_range=config.clip_range,
+        ent_coef=config.ent_coef,
+        vf_coef=config.vf_coef,
+        max_grad_norm=config.max_grad_norm,
+        policy_kwargs=dict(
+            net_arch=dict(pi=list(config.actor_net), vf=list(config.critic_net)),
+            activation_fn=ACTIVATIONS[config.activation],
+            log_std_init=config.log_std_init,
+            lstm_hidden_size=config.lstm_hidden,
+            n_lstm_layers=1,
+            shared_lstm=False,
+            enable_critic_lstm=True,
+        ),
+        tensorboard_log=tensorboard_log,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
+def load(path, env=None) -> RecurrentPPO:
+    """Load a RecurrentPPO checkpoint zip (CPU)."""
+    return RecurrentPPO.load(path, env=env, device="cpu")
+
+
+SPEC = AgentSpec("ppo_lstm", True, RecurrentPPOConfig, build, load)
