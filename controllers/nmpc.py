@@ -183,10 +183,8 @@ class NMPCController:
     def _residuals(self, states, inputs, rates, ref):
         """Weighted residuals ``r`` of the cost ``sum r^2`` (module docstring), symbolic."""
         w = self.weights
-        b1, b2, b3, b4, b5, b6 = self.params.beta
         tracked, r_next = states[:, 1:], ref[:, 1:]
-        v_r, omega_r = ref[4, :-1], ref[5, :-1]
-        u_ss = ca.vertcat(b4 * v_r - b3 * omega_r**2, b6 * omega_r + b5 * v_r * omega_r)
+        u_ss = ca.vertcat(*steady_state_input(ref[4, :-1], ref[5, :-1], self.params.beta))
         terms = [
             (w.position, tracked[0:2, :] - r_next[0:2, :]),
             (w.heading, ca.cos(tracked[2, :]) - r_next[2, :]),
@@ -233,13 +231,11 @@ class NMPCController:
 
     def _cold_start(self, state: np.ndarray, ref: np.ndarray) -> None:
         """First guess after a reset: the reference itself, starting from the estimate."""
-        b1, b2, b3, b4, b5, b6 = self.params.beta
         state[2] = _same_branch(state[2], ref[0, 2])
         self._states = ref.copy()
         self._states[0] = state
-        v_r, omega_r = ref[:-1, 3], ref[:-1, 4]
         self._inputs = np.column_stack(
-            [b4 * v_r - b3 * omega_r**2, b6 * omega_r + b5 * v_r * omega_r]
+            steady_state_input(ref[:-1, 3], ref[:-1, 4], self.params.beta)
         )
         self._clip_inputs()
 
@@ -265,6 +261,16 @@ class NMPCController:
         limits = self.params.limits
         bound = np.array([limits.v_max, limits.omega_max])
         self._inputs = np.clip(self._inputs, -bound, bound)
+
+
+def steady_state_input(v_r, omega_r, beta) -> tuple:
+    """Input that holds the speeds ``(v_r, omega_r)`` in steady state on paper Eq. 10.
+
+    ``u_ss = (b4 v_r - b3 omega_r^2, b6 omega_r + b5 v_r omega_r)`` (m/s, rad/s), for NumPy
+    arrays or CasADi expressions alike.
+    """
+    _, _, b3, b4, b5, b6 = beta
+    return b4 * v_r - b3 * omega_r**2, b6 * omega_r + b5 * v_r * omega_r
 
 
 def _same_branch(angle: float, target: float) -> float:
