@@ -298,6 +298,21 @@ def test_training_rollouts_act_on_the_windows_the_replay_rebuilds():
             np.testing.assert_allclose(steps[e], want[0], atol=1e-7)
 
 
+def test_resumed_training_opens_a_new_episode_in_the_reloaded_replay(tmp_path):
+    spec, model = _build("sac_lstm")
+    model.learn(total_timesteps=70)  # stops mid-episode (3-s episodes are 30 steps)
+    model.save(tmp_path / "last.zip")
+    model.save_replay_buffer(tmp_path / "replay.pkl")
+    resumed = spec.load(str(tmp_path / "last.zip"), env=_vec_env(seed=9))
+    resumed.load_replay_buffer(tmp_path / "replay.pkl")
+    row = resumed.replay_buffer.pos
+    assert resumed.replay_buffer.episode_steps[row - 1, 0] > 0
+    resumed.learn(total_timesteps=20, reset_num_timesteps=False)
+    assert resumed.num_timesteps == 90
+    np.testing.assert_array_equal(resumed.replay_buffer.episode_steps[row : row + 20, 0],
+                                  np.arange(20))
+
+
 def test_predict_accepts_a_tuple_state_and_one_observation():
     _, model = _build("td3_lstm")
     obs = np.zeros(model.observation_space.shape, np.float32)
