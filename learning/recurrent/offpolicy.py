@@ -55,9 +55,8 @@ class HistoryMixin:
         super()._setup_model()
 
     def _setup_learn(self, *args, **kwargs):
+        """SB3's set-up; an env reset there (new run, loaded model) also opens replay episodes."""
         total_timesteps, callback = super()._setup_learn(*args, **kwargs)
-        if self._rollout_state is None:  # fresh or loaded model: the env was reset
-            self._last_episode_starts = np.ones(self.env.num_envs, dtype=bool)
         self.replay_buffer.start_episodes(self._last_episode_starts)
         return total_timesteps, callback
 
@@ -78,10 +77,12 @@ class HistoryMixin:
     def _store_transition(self, replay_buffer: ReplayBuffer, buffer_action: np.ndarray,
                           new_obs: np.ndarray, reward: np.ndarray, dones: np.ndarray,
                           infos: list[dict[str, Any]]) -> None:
+        """SB3's storage; ``dones`` mark the next observations as episode starts."""
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         self._last_episode_starts = np.asarray(dones, dtype=bool)
 
     def _excluded_save_params(self) -> list[str]:
+        """Not saved: the rollout's windows and last observation (a loaded model resets)."""
         rollout = ["_rollout_state", "_last_obs", "_last_original_obs"]
         return [*super()._excluded_save_params(), *rollout]
 

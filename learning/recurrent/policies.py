@@ -128,7 +128,8 @@ class RecurrentPolicy(BasePolicy):
 
     def act(self, state: HistoryState, deterministic: bool) -> np.ndarray:
         """Actor output for the windows of ``state``, scaled to [-1, 1], shape (n_envs, act_dim)."""
-        self.set_training_mode(False)
+        if self.training:
+            self.set_training_mode(False)
         with th.no_grad():
             return self._predict(to_torch(state, self.device), deterministic).cpu().numpy()
 
