@@ -335,6 +335,18 @@ def test_shipped_configs_load_and_keep_the_mlp_agents_settings(name):
     assert shared < {f.name for f in dataclasses.fields(config.algorithm)}
 
 
+@pytest.mark.parametrize("name", LSTM_AGENTS)
+def test_a_trained_model_from_the_shipped_config_fits_the_zip_limit(tmp_path, name):
+    """tests/test_shipped_agents.py allows 400 kB; Adam's state counts once it is filled."""
+    config = load_run_config(f"learning/configs/{name}.yaml")
+    fast = {"n_steps": 16, "batch_size": 16} if name == "ppo_lstm" else {"learning_starts": 10}
+    algorithm = dataclasses.replace(config.algorithm, **fast)
+    model = get_spec(name).build(_vec_env(), algorithm, 0, None)
+    model.learn(total_timesteps=20)
+    model.save(tmp_path / "model.zip")
+    assert (tmp_path / "model.zip").stat().st_size < 400_000
+
+
 @pytest.mark.parametrize(("key", "value"), [("window", 0), ("lstm_hidden", 0)])
 def test_bad_memory_settings_are_rejected(key, value):
     with pytest.raises(ValueError, match=key):
