@@ -90,12 +90,14 @@ def time_to_target(agent: str) -> dict:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--agents", nargs="+", default=["ppo", "ddpg", "td3", "sac"])
+    parser.add_argument("--agents", nargs="+", default=[
+        "ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm",
+    ])
     parser.add_argument("--steps", type=int, default=2000, help="env steps timed")
     parser.add_argument("--updates", type=int, default=300, help="gradient steps timed")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    print(f"{'agent':6} {'env st/s':>9} {'grad st/s':>10} {'target s':>9} {'at step':>8} "
+    print(f"{'agent':9} {'env st/s':>9} {'grad st/s':>10} {'target s':>9} {'at step':>8} "
           f"{'run wall s':>10} {'run cpu s':>9}")  # fmt: skip
     for agent in args.agents:
         config = load_run_config(ROOT / "learning" / "configs" / f"{agent}.yaml")
@@ -103,7 +105,7 @@ def main(argv=None) -> None:
         grad_rate = gradient_steps_per_s(config, args.updates)
         t = time_to_target(agent)
         print(
-            f"{agent:6} {env_rate:9.0f} {grad_rate:10.0f} {_fmt(t.get('target_wall_s')):>9} "
+            f"{agent:9} {env_rate:9.0f} {grad_rate:10.0f} {_fmt(t.get('target_wall_s')):>9} "
             f"{_fmt(t.get('target_steps')):>8} {_fmt(t.get('run_wall_s')):>10} "
             f"{_fmt(t.get('run_cpu_s')):>9}"
         )
