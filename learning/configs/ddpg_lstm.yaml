@@ -28,9 +28,9 @@ algorithm:
   train_freq: 1
   gradient_steps: 1
   actor_net: [32, 32]
-  # DEVIATION from the MLP agent's [64, 64]: the critic's own LSTM (32) comes first and adds
-  # 7k weights; the shipped zip (weights, targets, Adam state) must stay under 400 kB
-  critic_net: [32]
-  # LSTM (ours): a 0.5-s history window (LSTM-TD3); one small LSTM in the actor, one in the critic
+  critic_net: [64, 64]
+  # LSTM (ours): a 0.5-s history window (LSTM-TD3); one small LSTM in the actor, one in the
+  # critic. 16 units: with the MLP agent's dense layers kept, the shipped zip (weights,
+  # targets, Adam state) stays under 400 kB; a 32-unit LSTM with a [32] critic learned slower
   window: 5
-  lstm_hidden: 32
+  lstm_hidden: 16
