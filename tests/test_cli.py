@@ -144,3 +144,14 @@ def test_help_explains_every_option():
         "--no-plot",
     ):
         assert option in result.stdout
+
+
+def test_a_classical_run_imports_neither_torch_nor_casadi(tmp_path):
+    code = (
+        "import sys; from scenarios import square;"
+        f"square.main(['--controller', 'pi', '--compare', '', '--duration', '11', '--no-plot',"
+        f" '--output', r'{tmp_path / 'o'}']);"
+        "print('torch' in sys.modules, 'casadi' in sys.modules)"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.stdout.split()[-2:] == ["False", "False"], result.stderr
