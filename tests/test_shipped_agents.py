@@ -17,7 +17,7 @@ from controllers import registry
 from controllers.learned import AGENT_DIR
 from learning.evaluation import evaluate
 
-SHIPPED = ["ppo", "ddpg", "td3", "sac"]
+SHIPPED = ["ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm"]
 TOLERANCE = {"rel": 0.02, "abs": 2e-3}  # m: 2 % or 2 mm, whichever is larger
 MAX_ZIP_BYTES = 400_000
 TARGETS = {"lemniscate": 0.15, "square": 0.30}
