@@ -144,9 +144,9 @@ def findings(means: dict[str, dict[str, dict[str, float]]]) -> list[str]:
     out = []
     nominal = [t for t in ("lemniscate", "square", "mine") if t in means]
 
-    def compare(claim, pairs, metric, better):
+    def compare(claim, pairs, metric, better, tests=tuple(nominal)):
         results = []
-        for test in nominal:
+        for test in tests:
             m = means[test]
             for a, b in pairs:
                 if a in m and b in m:
@@ -192,6 +192,14 @@ def findings(means: dict[str, dict[str, dict[str, float]]]) -> list[str]:
         "pos_rmse",
         lower,
     )
+    compare(
+        "the study's question: with slip hidden behind the EKF (slippery uneven ground, b1 and "
+        "b2 at +25 %), each LSTM agent tracks better (pos_iae) than its MLP version",
+        [(f"{a}_lstm", a) for a in MLP],
+        "pos_iae",
+        lower,
+        tuple(t for t in means if t.startswith("memory/")),
+    )
     return out
 
 
@@ -199,9 +207,27 @@ def group_means(groups) -> dict[str, dict[str, float]]:
     return {g.key["controller"]: g.mean for g in groups if "variant" not in g.key}
 
 
+def finding_means(groups: dict) -> dict[str, dict[str, dict[str, float]]]:
+    """Means per test (nominal tests) and per ``memory/<variant>`` for :func:`findings`."""
+    means = {t: group_means(g) for t, g in groups.items() if t != "memory"}
+    for g in groups.get("memory", []):
+        means.setdefault(f"memory/{g.key['variant']}", {})[g.key["controller"]] = g.mean
+    return means
+
+
+def _in_report(name: str) -> bool:
+    """Paths and errors of every variant (of the parameter test only at +25 %), the curves."""
+    if name.startswith("params_") and not name.startswith("params__"):
+        return True
+    if not name.endswith(("_paths.png", "_errors.png")):
+        return False
+    return not name.startswith("params__") or "_b1.25_" in name
+
+
 def write_report(
     path: Path, rows_by_test, groups, out: Path, figures, wall, commit, command, rows
 ) -> None:
+    figures = [f for f in figures if _in_report(f.name)]
     fig_dir = path.parent / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     for fig in figures:
@@ -220,7 +246,7 @@ def write_report(
         "",
         "## What our measurements say about the paper's findings",
         "",
-        *findings({t: group_means(g) for t, g in groups.items()}),
+        *findings(finding_means(groups)),
         "",
     ]
     for test, g in groups.items():
