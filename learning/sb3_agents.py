@@ -223,11 +223,10 @@ def build_sac(env, config: SACConfig, seed: int, tensorboard_log=None) -> SACTra
     return _with_critic_rate(model, config)
 
 
-def build_ppo(env, config: PPOConfig, seed: int, tensorboard_log=None) -> PPO:
-    """PPO with separate actor and critic MLPs."""
-    return PPO(
-        "MlpPolicy",
-        env,
+def ppo_kwargs(config: PPOConfig, seed: int, tensorboard_log=None, **policy_kwargs) -> dict:
+    """Keyword arguments of SB3's PPO (and sb3-contrib's RecurrentPPO) for ``config``;
+    ``policy_kwargs`` add to the policy's (e.g. the LSTM's size)."""
+    return dict(
         learning_rate=config.learning_rate,
         n_steps=config.n_steps,
         batch_size=config.batch_size,
@@ -242,12 +241,18 @@ def build_ppo(env, config: PPOConfig, seed: int, tensorboard_log=None) -> PPO:
             net_arch=dict(pi=list(config.actor_net), vf=list(config.critic_net)),
             activation_fn=ACTIVATIONS[config.activation],
             log_std_init=config.log_std_init,
+            **policy_kwargs,
         ),
         tensorboard_log=tensorboard_log,
         seed=seed,
         device="cpu",
         verbose=0,
     )
+
+
+def build_ppo(env, config: PPOConfig, seed: int, tensorboard_log=None) -> PPO:
+    """PPO with separate actor and critic MLPs."""
+    return PPO("MlpPolicy", env, **ppo_kwargs(config, seed, tensorboard_log))
 
 
 def _loader(cls):

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from sb3_contrib import RecurrentPPO
 
 from learning.algorithms import AgentSpec
-from learning.sb3_agents import ACTIVATIONS, PPOConfig
+from learning.sb3_agents import PPOConfig, ppo_kwargs
 
 
 @dataclass(frozen=True)
@@ -33,33 +33,11 @@ class RecurrentPPOConfig(PPOConfig):
 
 def build(env, config: RecurrentPPOConfig, seed: int, tensorboard_log=None) -> RecurrentPPO:
     """RecurrentPPO with separate actor and critic LSTMs and dense heads."""
-    return RecurrentPPO(
-        "MlpLstmPolicy",
-        env,
-        learning_rate=config.learning_rate,
-        n_steps=config.n_steps,
-        batch_size=config.batch_size,
-        n_epochs=config.n_epochs,
-        gamma=config.gamma,
-        gae_lambda=config.gae_lambda,
-        clip_range=config.clip_range,
-        ent_coef=config.ent_coef,
-        vf_coef=config.vf_coef,
-        max_grad_norm=config.max_grad_norm,
-        policy_kwargs=dict(
-            net_arch=dict(pi=list(config.actor_net), vf=list(config.critic_net)),
-            activation_fn=ACTIVATIONS[config.activation],
-            log_std_init=config.log_std_init,
-            lstm_hidden_size=config.lstm_hidden,
-            n_lstm_layers=1,
-            shared_lstm=False,
-            enable_critic_lstm=True,
-        ),
-        tensorboard_log=tensorboard_log,
-        seed=seed,
-        device="cpu",
-        verbose=0,
-    )
+    kwargs = ppo_kwargs(
+        config, seed, tensorboard_log, lstm_hidden_size=config.lstm_hidden, n_lstm_layers=1,
+        shared_lstm=False, enable_critic_lstm=True,
+    )  # fmt: skip
+    return RecurrentPPO("MlpLstmPolicy", env, **kwargs)
 
 
 def load(path, env=None) -> RecurrentPPO:
