@@ -161,7 +161,16 @@ class SACTracking(_CriticLearningRate, SAC):
     """SAC with separate actor and critic learning rates."""
 
 
-def _off_policy_kwargs(config: OffPolicyConfig, env, seed, tensorboard_log) -> dict:
+def off_policy_kwargs(
+    config: OffPolicyConfig, env, seed, tensorboard_log, policy_kwargs: dict | None = None
+) -> dict:
+    """Constructor arguments of SB3's DDPG, TD3 and SAC for ``config``. ``policy_kwargs``
+    replaces the MLP's (``net_arch`` from actor_net / critic_net) for another backbone."""
+    if policy_kwargs is None:
+        policy_kwargs = dict(
+            net_arch=dict(pi=list(config.actor_net), qf=list(config.critic_net)),
+            activation_fn=ACTIVATIONS[config.activation],
+        )
     return dict(
         env=env,
         learning_rate=config.actor_learning_rate,
@@ -172,10 +181,7 @@ def _off_policy_kwargs(config: OffPolicyConfig, env, seed, tensorboard_log) -> d
         gamma=config.gamma,
         train_freq=config.train_freq,
         gradient_steps=config.gradient_steps,
-        policy_kwargs=dict(
-            net_arch=dict(pi=list(config.actor_net), qf=list(config.critic_net)),
-            activation_fn=ACTIVATIONS[config.activation],
-        ),
+        policy_kwargs=policy_kwargs,
         tensorboard_log=tensorboard_log,
         seed=seed,
         device="cpu",
@@ -194,7 +200,7 @@ def _with_critic_rate(model, config: OffPolicyConfig):
 
 def build_ddpg(env, config: DDPGConfig, seed: int, tensorboard_log=None) -> DDPGTracking:
     """DDPG (SB3: TD3 with one critic, no delay, no target smoothing)."""
-    kwargs = _off_policy_kwargs(config, env, seed, tensorboard_log)
+    kwargs = off_policy_kwargs(config, env, seed, tensorboard_log)
     model = DDPGTracking("MlpPolicy", action_noise=_noise(config), **kwargs)
     return _with_critic_rate(model, config)
 
@@ -207,7 +213,7 @@ def build_td3(env, config: TD3Config, seed: int, tensorboard_log=None) -> TD3Tra
         policy_delay=config.policy_delay,
         target_policy_noise=config.target_noise_std,
         target_noise_clip=config.target_noise_clip,
-        **_off_policy_kwargs(config, env, seed, tensorboard_log),
+        **off_policy_kwargs(config, env, seed, tensorboard_log),
     )
     return _with_critic_rate(model, config)
 
@@ -218,7 +224,7 @@ def build_sac(env, config: SACConfig, seed: int, tensorboard_log=None) -> SACTra
         "MlpPolicy",
         ent_coef=f"auto_{config.initial_ent_coef}",
         target_entropy=config.target_entropy,
-        **_off_policy_kwargs(config, env, seed, tensorboard_log),
+        **off_policy_kwargs(config, env, seed, tensorboard_log),
     )
     return _with_critic_rate(model, config)
 

@@ -33,6 +33,7 @@ from learning.sb3_agents import (
     SACConfig,
     TD3Config,
     _CriticLearningRate,
+    off_policy_kwargs,
 )
 
 
@@ -60,8 +61,9 @@ class HistoryMixin:
         self.replay_buffer.start_episodes(self._last_episode_starts)
         return total_timesteps, callback
 
-    def _sample_action(self, learning_starts: int, action_noise: ActionNoise | None = None,
-                       n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
         """SB3's exploration (warm-up uniform, else policy + noise) on the rollout windows."""
         state = self.policy.observe(self._last_obs, self._rollout_state, self._last_episode_starts)
         if self.num_timesteps < learning_starts:
@@ -74,9 +76,15 @@ class HistoryMixin:
         self._rollout_state = state._replace(last_action=scaled.astype(np.float32))
         return self.policy.unscale_action(scaled), scaled
 
-    def _store_transition(self, replay_buffer: ReplayBuffer, buffer_action: np.ndarray,
-                          new_obs: np.ndarray, reward: np.ndarray, dones: np.ndarray,
-                          infos: list[dict[str, Any]]) -> None:
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray,
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
         """SB3's storage; ``dones`` mark the next observations as episode starts."""
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         self._last_episode_starts = np.asarray(dones, dtype=bool)
@@ -144,30 +152,15 @@ class RecurrentSACConfig(MemoryConfig, SACConfig):
 
 
 def _common_kwargs(config: OffPolicyConfig, env, seed: int, tensorboard_log) -> dict:
-    """Constructor arguments shared by the three algorithms."""
-    return dict(
-        policy="LstmPolicy",
-        env=env,
-        learning_rate=config.actor_learning_rate,
-        buffer_size=config.buffer_size,
-        learning_starts=config.learning_starts,
-        batch_size=config.batch_size,
-        tau=config.tau,
-        gamma=config.gamma,
-        train_freq=config.train_freq,
-        gradient_steps=config.gradient_steps,
-        policy_kwargs=dict(
-            window=config.window,
-            lstm_hidden=config.lstm_hidden,
-            actor_net=list(config.actor_net),
-            critic_net=list(config.critic_net),
-            activation_fn=ACTIVATIONS[config.activation],
-        ),
-        tensorboard_log=tensorboard_log,
-        seed=seed,
-        device="cpu",
-        verbose=0,
+    """The MLP agents' constructor arguments with the LSTM policy and its window."""
+    lstm = dict(
+        window=config.window,
+        lstm_hidden=config.lstm_hidden,
+        actor_net=list(config.actor_net),
+        critic_net=list(config.critic_net),
+        activation_fn=ACTIVATIONS[config.activation],
     )
+    return dict(policy="LstmPolicy", **off_policy_kwargs(config, env, seed, tensorboard_log, lstm))
 
 
 def _noise(config: DDPGConfig, env) -> NormalActionNoise:
@@ -181,16 +174,19 @@ def _with_critic_rate(model, config: OffPolicyConfig):
     return model
 
 
-def build_ddpg_lstm(env, config: RecurrentDDPGConfig, seed: int,
-                    tensorboard_log=None) -> RecurrentDDPG:
+def build_ddpg_lstm(
+    env, config: RecurrentDDPGConfig, seed: int, tensorboard_log=None
+) -> RecurrentDDPG:
     """Recurrent DDPG: one critic, no delay, no target smoothing."""
-    model = RecurrentDDPG(action_noise=_noise(config, env),
-                          **_common_kwargs(config, env, seed, tensorboard_log))
+    model = RecurrentDDPG(
+        action_noise=_noise(config, env), **_common_kwargs(config, env, seed, tensorboard_log)
+    )
     return _with_critic_rate(model, config)
 
 
-def build_td3_lstm(env, config: RecurrentTD3Config, seed: int,
-                   tensorboard_log=None) -> RecurrentTD3:
+def build_td3_lstm(
+    env, config: RecurrentTD3Config, seed: int, tensorboard_log=None
+) -> RecurrentTD3:
     """Recurrent TD3: twin Q heads, delayed actor updates, target policy smoothing."""
     model = RecurrentTD3(
         action_noise=_noise(config, env),
@@ -202,8 +198,9 @@ def build_td3_lstm(env, config: RecurrentTD3Config, seed: int,
     return _with_critic_rate(model, config)
 
 
-def build_sac_lstm(env, config: RecurrentSACConfig, seed: int,
-                   tensorboard_log=None) -> RecurrentSAC:
+def build_sac_lstm(
+    env, config: RecurrentSACConfig, seed: int, tensorboard_log=None
+) -> RecurrentSAC:
     """Recurrent SAC with automatic entropy tuning towards ``target_entropy``."""
     model = RecurrentSAC(
         ent_coef=f"auto_{config.initial_ent_coef}",
@@ -221,7 +218,8 @@ def _loader(cls):
     return load
 
 
-DDPG_SPEC = AgentSpec("ddpg_lstm", True, RecurrentDDPGConfig, build_ddpg_lstm,
-                      _loader(RecurrentDDPG))
+DDPG_SPEC = AgentSpec(
+    "ddpg_lstm", True, RecurrentDDPGConfig, build_ddpg_lstm, _loader(RecurrentDDPG)
+)
 TD3_SPEC = AgentSpec("td3_lstm", True, RecurrentTD3Config, build_td3_lstm, _loader(RecurrentTD3))
 SAC_SPEC = AgentSpec("sac_lstm", True, RecurrentSACConfig, build_sac_lstm, _loader(RecurrentSAC))
