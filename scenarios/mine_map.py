@@ -16,6 +16,7 @@ capsule, a conservative (lower) bound where capsules overlap at junctions and be
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -134,6 +135,12 @@ class MineMap:
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         return ax
+
+
+@functools.lru_cache(maxsize=1)
+def shipped_map() -> MineMap:
+    """The shipped map, read from disk once per process (treat it as read-only)."""
+    return MineMap.load()
 
 
 def clearance_metrics(xy, mine_map: MineMap, robot_half_width: float = 0.25) -> dict:

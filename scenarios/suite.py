@@ -60,7 +60,12 @@ def parse_args(argv=None):
     parser.add_argument(
         "--tests", default=",".join(build_tests(False)), help="comma-separated tests"
     )
-    parser.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per run")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help="seeds 0..N-1 per run (default 5, or 1 with --quick)",
+    )
     parser.add_argument(
         "--quick",
         action="store_true",
@@ -83,8 +88,8 @@ def parse_args(argv=None):
         "figures beside it in figures/",
     )
     args = parser.parse_args(argv)
-    if args.quick and "--seeds" not in " ".join(argv or sys.argv[1:]):
-        args.seeds = 1
+    if args.seeds is None:
+        args.seeds = 1 if args.quick else 5
     return args
 
 
@@ -146,7 +151,7 @@ def run_task(task: Task, out: str) -> tuple[str, dict]:
     import torch
 
     from analysis.metrics import compute_metrics
-    from scenarios.mine_map import MineMap, clearance_metrics
+    from scenarios.mine_map import clearance_metrics, shipped_map
     from scenarios.runner import run_episode
 
     torch.set_num_threads(1)
@@ -167,7 +172,7 @@ def run_task(task: Task, out: str) -> tuple[str, dict]:
     if v.reference == "mine":
         import numpy as np
 
-        extra.update(clearance_metrics(np.column_stack([trace.x, trace.y]), MineMap.load()))
+        extra.update(clearance_metrics(np.column_stack([trace.x, trace.y]), shipped_map()))
     row = compute_metrics(trace, extra=extra)
     row["wall_s"] = time.perf_counter() - tic
     if task.save_trace:

@@ -98,7 +98,7 @@ def _means(rows: list[dict], metric: str) -> dict[str, float]:
 
 def write_figures(rows_by_test: dict, out: Path) -> list[Path]:
     """Path, error and control figures per variant (seed 0), and the robustness curves."""
-    from scenarios.mine_map import MineMap
+    from scenarios.mine_map import shipped_map
 
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
@@ -107,7 +107,7 @@ def write_figures(rows_by_test: dict, out: Path) -> list[Path]:
         traces = [Trace.from_csv(p) for p in sorted(folder.glob("*_seed0.csv"))]
         if not traces:
             continue
-        background = MineMap.load().draw if folder.name.startswith("mine") else None
+        background = shipped_map().draw if folder.name.startswith("mine") else None
         made.append(
             plots.plot_paths(
                 traces,
@@ -224,9 +224,7 @@ def _in_report(name: str) -> bool:
     return not name.startswith("params__") or "_b1.25_" in name
 
 
-def write_report(
-    path: Path, rows_by_test, groups, out: Path, figures, wall, commit, command, rows
-) -> None:
+def write_report(path: Path, rows_by_test, groups, figures, wall, commit, command, rows) -> None:
     figures = [f for f in figures if _in_report(f.name)]
     fig_dir = path.parent / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -293,4 +291,4 @@ def write_outputs(
     (out / "tables" / "oracle_ablation.md").write_text(oracle_ablation(rows_by_test) + "\n")
     figures = write_figures(rows_by_test, out)
     if report is not None:
-        write_report(report, rows_by_test, groups, out, figures, wall, commit, command, rows)
+        write_report(report, rows_by_test, groups, figures, wall, commit, command, rows)

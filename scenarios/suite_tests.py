@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 from plant.interface import PlantConfig
 from plant.params import ModelParams
 from plant.terrain import Terrain
-from scenarios.mine_map import MineMap
+from scenarios.mine_map import shipped_map
 from scenarios.references import Lemniscate, Square
 
 BETA_SCALES = (1.0, 1.05, 1.10, 1.15, 1.20, 1.25)
@@ -65,7 +65,7 @@ class Variant:
             return Lemniscate(duration=self.duration)
         if self.reference == "square":
             return Square()
-        return MineMap.load().mine_reference()
+        return shipped_map().mine_reference()
 
     def make_plant(self) -> PlantConfig:
         if self.transitions:
@@ -90,7 +90,7 @@ def _durations(quick: bool) -> dict:
             "terrain_lemniscate": 30.0,
             "terrain_square": 30.0,
         }
-    mine = MineMap.load().mine_reference().duration
+    mine = shipped_map().mine_reference().duration
     return {
         "lemniscate": 168.0,
         "square": 333.3,
