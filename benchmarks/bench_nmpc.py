@@ -21,7 +21,7 @@ from controllers.base import ControllerInput
 from controllers.registry import make
 from plant.dynamics import rk4_step_scalar
 from plant.params import ModelParams
-from scenarios.references import Square, initial_state
+from sim.references import Square, initial_state
 
 DT = 0.1
 

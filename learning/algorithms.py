@@ -1,7 +1,7 @@
 """The table from agent name to a lazily imported :class:`AgentSpec`.
 
 An agent is anything with the stable-baselines3 model protocol that the training command,
-the evaluation callback and :class:`controllers.learned.LearnedController` rely on:
+the evaluation callback and :class:`learning.controller.LearnedController` rely on:
 
 * ``learn(total_timesteps, callback=None, progress_bar=False, reset_num_timesteps=True)``
   with ``callback`` an SB3 ``BaseCallback`` (called as SB3 calls it: ``init_callback``,

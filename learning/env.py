@@ -34,7 +34,7 @@ from learning.reward import RewardConfig, potential, reward_terms
 from plant.interface import Plant, PlantConfig
 from plant.params import ModelParams
 from plant.terrain import Terrain
-from scenarios.references import Lemniscate, Square
+from sim.references import Lemniscate, Square
 
 
 @dataclass(frozen=True)

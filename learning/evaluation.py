@@ -1,7 +1,7 @@
 """Tracking evaluation of agents, during training and after it.
 
-Every number comes from :func:`scenarios.runner.run_episode` (the loop of all metrics) with
-the agent behind :class:`controllers.learned.LearnedController`, on the nominal lemniscate
+Every number comes from :func:`sim.runner.run_episode` (the loop of all metrics) with
+the agent behind :class:`learning.controller.LearnedController`, on the nominal lemniscate
 (A = 4 m, 168 s) and the nominal square (5 m, 0.6 m/s, 333.3 s), nominal plant, flat ground,
 the EKF in the loop. The metric is the position RMSE after the 10-s settle time
 (``pos_rmse`` of :func:`analysis.metrics.compute_metrics`, m).
@@ -21,11 +21,11 @@ from pathlib import Path
 from stable_baselines3.common.callbacks import BaseCallback
 
 from analysis.metrics import compute_metrics
-from controllers.learned import LearnedController
 from learning.config import TrainSettings
+from learning.controller import LearnedController
 from plant.interface import PlantConfig
-from scenarios.references import Lemniscate, Square
-from scenarios.runner import run_episode
+from sim.references import Lemniscate, Square
+from sim.runner import run_episode
 
 SCENARIOS = ("lemniscate", "square")
 

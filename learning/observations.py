@@ -1,8 +1,8 @@
 """Observation builders shared by the training environment and the learned-controller adapter.
 
-Both :class:`learning.env.SSMRTrackingEnv` and :class:`controllers.learned.LearnedController`
+Both :class:`learning.env.SSMRTrackingEnv` and :class:`learning.controller.LearnedController`
 call :func:`build_observation`, so a policy sees exactly the same vector in training and in
-the closed-loop runs of ``scenarios.runner``. Every entry is built from the EKF *estimate*
+the closed-loop runs of ``sim.runner``. Every entry is built from the EKF *estimate*
 ``[x, y, psi, v, omega]`` (never the true state), scaled by a stated maximum and clipped to
 [-1, 1]. Errors are reference minus actual; heading errors are wrapped to (-pi, pi].
 

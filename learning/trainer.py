@@ -17,9 +17,9 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from controllers.learned import LearnedController
 from learning.algorithms import get_spec
 from learning.config import RunConfig, save_run_config, to_dict
+from learning.controller import LearnedController
 from learning.env import SSMRTrackingEnv
 from learning.evaluation import TrackingEvalCallback, durations, evaluate
 

@@ -1,1 +1,1 @@
-"""Reference trajectories (lemniscate, square, waypoint paths) and the shipped mine map."""
+"""The top floor: the comparison command lines, the experiment suite and its report, the mine."""

@@ -15,7 +15,7 @@ from analysis.trace import Trace
 from controllers import registry
 from plant.interface import PlantConfig
 from plant.params import ModelParams
-from scenarios.runner import run_episode
+from sim.runner import run_episode
 
 
 @dataclass(frozen=True)

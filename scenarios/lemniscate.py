@@ -6,7 +6,7 @@ from __future__ import annotations
 import sys
 
 from scenarios.cli import run_cli
-from scenarios.references import Lemniscate
+from sim.references import Lemniscate
 
 
 def main(argv=None) -> int:

@@ -5,11 +5,9 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
-
 from scenarios.cli import UsageError, run_cli
-from scenarios.mine_map import MineMap, clearance_metrics
-from scenarios.references import WaypointPath
+from scenarios.mine_map import MineMap, clearance_scorer
+from sim.references import WaypointPath
 
 
 def main(argv=None) -> int:
@@ -26,10 +24,7 @@ def main(argv=None) -> int:
         """Clearance and the map only for the shipped route: own waypoints may leave it."""
         if args.waypoints is not None:
             return None, None
-        return (
-            lambda trace: clearance_metrics(np.column_stack([trace.x, trace.y]), mine),
-            mine.draw,
-        )
+        return clearance_scorer(mine), mine.draw
 
     return run_cli(
         "mine",

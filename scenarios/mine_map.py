@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import functools
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from scenarios.references import WaypointPath
+from analysis.trace import Trace
+from sim.references import WaypointPath
 
 DEFAULT_MAP = Path(__file__).with_name("data") / "mine_map.json"
 
@@ -109,7 +111,7 @@ class MineMap:
         return self._route.copy()
 
     def mine_reference(self, speed: float = 0.3, omega_max: float = 1.0) -> WaypointPath:
-        """The route as a :class:`~scenarios.references.WaypointPath` at ``speed`` (m/s),
+        """The route as a :class:`~sim.references.WaypointPath` at ``speed`` (m/s),
         corners rounded with the map's ``corner_radius``."""
         return WaypointPath(
             self._route, speed, self.corner_radius, omega_max=omega_max, name="mine"
@@ -141,6 +143,16 @@ class MineMap:
 def shipped_map() -> MineMap:
     """The shipped map, read from disk once per process (treat it as read-only)."""
     return MineMap.load()
+
+
+def clearance_scorer(mine_map: MineMap) -> Callable[[Trace], dict]:
+    """``trace -> clearance_metrics(true path, mine_map)``: the mine runs' extra metrics
+    (``Experiment.extra_metrics``), for the mine CLI and the suite alike."""
+
+    def score(trace: Trace) -> dict:
+        return clearance_metrics(np.column_stack([trace.x, trace.y]), mine_map)
+
+    return score
 
 
 def clearance_metrics(xy, mine_map: MineMap, robot_half_width: float = 0.25) -> dict:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from scenarios.cli import run_cli
-from scenarios.references import Square
+from sim.references import Square
 
 
 def main(argv=None) -> int:

@@ -22,7 +22,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from controllers import registry
-from scenarios.suite_tests import Variant, build_tests
+from scenarios.suite_plan import Variant, build_tests
 
 SUITE_VERSION = 1
 _CONTROLLERS: dict = {}  # per worker process: controllers built once, reused across runs
@@ -147,33 +147,18 @@ def prepare_output(out: Path, settings: dict) -> None:
 
 
 def run_task(task: Task, out: str) -> tuple[str, dict]:
-    """Worker: one run, its metrics row cached (and its trace kept for seed 0)."""
+    """Worker: one run (through :func:`scenarios.experiment.run_one`, as the CLIs run), its
+    metrics row cached (and its trace kept for seed 0)."""
     import torch
 
-    from analysis.metrics import compute_metrics
-    from scenarios.mine_map import clearance_metrics, shipped_map
-    from scenarios.runner import run_episode
+    from scenarios.experiment import run_one
 
     torch.set_num_threads(1)
     if task.controller not in _CONTROLLERS:
         _CONTROLLERS[task.controller] = registry.make(task.controller)
-    controller = _CONTROLLERS[task.controller]
     v = task.variant
     tic = time.perf_counter()
-    trace = run_episode(
-        controller,
-        v.make_reference(),
-        v.make_plant(),
-        task.seed,
-        duration=v.duration,
-        scenario=f"{v.test}/{v.name}",
-    )
-    extra = dict(v.labels())
-    if v.reference == "mine":
-        import numpy as np
-
-        extra.update(clearance_metrics(np.column_stack([trace.x, trace.y]), shipped_map()))
-    row = compute_metrics(trace, extra=extra)
+    row, trace = run_one(_CONTROLLERS[task.controller], v.experiment(task.seed), task.seed)
     row["wall_s"] = time.perf_counter() - tic
     if task.save_trace:
         folder = Path(out) / "traces" / f"{v.test}__{v.name}"

@@ -16,7 +16,7 @@ from controllers.registry import make
 from plant.dynamics import rk4_step_scalar
 from plant.interface import Plant, PlantConfig
 from plant.params import ModelParams
-from scenarios.references import Lemniscate, Square, initial_state
+from sim.references import Lemniscate, Square, initial_state
 
 CLASSICAL = ("pi", "smc", "nmpc")
 NOMINAL = ModelParams()

@@ -17,7 +17,7 @@ from controllers import registry
 from controllers.base import ControllerInput
 from plant.interface import Plant
 from plant.params import ModelParams
-from scenarios.references import Lemniscate, initial_state
+from sim.references import Lemniscate, initial_state
 
 LIMITS = ModelParams().limits
 STEPS = 40

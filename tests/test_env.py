@@ -13,7 +13,7 @@ import pytest
 
 import learning
 from controllers.base import ControllerInput
-from controllers.learned import LearnedController
+from learning.controller import LearnedController
 from learning.env import EnvConfig, SSMRTrackingEnv, TrainingDistribution
 from learning.observations import ObservationConfig, build_observation, wrap
 from learning.reward import TERMS, RewardConfig, reward_terms

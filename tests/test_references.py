@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from scenarios.references import Lemniscate, Square, WaypointPath, initial_state
+from sim.references import Lemniscate, Square, WaypointPath, initial_state
 
 WAYPOINTS = np.array([[0.0, 0.0], [6.0, 0.0], [6.0, 5.0], [1.0, 7.0]])
 

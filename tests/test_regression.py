@@ -2,19 +2,17 @@
 
 Tolerances are per quantity: the runs are deterministic, so on one machine they agree to
 the last bit; across BLAS builds and CPUs the NMPC's iterates can differ in the last digits,
-which the integral criteria accumulate. Regenerate with ``python tests/golden/regenerate.py``.
+which the integral criteria accumulate. Regenerate with ``python -m tests.golden.regenerate``.
 """
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent / "golden"))
-from cases import CASES, run_case  # noqa: E402
+from tests.golden.cases import CASES, run_case
 
 GOLDEN = json.loads((Path(__file__).parent / "golden" / "classical.json").read_text())
 

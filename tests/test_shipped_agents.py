@@ -14,7 +14,7 @@ import json
 import pytest
 
 from controllers import registry
-from controllers.learned import AGENT_DIR
+from learning.controller import AGENT_DIR
 from learning.evaluation import evaluate
 
 SHIPPED = ["ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm"]

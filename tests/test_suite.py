@@ -1,21 +1,18 @@
 """The experiment suite: the quick suite end to end, its regression values, resuming, and bad
 input. The quick suite runs every registered controller over every test (one seed, short
-runs); ``python tests/golden/regenerate.py --suite`` rewrites its golden values."""
+runs); ``python -m tests.golden.regenerate --suite`` rewrites its golden values."""
 
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
 from controllers import registry
 from scenarios import suite
-from scenarios.suite_tests import build_tests
-
-sys.path.insert(0, str(Path(__file__).parent / "golden"))
-from cases import CHECKED  # noqa: E402
+from scenarios.suite_plan import build_tests
+from tests.golden.cases import CHECKED
 
 GOLDEN = Path(__file__).parent / "golden" / "suite_quick.json"
 RTOL = 2e-3

@@ -1,6 +1,6 @@
 """The regression cases: short, seeded runs of the classical controllers, and how to run one.
 
-``python tests/golden/regenerate.py`` rewrites ``classical.json`` from these cases; the
+``python -m tests.golden.regenerate`` rewrites ``classical.json`` from these cases; the
 test ``tests/test_regression.py`` recomputes them and compares with per-quantity tolerances.
 """
 
@@ -11,8 +11,8 @@ from controllers import registry
 from plant.interface import PlantConfig
 from plant.params import ModelParams
 from plant.terrain import Terrain
-from scenarios.references import Lemniscate, Square
-from scenarios.runner import run_episode
+from sim.references import Lemniscate, Square
+from sim.runner import run_episode
 
 #: name -> (controller, reference, terrain preset, beta scale, duration s, seed)
 CASES = {

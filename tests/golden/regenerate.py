@@ -1,7 +1,7 @@
 """Rewrite the golden regression values.
 
-    python tests/golden/regenerate.py           # classical.json from tests/golden/cases.py
-    python tests/golden/regenerate.py --suite   # suite_quick.json from the quick suite
+    python -m tests.golden.regenerate          # classical.json from tests/golden/cases.py
+    python -m tests.golden.regenerate --suite  # suite_quick.json from the quick suite
 
 Run it only when a change of behaviour is intended, and say why in the commit.
 """
@@ -13,8 +13,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from cases import CASES, CHECKED, run_case  # noqa: E402
+from tests.golden.cases import CASES, CHECKED, run_case
 
 
 def classical() -> tuple[dict, Path]:

@@ -17,7 +17,7 @@ import numpy as np
 from analysis.trace import Trace, TraceRecorder
 from controllers.base import Controller, ControllerInput
 from plant.interface import Plant, PlantConfig
-from scenarios.references import initial_state
+from sim.references import initial_state
 
 
 def run_episode(

@@ -23,9 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from controllers.base import ControllerInput
+from learning.algorithms import UnknownAgentError, get_spec
+from learning.config import ConfigError, load_run_config
+from learning.observations import build_observation, reference_sampler
 from plant.params import InputLimits
 
-AGENT_DIR = Path(__file__).resolve().parents[1] / "learning" / "agents"
+AGENT_DIR = Path(__file__).resolve().parent / "agents"
 
 
 class CheckpointError(ValueError):
@@ -65,10 +68,7 @@ class LearnedController:
     solver_failures = 0
 
     def __init__(self, model, observation, name: str = "learned"):
-        from learning.observations import build_observation, reference_sampler
-
         self.model, self.observation, self.name = model, observation, name
-        self._build, self._sampler = build_observation, reference_sampler
         self._limits = InputLimits()
         self._u_scale = np.array([self._limits.v_max, self._limits.omega_max])
         self.reset()
@@ -76,9 +76,6 @@ class LearnedController:
     @classmethod
     def from_checkpoint(cls, path, expect_agent: str | None = None) -> LearnedController:
         """Load a checkpoint (see the module docstring); CheckpointError says what is wrong."""
-        from learning.algorithms import UnknownAgentError, get_spec
-        from learning.config import ConfigError, load_run_config
-
         model_path, config_path = checkpoint_files(path)
         try:
             config = load_run_config(config_path)
@@ -108,9 +105,9 @@ class LearnedController:
 
     def act(self, obs: ControllerInput) -> np.ndarray:
         """u = (a_0 v_max, a_1 omega_max) for the deterministic action a of the agent."""
-        o = self._build(
+        o = build_observation(
             self.observation, self._limits, obs.t, obs.estimate,
-            self._sampler(obs.reference), self._prev_action,
+            reference_sampler(obs.reference), self._prev_action,
         )  # fmt: skip
         action, self._state = self.model.predict(
             o[None], state=self._state, episode_start=self._episode_start, deterministic=True

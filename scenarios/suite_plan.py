@@ -23,8 +23,9 @@ from dataclasses import asdict, dataclass
 from plant.interface import PlantConfig
 from plant.params import ModelParams
 from plant.terrain import Terrain
-from scenarios.mine_map import shipped_map
-from scenarios.references import Lemniscate, Square
+from scenarios.experiment import Experiment
+from scenarios.mine_map import clearance_scorer, shipped_map
+from sim.references import Lemniscate, Square
 
 BETA_SCALES = (1.0, 1.05, 1.10, 1.15, 1.20, 1.25)
 QUICK_BETA_SCALES = (1.0, 1.25)
@@ -75,6 +76,20 @@ class Variant:
             terrain = Terrain.from_preset("flat")
         return PlantConfig(
             params=ModelParams().scaled(self.beta_scale), terrain=terrain, estimator=self.estimator
+        )
+
+    def experiment(self, seed: int) -> Experiment:
+        """This variant as the :class:`~scenarios.experiment.Experiment` of one seed's run,
+        named ``test/variant``; mine runs are scored for tunnel clearance too."""
+        mine = self.reference == "mine"
+        return Experiment(
+            name=f"{self.test}/{self.name}",
+            reference=self.make_reference(),
+            plant=self.make_plant(),
+            seeds=(seed,),
+            duration=self.duration,
+            extra_metrics=clearance_scorer(shipped_map()) if mine else None,
+            labels=self.labels(),
         )
 
     def as_dict(self) -> dict:

@@ -1,0 +1,1 @@
+"""Golden regression values and the cases they come from."""
