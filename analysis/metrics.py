@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from analysis.trace import Trace
+from plant.angles import wrap_angle
 
 METRIC_COLUMNS: tuple[str, ...] = (
     "controller", "scenario", "seed",
@@ -31,25 +32,6 @@ METRIC_COLUMNS: tuple[str, ...] = (
 
 DEFAULT_SETTLE_TIME = 10.0
 """Start (s) of the window for pos_rmse and pos_max; our default, the paper gives none."""
-
-
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Wrap angles into (-pi, pi].
-
-    wrap(a) = a - 2 pi ceil((a - pi) / (2 pi)), so +pi stays +pi and -pi maps to +pi.
-
-    Parameters
-    ----------
-    angle : array_like
-        Angles (rad).
-
-    Returns
-    -------
-    numpy.ndarray
-        Equivalent angles in (-pi, pi] (rad).
-    """
-    angle = np.asarray(angle, dtype=float)
-    return angle - 2.0 * np.pi * np.ceil((angle - np.pi) / (2.0 * np.pi))
 
 
 def position_error(x, y, x_ref, y_ref) -> np.ndarray:

@@ -12,8 +12,9 @@ solves, for the horizon ``k = 0..N-1`` with states ``s_k`` and inputs ``u_k``,
 with ``p = (x, y)``, ``h(psi) = (cos psi, sin psi)`` (so the heading error needs no
 wrapping and heading steps of the square reference are harmless), ``u_-1`` the input
 applied last period, and ``u_ss = (b4 v_r - b3 omega_r^2, b6 omega_r + b5 v_r omega_r)``
-the input that holds the reference speeds in steady state (so the effort term does not pull
-the robot off the reference). The reference is sampled at ``t + k dt``.
+the input that holds the reference speeds in steady state (:func:`plant.dynamics.speed_input`,
+so the effort term does not pull the robot off the reference). The reference is sampled at
+``t + k dt``.
 
 The NLP is built once with ``ca.nlpsol`` over parameters (not Opti), solved by
 ``sqpmethod`` with the ``qrqp`` QP solver and a Gauss-Newton Hessian (the cost is a sum
@@ -33,7 +34,7 @@ import casadi as ca
 import numpy as np
 
 from controllers.base import ControllerInput
-from plant.dynamics import casadi_rk4
+from plant.dynamics import casadi_rk4, speed_input
 from plant.params import ModelParams
 
 #: Reference channels per horizon step in the parameter vector: x, y, cos psi, sin psi, v, omega.
@@ -184,7 +185,7 @@ class NMPCController:
         """Weighted residuals ``r`` of the cost ``sum r^2`` (module docstring), symbolic."""
         w = self.weights
         tracked, r_next = states[:, 1:], ref[:, 1:]
-        u_ss = ca.vertcat(*steady_state_input(ref[4, :-1], ref[5, :-1], self.params.beta))
+        u_ss = ca.vertcat(*speed_input(self.params.beta, ref[4, :-1], ref[5, :-1]))
         terms = [
             (w.position, tracked[0:2, :] - r_next[0:2, :]),
             (w.heading, ca.cos(tracked[2, :]) - r_next[2, :]),
@@ -234,9 +235,7 @@ class NMPCController:
         state[2] = _same_branch(state[2], ref[0, 2])
         self._states = ref.copy()
         self._states[0] = state
-        self._inputs = np.column_stack(
-            steady_state_input(ref[:-1, 3], ref[:-1, 4], self.params.beta)
-        )
+        self._inputs = np.column_stack(speed_input(self.params.beta, ref[:-1, 3], ref[:-1, 4]))
         self._clip_inputs()
 
     def _pack(self) -> np.ndarray:
@@ -258,19 +257,7 @@ class NMPCController:
         self._clip_inputs()
 
     def _clip_inputs(self) -> None:
-        limits = self.params.limits
-        bound = np.array([limits.v_max, limits.omega_max])
-        self._inputs = np.clip(self._inputs, -bound, bound)
-
-
-def steady_state_input(v_r, omega_r, beta) -> tuple:
-    """Input that holds the speeds ``(v_r, omega_r)`` in steady state on paper Eq. 10.
-
-    ``u_ss = (b4 v_r - b3 omega_r^2, b6 omega_r + b5 v_r omega_r)`` (m/s, rad/s), for NumPy
-    arrays or CasADi expressions alike.
-    """
-    _, _, b3, b4, b5, b6 = beta
-    return b4 * v_r - b3 * omega_r**2, b6 * omega_r + b5 * v_r * omega_r
+        self._inputs = self.params.limits.clip(self._inputs)
 
 
 def _same_branch(angle: float, target: float) -> float:

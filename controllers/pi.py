@@ -39,10 +39,9 @@ from functools import lru_cache
 import numpy as np
 
 from controllers.base import ControllerInput
+from controllers.kinematics import inverse_point_jacobian, point_velocity, reference_point_motion
+from plant.dynamics import speed_input
 from plant.params import ModelParams
-
-#: Step of the central difference that gives the reference's tangential acceleration, s.
-_REF_DIFF_STEP = 0.01
 
 
 @dataclass(frozen=True)
@@ -126,26 +125,6 @@ def design_speed_loop(
     )
 
 
-def reference_point_motion(reference, t: float) -> tuple[float, ...]:
-    """Position, velocity and acceleration of the reference point at ``t``.
-
-    ``p_r' = v_r (cos psi_r, sin psi_r)`` and ``p_r'' = v_r' (cos, sin) + v_r omega_r
-    (-sin, cos)``, with ``v_r'`` from a central difference of the reference's speed. At a
-    heading step (square corner) ``omega_r = 0`` and ``p_r''`` stays finite.
-
-    Returns
-    -------
-    tuple of 6 floats
-        ``(x_r, y_r, x_r', y_r', x_r'', y_r'')`` in m, m/s, m/s^2.
-    """
-    h = _REF_DIFF_STEP
-    rows = reference.state(np.array([t, t - h, t + h]))
-    x_r, y_r, psi_r, v_r, omega_r = (float(c) for c in rows[0])
-    dv_r = float(rows[2, 3] - rows[1, 3]) / (2.0 * h)
-    c, s = math.cos(psi_r), math.sin(psi_r)
-    return x_r, y_r, v_r * c, v_r * s, dv_r * c - v_r * omega_r * s, dv_r * s + v_r * omega_r * c
-
-
 class PIController:
     """Kinematic point tracker feeding two PI speed loops with dynamic compensation.
 
@@ -191,14 +170,7 @@ class PIController:
         """Speed commands ``[u_v, u_omega]`` (m/s, rad/s) for one control period."""
         x, y, psi, v, omega = (float(c) for c in obs.estimate)
         eta_d, deta_d = self._desired_speeds(obs.reference, obs.t, x, y, psi, v, omega)
-        b1, b2, b3, b4, b5, b6 = self.params.beta
-        v_d, omega_d = eta_d
-        feedforward = np.array(
-            [
-                b1 * deta_d[0] + b4 * v_d - b3 * omega_d**2,
-                b2 * deta_d[1] + b6 * omega_d + b5 * v_d * omega_d,
-            ]
-        )
+        feedforward = np.array(speed_input(self.params.beta, *eta_d, *deta_d))
         return self._pi_step(feedforward, eta_d - np.array([v, omega]), obs.dt)
 
     def _desired_speeds(self, reference, t, x, y, psi, v, omega):
@@ -208,9 +180,9 @@ class PIController:
         c, s = math.cos(psi), math.sin(psi)
         sat = np.tanh(k * np.array([x_r - x, y_r - y]) / lim)
         w = np.array([dx_r, dy_r]) + lim * sat
-        de = np.array([dx_r - (v * c - x_c * omega * s), dy_r - (v * s + x_c * omega * c)])
+        de = np.array([dx_r, dy_r]) - point_velocity(psi, v, omega, x_c)
         dw = np.array([ddx_r, ddy_r]) + k * (1.0 - sat**2) * de
-        a_inv = np.array([[c, s], [-s / x_c, c / x_c]])
+        a_inv = inverse_point_jacobian(psi, x_c)
         da_inv = omega * np.array([[-s, c], [-c / x_c, -s / x_c]])
         return a_inv @ w, da_inv @ w + a_inv @ dw
 
@@ -218,10 +190,8 @@ class PIController:
         """PI on the speed errors with back-calculation anti-windup; returns clipped u."""
         kp = np.array([self.loop_v.kp, self.loop_omega.kp])
         ki = np.array([self.loop_v.ki, self.loop_omega.ki])
-        limits = self.params.limits
-        bound = np.array([limits.v_max, limits.omega_max])
         u_raw = feedforward + kp * error + self._integral
-        u = np.clip(u_raw, -bound, bound)
+        u = self.params.limits.clip(u_raw)
         tracking_time = kp / ki  # Astrom's choice T_t = T_i for a PI
         self._integral = self._integral + dt * (ki * error + (u - u_raw) / tracking_time)
         return u

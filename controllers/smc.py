@@ -1,7 +1,7 @@
 """Sliding-mode tracking controller on the full (kinematic + speed) nominal model.
 
 The tracked output is the point ``p = (x, y)`` of the state, with ``p' = A(psi) eta``,
-``eta = (v, omega)`` and ``A`` as in :mod:`controllers.pi`. The speeds obey paper Eq. 10,
+``eta = (v, omega)`` and ``A`` as in :mod:`controllers.kinematics`. The speeds obey paper Eq. 10,
 ``eta' = f(eta) + B u`` with
 
     f(eta) = ((b3/b1) omega^2 - (b4/b1) v,  -(b5/b2) v omega - (b6/b2) omega),
@@ -40,7 +40,8 @@ import math
 import numpy as np
 
 from controllers.base import ControllerInput
-from controllers.pi import reference_point_motion
+from controllers.kinematics import inverse_point_jacobian, point_velocity, reference_point_motion
+from plant.dynamics import speed_input
 from plant.params import ModelParams
 
 
@@ -87,25 +88,16 @@ class SlidingModeController:
         x_c = self.params.x_c
         c, s = math.cos(psi), math.sin(psi)
         e = np.array([x_r - x, y_r - y])
-        de = np.array([dx_r - (v * c - x_c * omega * s), dy_r - (v * s + x_c * omega * c)])
+        de = np.array([dx_r, dy_r]) - point_velocity(psi, v, omega, x_c)
         sigma = de + self.surface_slope * e
         reach = self.reaching_rate * sigma + self.switching_gain * np.clip(
             sigma / self.boundary_layer, -1.0, 1.0
         )
         da_eta = omega * np.array([-v * s - x_c * omega * c, v * c - x_c * omega * s])
         rhs = np.array([ddx_r, ddy_r]) - da_eta + self.surface_slope * de + reach
-        a_inv = np.array([[c, s], [-s / x_c, c / x_c]])
+        a_inv = inverse_point_jacobian(psi, x_c)
         return self._inverse_dynamics(a_inv @ rhs, v, omega)
 
     def _inverse_dynamics(self, deta_cmd: np.ndarray, v: float, omega: float) -> np.ndarray:
         """``u = B^-1 (eta'_cmd - f(eta))`` on the nominal beta, clipped to the limits."""
-        b1, b2, b3, b4, b5, b6 = self.params.beta
-        limits = self.params.limits
-        u_v = b1 * deta_cmd[0] + b4 * v - b3 * omega**2
-        u_omega = b2 * deta_cmd[1] + b6 * omega + b5 * v * omega
-        return np.array(
-            [
-                min(max(u_v, -limits.v_max), limits.v_max),
-                min(max(u_omega, -limits.omega_max), limits.omega_max),
-            ]
-        )
+        return self.params.limits.clip(speed_input(self.params.beta, v, omega, *deta_cmd))

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from plant.angles import wrap_angle
 from plant.params import InputLimits
 
 LAYOUTS: dict[str, str] = {
@@ -79,11 +80,6 @@ class ObservationConfig:
     def size(self) -> int:
         """Length of the observation vector."""
         return 11 if self.layout == "paper" else 9 + 3 * len(self.preview_times)
-
-
-def wrap(angle: float) -> float:
-    """Wrap an angle (rad) into (-pi, pi]."""
-    return angle - 2.0 * math.pi * math.ceil((angle - math.pi) / (2.0 * math.pi))
 
 
 def reference_sampler(reference):
@@ -134,7 +130,7 @@ def _paper(config, limits, s, ref) -> list[float]:
     p, e, vm, wm = config.position_scale, config.error_scale, limits.v_max, limits.omega_max
     return [
         x / p, y / p, math.sin(psi), math.cos(psi), v / vm, omega / wm,
-        (ref[0] - x) / e, (ref[1] - y) / e, wrap(ref[2] - psi) / math.pi,
+        (ref[0] - x) / e, (ref[1] - y) / e, wrap_angle(ref[2] - psi) / math.pi,
         (ref[3] - v) / vm, (ref[4] - omega) / wm,
     ]  # fmt: skip
 
@@ -145,11 +141,12 @@ def _robot_preview(config, limits, s, ref, t, sample) -> list[float]:
     e, d, vm, wm = config.error_scale, config.preview_scale, limits.v_max, limits.omega_max
     ex, ey = ref[0] - x, ref[1] - y
     values = [
-        (c * ex + sn * ey) / e, (-sn * ex + c * ey) / e, wrap(ref[2] - psi) / math.pi,
+        (c * ex + sn * ey) / e, (-sn * ex + c * ey) / e, wrap_angle(ref[2] - psi) / math.pi,
         v / vm, omega / wm, ref[3] / vm, ref[4] / wm,
     ]  # fmt: skip
     for tau in config.preview_times:
         xr, yr, psir = sample(t + tau)[:3]
         dx, dy = xr - x, yr - y
-        values += [(c * dx + sn * dy) / d, (-sn * dx + c * dy) / d, wrap(psir - psi) / math.pi]
+        heading = wrap_angle(psir - psi) / math.pi
+        values += [(c * dx + sn * dy) / d, (-sn * dx + c * dy) / d, heading]
     return values

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from learning.observations import wrap
+from plant.angles import wrap_angle
 
 TERMS = ("r_p", "r_psi", "r_v", "r_omega", "r_s", "r_shape")
 
@@ -122,7 +122,7 @@ def reward_terms(config: RewardConfig, state, ref, u, wheels, prev_potential: fl
     """
     c = config
     e_x, e_y = ref[0] - state[0], ref[1] - state[1]
-    e_psi, e_v = abs(wrap(ref[2] - state[2])), abs(ref[3] - state[3])
+    e_psi, e_v = abs(wrap_angle(ref[2] - state[2])), abs(ref[3] - state[3])
     phi = potential(c, e_x, e_y)
     terms = {
         "r_p": math.exp(-c.k_x * abs(e_x) - c.k_y * abs(e_y)) - c.k_xy * math.hypot(e_x, e_y),

@@ -74,6 +74,22 @@ def model_coefficients(beta) -> tuple:
     return (b3 / b1, b4 / b1, 1.0 / b1, b5 / b2, b6 / b2, 1.0 / b2)
 
 
+def speed_input(beta, v, omega, dv=0.0, domega=0.0) -> tuple:
+    """The input that gives the speed rates ``(dv, domega)`` at speeds ``(v, omega)``.
+
+    The speed equations of paper Eq. 10 (no slip, no rolling resistance, d = 0) solved for u:
+
+        u_v     = b1 v'     + b4 v     - b3 omega^2
+        u_omega = b2 omega' + b6 omega + b5 v omega
+
+    (m/s, rad/s). With ``dv = domega = 0`` it is the steady-state input that holds the
+    speeds. The PI and sliding-mode laws use it as their inverse dynamics, the NMPC as its
+    effort reference; floats, NumPy arrays and CasADi expressions alike.
+    """
+    b1, b2, b3, b4, b5, b6 = beta
+    return b1 * dv + b4 * v - b3 * omega**2, b2 * domega + b6 * omega + b5 * v * omega
+
+
 def rhs(state, u, params: ModelParams, slip=NO_SLIP) -> np.ndarray:
     """Time derivative ds/dt for NumPy arrays batched over leading axes.
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from plant.angles import wrap_angle
 from plant.dynamics import jacobians, rk4_step_scalar
 from plant.params import ModelParams
 from plant.sensors import SENSOR_DIMS, Measurement, SensorConfig
@@ -28,13 +29,6 @@ from plant.sensors import SENSOR_DIMS, Measurement, SensorConfig
 #: chi-square 99 % quantiles for 1 and 2 degrees of freedom.
 CHI2_99 = {1: 6.635, 2: 9.210}
 _HEADING_ROWS = {"heading"}
-
-
-def wrap_angle(a):
-    """Wrap angles to (-pi, pi] (works on floats and arrays)."""
-    if isinstance(a, float):
-        return math.pi - (math.pi - a) % (2.0 * math.pi)
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
 
 
 @dataclass(frozen=True)

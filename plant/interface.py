@@ -131,7 +131,7 @@ class Plant:
         """Apply u = [u_v, u_omega] (saturated at the input limits) for one control period."""
         if self._state is None:
             raise RuntimeError("call reset(seed, initial_state) before step()")
-        u = self._saturate(_checked_vector(u, 2, "control input u"))
+        u = self.config.params.limits.clip(_checked_vector(u, 2, "control input u"))
         p = self.config
         patch = self._patch()
         noise = self._unevenness.step(patch.unevenness_bandwidth, p.dt)
@@ -156,12 +156,6 @@ class Plant:
     def _ground_yaw(self, patch: SlipPatch) -> float:
         """The chassis' yaw rate over the ground, (1 - i_yaw) omega, what a gyro measures."""
         return (1.0 - patch.yaw_slip) * self._state[4]
-
-    def _saturate(self, u: np.ndarray) -> np.ndarray:
-        lim = self.config.params.limits
-        u_v = min(max(float(u[0]), -lim.v_max), lim.v_max)
-        u_omega = min(max(float(u[1]), -lim.omega_max), lim.omega_max)
-        return np.array([u_v, u_omega])
 
     def _output(self, measurements, patch: SlipPatch, u: np.ndarray) -> PlantStep:
         state = np.array(self._state)

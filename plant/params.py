@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 #: Nominal beta, identified on a Pioneer 3-DX (Martins et al. 2008).
 PIONEER_3DX = (0.2604, 0.2509, -0.000499, 0.9965, 0.00263, 1.0768)
 #: Pioneer 3-DX without its laser (Martins et al. 2008).
@@ -74,6 +76,14 @@ class InputLimits:
     def __post_init__(self) -> None:
         for name in ("v_max", "omega_max", "dv_max", "domega_max"):
             _require_positive(name, getattr(self, name))
+
+    def clip(self, u) -> np.ndarray:
+        """``u`` saturated to ``|u_v| <= v_max``, ``|u_omega| <= omega_max``.
+
+        ``u`` has shape (..., 2) (m/s, rad/s); a new float array of that shape is returned.
+        """
+        bound = np.array([self.v_max, self.omega_max])
+        return np.minimum(np.maximum(u, -bound), bound)
 
 
 @dataclass(frozen=True)

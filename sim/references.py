@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from plant.angles import wrap_angle
+
 _MAX_TURN = math.radians(175.0)  # sharper turns (near reversals) cannot be rounded
 
 
@@ -383,7 +385,7 @@ def _rounded_pieces(points: np.ndarray, radius: float) -> list[tuple[float, ...]
     delta = np.diff(points, axis=0)
     length = np.hypot(delta[:, 0], delta[:, 1])
     raw_heading = np.arctan2(delta[:, 1], delta[:, 0])
-    turn = (np.diff(raw_heading) + np.pi) % (2.0 * np.pi) - np.pi
+    turn = wrap_angle(np.diff(raw_heading))
     if np.any(np.abs(turn) > _MAX_TURN):
         i = int(np.argmax(np.abs(turn))) + 1
         raise ValueError(f"turn of {np.degrees(turn[i - 1]):.1f} deg at waypoint {i} (max 175)")

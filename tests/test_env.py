@@ -15,8 +15,9 @@ import learning
 from controllers.base import ControllerInput
 from learning.controller import LearnedController
 from learning.env import EnvConfig, SSMRTrackingEnv, TrainingDistribution
-from learning.observations import ObservationConfig, build_observation, wrap
+from learning.observations import ObservationConfig, build_observation
 from learning.reward import TERMS, RewardConfig, reward_terms
+from plant.angles import wrap_angle
 from plant.params import Geometry, InputLimits
 from plant.terrain import SlipPatch, wheel_slip
 
@@ -123,7 +124,7 @@ def test_robot_frame_errors_and_wrapped_heading():
         ObservationConfig(layout="paper"), InputLimits(), 0.0, [0, 0, -math.pi + 0.1, 0, 0],
         sample, [0, 0],
     )  # fmt: skip
-    assert paper[8] == pytest.approx(wrap(-0.2) / math.pi)
+    assert paper[8] == pytest.approx(wrap_angle(-0.2) / math.pi)
 
 
 def test_truncation_at_episode_length_and_termination_far_off_path():

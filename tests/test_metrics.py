@@ -13,7 +13,6 @@ from analysis.metrics import (
     settled_position_error,
     step_time_stats,
     total_variation,
-    wrap_angle,
 )
 from analysis.trace import TRACE_COLUMNS, Trace, TraceRecorder
 
@@ -28,16 +27,6 @@ def make_trace(n=201, dt=0.1, **overrides):
 
 
 # --- errors ---------------------------------------------------------------------------
-
-
-def test_wrap_angle_range_and_endpoints():
-    a = np.linspace(-20.0, 20.0, 4001)
-    w = wrap_angle(a)
-    assert np.all(w > -np.pi) and np.all(w <= np.pi)
-    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
-    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
-    assert wrap_angle(np.pi) == pytest.approx(np.pi)
-    assert wrap_angle(-np.pi) == pytest.approx(np.pi)
 
 
 def test_orientation_error_wraps_across_pi():

@@ -11,7 +11,8 @@ from scipy.integrate import solve_ivp
 from scipy.stats import chi2
 
 from plant import dynamics
-from plant.ekf import EKFConfig, wrap_angle
+from plant.angles import wrap_angle
+from plant.ekf import EKFConfig
 from plant.interface import Plant, PlantConfig
 from plant.params import PARAMETER_SETS, ModelParams, parameter_set
 from plant.sensors import SensorConfig, SensorSpec
@@ -433,3 +434,51 @@ def test_plant_step_matches_the_model():
     expected = dynamics.rk4_step(out.state, [0.5, 0.3], replace(P, x_c=0.2))
     np.testing.assert_allclose(nxt.state, expected, rtol=1e-12)
     assert nxt.t == pytest.approx(0.1)
+
+
+# --- angles -------------------------------------------------------------------------------
+
+
+def test_wrap_angle_range_and_endpoints():
+    a = np.linspace(-20.0, 20.0, 4001)
+    w = wrap_angle(a)
+    assert np.all(w > -np.pi) and np.all(w <= np.pi)
+    np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
+    np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
+    assert wrap_angle(math.pi) == math.pi
+    assert wrap_angle(-math.pi) == math.pi
+
+
+def test_wrap_angle_moves_angles_in_range_by_at_most_an_ulp_of_pi_and_floats_match_arrays():
+    rng = np.random.default_rng(0)
+    inside = np.concatenate([rng.uniform(-np.pi, np.pi, 1000), [1e-300, -1e-20, 0.0, np.pi]])
+    np.testing.assert_allclose(wrap_angle(inside), inside, rtol=0, atol=np.spacing(np.pi))
+    outside = rng.uniform(-50.0, 50.0, 1000)
+    scalar = np.array([wrap_angle(float(a)) for a in outside])
+    np.testing.assert_array_equal(scalar, wrap_angle(outside))
+    assert isinstance(wrap_angle(0.5), float)
+    np.testing.assert_allclose(wrap_angle(outside + 2.0 * np.pi), wrap_angle(outside), atol=1e-13)
+
+
+# --- input limits and inverse speed dynamics ----------------------------------------------
+
+
+def test_input_limits_clip_saturates_each_channel_and_keeps_shapes():
+    limits = ModelParams().limits
+    u = np.array([[2.0, -5.0], [-0.3, 0.7], [-9.0, 9.0]])
+    np.testing.assert_array_equal(
+        limits.clip(u), [[limits.v_max, -limits.omega_max], [-0.3, 0.7], [-1.0, 2.0]]
+    )
+    assert limits.clip([0.1, 0.2]).shape == (2,)
+
+
+def test_speed_input_inverts_the_speed_equations():
+    """rhs of the nominal model at u = speed_input(v, omega, v', omega') gives back the rates
+    (no slip; the rolling-resistance term is zero on the nominal model)."""
+    params = ModelParams()
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        v, omega, dv, domega = rng.uniform(-1.0, 1.0, 4)
+        u = dynamics.speed_input(params.beta, v, omega, dv, domega)
+        rates = dynamics.rhs(np.array([0.0, 0.0, 0.3, v, omega]), np.array(u), params)[3:]
+        np.testing.assert_allclose(rates, [dv, domega], atol=1e-12)
