@@ -18,16 +18,19 @@ import numpy as np
 from analysis.trace import Trace
 from plant.angles import wrap_angle
 
+INTEGRAL_CRITERIA = ("iae", "ise", "itae", "itse")
+TRACKING_METRICS: tuple[str, ...] = (
+    *(f"{error}_{criterion}" for error in ("pos", "psi", "v") for criterion in INTEGRAL_CRITERIA),
+    *("tv_v", "tv_omega", "tvu", "pos_rmse", "pos_max"),
+)
+"""The tracking criteria: the columns of paper Tables 4-6 (IAE, ISE, ITAE, ITSE of the
+position, heading and speed errors; total variation of the inputs) plus our settled position
+RMSE and maximum. Deterministic for a seed, so they are what regression tests compare."""
 METRIC_COLUMNS: tuple[str, ...] = (
-    "controller", "scenario", "seed",
-    "pos_iae", "pos_ise", "pos_itae", "pos_itse",
-    "psi_iae", "psi_ise", "psi_itae", "psi_itse",
-    "v_iae", "v_ise", "v_itae", "v_itse",
-    "tv_v", "tv_omega", "tvu",
-    "pos_rmse", "pos_max",
-    "step_ms_median", "step_ms_p95",
-    "solver_failures",
-)  # fmt: skip
+    *("controller", "scenario", "seed"),
+    *TRACKING_METRICS,
+    *("step_ms_median", "step_ms_p95", "solver_failures"),
+)
 """Keys of :func:`compute_metrics`, in order; callers may append extra metrics after them."""
 
 DEFAULT_SETTLE_TIME = 10.0

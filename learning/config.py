@@ -29,6 +29,7 @@ from typing import Any
 import yaml
 
 from learning.env import EnvConfig
+from sim.references import Lemniscate, Square
 
 
 class ConfigError(ValueError):
@@ -52,7 +53,7 @@ class TrainSettings:
     final_seeds : tuple of int
         Seeds of the final evaluation of the best checkpoint (the manifest's table).
     lemniscate_duration, square_duration : float
-        Evaluation run lengths, s (the nominal 168 s and 333.3 s).
+        Evaluation run lengths, s (default: the nominal references' own, 168 s and 333.3 s).
     target_lemniscate, target_square : float
         Position-RMSE targets after 10 s, m; the best checkpoint minimises
         max(rmse_lemniscate / target_lemniscate, rmse_square / target_square).
@@ -67,8 +68,8 @@ class TrainSettings:
     eval_freq: int = 10_000
     eval_seeds: tuple[int, ...] = (0,)
     final_seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
-    lemniscate_duration: float = 168.0
-    square_duration: float = 333.3
+    lemniscate_duration: float = Lemniscate().duration
+    square_duration: float = Square().duration
     target_lemniscate: float = 0.15
     target_square: float = 0.30
     check_seeds: tuple[int, ...] = (0,)

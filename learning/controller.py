@@ -12,7 +12,8 @@ True on the first call after ``reset`` (exactly as during training), and cleared
 A checkpoint is a folder holding ``model.zip`` and the run's ``config.yaml`` (which names
 the agent and the observation layout), or the path of a zip with ``config.yaml`` beside it.
 The shipped agents live in ``learning/agents/<name>/``; the registry's factories
-(:data:`ppo`, :data:`td3`, ...) load them, or ``checkpoint=`` instead. torch is imported
+(``learning.controller:ppo``, ``:td3``, ..., one per learned name of the registry) load
+them, or ``checkpoint=`` instead. torch is imported
 only when a checkpoint is loaded.
 """
 
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controllers import registry
 from controllers.base import ControllerInput
 from learning.algorithms import UnknownAgentError, get_spec
 from learning.config import ConfigError, load_run_config
@@ -145,7 +147,12 @@ class ShippedAgent:
         )
 
 
-ppo, ddpg, td3, sac = (ShippedAgent(n) for n in ("ppo", "ddpg", "td3", "sac"))
-ppo_lstm, ddpg_lstm, td3_lstm, sac_lstm = (
-    ShippedAgent(n) for n in ("ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm")
-)
+def __getattr__(name: str) -> ShippedAgent:
+    """``learning.controller.<agent>``: the registry factory of each learned controller.
+
+    The registry names them (``registry.names(kind="learned")``, entry points
+    ``"learning.controller:<agent>"``); this module keeps no second list.
+    """
+    if name in registry.names(kind="learned"):
+        return ShippedAgent(name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

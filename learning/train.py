@@ -41,12 +41,9 @@ from pathlib import Path
 
 from learning.algorithms import AGENTS
 from learning.config import ConfigError, RunConfig, load_run_config
+from sim.commands import UsageError, prepare_output
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
-
-
-class UsageError(ValueError):
-    """Command-line input that cannot be used (existing output, missing resume files)."""
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -80,11 +77,10 @@ def fresh_run(args) -> tuple[RunConfig, Path, Path]:
     config = dataclasses.replace(config, seed=config.seed if args.seed is None else args.seed)
     out = Path(args.out or f"train_runs/{config.agent}-seed{config.seed}")
     workdir = Path(args.workdir or Path("train_runs") / "work" / out.name)
-    if out.exists() and any(out.iterdir()):
-        if not args.force:
-            raise UsageError(f"{out} exists and is not empty; pass --force to overwrite it")
+    if args.force and out.is_dir() and any(out.iterdir()):
         shutil.rmtree(out)
         shutil.rmtree(workdir, ignore_errors=True)
+    prepare_output(out, refusal="pass --force to overwrite it")
     return config, out, workdir
 
 

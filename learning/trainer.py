@@ -12,7 +12,6 @@ import dataclasses
 import json
 import math
 import platform
-import subprocess
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -22,20 +21,7 @@ from learning.config import RunConfig, save_run_config, to_dict
 from learning.controller import LearnedController
 from learning.env import SSMRTrackingEnv
 from learning.evaluation import TrackingEvalCallback, durations, evaluate
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def git_commit() -> str:
-    """HEAD of the repository (with ``-dirty`` if tracked files changed), or "unknown"."""
-    try:
-        head, dirty = (
-            subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True).stdout
-            for cmd in (["git", "rev-parse", "HEAD"], ["git", "status", "--porcelain", "-uno"])
-        )
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return head.strip() + ("-dirty" if dirty.strip() else "")
+from sim.commands import git_commit
 
 
 class Trainer:

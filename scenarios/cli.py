@@ -20,6 +20,7 @@ from plant.interface import ESTIMATORS, PlantConfig
 from plant.params import ModelParams
 from plant.terrain import PRESETS, Terrain
 from scenarios.experiment import Experiment, build_controllers, run_experiment
+from sim.commands import UsageError, prepare_output
 
 #: Columns shown in the terminal table (all columns go to metrics.csv and summary.md).
 TERMINAL_METRICS = (
@@ -27,11 +28,6 @@ TERMINAL_METRICS = (
     "solver_failures",
 )  # fmt: skip
 LEARNED_DEFAULT_BASELINE = "nmpc"
-CLASSICAL = ("pi", "smc", "nmpc")
-
-
-class UsageError(ValueError):
-    """A mistake in the command line or its inputs: reported in one line, exit status 2."""
 
 
 def build_parser(scenario: str, description: str, waypoints: bool = False):
@@ -121,7 +117,7 @@ def controller_names(args) -> list[str]:
     """The --controller list followed by the --compare baselines, without repeats."""
     names = _split_names(args.controller, "--controller")
     if args.compare is None:
-        learned = [n for n in names if n not in CLASSICAL]
+        learned = [n for n in names if n in registry.names(kind="learned")]
         compare = [LEARNED_DEFAULT_BASELINE] if learned else []
     else:
         compare = _split_names(args.compare, "--compare") if args.compare else []
@@ -164,8 +160,8 @@ def check_numbers(args) -> None:
         )
 
 
-def prepare_output(scenario: str, output: Path | None, force: bool) -> Path:
-    """Create the output folder; never write into a non-empty one without ``force``."""
+def output_folder(scenario: str, output: Path | None, force: bool) -> Path:
+    """``--output``, or a new ``runs/<scenario>_<YYYYmmdd-HHMMSS>[_k]/``, prepared for writing."""
     if output is None:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         output = Path("runs") / f"{scenario}_{stamp}"
@@ -173,18 +169,7 @@ def prepare_output(scenario: str, output: Path | None, force: bool) -> Path:
         while output.exists():
             output = Path("runs") / f"{scenario}_{stamp}_{suffix}"
             suffix += 1
-    elif output.exists() and not output.is_dir():
-        raise UsageError(f"--output {output} exists and is not a folder")
-    elif output.exists() and any(output.iterdir()) and not force:
-        raise UsageError(f"--output {output} is not empty; pass --force to write into it")
-    try:
-        (output / "traces").mkdir(parents=True, exist_ok=True)
-        probe = output / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as err:
-        raise UsageError(f"cannot write to output folder {output}: {err.strerror}") from None
-    return output
+    return prepare_output(output, force, subfolders=("traces",))
 
 
 def write_outputs(
@@ -239,7 +224,7 @@ def run_cli(
         config = plant_config(args)
         reference = make_reference(args)
         extra_metrics, background = extras(args) if extras else (None, None)
-        out = prepare_output(scenario, args.output, args.force)
+        out = output_folder(scenario, args.output, args.force)
         controllers = build_controllers(names)
     except (UsageError, ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)

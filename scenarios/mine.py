@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import sys
 
-from scenarios.cli import UsageError, run_cli
+from scenarios.cli import run_cli
 from scenarios.mine_map import MineMap, clearance_scorer
+from sim.commands import UsageError
 from sim.references import WaypointPath
 
 

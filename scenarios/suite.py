@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -23,6 +22,7 @@ from tqdm import tqdm
 
 from controllers import registry
 from scenarios.suite_plan import Variant, build_tests
+from sim.commands import UsageError, git_commit, prepare_output
 
 SUITE_VERSION = 1
 _CONTROLLERS: dict = {}  # per worker process: controllers built once, reused across runs
@@ -41,10 +41,6 @@ class Task:
     def key(self) -> str:
         v = self.variant
         return f"{v.test}__{v.name}__{self.controller}__seed{self.seed}"
-
-
-class SuiteError(ValueError):
-    """A usage error: reported in one line with exit status 2."""
 
 
 def parse_args(argv=None):
@@ -99,19 +95,19 @@ def plan(args) -> tuple[list[Task], dict]:
     chosen = [t.strip() for t in args.tests.split(",") if t.strip()]
     unknown = [t for t in chosen if t not in tests]
     if unknown or not chosen:
-        raise SuiteError(f"unknown test(s) {unknown}; tests: {', '.join(tests)}")
+        raise UsageError(f"unknown test(s) {unknown}; tests: {', '.join(tests)}")
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     if not names:
-        raise SuiteError("--controllers needs at least one name")
+        raise UsageError("--controllers needs at least one name")
     for name in names:
         try:
             registry.check(name)
         except registry.UnknownControllerError as err:
-            raise SuiteError(str(err)) from None
+            raise UsageError(str(err)) from None
     if args.seeds < 1:
-        raise SuiteError(f"--seeds must be at least 1, got {args.seeds}")
+        raise UsageError(f"--seeds must be at least 1, got {args.seeds}")
     if args.workers < 1:
-        raise SuiteError(f"--workers must be at least 1, got {args.workers}")
+        raise UsageError(f"--workers must be at least 1, got {args.workers}")
     tasks = [
         Task(variant, name, seed, save_trace=(seed == 0))
         for test in chosen
@@ -127,23 +123,21 @@ def plan(args) -> tuple[list[Task], dict]:
     return tasks, settings
 
 
-def prepare_output(out: Path, settings: dict) -> None:
+def prepare_suite_output(out: Path, settings: dict) -> None:
     """Create or resume ``out``; refuse a folder that holds anything else."""
     manifest = out / "suite.json"
-    if manifest.exists():
-        if json.loads(manifest.read_text()) != json.loads(json.dumps(settings)):
-            raise SuiteError(
-                f"{out} holds results of another suite (different settings, e.g. --quick); "
-                "choose another --output or delete it"
-            )
-    elif out.exists() and any(out.iterdir()):
-        raise SuiteError(f"{out} is not empty and holds no suite results; choose another --output")
+    resume = manifest.exists()
+    if resume and json.loads(manifest.read_text()) != json.loads(json.dumps(settings)):
+        raise UsageError(
+            f"{out} holds results of another suite (different settings, e.g. --quick); "
+            "choose another --output or delete it"
+        )
+    refusal = "it holds no suite results; choose another --output"
+    prepare_output(out, force=resume, subfolders=("cache", "traces"), refusal=refusal)
     try:
-        (out / "cache").mkdir(parents=True, exist_ok=True)
-        (out / "traces").mkdir(exist_ok=True)
         manifest.write_text(json.dumps(settings, indent=1) + "\n")
     except OSError as err:
-        raise SuiteError(f"cannot write to {out}: {err.strerror}") from None
+        raise UsageError(f"cannot write to {out}: {err.strerror}") from None
 
 
 def run_task(task: Task, out: str) -> tuple[str, dict]:
@@ -197,22 +191,12 @@ def execute(tasks: list[Task], out: Path, workers: int) -> dict[str, dict]:
     return rows
 
 
-def git_commit() -> str:
-    try:
-        result = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        )
-        return result.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         tasks, settings = plan(args)
-        prepare_output(args.output, settings)
-    except SuiteError as err:
+        prepare_suite_output(args.output, settings)
+    except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     tic = time.perf_counter()

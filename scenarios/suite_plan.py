@@ -105,13 +105,13 @@ def _durations(quick: bool) -> dict:
             "terrain_lemniscate": 30.0,
             "terrain_square": 30.0,
         }
-    mine = shipped_map().mine_reference().duration
+    square = Square().duration
     return {
-        "lemniscate": 168.0,
-        "square": 333.3,
-        "mine": mine,
+        "lemniscate": Lemniscate().duration,
+        "square": square,
+        "mine": shipped_map().mine_reference().duration,
         "terrain_lemniscate": 800.0,
-        "terrain_square": 333.3,
+        "terrain_square": square,
     }
 
 

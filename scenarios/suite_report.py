@@ -13,14 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from analysis import plots, tables
+from analysis.metrics import TRACKING_METRICS
 from analysis.trace import Trace
+from controllers import registry
 
-#: The columns of the paper's Tables 4-6, plus our settled RMSE and maximum.
-PAPER_METRICS = (
-    "pos_iae", "pos_ise", "pos_itae", "pos_itse", "psi_iae", "psi_ise", "psi_itae",
-    "psi_itse", "v_iae", "v_ise", "v_itae", "v_itse", "tv_v", "tv_omega", "tvu", "pos_rmse",
-    "pos_max",
-)  # fmt: skip
 SHORT_METRICS = ("pos_rmse", "pos_max", "pos_iae", "psi_iae", "v_iae", "tvu")
 TEST_TITLES = {
     "lemniscate": "Lemniscate, nominal (paper Table 4)",
@@ -31,7 +27,8 @@ TEST_TITLES = {
     "oracle": "Oracle estimator (true state): the cost of partial observability",
     "memory": "MLP vs LSTM on slippery uneven ground with b1, b2 at +25 %",
 }
-MLP = ("ppo", "ddpg", "td3", "sac")
+#: The learned agents without memory (each has an ``<name>_lstm`` version).
+MLP = tuple(n for n in registry.names(kind="learned") if not n.endswith("_lstm"))
 
 
 def by_test(rows: list[dict]) -> dict[str, list[dict]]:
@@ -49,7 +46,7 @@ def grouping(test: str) -> tuple[str, ...]:
 
 def metrics_for(test: str) -> tuple[str, ...]:
     extra = ("min_clearance", "wall_contacts") if test == "mine" else ()
-    return (*PAPER_METRICS, *extra)
+    return (*TRACKING_METRICS, *extra)
 
 
 def write_tables(rows_by_test: dict, folder: Path) -> dict[str, list]:

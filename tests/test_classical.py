@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controllers import registry
 from controllers.base import Controller, ControllerInput
 from controllers.pi import design_report, design_speed_loop
 from controllers.registry import make
@@ -18,7 +19,7 @@ from plant.interface import Plant, PlantConfig
 from plant.params import ModelParams
 from sim.references import Lemniscate, Square, initial_state
 
-CLASSICAL = ("pi", "smc", "nmpc")
+CLASSICAL = registry.names(kind="classical")
 NOMINAL = ModelParams()
 DT = 0.1
 

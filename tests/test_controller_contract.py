@@ -81,6 +81,17 @@ def test_register_refuses_to_replace_silently():
         registry.register("pi", "controllers.smc:SlidingModeController")
 
 
+def test_names_by_kind_split_the_registry():
+    classical, learned = registry.names(kind="classical"), registry.names(kind="learned")
+    assert classical == ["pi", "smc", "nmpc"]
+    assert registry.names() == classical + learned and len(learned) == 8
+    assert {registry.kind(n) for n in learned} == {"learned"}
+    with pytest.raises(ValueError, match="kind must be one of"):
+        registry.names(kind="neural")
+    with pytest.raises(ValueError, match="kind must be one of"):
+        registry.register("probe", "controllers.pi:PIController", kind="neural")
+
+
 def test_classical_controllers_import_neither_torch_nor_casadi_for_pi():
     code = (
         "import sys; from controllers import registry; registry.make('pi'); registry.make('smc');"

@@ -87,6 +87,7 @@ def test_existing_output_is_not_overwritten_without_force(tmp_path, capsys):
 
 def test_the_table_names_all_eight_agents():
     assert set(AGENTS) == {*MLP_AGENTS, "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm"}
+    assert list(AGENTS) == registry.names(kind="learned")  # the registry's list, in order
     with pytest.raises(UnknownAgentError, match="agents: ppo"):
         get_spec("a2c")
     for agent in MLP_AGENTS:

@@ -17,7 +17,7 @@ from controllers import registry
 from learning.controller import AGENT_DIR
 from learning.evaluation import evaluate
 
-SHIPPED = ["ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm"]
+SHIPPED = registry.names(kind="learned")
 TOLERANCE = {"rel": 0.02, "abs": 2e-3}  # m: 2 % or 2 mm, whichever is larger
 MAX_ZIP_BYTES = 400_000
 TARGETS = {"lemniscate": 0.15, "square": 0.30}
@@ -28,6 +28,11 @@ def _manifest(name: str) -> dict:
     if not path.is_file():
         pytest.fail(f"{name} is not shipped: no {path}")
     return json.loads(path.read_text())
+
+
+def test_the_shipped_folders_are_the_registered_learned_controllers():
+    assert sorted(p.name for p in AGENT_DIR.iterdir() if p.is_dir()) == sorted(SHIPPED)
+    assert len(SHIPPED) == 8 and not set(SHIPPED) & set(registry.names(kind="classical"))
 
 
 @pytest.fixture(params=SHIPPED)

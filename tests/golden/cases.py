@@ -6,7 +6,7 @@ test ``tests/test_regression.py`` recomputes them and compares with per-quantity
 
 from __future__ import annotations
 
-from analysis.metrics import compute_metrics
+from analysis.metrics import TRACKING_METRICS, compute_metrics
 from controllers import registry
 from plant.interface import PlantConfig
 from plant.params import ModelParams
@@ -26,11 +26,7 @@ CASES = {
 }
 
 #: Metrics under regression (timings are machine-dependent and excluded).
-CHECKED = (
-    "pos_iae", "pos_ise", "pos_itae", "pos_itse", "psi_iae", "psi_ise", "psi_itae", "psi_itse",
-    "v_iae", "v_ise", "v_itae", "v_itse", "tv_v", "tv_omega", "tvu", "pos_rmse", "pos_max",
-    "solver_failures",
-)  # fmt: skip
+CHECKED = (*TRACKING_METRICS, "solver_failures")
 
 REFERENCES = {"lemniscate": Lemniscate, "square": Square}
 
