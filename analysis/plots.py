@@ -25,17 +25,23 @@ DPI = 150
 """Resolution of saved figures (dots per inch)."""
 
 CONTROLLER_COLORS: dict[str, str] = {
-    "nmpc": "#1f77b4", "smc": "#ff7f0e", "pi": "#2ca02c",
-    "ppo": "#d62728", "ppo_lstm": "#8b1a1a",
-    "ddpg": "#9467bd", "ddpg_lstm": "#4b2c83",
-    "td3": "#8c564b", "td3_lstm": "#4e2f28",
-    "sac": "#e377c2", "sac_lstm": "#a0307f",
-}  # fmt: skip
+    "nmpc": "#1f77b4",
+    "smc": "#ff7f0e",
+    "pi": "#2ca02c",
+    "ppo": "#d62728",
+    "ppo_lstm": "#8b1a1a",
+    "ddpg": "#9467bd",
+    "ddpg_lstm": "#4b2c83",
+    "td3": "#8c564b",
+    "td3_lstm": "#4e2f28",
+    "sac": "#e377c2",
+    "sac_lstm": "#a0307f",
+}
 """Fixed colour per known controller name; LSTM variants are darker shades of their base."""
 
-FALLBACK_COLORS: tuple[str, ...] = (
-    "#7f7f7f", "#bcbd22", "#17becf", "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173",
-)  # fmt: skip
+FALLBACK_COLORS: tuple[str, ...] = tuple(
+    "#7f7f7f #bcbd22 #17becf #393b79 #637939 #8c6d31 #843c39 #7b4173".split()
+)
 """Colours for other names, picked by a stable hash (CRC-32) of the name."""
 
 
@@ -130,8 +136,11 @@ def plot_errors(traces: Sequence[Trace], path: str | Path) -> Path:
         e = tracking_errors(trace)
         return [e["pos"], e["psi"], e["v"]]
 
-    labels = ["position error $e_p$ (m)", r"orientation error $e_\psi$ (rad)",
-              "speed error $e_v$ (m/s)"]  # fmt: skip
+    labels = [
+        "position error $e_p$ (m)",
+        r"orientation error $e_\psi$ (rad)",
+        "speed error $e_v$ (m/s)",
+    ]
     return _plot_series(traces, path, errors, labels)
 
 
@@ -173,8 +182,17 @@ def plot_metric_curve(
     fig, ax = plt.subplots(figsize=(6.0, 4.0))
     for name, points in lines.items():
         x, mean, std = np.array(sorted(points), dtype=float).T
-        ax.errorbar(x, mean, yerr=std, color=controller_color(name), marker="o", ms=4,
-                    capsize=3, lw=1.2, label=name)  # fmt: skip
+        ax.errorbar(
+            x,
+            mean,
+            yerr=std,
+            color=controller_color(name),
+            marker="o",
+            ms=4,
+            capsize=3,
+            lw=1.2,
+            label=name,
+        )
     ax.set_xlabel(xlabel or x_key)
     ax.set_ylabel(ylabel or metric)
     ax.grid(True, alpha=0.3)

@@ -18,14 +18,19 @@ from pathlib import Path
 
 import numpy as np
 
+from plant.dynamics import INPUT_NAMES, STATE_NAMES
+
+STATE_COLUMNS = STATE_NAMES
+ESTIMATE_COLUMNS = tuple(f"{name}_hat" for name in STATE_NAMES)
+REFERENCE_COLUMNS = tuple(f"{name}_ref" for name in STATE_NAMES)
 TRACE_COLUMNS: tuple[str, ...] = (
     "t",
-    "x", "y", "psi", "v", "omega",
-    "x_hat", "y_hat", "psi_hat", "v_hat", "omega_hat",
-    "x_ref", "y_ref", "psi_ref", "v_ref", "omega_ref",
-    "u_v", "u_omega",
+    *STATE_COLUMNS,
+    *ESTIMATE_COLUMNS,
+    *REFERENCE_COLUMNS,
+    *INPUT_NAMES,
     "step_ms",
-)  # fmt: skip
+)
 """Standard per-step columns, in the order they are stored and written to CSV."""
 
 METADATA_FIELDS: tuple[str, ...] = ("controller", "scenario", "seed", "solver_failures")
@@ -106,8 +111,7 @@ class Trace:
         for name in self.column_names[1:]:
             if len(self.column(name)) != n:
                 raise ValueError(
-                    f"column {name!r} has {len(self.column(name))} samples, "
-                    f"but 't' has {n}"
+                    f"column {name!r} has {len(self.column(name))} samples, but 't' has {n}"
                 )
 
     def _check_time(self) -> None:

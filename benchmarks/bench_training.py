@@ -96,8 +96,10 @@ def main(argv=None) -> None:
     parser.add_argument("--updates", type=int, default=300, help="gradient steps timed")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    print(f"{'agent':9} {'env st/s':>9} {'grad st/s':>10} {'target s':>9} {'at step':>8} "
-          f"{'run wall s':>10} {'run cpu s':>9}")  # fmt: skip
+    print(
+        f"{'agent':9} {'env st/s':>9} {'grad st/s':>10} {'target s':>9} {'at step':>8} "
+        f"{'run wall s':>10} {'run cpu s':>9}"
+    )
     for agent in args.agents:
         config = load_run_config(ROOT / "learning" / "configs" / f"{agent}.yaml")
         env_rate = env_steps_per_s(config, args.steps)

@@ -137,8 +137,13 @@ class NMPCController:
         bounds = self._input_bounds()
         started = time.perf_counter()
         sol = self._solver(
-            x0=self._pack(), p=params, lbg=self._lbg, ubg=self._ubg,
-            lam_x0=self._lam_w, lam_g0=self._lam_g, **bounds,
+            x0=self._pack(),
+            p=params,
+            lbg=self._lbg,
+            ubg=self._ubg,
+            lam_x0=self._lam_w,
+            lam_g0=self._lam_g,
+            **bounds,
         )
         self.solve_times.append(time.perf_counter() - started)
         if self._solver.stats()["success"]:

@@ -53,7 +53,8 @@ class TrainSettings:
     final_seeds : tuple of int
         Seeds of the final evaluation of the best checkpoint (the manifest's table).
     lemniscate_duration, square_duration : float
-        Evaluation run lengths, s (default: the nominal references' own, 168 s and 333.3 s).
+        Evaluation run lengths, s (default: the nominal references' own, 168 s and 333.3 s,
+        the latter rounded to the 0.1-s control period as the shipped configs record it).
     target_lemniscate, target_square : float
         Position-RMSE targets after 10 s, m; the best checkpoint minimises
         max(rmse_lemniscate / target_lemniscate, rmse_square / target_square).
@@ -69,7 +70,7 @@ class TrainSettings:
     eval_seeds: tuple[int, ...] = (0,)
     final_seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     lemniscate_duration: float = Lemniscate().duration
-    square_duration: float = Square().duration
+    square_duration: float = round(Square().duration, 1)  # one control period: 3333 steps
     target_lemniscate: float = 0.15
     target_square: float = 0.30
     check_seeds: tuple[int, ...] = (0,)

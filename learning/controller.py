@@ -108,9 +108,13 @@ class LearnedController:
     def act(self, obs: ControllerInput) -> np.ndarray:
         """u = (a_0 v_max, a_1 omega_max) for the deterministic action a of the agent."""
         o = build_observation(
-            self.observation, self._limits, obs.t, obs.estimate,
-            reference_sampler(obs.reference), self._prev_action,
-        )  # fmt: skip
+            self.observation,
+            self._limits,
+            obs.t,
+            obs.estimate,
+            reference_sampler(obs.reference),
+            self._prev_action,
+        )
         action, self._state = self.model.predict(
             o[None], state=self._state, episode_start=self._episode_start, deterministic=True
         )

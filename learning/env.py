@@ -184,9 +184,13 @@ class SSMRTrackingEnv(gym.Env):
     def _observe(self, out) -> np.ndarray:
         self.plant_step = out
         return build_observation(
-            self.config.observation, self._limits, self._t0 + out.t, out.estimate,
-            self._sample, self._prev_action,
-        )  # fmt: skip
+            self.config.observation,
+            self._limits,
+            self._t0 + out.t,
+            out.estimate,
+            self._sample,
+            self._prev_action,
+        )
 
     def _draw_reference(self, rng: np.random.Generator):
         """A training reference and the phase (s) it is entered at."""

@@ -56,15 +56,12 @@ def evaluate(
     """
     plant_config = plant_config or PlantConfig()
     references = nominal_references()
-    return {
-        name: [
-            float(compute_metrics(
-                run_episode(controller, references[name], plant_config, int(seed), durations[name])
-            )["pos_rmse"])
-            for seed in seeds
-        ]
-        for name in SCENARIOS
-    }  # fmt: skip
+
+    def pos_rmse(name: str, seed) -> float:
+        trace = run_episode(controller, references[name], plant_config, int(seed), durations[name])
+        return float(compute_metrics(trace)["pos_rmse"])
+
+    return {name: [pos_rmse(name, seed) for seed in seeds] for name in SCENARIOS}
 
 
 def score(results: dict[str, list[float]], settings: TrainSettings) -> float:
@@ -106,10 +103,17 @@ class TrackingEvalCallback(BaseCallback):
     """
 
     def __init__(
-        self, observation, settings: TrainSettings, best_path, last_path, history_csv,
-        name: str = "agent", best_score: float = math.inf, on_checkpoint=None,
+        self,
+        observation,
+        settings: TrainSettings,
+        best_path,
+        last_path,
+        history_csv,
+        name: str = "agent",
+        best_score: float = math.inf,
+        on_checkpoint=None,
         wall_offset: float = 0.0,
-    ):  # fmt: skip
+    ):
         super().__init__(verbose=0)
         self.observation, self.settings, self.name = observation, settings, name
         self.best_path, self.last_path = Path(best_path), Path(last_path)

@@ -129,10 +129,18 @@ def _paper(config, limits, s, ref) -> list[float]:
     x, y, psi, v, omega = s
     p, e, vm, wm = config.position_scale, config.error_scale, limits.v_max, limits.omega_max
     return [
-        x / p, y / p, math.sin(psi), math.cos(psi), v / vm, omega / wm,
-        (ref[0] - x) / e, (ref[1] - y) / e, wrap_angle(ref[2] - psi) / math.pi,
-        (ref[3] - v) / vm, (ref[4] - omega) / wm,
-    ]  # fmt: skip
+        x / p,
+        y / p,
+        math.sin(psi),
+        math.cos(psi),
+        v / vm,
+        omega / wm,
+        (ref[0] - x) / e,
+        (ref[1] - y) / e,
+        wrap_angle(ref[2] - psi) / math.pi,
+        (ref[3] - v) / vm,
+        (ref[4] - omega) / wm,
+    ]
 
 
 def _robot_preview(config, limits, s, ref, t, sample) -> list[float]:
@@ -141,9 +149,14 @@ def _robot_preview(config, limits, s, ref, t, sample) -> list[float]:
     e, d, vm, wm = config.error_scale, config.preview_scale, limits.v_max, limits.omega_max
     ex, ey = ref[0] - x, ref[1] - y
     values = [
-        (c * ex + sn * ey) / e, (-sn * ex + c * ey) / e, wrap_angle(ref[2] - psi) / math.pi,
-        v / vm, omega / wm, ref[3] / vm, ref[4] / wm,
-    ]  # fmt: skip
+        (c * ex + sn * ey) / e,
+        (-sn * ex + c * ey) / e,
+        wrap_angle(ref[2] - psi) / math.pi,
+        v / vm,
+        omega / wm,
+        ref[3] / vm,
+        ref[4] / wm,
+    ]
     for tau in config.preview_times:
         xr, yr, psir = sample(t + tau)[:3]
         dx, dy = xr - x, yr - y

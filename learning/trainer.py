@@ -58,19 +58,25 @@ class Trainer:
         self.manifest.setdefault("commands", []).append(command)
         model = self._model()
         callback = TrackingEvalCallback(
-            self.config.env.observation, self.config.train,
-            best_path=self.out / "model.zip", last_path=self.workdir / "last.zip",
-            history_csv=self.out / "evaluations.csv", name=self.config.agent,
-            best_score=self.manifest.get("best_score", math.inf), on_checkpoint=self._checkpoint,
+            self.config.env.observation,
+            self.config.train,
+            best_path=self.out / "model.zip",
+            last_path=self.workdir / "last.zip",
+            history_csv=self.out / "evaluations.csv",
+            name=self.config.agent,
+            best_score=self.manifest.get("best_score", math.inf),
+            on_checkpoint=self._checkpoint,
             wall_offset=self._wall_before,
-        )  # fmt: skip
+        )
         self._tic, self._cpu_tic = time.perf_counter(), time.process_time()
         remaining = max(self.config.train.total_steps - model.num_timesteps, 0)
         try:
             model.learn(
-                total_timesteps=remaining, callback=callback, progress_bar=True,
+                total_timesteps=remaining,
+                callback=callback,
+                progress_bar=True,
                 reset_num_timesteps=not self.resumed,
-            )  # fmt: skip
+            )
         except KeyboardInterrupt:
             self._save_bulky(model)
             self._write_manifest(model, callback, "interrupted")
@@ -93,9 +99,11 @@ class Trainer:
             ),
         )
         return make_vec_env(
-            SSMRTrackingEnv, n_envs=self.config.train.n_envs, seed=seed,
+            SSMRTrackingEnv,
+            n_envs=self.config.train.n_envs,
+            seed=seed,
             env_kwargs={"config": cfg},
-        )  # fmt: skip
+        )
 
     def _model(self):
         """Build a new model, or load the last checkpoint (and replay buffer) to resume."""
@@ -187,5 +195,7 @@ class Trainer:
             "wall_s": round(time.perf_counter() - tic, 1),
         }
         self.manifest["check"] = {
-            "seeds": list(train.check_seeds), "durations_s": check_durations, **check,
-        }  # fmt: skip
+            "seeds": list(train.check_seeds),
+            "durations_s": check_durations,
+            **check,
+        }

@@ -2,7 +2,8 @@
 
 Filter state ``[x, y, psi, v, omega, b_g]``: the robot state of paper Eq. 10 and the gyro
 bias (rad/s, random walk). Prediction runs the nominal model (RK4, no slip) with the applied
-input; its covariance uses the Jacobian of one Euler period. Measurement models:
+input; its covariance uses the transition Jacobian of one period from the fourth-order
+series of the matrix exponential (:func:`plant.dynamics.jacobians`). Measurement models:
 
     position  z = [x, y]                    heading   z = psi (residual wrapped)
     gyro      z = omega + b_g               encoders  z = [v - c omega, v + c omega]
@@ -20,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+from scipy.linalg import block_diag
 
 from plant.angles import wrap_angle
 from plant.dynamics import jacobians, rk4_step_scalar
@@ -146,7 +148,7 @@ class SSMREKF:
             return 0
         h_all = np.vstack(hs)
         y_all = np.concatenate(zs).reshape(-1, 1)
-        r_all = _block_diag(rs)
+        r_all = block_diag(*rs)
         # The residual is computed here (with heading wrap), so hand filterpy z = y + Hx.
         self.filter.update(
             y_all,
@@ -190,14 +192,3 @@ def _measurement_jacobians(c: float) -> dict[str, np.ndarray]:
         "heading": np.array([[0, 0, 1.0, 0, 0, 0]]),
         "encoders": np.array([[0, 0, 0, 1.0, -c, 0], [0, 0, 0, 1.0, c, 0]]),
     }
-
-
-def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
-    n = sum(b.shape[0] for b in blocks)
-    out = np.zeros((n, n))
-    i = 0
-    for b in blocks:
-        k = b.shape[0]
-        out[i : i + k, i : i + k] = b
-        i += k
-    return out

@@ -24,9 +24,15 @@ from sim.commands import UsageError, prepare_output
 
 #: Columns shown in the terminal table (all columns go to metrics.csv and summary.md).
 TERMINAL_METRICS = (
-    "pos_rmse", "pos_max", "pos_iae", "psi_iae", "v_iae", "tvu", "step_ms_median",
+    "pos_rmse",
+    "pos_max",
+    "pos_iae",
+    "psi_iae",
+    "v_iae",
+    "tvu",
+    "step_ms_median",
     "solver_failures",
-)  # fmt: skip
+)
 LEARNED_DEFAULT_BASELINE = "nmpc"
 
 
@@ -230,14 +236,20 @@ def run_cli(
         print(f"error: {err}", file=sys.stderr)
         return 2
     experiment = Experiment(
-        scenario, reference, config, seeds=tuple(range(args.seeds)),
-        duration=args.duration, settle_time=args.settle_time, paper_units=args.paper_units,
+        scenario,
+        reference,
+        config,
+        seeds=tuple(range(args.seeds)),
+        duration=args.duration,
+        settle_time=args.settle_time,
+        paper_units=args.paper_units,
         extra_metrics=extra_metrics,
-    )  # fmt: skip
+    )
     rows, traces = run_experiment(
-        controllers, experiment,
+        controllers,
+        experiment,
         progress=lambda name, seed: print(f"running {name:10s} seed {seed}", file=sys.stderr),
-    )  # fmt: skip
+    )
     extra = [k for k in rows[0] if k not in METRIC_COLUMNS]
     tables.print_table(tables.aggregate(rows), [*TERMINAL_METRICS, *extra])
     write_outputs(out, rows, traces, experiment, not args.no_plot, background)

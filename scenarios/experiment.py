@@ -63,9 +63,13 @@ def build_controllers(names: Sequence[str], nominal: ModelParams | None = None) 
 def run_one(controller, experiment: Experiment, seed: int) -> tuple[dict, Trace]:
     """One run of one controller: its metric row and trace."""
     trace = run_episode(
-        controller, experiment.reference, experiment.plant, seed,
-        duration=experiment.duration, scenario=experiment.name,
-    )  # fmt: skip
+        controller,
+        experiment.reference,
+        experiment.plant,
+        seed,
+        duration=experiment.duration,
+        scenario=experiment.name,
+    )
     extra = dict(experiment.labels)
     if experiment.extra_metrics is not None:
         extra.update(experiment.extra_metrics(trace))

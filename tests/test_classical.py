@@ -114,8 +114,9 @@ def test_nmpc_nan_estimate_is_a_counted_failure_with_a_safe_input(controllers):
     nmpc.reset()
     reference = Lemniscate()
     good = initial_state(reference)
-    planned = [nmpc.act(ControllerInput(k * DT, good, np.zeros((5, 5)), reference, DT))
-               for k in range(3)]
+    planned = [
+        nmpc.act(ControllerInput(k * DT, good, np.zeros((5, 5)), reference, DT)) for k in range(3)
+    ]
     bad = good.copy()
     bad[0] = np.nan
     u = nmpc.act(ControllerInput(3 * DT, bad, np.zeros((5, 5)), reference, DT))
@@ -173,9 +174,12 @@ def test_pi_design_report_names_gains_and_margins(controllers):
 
 #: Spec targets: position RMSE (m) after t >= 10 s, EKF in the loop, mean over 5 seeds.
 TARGETS = {
-    ("nmpc", "lemniscate"): 0.05, ("nmpc", "square"): 0.15,
-    ("pi", "lemniscate"): 0.10, ("pi", "square"): 0.30,
-    ("smc", "lemniscate"): 0.10, ("smc", "square"): 0.30,
+    ("nmpc", "lemniscate"): 0.05,
+    ("nmpc", "square"): 0.15,
+    ("pi", "lemniscate"): 0.10,
+    ("pi", "square"): 0.30,
+    ("smc", "lemniscate"): 0.10,
+    ("smc", "square"): 0.30,
 }
 
 

@@ -16,8 +16,11 @@ from scenarios import lemniscate, mine, square
 def _run(module, *args, cwd=None):
     return subprocess.run(
         [sys.executable, "-m", f"scenarios.{module}", *args],
-        capture_output=True, text=True, cwd=cwd, timeout=300,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
+    )
 
 
 def test_square_smoke_writes_everything(tmp_path):

@@ -105,9 +105,13 @@ def test_observation_comes_from_the_estimate_and_matches_the_adapter():
         env_obs.append(obs)
     np.testing.assert_array_equal(np.array(model.seen), np.array(env_obs[:10]))
     from_truth = build_observation(
-        env.config.observation, InputLimits(), env.reference_time, env.plant_step.state,
-        env.reference.state_scalar, np.array([0.4, -0.2]),
-    )  # fmt: skip
+        env.config.observation,
+        InputLimits(),
+        env.reference_time,
+        env.plant_step.state,
+        env.reference.state_scalar,
+        np.array([0.4, -0.2]),
+    )
     assert not np.array_equal(from_truth, obs)
 
 
@@ -121,9 +125,13 @@ def test_robot_frame_errors_and_wrapped_heading():
     obs = build_observation(config, InputLimits(), 0.0, [0, 0, math.pi / 2, 0, 0], sample, [0, 0])
     assert obs[0] == pytest.approx(0.0, abs=1e-7) and obs[1] == pytest.approx(-1.0)
     paper = build_observation(
-        ObservationConfig(layout="paper"), InputLimits(), 0.0, [0, 0, -math.pi + 0.1, 0, 0],
-        sample, [0, 0],
-    )  # fmt: skip
+        ObservationConfig(layout="paper"),
+        InputLimits(),
+        0.0,
+        [0, 0, -math.pi + 0.1, 0, 0],
+        sample,
+        [0, 0],
+    )
     assert paper[8] == pytest.approx(wrap_angle(-0.2) / math.pi)
 
 
@@ -170,9 +178,7 @@ def test_zero_error_gives_the_maximum_reward():
     assert set(TERMS) <= set(terms)
 
 
-@pytest.mark.parametrize(
-    ("term", "index"), [("r_p", 0), ("r_p", 1), ("r_psi", 2), ("r_v", 3)]
-)
+@pytest.mark.parametrize(("term", "index"), [("r_p", 0), ("r_p", 1), ("r_psi", 2), ("r_v", 3)])
 def test_each_tracking_term_falls_with_its_error(term, index):
     values = []
     for error in (0.0, 0.05, 0.2, 0.8):

@@ -32,12 +32,17 @@ def _tiny_config(tmp_path, agent, **train):
     data = {
         "agent": agent,
         "train": {
-            "total_steps": 256, "eval_freq": 128, "lemniscate_duration": 11.0,
-            "square_duration": 11.0, "final_seeds": [0], "check_duration": 11.0, **train,
+            "total_steps": 256,
+            "eval_freq": 128,
+            "lemniscate_duration": 11.0,
+            "square_duration": 11.0,
+            "final_seeds": [0],
+            "check_duration": 11.0,
+            **train,
         },
         "env": {"episode_length": 10.0},
         "algorithm": TINY_ALGORITHM[agent],
-    }  # fmt: skip
+    }
     path = tmp_path / f"{agent}.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
@@ -58,8 +63,11 @@ def test_train_save_load_and_act_through_the_adapter(tmp_path, agent):
     assert manifest["commands"][0].startswith(f"python -m learning.train --agent {agent}")
     assert len(manifest["evaluation"]["lemniscate"]) == 1 and "square" in manifest["check"]
     assert {p.name for p in out.iterdir()} == {
-        "model.zip", "config.yaml", "manifest.json", "evaluations.csv",
-    }  # fmt: skip
+        "model.zip",
+        "config.yaml",
+        "manifest.json",
+        "evaluations.csv",
+    }
     assert (work / "tb").is_dir() and (work / "last.zip").is_file()
     controller = registry.make(agent, checkpoint=out)
     reference = Lemniscate()

@@ -206,8 +206,11 @@ def test_trace_mismatched_length_names_column():
     with pytest.raises(ValueError, match="'psi_ref'"):
         make_trace(psi_ref=np.zeros(7))
     with pytest.raises(ValueError, match="'slip'"):
-        Trace(**{n: np.zeros(3) for n in TRACE_COLUMNS[1:]}, t=np.arange(3.0),
-              extra={"slip": np.zeros(2)})  # fmt: skip
+        Trace(
+            **{n: np.zeros(3) for n in TRACE_COLUMNS[1:]},
+            t=np.arange(3.0),
+            extra={"slip": np.zeros(2)},
+        )
 
 
 def test_trace_time_validation():
@@ -231,11 +234,18 @@ def test_trace_csv_round_trip_bit_exact(tmp_path):
     columns = {name: rng.normal(size=n) * 10.0 ** rng.integers(-8, 8) for name in TRACE_COLUMNS}
     columns["t"] = np.cumsum(rng.uniform(0.01, 0.2, size=n))
     columns["step_ms"][3] = np.nan
-    trace = Trace(**columns, controller="td3_lstm", scenario="mine, tunnel", seed=7,
-                  solver_failures=2, extra={"clearance": rng.uniform(size=n)})  # fmt: skip
+    trace = Trace(
+        **columns,
+        controller="td3_lstm",
+        scenario="mine, tunnel",
+        seed=7,
+        solver_failures=2,
+        extra={"clearance": rng.uniform(size=n)},
+    )
     back = Trace.from_csv(trace.to_csv(tmp_path / "run.csv"))
-    header = [line for line in (tmp_path / "run.csv").read_text().splitlines()
-              if not line.startswith("#")][0]  # fmt: skip
+    header = [
+        line for line in (tmp_path / "run.csv").read_text().splitlines() if not line.startswith("#")
+    ][0]
     assert header.split(",") == [*TRACE_COLUMNS, "clearance"]
     for name in trace.column_names:
         np.testing.assert_array_equal(back.column(name), trace.column(name), err_msg=name)
@@ -252,8 +262,12 @@ def test_recorder_builds_trace_with_extra_columns():
     assert len(trace) == len(rec) == 4
     np.testing.assert_array_equal(trace.u_omega, [0.0, 1.0, 2.0, 3.0])
     np.testing.assert_allclose(trace.extra["slip"], [0.0, 0.1, 0.2, 0.3])
-    assert trace.metadata() == {"controller": "smc", "scenario": "lemniscate", "seed": 1,
-                                "solver_failures": 1}  # fmt: skip
+    assert trace.metadata() == {
+        "controller": "smc",
+        "scenario": "lemniscate",
+        "seed": 1,
+        "solver_failures": 1,
+    }
 
 
 def test_recorder_rejects_missing_and_inconsistent_columns():

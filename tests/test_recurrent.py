@@ -34,11 +34,18 @@ OFF_POLICY = ["ddpg_lstm", "td3_lstm", "sac_lstm"]
 TINY = {
     "ppo_lstm": {"n_steps": 32, "batch_size": 32, "n_epochs": 1, "lstm_hidden": 8},
     **{
-        name: {"buffer_size": 1000, "batch_size": 16, "learning_starts": 50, "window": 3,
-               "lstm_hidden": 8, "actor_net": [16], "critic_net": [16]}
+        name: {
+            "buffer_size": 1000,
+            "batch_size": 16,
+            "learning_starts": 50,
+            "window": 3,
+            "lstm_hidden": 8,
+            "actor_net": [16],
+            "critic_net": [16],
+        }
         for name in OFF_POLICY
     },
-}  # fmt: skip
+}
 
 
 # ---------------------------------------------------------------- a known episode stream
@@ -53,30 +60,42 @@ def _episodes(lengths, truncated_every=2):
     for e, n in enumerate(lengths):
         for k in range(n):
             last = k == n - 1
-            stream.append(dict(
-                obs=np.array([e, k], np.float32), next_obs=np.array([e, k + 1], np.float32),
-                action=np.array([100.0 * e + k + 1], np.float32), done=last,
-                truncated=last and e % truncated_every == 0,
-            ))  # fmt: skip
+            stream.append(
+                dict(
+                    obs=np.array([e, k], np.float32),
+                    next_obs=np.array([e, k + 1], np.float32),
+                    action=np.array([100.0 * e + k + 1], np.float32),
+                    done=last,
+                    truncated=last and e % truncated_every == 0,
+                )
+            )
     return stream
 
 
 def _filled_buffer(stream, size, window):
     box = gym.spaces.Box(-1e4, 1e4, (2,), np.float32)
-    buffer = HistoryReplayBuffer(size, box, gym.spaces.Box(-1e4, 1e4, (1,), np.float32),
-                                 device="cpu", window=window)
+    buffer = HistoryReplayBuffer(
+        size, box, gym.spaces.Box(-1e4, 1e4, (1,), np.float32), device="cpu", window=window
+    )
     for tr in stream:
         info = [{"TimeLimit.truncated": tr["truncated"]}]
-        buffer.add(tr["obs"][None], tr["next_obs"][None], tr["action"][None],
-                   np.zeros(1), np.array([tr["done"]]), info)
+        buffer.add(
+            tr["obs"][None],
+            tr["next_obs"][None],
+            tr["action"][None],
+            np.zeros(1),
+            np.array([tr["done"]]),
+            info,
+        )
     return buffer
 
 
 def _expected_window(stream, g, first_kept, window):
     """Plain reference: the left-aligned window of transition ``g`` (steps, length)."""
     e = stream[g]["obs"][0]
-    members = [h for h in range(max(first_kept, g - window + 1), g + 1)
-               if stream[h]["obs"][0] == e]  # contiguous tail of g's episode
+    members = [
+        h for h in range(max(first_kept, g - window + 1), g + 1) if stream[h]["obs"][0] == e
+    ]  # contiguous tail of g's episode
     steps = np.zeros((window, 3), np.float32)
     for j, h in enumerate(members):
         same = h - 1 >= first_kept and stream[h - 1]["obs"][0] == e
@@ -309,8 +328,9 @@ def test_resumed_training_opens_a_new_episode_in_the_reloaded_replay(tmp_path):
     assert resumed.replay_buffer.episode_steps[row - 1, 0] > 0
     resumed.learn(total_timesteps=20, reset_num_timesteps=False)
     assert resumed.num_timesteps == 90
-    np.testing.assert_array_equal(resumed.replay_buffer.episode_steps[row : row + 20, 0],
-                                  np.arange(20))
+    np.testing.assert_array_equal(
+        resumed.replay_buffer.episode_steps[row : row + 20, 0], np.arange(20)
+    )
 
 
 def test_predict_accepts_a_tuple_state_and_one_observation():
@@ -380,11 +400,17 @@ def _pendulum_return(window: int, steps: int = 12_000) -> float:
 
     env = _MaskVelocity(gym.make("Pendulum-v1"))
     model = RecurrentTD3(
-        "LstmPolicy", env, learning_rate=1e-3, batch_size=256, learning_starts=1000,
-        gamma=0.98, action_noise=NormalActionNoise(np.zeros(1), np.full(1, 0.1)), seed=0,
+        "LstmPolicy",
+        env,
+        learning_rate=1e-3,
+        batch_size=256,
+        learning_starts=1000,
+        gamma=0.98,
+        action_noise=NormalActionNoise(np.zeros(1), np.full(1, 0.1)),
+        seed=0,
         policy_kwargs=dict(window=window, actor_net=[64, 64], critic_net=[64, 64]),
         device="cpu",
-    )  # fmt: skip
+    )
     model.critic_learning_rate = 1e-3
     model.learn(steps)
     returns = []

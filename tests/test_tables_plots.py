@@ -32,17 +32,29 @@ from analysis.trace import TRACE_COLUMNS, Trace
 
 RNG = np.random.default_rng(5)
 ROWS = [
-    {"controller": c, "scenario": "circle", "seed": s, "terrain": terrain,
-     "pos_iae": RNG.uniform(1, 3) * (1 + i), "tvu": RNG.uniform(5, 9), "wall_contacts": s % 2}
+    {
+        "controller": c,
+        "scenario": "circle",
+        "seed": s,
+        "terrain": terrain,
+        "pos_iae": RNG.uniform(1, 3) * (1 + i),
+        "tvu": RNG.uniform(5, 9),
+        "wall_contacts": s % 2,
+    }
     for i, c in enumerate(["td3_lstm", "nmpc", "pi"])
     for terrain in ("dry", "mud")
     for s in range(4)
-]  # fmt: skip
+]
 
 
 def values(controller, metric, terrain=None):
-    return np.array([r[metric] for r in ROWS if r["controller"] == controller
-                     and terrain in (None, r["terrain"])])  # fmt: skip
+    return np.array(
+        [
+            r[metric]
+            for r in ROWS
+            if r["controller"] == controller and terrain in (None, r["terrain"])
+        ]
+    )
 
 
 # --- aggregation ----------------------------------------------------------------------
@@ -64,8 +76,10 @@ def test_aggregate_matches_numpy_and_keeps_first_seen_order():
 def test_aggregate_by_two_keys():
     groups = aggregate(ROWS, by=("controller", "terrain"), metrics=["tvu"])
     assert [tuple(g.key.values()) for g in groups][:3] == [
-        ("td3_lstm", "dry"), ("td3_lstm", "mud"), ("nmpc", "dry")
-    ]  # fmt: skip
+        ("td3_lstm", "dry"),
+        ("td3_lstm", "mud"),
+        ("nmpc", "dry"),
+    ]
     g = groups[3]
     assert g.n == 4
     assert g.mean["tvu"] == pytest.approx(np.mean(values("nmpc", "tvu", "mud")))
@@ -82,9 +96,16 @@ def test_single_run_has_nan_std_and_mean_only_cell():
 
 @pytest.mark.parametrize(
     ("x", "text"),
-    [(1.23456, "1.23"), (0.012345, "0.0123"), (123.456, "123"), (12345.6, "12346"),
-     (0.0, "0"), (-2.5e-5, "-2.50e-05"), (float("nan"), "nan")],
-)  # fmt: skip
+    [
+        (1.23456, "1.23"),
+        (0.012345, "0.0123"),
+        (123.456, "123"),
+        (12345.6, "12346"),
+        (0.0, "0"),
+        (-2.5e-5, "-2.50e-05"),
+        (float("nan"), "nan"),
+    ],
+)
 def test_format_number(x, text):
     assert format_number(x, sig=3) == text
 
@@ -150,8 +171,7 @@ def test_metrics_csv_round_trip(tmp_path):
     cols["x_ref"] = np.linspace(0.0, 1.0, n)
     cols["step_ms"] = np.linspace(1.0, 3.0, n)
     trace = Trace(**cols, controller="nmpc", scenario="mine", seed=2, solver_failures=1)
-    rows = [compute_metrics(trace, extra={"min_clearance": 0.31}),
-            compute_metrics(trace)]  # fmt: skip
+    rows = [compute_metrics(trace, extra={"min_clearance": 0.31}), compute_metrics(trace)]
     path = write_metrics_csv(rows, tmp_path / "metrics.csv")
     header = path.read_text().splitlines()[0].split(",")
     assert header == [*METRIC_COLUMNS, "min_clearance"]
@@ -169,10 +189,22 @@ def demo_traces():
     traces = []
     for k, name in enumerate(["nmpc", "td3_lstm"]):
         cols = {name_: np.zeros_like(t) for name_ in TRACE_COLUMNS}
-        cols.update(t=t, x_ref=np.cos(0.3 * t), y_ref=np.sin(0.3 * t), psi_ref=0.3 * t + np.pi / 2,
-                    v_ref=np.full_like(t, 0.3), omega_ref=np.full_like(t, 0.3))  # fmt: skip
-        cols.update(x=cols["x_ref"] + 0.05 * (k + 1), y=cols["y_ref"], psi=cols["psi_ref"] - 0.1,
-                    v=np.full_like(t, 0.28), u_v=0.3 + 0.01 * np.sin(t), u_omega=np.cos(t))
+        cols.update(
+            t=t,
+            x_ref=np.cos(0.3 * t),
+            y_ref=np.sin(0.3 * t),
+            psi_ref=0.3 * t + np.pi / 2,
+            v_ref=np.full_like(t, 0.3),
+            omega_ref=np.full_like(t, 0.3),
+        )
+        cols.update(
+            x=cols["x_ref"] + 0.05 * (k + 1),
+            y=cols["y_ref"],
+            psi=cols["psi_ref"] - 0.1,
+            v=np.full_like(t, 0.28),
+            u_v=0.3 + 0.01 * np.sin(t),
+            u_omega=np.cos(t),
+        )
         traces.append(Trace(**cols, controller=name, scenario="circle", seed=0))
     return traces
 
@@ -201,10 +233,20 @@ def test_plots_write_png_files(tmp_path):
 
 
 def test_plot_metric_curve(tmp_path):
-    rows = [{"controller": c, "beta_scale": b, "seed": s, "pos_rmse": b * (i + 1) + 0.01 * s}
-            for i, c in enumerate(["pi", "sac"]) for b in (0.5, 1.0, 1.5) for s in range(3)]
-    path = plot_metric_curve(rows, "beta_scale", "pos_rmse", tmp_path / "beta.png",
-                             xlabel=r"$\beta$ scale (-)", ylabel="position RMSE (m)")  # fmt: skip
+    rows = [
+        {"controller": c, "beta_scale": b, "seed": s, "pos_rmse": b * (i + 1) + 0.01 * s}
+        for i, c in enumerate(["pi", "sac"])
+        for b in (0.5, 1.0, 1.5)
+        for s in range(3)
+    ]
+    path = plot_metric_curve(
+        rows,
+        "beta_scale",
+        "pos_rmse",
+        tmp_path / "beta.png",
+        xlabel=r"$\beta$ scale (-)",
+        ylabel="position RMSE (m)",
+    )
     assert is_png(path)
 
 

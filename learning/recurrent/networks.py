@@ -68,8 +68,14 @@ class HistoryEncoder(nn.Module):
 class DeterministicActor(nn.Module):
     """``mu(history) = tanh(W head([h_t, x_t]) + b)``: actions in [-1, 1], shape (B, act_dim)."""
 
-    def __init__(self, step_dim: int, act_dim: int, hidden: int, net_arch: Sequence[int],
-                 activation: type[nn.Module]):
+    def __init__(
+        self,
+        step_dim: int,
+        act_dim: int,
+        hidden: int,
+        net_arch: Sequence[int],
+        activation: type[nn.Module],
+    ):
         super().__init__()
         self.encoder = HistoryEncoder(step_dim, hidden)
         self.latent, width = mlp(self.encoder.out_dim, net_arch, activation)
@@ -86,8 +92,14 @@ class SquashedGaussianActor(nn.Module):
     ``action_log_prob(history) -> ((B, act_dim), (B,))`` as SB3's SAC actor.
     """
 
-    def __init__(self, step_dim: int, act_dim: int, hidden: int, net_arch: Sequence[int],
-                 activation: type[nn.Module]):
+    def __init__(
+        self,
+        step_dim: int,
+        act_dim: int,
+        hidden: int,
+        net_arch: Sequence[int],
+        activation: type[nn.Module],
+    ):
         super().__init__()
         self.encoder = HistoryEncoder(step_dim, hidden)
         self.latent, width = mlp(self.encoder.out_dim, net_arch, activation)
@@ -125,8 +137,15 @@ class QCritics(nn.Module):
     likewise extracts features without a graph).
     """
 
-    def __init__(self, step_dim: int, act_dim: int, hidden: int, net_arch: Sequence[int],
-                 activation: type[nn.Module], n_critics: int):
+    def __init__(
+        self,
+        step_dim: int,
+        act_dim: int,
+        hidden: int,
+        net_arch: Sequence[int],
+        activation: type[nn.Module],
+        n_critics: int,
+    ):
         super().__init__()
         self.encoder = HistoryEncoder(step_dim, hidden)
         heads = []

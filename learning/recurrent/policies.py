@@ -70,8 +70,13 @@ class RecurrentPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
-        super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
-                         optimizer_kwargs=optimizer_kwargs, squash_output=True)
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,
+        )
         self.window, self.lstm_hidden, self.n_critics = window, lstm_hidden, n_critics
         self.actor_net, self.critic_net = list(actor_net), list(critic_net)
         self.activation_fn = activation_fn
@@ -79,12 +84,14 @@ class RecurrentPolicy(BasePolicy):
         self.act_dim = int(np.prod(action_space.shape))
         self.step_dim = self.obs_dim + self.act_dim
         self.actor = self.make_actor()
-        self.critic = QCritics(self.step_dim, self.act_dim, lstm_hidden, self.critic_net,
-                               activation_fn, n_critics)
+        self.critic = QCritics(
+            self.step_dim, self.act_dim, lstm_hidden, self.critic_net, activation_fn, n_critics
+        )
         self.critic_target = self._frozen_copy(self.critic)
         for net in (self.actor, self.critic):
-            net.optimizer = optimizer_class(net.parameters(), lr=lr_schedule(1),
-                                            **self.optimizer_kwargs)
+            net.optimizer = optimizer_class(
+                net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            )
 
     @abstractmethod
     def make_actor(self) -> nn.Module:
@@ -100,10 +107,15 @@ class RecurrentPolicy(BasePolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
-            lr_schedule=self._dummy_schedule, window=self.window, lstm_hidden=self.lstm_hidden,
-            actor_net=self.actor_net, critic_net=self.critic_net, n_critics=self.n_critics,
+            lr_schedule=self._dummy_schedule,
+            window=self.window,
+            lstm_hidden=self.lstm_hidden,
+            actor_net=self.actor_net,
+            critic_net=self.critic_net,
+            n_critics=self.n_critics,
             activation_fn=self.activation_fn,
-            optimizer_class=self.optimizer_class, optimizer_kwargs=self.optimizer_kwargs,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
         )
         return data
 
@@ -116,8 +128,9 @@ class RecurrentPolicy(BasePolicy):
         """Empty windows for ``n_envs`` environments."""
         return empty_state(n_envs, self.window, self.obs_dim, self.act_dim)
 
-    def observe(self, obs: np.ndarray, state: HistoryState | None,
-                episode_start: np.ndarray | None) -> HistoryState:
+    def observe(
+        self, obs: np.ndarray, state: HistoryState | None, episode_start: np.ndarray | None
+    ) -> HistoryState:
         """Push observations (n_envs, obs_dim) into the windows; no state = new episodes."""
         obs = np.asarray(obs, dtype=np.float32).reshape(-1, self.obs_dim)
         if state is None:
@@ -175,8 +188,9 @@ class RecurrentTD3Policy(RecurrentPolicy):
         self.actor_target = self._frozen_copy(self.actor)
 
     def make_actor(self) -> nn.Module:
-        return DeterministicActor(self.step_dim, self.act_dim, self.lstm_hidden, self.actor_net,
-                                  self.activation_fn)
+        return DeterministicActor(
+            self.step_dim, self.act_dim, self.lstm_hidden, self.actor_net, self.activation_fn
+        )
 
     def _predict(self, observation: History, deterministic: bool = False) -> th.Tensor:
         return self.actor(observation)
@@ -194,8 +208,9 @@ class RecurrentSACPolicy(RecurrentPolicy):
         super().__init__(*args, **kwargs)
 
     def make_actor(self) -> nn.Module:
-        return SquashedGaussianActor(self.step_dim, self.act_dim, self.lstm_hidden, self.actor_net,
-                                     self.activation_fn)
+        return SquashedGaussianActor(
+            self.step_dim, self.act_dim, self.lstm_hidden, self.actor_net, self.activation_fn
+        )
 
     def _predict(self, observation: History, deterministic: bool = False) -> th.Tensor:
         return self.actor(observation, deterministic)

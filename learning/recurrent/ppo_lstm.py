@@ -34,9 +34,14 @@ class RecurrentPPOConfig(PPOConfig):
 def build(env, config: RecurrentPPOConfig, seed: int, tensorboard_log=None) -> RecurrentPPO:
     """RecurrentPPO with separate actor and critic LSTMs and dense heads."""
     kwargs = ppo_kwargs(
-        config, seed, tensorboard_log, lstm_hidden_size=config.lstm_hidden, n_lstm_layers=1,
-        shared_lstm=False, enable_critic_lstm=True,
-    )  # fmt: skip
+        config,
+        seed,
+        tensorboard_log,
+        lstm_hidden_size=config.lstm_hidden,
+        n_lstm_layers=1,
+        shared_lstm=False,
+        enable_critic_lstm=True,
+    )
     return RecurrentPPO("MlpLstmPolicy", env, **kwargs)
 
 

@@ -56,7 +56,11 @@ class HistoryReplayBuffer(ReplayBuffer):
         if window < 1:
             raise ValueError(f"window must be >= 1, got {window}")
         super().__init__(
-            buffer_size, observation_space, action_space, device, n_envs,
+            buffer_size,
+            observation_space,
+            action_space,
+            device,
+            n_envs,
             handle_timeout_termination=handle_timeout_termination,
         )
         self.window = window
