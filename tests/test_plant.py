@@ -482,3 +482,13 @@ def test_speed_input_inverts_the_speed_equations():
         u = dynamics.speed_input(params.beta, v, omega, dv, domega)
         rates = dynamics.rhs(np.array([0.0, 0.0, 0.3, v, omega]), np.array(u), params)[3:]
         np.testing.assert_allclose(rates, [dv, domega], atol=1e-12)
+
+
+def test_ekf_block_diagonal_matches_scipy():
+    from scipy.linalg import block_diag
+
+    from plant.ekf import _block_diag
+
+    rng = np.random.default_rng(2)
+    blocks = [rng.normal(size=(k, k)) for k in (2, 1, 1, 2)]
+    np.testing.assert_array_equal(_block_diag(blocks), block_diag(*blocks))
