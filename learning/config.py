@@ -11,8 +11,9 @@ A run config file (one per agent in ``learning/configs/``) has five top-level ke
 Every section may set only the fields its dataclass declares (anything else is a
 :class:`ConfigError` naming the key and the known ones); omitted fields keep their
 defaults. Values are checked against the field's annotation (``float`` accepts integers,
-``int`` rejects fractions and booleans, ``tuple[...]`` accepts YAML lists) and then by the
-dataclass' own ``__post_init__``. :func:`to_dict` writes a config back in the same form, so
+``int`` rejects fractions and booleans, ``tuple[...]`` accepts YAML lists, ``str | Config``
+takes a name or a mapping of ``Config`` fields, ``Config | None`` a mapping or null) and then
+by the dataclass' own ``__post_init__``. :func:`to_dict` writes a config back in the same form, so
 ``load_run_config(save_run_config(cfg))`` round-trips. The agent's section is parsed with
 the dataclass its :class:`learning.algorithms.AgentSpec` names, so a recurrent agent's
 config works here unchanged.
@@ -21,6 +22,7 @@ config works here unchanged.
 from __future__ import annotations
 
 import dataclasses
+import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -126,9 +128,24 @@ def _convert(hint, value, where: str):
         if len(args) != len(value):
             raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
         return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
-    if origin is typing.Union or hint is Any:
+    if origin is typing.Union or origin is types.UnionType:
+        return _union(typing.get_args(hint), value, where)
+    if hint is Any:
         return value
     return _scalar(hint, value, where)
+
+
+def _union(args: tuple, value, where: str):
+    """A value for ``A | B | ...``: None, a string, or a mapping for a dataclass member."""
+    if value is None and type(None) in args:
+        return None
+    if isinstance(value, str) and str in args:
+        return value
+    classes = [a for a in args if dataclasses.is_dataclass(a)]
+    if isinstance(value, dict) and classes:
+        return from_dict(classes[0], value, where)
+    allowed = ["null" if a is type(None) else a.__name__ for a in args]
+    raise ConfigError(f"{where}: expected one of {', '.join(allowed)}, got {value!r}")
 
 
 def _scalar(hint, value, where: str):

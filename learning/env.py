@@ -1,10 +1,16 @@
 """Gymnasium environment ``SSMRTracking-v0``: track a reference with the EKF in the loop.
 
-One step is one 0.1-s control period of :class:`plant.interface.Plant` (flat ground, the
-default sensors and the EKF, as in paper 7.3). The action ``a`` in [-1, 1]^2 becomes the
+One step is one 0.1-s control period of :class:`plant.interface.Plant` with the EKF in the
+loop. Each reset draws the episode's ground, true model parameters and sensor noise from
+``EnvConfig.randomization`` (:func:`learning.randomization.draw_episode_conditions`; the
+default ``"flat"``, paper 7.3, is the ``terrain`` preset with the nominal model and sensors
+every episode, ``"randomized"`` is issue 11's distribution) and rebuilds the plant when they
+changed. The action ``a`` in [-1, 1]^2 becomes the
 input ``u = (a_0 v_max, a_1 omega_max)`` (m/s, rad/s) of the nominal input limits. The
-observation is :func:`learning.observations.build_observation` of the EKF estimate; the
-reward is :func:`learning.reward.reward_terms` of the true state, every term in ``info``.
+observation is built from the EKF estimate by :class:`learning.observations.ObservationBuilder`
+(with the privileged critic's slots, if configured, filled by
+:func:`learning.observations.privileged_terms`); the reward is
+:func:`learning.reward.reward_terms` of the true state, every term in ``info``.
 
 Episodes (paper 7.3, :class:`TrainingDistribution`): a lemniscate scaled by U[0.75, 1.25]
 and shifted by up to 25 % of its amplitude per axis, entered at a random phase; the robot
@@ -29,7 +35,19 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
-from learning.observations import ObservationConfig, build_observation, reference_sampler
+from learning.observations import (
+    ObservationBuilder,
+    ObservationConfig,
+    privileged_terms,
+    reference_sampler,
+)
+from learning.randomization import (
+    EpisodeConditions,
+    RandomizationConfig,
+    draw_episode_conditions,
+    plant_config,
+    resolve,
+)
 from learning.reward import RewardConfig, potential, reward_terms
 from plant.interface import Plant, PlantConfig
 from plant.params import ModelParams
@@ -104,9 +122,14 @@ class EnvConfig:
     max_distance : float
         Termination distance from the reference point, m.
     terrain : str
-        Terrain preset of the training ground (paper: no disturbances, "flat").
+        Terrain preset of the training ground when ``randomization`` draws none (paper: no
+        disturbances, "flat").
     estimator : {"ekf", "oracle"}
         What the observation is built from ("oracle" only as an ablation).
+    randomization : str or RandomizationConfig
+        Per-episode conditions: a name of :data:`learning.randomization.DISTRIBUTIONS`
+        ("flat", the default and the paper's, or "randomized") or the ranges themselves
+        (a mapping in YAML); stored resolved, so a saved config holds the ranges.
     """
 
     observation: ObservationConfig = field(default_factory=ObservationConfig)
@@ -116,13 +139,26 @@ class EnvConfig:
     max_distance: float = 2.0
     terrain: str = "flat"
     estimator: str = "ekf"
+    randomization: str | RandomizationConfig = "flat"
 
     def __post_init__(self) -> None:
         if not (self.episode_length > 0 and self.max_distance > 0):
             raise ValueError("episode_length (s) and max_distance (m) must be > 0")
+        ranges = resolve(self.randomization)
+        object.__setattr__(self, "randomization", ranges)
+        if ranges.terrain is not None and self.terrain != "flat":
+            raise ValueError(
+                f"terrain {self.terrain!r} and a randomization that draws the ground exclude "
+                "each other: keep terrain 'flat' or set randomization.terrain to null"
+            )
+        if ranges.terrain is not None and ranges.terrain.switch_time[1] > self.episode_length:
+            raise ValueError(
+                f"randomization.terrain.switch_time {ranges.terrain.switch_time} s ends after "
+                f"the episode ({self.episode_length} s)"
+            )
 
     def plant_config(self) -> PlantConfig:
-        """The plant the environment drives: nominal parameters, ``terrain``, the EKF."""
+        """The plant before randomization: nominal parameters, ``terrain``, the EKF."""
         return PlantConfig(terrain=Terrain.from_preset(self.terrain), estimator=self.estimator)
 
 
@@ -134,8 +170,11 @@ class SSMRTrackingEnv(gym.Env):
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None):
         self.config = config or EnvConfig()
         self.render_mode = render_mode
-        self._plant = Plant(self.config.plant_config())
+        self._base_plant = self.config.plant_config()
+        self._plant = Plant(self._base_plant)
+        self.conditions = EpisodeConditions(self._base_plant.terrain, ModelParams(), 1.0)
         self._limits = ModelParams().limits
+        self._observation = ObservationBuilder(self.config.observation, self._limits)
         self._u_scale = np.array([self._limits.v_max, self._limits.omega_max])
         n = self.config.observation.size
         self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
@@ -152,6 +191,13 @@ class SSMRTrackingEnv(gym.Env):
         rng = self.np_random
         self.reference, self._t0 = self._draw_reference(rng)
         self._sample = reference_sampler(self.reference)
+        self.conditions = draw_episode_conditions(
+            rng, self.config.randomization, self._base_plant.terrain, self._base_plant.params
+        )
+        episode_plant = plant_config(self.conditions, self._base_plant)
+        if episode_plant != self._plant.config:
+            self._plant = Plant(episode_plant)
+        self._observation.reset()
         out = self._plant.reset(int(rng.integers(2**31 - 1)), self._start_state(rng))
         self.episode_index += 1
         ref = self._sample(self._t0)
@@ -183,10 +229,14 @@ class SSMRTrackingEnv(gym.Env):
 
     def _observe(self, out) -> np.ndarray:
         self.plant_step = out
-        return build_observation(
-            self.config.observation, self._limits, self._t0 + out.t, out.estimate,
-            self._sample, self._prev_action,
-        )  # fmt: skip
+        t, config = self._t0 + out.t, self.config.observation
+        obs = self._observation(t, out.estimate, self._sample, self._prev_action)
+        if config.privileged_critic:
+            obs[config.actor_size :] = privileged_terms(
+                config, self._limits, t, out.state, self._sample, out.patch,
+                self.conditions.params, self.conditions.sensor_noise_scale,
+            )  # fmt: skip
+        return obs
 
     def _draw_reference(self, rng: np.random.Generator):
         """A training reference and the phase (s) it is entered at."""
