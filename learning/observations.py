@@ -239,8 +239,13 @@ class ObservationBuilder:
         RK4 sub-steps of that prediction (default: the EKF's).
     """
 
-    def __init__(self, config: ObservationConfig, limits: InputLimits | None = None,
-                 nominal: ModelParams | None = None, predict_substeps: int | None = None):
+    def __init__(
+        self,
+        config: ObservationConfig,
+        limits: InputLimits | None = None,
+        nominal: ModelParams | None = None,
+        predict_substeps: int | None = None,
+    ):
         self.config = config
         self.limits = limits or InputLimits()
         self.nominal = nominal or ModelParams()
