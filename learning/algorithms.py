@@ -13,11 +13,13 @@ the evaluation callback and :class:`controllers.learned.LearnedController` rely 
 * optionally ``save_replay_buffer(path)`` / ``load_replay_buffer(path)`` (off-policy), used
   when a run is resumed.
 
-:class:`AgentSpec` builds and loads one: ``build(env, config, seed, tensorboard_log)``
-gets an SB3 ``VecEnv`` (``TrainSettings.n_envs`` Monitor-wrapped copies of
-:class:`learning.env.SSMRTrackingEnv`), the agent's frozen config dataclass instance (read
-from the ``algorithm:`` section of the YAML, unknown keys rejected), the integer seed and a
-TensorBoard folder (or None); ``load(path, env=None)`` reads a checkpoint zip written by
+:class:`AgentSpec` builds and loads one: ``build(env, config, seed, tensorboard_log,
+privileged_dim=0)`` gets an SB3 ``VecEnv`` (``TrainSettings.n_envs`` Monitor-wrapped copies
+of :class:`learning.env.SSMRTrackingEnv`), the agent's frozen config dataclass instance
+(read from the ``algorithm:`` section of the YAML, unknown keys rejected), the integer seed,
+a TensorBoard folder (or None) and how many trailing observation entries only the critic
+may read (``env.observation.privileged_size``, :mod:`learning.privileged`; 0: none);
+``load(path, env=None)`` reads a checkpoint zip written by
 ``save``. Entries are ``"module:attr"`` strings, imported only when asked for, so listing
 the agents imports no torch.
 """
@@ -58,9 +60,12 @@ class AgentSpec:
     config : type
         Frozen dataclass of the agent's hyperparameters (the YAML ``algorithm:`` section).
     build : callable
-        ``build(env, config, seed, tensorboard_log) -> model``.
+        ``build(env, config, seed, tensorboard_log, privileged_dim=0) -> model``.
     load : callable
         ``load(path, env=None) -> model``.
+    stochastic : bool
+        True if the policy is a distribution (PPO, SAC): ``predict(deterministic=False)``
+        samples it, ``deterministic=True`` takes its mean; False for deterministic actors.
     """
 
     name: str
@@ -68,6 +73,7 @@ class AgentSpec:
     config: type
     build: Callable[..., Any]
     load: Callable[..., Any]
+    stochastic: bool = False
 
 
 def get_spec(name: str) -> AgentSpec:

@@ -5,6 +5,10 @@ replay 1e6, mini-batch 500, tau 0.0095, exploration noise std 0.1, TD3 target no
 PPO clip 0.2, GAE 0.95, horizon 40, SAC target entropy -5). SB3 runs actor and critic at
 one learning rate; :class:`_CriticLearningRate` gives the off-policy critics their own
 (Table 3). PPO trains both networks with one Adam, so it takes one rate.
+
+Every builder takes ``privileged_dim``: with it > 0 the last ``privileged_dim`` observation
+entries are the critic's alone (:mod:`learning.privileged`); with 0 the model is SB3's
+``MlpPolicy`` exactly as before.
 """
 
 from __future__ import annotations
@@ -17,6 +21,11 @@ from stable_baselines3 import DDPG, PPO, SAC, TD3
 from stable_baselines3.common.noise import NormalActionNoise
 
 from learning.algorithms import AgentSpec
+from learning.privileged import (
+    AsymmetricActorCriticPolicy,
+    AsymmetricSACPolicy,
+    AsymmetricTD3Policy,
+)
 
 ACTIVATIONS = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}
 
@@ -162,15 +171,23 @@ class SACTracking(_CriticLearningRate, SAC):
 
 
 def off_policy_kwargs(
-    config: OffPolicyConfig, env, seed, tensorboard_log, policy_kwargs: dict | None = None
+    config: OffPolicyConfig,
+    env,
+    seed,
+    tensorboard_log,
+    policy_kwargs: dict | None = None,
+    privileged_dim: int = 0,
 ) -> dict:
     """Constructor arguments of SB3's DDPG, TD3 and SAC for ``config``. ``policy_kwargs``
-    replaces the MLP's (``net_arch`` from actor_net / critic_net) for another backbone."""
+    replaces the MLP's (``net_arch`` from actor_net / critic_net) for another backbone;
+    ``privileged_dim > 0`` is passed on to the policy."""
     if policy_kwargs is None:
         policy_kwargs = dict(
             net_arch=dict(pi=list(config.actor_net), qf=list(config.critic_net)),
             activation_fn=ACTIVATIONS[config.activation],
         )
+    if privileged_dim:
+        policy_kwargs = {**policy_kwargs, "privileged_dim": privileged_dim}
     return dict(
         env=env,
         learning_rate=config.actor_learning_rate,
@@ -198,40 +215,47 @@ def _with_critic_rate(model, config: OffPolicyConfig):
     return model
 
 
-def build_ddpg(env, config: DDPGConfig, seed: int, tensorboard_log=None) -> DDPGTracking:
+def build_ddpg(
+    env, config: DDPGConfig, seed: int, tensorboard_log=None, privileged_dim: int = 0
+) -> DDPGTracking:
     """DDPG (SB3: TD3 with one critic, no delay, no target smoothing)."""
-    kwargs = off_policy_kwargs(config, env, seed, tensorboard_log)
-    model = DDPGTracking("MlpPolicy", action_noise=_noise(config), **kwargs)
+    kwargs = off_policy_kwargs(config, env, seed, tensorboard_log, privileged_dim=privileged_dim)
+    policy = AsymmetricTD3Policy if privileged_dim else "MlpPolicy"
+    model = DDPGTracking(policy, action_noise=_noise(config), **kwargs)
     return _with_critic_rate(model, config)
 
 
-def build_td3(env, config: TD3Config, seed: int, tensorboard_log=None) -> TD3Tracking:
+def build_td3(
+    env, config: TD3Config, seed: int, tensorboard_log=None, privileged_dim: int = 0
+) -> TD3Tracking:
     """TD3 with twin critics, delayed actor updates and target policy smoothing."""
     model = TD3Tracking(
-        "MlpPolicy",
+        AsymmetricTD3Policy if privileged_dim else "MlpPolicy",
         action_noise=_noise(config),
         policy_delay=config.policy_delay,
         target_policy_noise=config.target_noise_std,
         target_noise_clip=config.target_noise_clip,
-        **off_policy_kwargs(config, env, seed, tensorboard_log),
+        **off_policy_kwargs(config, env, seed, tensorboard_log, privileged_dim=privileged_dim),
     )
     return _with_critic_rate(model, config)
 
 
-def build_sac(env, config: SACConfig, seed: int, tensorboard_log=None) -> SACTracking:
+def build_sac(
+    env, config: SACConfig, seed: int, tensorboard_log=None, privileged_dim: int = 0
+) -> SACTracking:
     """SAC with automatic entropy tuning towards ``target_entropy``."""
     model = SACTracking(
-        "MlpPolicy",
+        AsymmetricSACPolicy if privileged_dim else "MlpPolicy",
         ent_coef=f"auto_{config.initial_ent_coef}",
         target_entropy=config.target_entropy,
-        **off_policy_kwargs(config, env, seed, tensorboard_log),
+        **off_policy_kwargs(config, env, seed, tensorboard_log, privileged_dim=privileged_dim),
     )
     return _with_critic_rate(model, config)
 
 
 def ppo_kwargs(config: PPOConfig, seed: int, tensorboard_log=None, **policy_kwargs) -> dict:
     """Keyword arguments of SB3's PPO (and sb3-contrib's RecurrentPPO) for ``config``;
-    ``policy_kwargs`` add to the policy's (e.g. the LSTM's size)."""
+    ``policy_kwargs`` add to the policy's (e.g. the LSTM's size, ``privileged_dim``)."""
     return dict(
         learning_rate=config.learning_rate,
         n_steps=config.n_steps,
@@ -256,9 +280,14 @@ def ppo_kwargs(config: PPOConfig, seed: int, tensorboard_log=None, **policy_kwar
     )
 
 
-def build_ppo(env, config: PPOConfig, seed: int, tensorboard_log=None) -> PPO:
+def build_ppo(
+    env, config: PPOConfig, seed: int, tensorboard_log=None, privileged_dim: int = 0
+) -> PPO:
     """PPO with separate actor and critic MLPs."""
-    return PPO("MlpPolicy", env, **ppo_kwargs(config, seed, tensorboard_log))
+    if not privileged_dim:
+        return PPO("MlpPolicy", env, **ppo_kwargs(config, seed, tensorboard_log))
+    kwargs = ppo_kwargs(config, seed, tensorboard_log, privileged_dim=privileged_dim)
+    return PPO(AsymmetricActorCriticPolicy, env, **kwargs)
 
 
 def _loader(cls):
@@ -269,7 +298,7 @@ def _loader(cls):
     return load
 
 
-PPO_SPEC = AgentSpec("ppo", False, PPOConfig, build_ppo, _loader(PPO))
+PPO_SPEC = AgentSpec("ppo", False, PPOConfig, build_ppo, _loader(PPO), stochastic=True)
 DDPG_SPEC = AgentSpec("ddpg", False, DDPGConfig, build_ddpg, _loader(DDPGTracking))
 TD3_SPEC = AgentSpec("td3", False, TD3Config, build_td3, _loader(TD3Tracking))
-SAC_SPEC = AgentSpec("sac", False, SACConfig, build_sac, _loader(SACTracking))
+SAC_SPEC = AgentSpec("sac", False, SACConfig, build_sac, _loader(SACTracking), stochastic=True)

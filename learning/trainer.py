@@ -17,11 +17,10 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from controllers.learned import LearnedController
 from learning.algorithms import get_spec
 from learning.config import RunConfig, save_run_config, to_dict
 from learning.env import SSMRTrackingEnv
-from learning.evaluation import TrackingEvalCallback, durations, evaluate
+from learning.evaluation import TrackingEvalCallback, durations, evaluate_action_modes
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -76,7 +75,7 @@ class Trainer:
             best_path=self.out / "model.zip", last_path=self.workdir / "last.zip",
             history_csv=self.out / "evaluations.csv", name=self.config.agent,
             best_score=self.manifest.get("best_score", math.inf), on_checkpoint=self._checkpoint,
-            wall_offset=self._wall_before,
+            wall_offset=self._wall_before, episodes=int(self.manifest.get("episodes", 0)),
         )  # fmt: skip
         self._tic, self._cpu_tic = time.perf_counter(), time.process_time()
         remaining = max(self.config.train.total_steps - model.num_timesteps, 0)
@@ -116,8 +115,9 @@ class Trainer:
         if not self.resumed:
             env = self._env(self.config.env.distribution.curriculum_start_episode, self.config.seed)
             return self.spec.build(
-                env, self.config.algorithm, self.config.seed, str(self.workdir / "tb")
-            )
+                env, self.config.algorithm, self.config.seed, str(self.workdir / "tb"),
+                privileged_dim=self.config.env.observation.privileged_size,
+            )  # fmt: skip
         steps = int(self.manifest.get("steps", 0))
         env = self._env(min(self.manifest.get("episodes_per_env", [0])), self.config.seed + steps)
         model = self.spec.load(str(self.workdir / "last.zip"), env=env)
@@ -178,6 +178,7 @@ class Trainer:
             host=platform.node(),
             workdir=str(self.workdir),
             episodes_per_env=[int(n) for n in env.get_attr("episode_index")],
+            episodes=callback.episodes,
             best_score=callback.best_score,
             config=to_dict(self.config),
         )
@@ -185,21 +186,33 @@ class Trainer:
         path.write_text(json.dumps(self.manifest, indent=2) + "\n")
 
     def _final_evaluation(self) -> None:
-        """The best checkpoint on ``final_seeds`` (full runs) and the short check runs."""
+        """The best checkpoint on ``final_seeds`` (full runs, pos_rmse and TVu, the mean
+        action and, for a stochastic agent, sampled actions too) and the short check runs."""
         train = self.config.train
-        controller = LearnedController.from_checkpoint(self.out, expect_agent=self.config.agent)
         tic = time.perf_counter()
-        full = evaluate(controller, train.final_seeds, durations(train))
+        modes = evaluate_action_modes(self.out, train.final_seeds, durations(train))
         check_durations = {"lemniscate": train.check_duration, "square": train.check_duration}
-        check = evaluate(controller, train.check_seeds, check_durations)
+        check = evaluate_action_modes(self.out, train.check_seeds, check_durations)["mean"]
         self.manifest["evaluation"] = {
             "metric": "pos_rmse after 10 s (m), nominal plant, flat ground, EKF",
             "seeds": list(train.final_seeds),
             "durations_s": durations(train),
-            **full,
-            "worst": {name: max(values) for name, values in full.items()},
+            **_summary(modes["mean"]),
             "wall_s": round(time.perf_counter() - tic, 1),
         }
+        if "sampled" in modes:
+            self.manifest["evaluation"]["sampled"] = _summary(modes["sampled"])
         self.manifest["check"] = {
-            "seeds": list(train.check_seeds), "durations_s": check_durations, **check,
+            "seeds": list(train.check_seeds), "durations_s": check_durations,
+            **{name: values["pos_rmse"] for name, values in check.items()},
         }  # fmt: skip
+
+
+def _summary(results: dict) -> dict:
+    """``{scenario: [pos_rmse per seed], "worst": {...}, "tvu": {scenario: [...]}}``."""
+    rmse = {name: values["pos_rmse"] for name, values in results.items()}
+    return {
+        **rmse,
+        "worst": {name: max(values) for name, values in rmse.items()},
+        "tvu": {name: values["tvu"] for name, values in results.items()},
+    }

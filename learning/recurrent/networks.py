@@ -9,6 +9,10 @@ twin critics share the critic's LSTM (see :class:`QCritics`). As in LSTM-TD3's
 so with a window of one step every network is a feed-forward function of
 ``x_t = [o_t, a_{t-1}]``: ``head([LSTMCell(x_t, 0, 0), x_t])``.
 
+An actor may be given a ``step_mask`` (float (step_dim,), ones and zeros): its encoder
+multiplies every step of the window by it before anything else, so the entries it zeroes
+(the privileged critic's, :mod:`learning.privileged`) cannot reach the action.
+
 None of these modules knows about the losses: SB3's TD3/DDPG/SAC train them unchanged.
 """
 
@@ -46,6 +50,8 @@ class HistoryEncoder(nn.Module):
         Width of one step ``[o_k, a_{k-1}]``.
     hidden : int
         LSTM hidden size H.
+    step_mask : tensor (step_dim,), optional
+        Multiplies every step first (module docstring); a non-persistent buffer.
 
     Notes
     -----
@@ -53,25 +59,34 @@ class HistoryEncoder(nn.Module):
     ``[h_t, x_t]`` with ``h_t`` the LSTM output after the ``lengths[b]`` valid steps.
     """
 
-    def __init__(self, step_dim: int, hidden: int):
+    def __init__(self, step_dim: int, hidden: int, step_mask: th.Tensor | None = None):
         super().__init__()
         self.lstm = nn.LSTM(step_dim, hidden, batch_first=True)
         self.out_dim = hidden + step_dim
+        self.register_buffer("step_mask", step_mask, persistent=False)
 
     def forward(self, history: History) -> th.Tensor:
-        outputs, _ = self.lstm(history.steps)  # (B, L, H), zero initial state
-        rows = th.arange(len(history.lengths), device=history.steps.device)
+        steps = history.steps if self.step_mask is None else history.steps * self.step_mask
+        outputs, _ = self.lstm(steps)  # (B, L, H), zero initial state
+        rows = th.arange(len(history.lengths), device=steps.device)
         last = history.lengths - 1  # (B,)
-        return th.cat([outputs[rows, last], history.steps[rows, last]], dim=1)
+        return th.cat([outputs[rows, last], steps[rows, last]], dim=1)
 
 
 class DeterministicActor(nn.Module):
     """``mu(history) = tanh(W head([h_t, x_t]) + b)``: actions in [-1, 1], shape (B, act_dim)."""
 
-    def __init__(self, step_dim: int, act_dim: int, hidden: int, net_arch: Sequence[int],
-                 activation: type[nn.Module]):
+    def __init__(
+        self,
+        step_dim: int,
+        act_dim: int,
+        hidden: int,
+        net_arch: Sequence[int],
+        activation: type[nn.Module],
+        step_mask: th.Tensor | None = None,
+    ):
         super().__init__()
-        self.encoder = HistoryEncoder(step_dim, hidden)
+        self.encoder = HistoryEncoder(step_dim, hidden, step_mask)
         self.latent, width = mlp(self.encoder.out_dim, net_arch, activation)
         self.mu = nn.Sequential(nn.Linear(width, act_dim), nn.Tanh())
 
@@ -86,10 +101,17 @@ class SquashedGaussianActor(nn.Module):
     ``action_log_prob(history) -> ((B, act_dim), (B,))`` as SB3's SAC actor.
     """
 
-    def __init__(self, step_dim: int, act_dim: int, hidden: int, net_arch: Sequence[int],
-                 activation: type[nn.Module]):
+    def __init__(
+        self,
+        step_dim: int,
+        act_dim: int,
+        hidden: int,
+        net_arch: Sequence[int],
+        activation: type[nn.Module],
+        step_mask: th.Tensor | None = None,
+    ):
         super().__init__()
-        self.encoder = HistoryEncoder(step_dim, hidden)
+        self.encoder = HistoryEncoder(step_dim, hidden, step_mask)
         self.latent, width = mlp(self.encoder.out_dim, net_arch, activation)
         self.mu = nn.Linear(width, act_dim)
         self.log_std = nn.Linear(width, act_dim)
@@ -125,8 +147,15 @@ class QCritics(nn.Module):
     likewise extracts features without a graph).
     """
 
-    def __init__(self, step_dim: int, act_dim: int, hidden: int, net_arch: Sequence[int],
-                 activation: type[nn.Module], n_critics: int):
+    def __init__(
+        self,
+        step_dim: int,
+        act_dim: int,
+        hidden: int,
+        net_arch: Sequence[int],
+        activation: type[nn.Module],
+        n_critics: int,
+    ):
         super().__init__()
         self.encoder = HistoryEncoder(step_dim, hidden)
         heads = []

@@ -122,7 +122,9 @@ class MemoryConfig:
     Attributes
     ----------
     window : int
-        History length L, control steps of 0.1 s (>= 1; 1 = feed-forward on [o_t, a_{t-1}]).
+        History length L, in control steps of 0.1 s (>= 1; 1 = feed-forward on
+        [o_t, a_{t-1}]): the actor and the critics see the last L * 0.1 s of the episode.
+        Set it in the YAML's ``algorithm:`` section; the shipped agents use 5 (0.5 s).
     lstm_hidden : int
         LSTM hidden size of the actor and of the critic.
     """
@@ -151,7 +153,9 @@ class RecurrentSACConfig(MemoryConfig, SACConfig):
     """:class:`~learning.sb3_agents.SACConfig` plus :class:`MemoryConfig`."""
 
 
-def _common_kwargs(config: OffPolicyConfig, env, seed: int, tensorboard_log) -> dict:
+def _common_kwargs(
+    config: OffPolicyConfig, env, seed: int, tensorboard_log, privileged_dim: int
+) -> dict:
     """The MLP agents' constructor arguments with the LSTM policy and its window."""
     lstm = dict(
         window=config.window,
@@ -160,7 +164,8 @@ def _common_kwargs(config: OffPolicyConfig, env, seed: int, tensorboard_log) -> 
         critic_net=list(config.critic_net),
         activation_fn=ACTIVATIONS[config.activation],
     )
-    return dict(policy="LstmPolicy", **off_policy_kwargs(config, env, seed, tensorboard_log, lstm))
+    kwargs = off_policy_kwargs(config, env, seed, tensorboard_log, lstm, privileged_dim)
+    return dict(policy="LstmPolicy", **kwargs)
 
 
 def _noise(config: DDPGConfig, env) -> NormalActionNoise:
@@ -175,17 +180,16 @@ def _with_critic_rate(model, config: OffPolicyConfig):
 
 
 def build_ddpg_lstm(
-    env, config: RecurrentDDPGConfig, seed: int, tensorboard_log=None
+    env, config: RecurrentDDPGConfig, seed: int, tensorboard_log=None, privileged_dim: int = 0
 ) -> RecurrentDDPG:
     """Recurrent DDPG: one critic, no delay, no target smoothing."""
-    model = RecurrentDDPG(
-        action_noise=_noise(config, env), **_common_kwargs(config, env, seed, tensorboard_log)
-    )
+    kwargs = _common_kwargs(config, env, seed, tensorboard_log, privileged_dim)
+    model = RecurrentDDPG(action_noise=_noise(config, env), **kwargs)
     return _with_critic_rate(model, config)
 
 
 def build_td3_lstm(
-    env, config: RecurrentTD3Config, seed: int, tensorboard_log=None
+    env, config: RecurrentTD3Config, seed: int, tensorboard_log=None, privileged_dim: int = 0
 ) -> RecurrentTD3:
     """Recurrent TD3: twin Q heads, delayed actor updates, target policy smoothing."""
     model = RecurrentTD3(
@@ -193,19 +197,19 @@ def build_td3_lstm(
         policy_delay=config.policy_delay,
         target_policy_noise=config.target_noise_std,
         target_noise_clip=config.target_noise_clip,
-        **_common_kwargs(config, env, seed, tensorboard_log),
+        **_common_kwargs(config, env, seed, tensorboard_log, privileged_dim),
     )
     return _with_critic_rate(model, config)
 
 
 def build_sac_lstm(
-    env, config: RecurrentSACConfig, seed: int, tensorboard_log=None
+    env, config: RecurrentSACConfig, seed: int, tensorboard_log=None, privileged_dim: int = 0
 ) -> RecurrentSAC:
     """Recurrent SAC with automatic entropy tuning towards ``target_entropy``."""
     model = RecurrentSAC(
         ent_coef=f"auto_{config.initial_ent_coef}",
         target_entropy=config.target_entropy,
-        **_common_kwargs(config, env, seed, tensorboard_log),
+        **_common_kwargs(config, env, seed, tensorboard_log, privileged_dim),
     )
     return _with_critic_rate(model, config)
 
@@ -222,4 +226,6 @@ DDPG_SPEC = AgentSpec(
     "ddpg_lstm", True, RecurrentDDPGConfig, build_ddpg_lstm, _loader(RecurrentDDPG)
 )
 TD3_SPEC = AgentSpec("td3_lstm", True, RecurrentTD3Config, build_td3_lstm, _loader(RecurrentTD3))
-SAC_SPEC = AgentSpec("sac_lstm", True, RecurrentSACConfig, build_sac_lstm, _loader(RecurrentSAC))
+SAC_SPEC = AgentSpec(
+    "sac_lstm", True, RecurrentSACConfig, build_sac_lstm, _loader(RecurrentSAC), stochastic=True
+)

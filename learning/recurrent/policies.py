@@ -22,6 +22,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
+from learning.privileged import actor_mask
 from learning.recurrent.history import (
     DEFAULT_WINDOW,
     History,
@@ -50,6 +51,9 @@ class RecurrentPolicy(BasePolicy):
         Dense layers after the LSTM in the actor and in each Q head.
     n_critics : int
         Number of Q networks (2 for TD3/SAC, 1 for DDPG).
+    privileged_dim : int
+        Trailing observation entries only the critics read (0: none); the actor's encoder
+        masks them out of every step (:mod:`learning.privileged`).
     activation_fn : nn.Module class
         Activation of the dense layers.
     optimizer_class, optimizer_kwargs
@@ -69,26 +73,41 @@ class RecurrentPolicy(BasePolicy):
         activation_fn: type[nn.Module] = nn.ReLU,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        privileged_dim: int = 0,
     ):
-        super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
-                         optimizer_kwargs=optimizer_kwargs, squash_output=True)
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            squash_output=True,
+        )
         self.window, self.lstm_hidden, self.n_critics = window, lstm_hidden, n_critics
         self.actor_net, self.critic_net = list(actor_net), list(critic_net)
         self.activation_fn = activation_fn
         self.obs_dim = int(np.prod(observation_space.shape))
         self.act_dim = int(np.prod(action_space.shape))
         self.step_dim = self.obs_dim + self.act_dim
+        self.privileged_dim = privileged_dim
         self.actor = self.make_actor()
-        self.critic = QCritics(self.step_dim, self.act_dim, lstm_hidden, self.critic_net,
-                               activation_fn, n_critics)
+        self.critic = QCritics(
+            self.step_dim, self.act_dim, lstm_hidden, self.critic_net, activation_fn, n_critics
+        )
         self.critic_target = self._frozen_copy(self.critic)
         for net in (self.actor, self.critic):
-            net.optimizer = optimizer_class(net.parameters(), lr=lr_schedule(1),
-                                            **self.optimizer_kwargs)
+            net.optimizer = optimizer_class(
+                net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            )
 
     @abstractmethod
     def make_actor(self) -> nn.Module:
-        """The actor network (deterministic or squashed Gaussian)."""
+        """The actor network (deterministic or squashed Gaussian), on :meth:`actor_step_mask`."""
+
+    def actor_step_mask(self) -> th.Tensor | None:
+        """Mask of one step ``[o, a_prev]`` hiding the privileged entries (None if none)."""
+        if not self.privileged_dim:
+            return None
+        return actor_mask(self.step_dim, self.privileged_dim, hidden_from=self.obs_dim)
 
     @staticmethod
     def _frozen_copy(module: nn.Module) -> nn.Module:
@@ -100,11 +119,18 @@ class RecurrentPolicy(BasePolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
-            lr_schedule=self._dummy_schedule, window=self.window, lstm_hidden=self.lstm_hidden,
-            actor_net=self.actor_net, critic_net=self.critic_net, n_critics=self.n_critics,
+            lr_schedule=self._dummy_schedule,
+            window=self.window,
+            lstm_hidden=self.lstm_hidden,
+            actor_net=self.actor_net,
+            critic_net=self.critic_net,
+            n_critics=self.n_critics,
             activation_fn=self.activation_fn,
-            optimizer_class=self.optimizer_class, optimizer_kwargs=self.optimizer_kwargs,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
         )
+        if self.privileged_dim:  # absent from older checkpoints, which load with 0
+            data.update(privileged_dim=self.privileged_dim)
         return data
 
     def set_training_mode(self, mode: bool) -> None:
@@ -116,8 +142,9 @@ class RecurrentPolicy(BasePolicy):
         """Empty windows for ``n_envs`` environments."""
         return empty_state(n_envs, self.window, self.obs_dim, self.act_dim)
 
-    def observe(self, obs: np.ndarray, state: HistoryState | None,
-                episode_start: np.ndarray | None) -> HistoryState:
+    def observe(
+        self, obs: np.ndarray, state: HistoryState | None, episode_start: np.ndarray | None
+    ) -> HistoryState:
         """Push observations (n_envs, obs_dim) into the windows; no state = new episodes."""
         obs = np.asarray(obs, dtype=np.float32).reshape(-1, self.obs_dim)
         if state is None:
@@ -175,8 +202,14 @@ class RecurrentTD3Policy(RecurrentPolicy):
         self.actor_target = self._frozen_copy(self.actor)
 
     def make_actor(self) -> nn.Module:
-        return DeterministicActor(self.step_dim, self.act_dim, self.lstm_hidden, self.actor_net,
-                                  self.activation_fn)
+        return DeterministicActor(
+            self.step_dim,
+            self.act_dim,
+            self.lstm_hidden,
+            self.actor_net,
+            self.activation_fn,
+            self.actor_step_mask(),
+        )
 
     def _predict(self, observation: History, deterministic: bool = False) -> th.Tensor:
         return self.actor(observation)
@@ -194,8 +227,14 @@ class RecurrentSACPolicy(RecurrentPolicy):
         super().__init__(*args, **kwargs)
 
     def make_actor(self) -> nn.Module:
-        return SquashedGaussianActor(self.step_dim, self.act_dim, self.lstm_hidden, self.actor_net,
-                                     self.activation_fn)
+        return SquashedGaussianActor(
+            self.step_dim,
+            self.act_dim,
+            self.lstm_hidden,
+            self.actor_net,
+            self.activation_fn,
+            self.actor_step_mask(),
+        )
 
     def _predict(self, observation: History, deterministic: bool = False) -> th.Tensor:
         return self.actor(observation, deterministic)

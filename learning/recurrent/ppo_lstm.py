@@ -6,7 +6,9 @@ state-value critic: here the actor and the critic each own an LSTM (``shared_lst
 produce the Gaussian's mean and V. Unlike the off-policy agents' windows, the hidden state
 runs over the whole episode, carried by ``predict`` and reset at each episode start; the
 rollouts are trained on as sequences cut at episode starts (sb3-contrib's recurrent buffer).
-Hyperparameters are the MLP PPO's (:class:`learning.sb3_agents.PPOConfig`).
+Hyperparameters are the MLP PPO's (:class:`learning.sb3_agents.PPOConfig`). With
+``privileged_dim > 0`` the actor's LSTM reads the observation with the critic-only entries
+masked (:class:`AsymmetricRecurrentPolicy`), the critic's LSTM the whole of it.
 """
 
 from __future__ import annotations
@@ -14,8 +16,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from sb3_contrib import RecurrentPPO
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
 from learning.algorithms import AgentSpec
+from learning.privileged import AsymmetricActorCriticMixin
 from learning.sb3_agents import PPOConfig, ppo_kwargs
 
 
@@ -31,13 +35,23 @@ class RecurrentPPOConfig(PPOConfig):
             raise ValueError("lstm_hidden must be >= 1")
 
 
-def build(env, config: RecurrentPPOConfig, seed: int, tensorboard_log=None) -> RecurrentPPO:
+class AsymmetricRecurrentPolicy(AsymmetricActorCriticMixin, RecurrentActorCriticPolicy):
+    """sb3-contrib's LSTM policy with a privileged critic (:mod:`learning.privileged`)."""
+
+
+def build(
+    env, config: RecurrentPPOConfig, seed: int, tensorboard_log=None, privileged_dim: int = 0
+) -> RecurrentPPO:
     """RecurrentPPO with separate actor and critic LSTMs and dense heads."""
-    kwargs = ppo_kwargs(
-        config, seed, tensorboard_log, lstm_hidden_size=config.lstm_hidden, n_lstm_layers=1,
-        shared_lstm=False, enable_critic_lstm=True,
+    lstm = dict(
+        lstm_hidden_size=config.lstm_hidden, n_lstm_layers=1, shared_lstm=False,
+        enable_critic_lstm=True,
     )  # fmt: skip
-    return RecurrentPPO("MlpLstmPolicy", env, **kwargs)
+    if not privileged_dim:
+        kwargs = ppo_kwargs(config, seed, tensorboard_log, **lstm)
+        return RecurrentPPO("MlpLstmPolicy", env, **kwargs)
+    kwargs = ppo_kwargs(config, seed, tensorboard_log, privileged_dim=privileged_dim, **lstm)
+    return RecurrentPPO(AsymmetricRecurrentPolicy, env, **kwargs)
 
 
 def load(path, env=None) -> RecurrentPPO:
@@ -45,4 +59,4 @@ def load(path, env=None) -> RecurrentPPO:
     return RecurrentPPO.load(path, env=env, device="cpu")
 
 
-SPEC = AgentSpec("ppo_lstm", True, RecurrentPPOConfig, build, load)
+SPEC = AgentSpec("ppo_lstm", True, RecurrentPPOConfig, build, load, stochastic=True)
