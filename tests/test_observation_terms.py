@@ -1,0 +1,132 @@
+"""The slip-revealing EKF-correction terms: what the EKF's update did, built alike everywhere."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controllers import registry
+from controllers.base import ControllerInput
+from learning.adapter import AgentController
+from learning.env import EnvConfig, SSMRTrackingEnv, TrainingDistribution
+from learning.observations import (
+    CORRECTION_SIZE,
+    ObservationBuilder,
+    ObservationConfig,
+    build_observation,
+    ekf_correction,
+    reference_sampler,
+)
+from plant.interface import Plant, PlantConfig
+from plant.params import InputLimits, ModelParams
+from plant.terrain import Terrain
+from scenarios.references import Lemniscate, initial_state
+from scenarios.runner import run_episode
+
+NOMINAL = ModelParams()
+
+
+def test_the_correction_is_the_ekf_gain_times_its_innovation():
+    """On the nominal plant the EKF predicts with the nominal model, so the estimate's move
+    away from that prediction is exactly the filter's K y (rotated into the robot frame)."""
+    plant = Plant(PlantConfig())
+    reference = Lemniscate()
+    out = plant.reset(4, initial_state(reference))
+    rng = np.random.default_rng(1)
+    checked = 0
+    for _ in range(150):
+        previous = out.estimate
+        out = plant.step(rng.uniform([-0.2, -1.0], [1.0, 1.0]))
+        got = ekf_correction(previous, out.estimate, out.u, 0.1, NOMINAL, 2)
+        if plant.estimator.last_nis is None:  # nothing fused: the estimate is the prediction
+            np.testing.assert_allclose(got, 0.0, atol=1e-12)
+            continue
+        ky = (plant.estimator.filter.K @ plant.estimator.filter.y)[:5, 0]
+        psi_prior = out.estimate[2] - ky[2]
+        c, s = math.cos(psi_prior), math.sin(psi_prior)
+        expected = [c * ky[0] + s * ky[1], -s * ky[0] + c * ky[1], *ky[2:]]
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
+        checked += 1
+    assert checked > 100
+
+
+def _mean_correction(terrain: str, beta_scale: float) -> np.ndarray:
+    config = PlantConfig(params=NOMINAL.scaled(beta_scale), terrain=Terrain.from_preset(terrain))
+    trace = run_episode(registry.make("pi"), Lemniscate(), config, 0, duration=60.0)
+    est = np.column_stack([trace.x_hat, trace.y_hat, trace.psi_hat, trace.v_hat, trace.omega_hat])
+    u = np.column_stack([trace.u_v, trace.u_omega])
+    rows = [ekf_correction(est[k - 1], est[k], u[k - 1], 0.1, NOMINAL, 2) for k in range(1, 600)]
+    return np.mean(rows[100:], axis=0)
+
+
+def test_slip_shows_as_a_bias_of_the_along_track_correction():
+    """Position fixes keep pulling the estimate back when the ground slips (std of one
+    sample ~0.019 m, so 500 samples resolve the mean to ~1 mm)."""
+    flat = _mean_correction("flat", 1.0)
+    slippery = _mean_correction("slippery_uneven", 1.25)
+    assert abs(flat[0]) < 0.003
+    assert slippery[0] < -0.005
+
+
+def test_builder_starts_at_zero_and_needs_no_memory_without_the_terms():
+    config = ObservationConfig(ekf_correction=True)
+    builder = ObservationBuilder(config)
+    sample = reference_sampler(Lemniscate())
+    first = builder(0.0, [0.1, 0.0, 0.2, 0.0, 0.0], sample, [0.0, 0.0])
+    n = config.actor_size
+    np.testing.assert_array_equal(first[n - CORRECTION_SIZE : n], 0.0)
+    # at rest with zero input the nominal prediction stays put: a 2-cm jump along +x is
+    # the whole correction, rotated into the frame of the heading 0.2 rad
+    moved = builder(0.1, [0.12, 0.0, 0.2, 0.0, 0.0], sample, [0.0, 0.0])
+    c_s, c_n = moved[n - CORRECTION_SIZE : n - CORRECTION_SIZE + 2]
+    assert c_s == pytest.approx(math.cos(0.2) * 0.02 / 0.05, rel=1e-5)
+    assert c_n == pytest.approx(-math.sin(0.2) * 0.02 / 0.05, rel=1e-5)
+    builder.reset()
+    again = builder(0.0, [0.1, 0.0, 0.2, 0.0, 0.0], sample, [0.0, 0.0])
+    np.testing.assert_array_equal(again, first)
+    plain = ObservationConfig()
+    args = (0.3, [0.1, 0.0, 0.2, 0.0, 0.0], sample, [0.5, 0.1])
+    np.testing.assert_array_equal(
+        ObservationBuilder(plain)(*args), build_observation(plain, InputLimits(), *args)
+    )
+    with pytest.raises(ValueError, match="ObservationBuilder"):
+        build_observation(config, InputLimits(), *args)
+
+
+@pytest.mark.parametrize("layout", ["robot_preview", "paper"])
+def test_adapter_builds_the_env_observation_bit_for_bit(layout):
+    """With the EKF correction on, randomized ground and the privileged slots (zero in the
+    adapter, so compared on the actor's part)."""
+
+    class Recorder:
+        def __init__(self):
+            self.seen = []
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            self.seen.append(obs[0].copy())
+            return np.array([[0.4, -0.2]], dtype=np.float32), None
+
+    observation = ObservationConfig(layout=layout, ekf_correction=True, privileged_critic=True)
+    env = SSMRTrackingEnv(
+        EnvConfig(
+            observation=observation, randomization="randomized",
+            distribution=TrainingDistribution(random_phase=False),
+        )
+    )  # fmt: skip
+    model = Recorder()
+    controller = AgentController(model, observation)
+    for episode in range(2):
+        obs, _ = env.reset(seed=3 + episode)
+        controller.reset(episode)
+        env_obs = [obs]
+        for _ in range(15):
+            estimate = env.plant_step.estimate
+            cov = np.zeros((5, 5))
+            controller.act(ControllerInput(env.reference_time, estimate, cov, env.reference))
+            obs, *_ = env.step(np.array([0.4, -0.2], dtype=np.float32))
+            env_obs.append(obs)
+        seen = np.array(model.seen[-15:])[:, : observation.actor_size]
+        np.testing.assert_array_equal(seen, np.array(env_obs[:15])[:, : observation.actor_size])
+        assert np.any(seen[1:, observation.actor_size - CORRECTION_SIZE :] != 0.0)
