@@ -273,3 +273,28 @@ def test_both_env_checkers_pass_with_randomization_on(observation):
         warnings.simplefilter("error")
         gymnasium.utils.env_checker.check_env(env, skip_render_check=True)
         sb3_check_env(env, warn=True)
+
+
+# --- the example robust configs ------------------------------------------------------------
+
+ALL_AGENTS = ["ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm"]
+
+
+@pytest.mark.parametrize("agent", ALL_AGENTS)
+def test_robust_configs_are_the_flat_ones_on_the_randomized_distribution(agent):
+    robust = load_run_config(f"learning/configs/robust/{agent}.yaml")
+    flat = load_run_config(f"learning/configs/{agent}.yaml")
+    assert robust.agent == agent and robust.env.randomization == RANDOMIZED
+    observation = robust.env.observation
+    assert observation.ekf_correction and not observation.privileged_critic
+    assert replace(robust.env, randomization="flat", observation=flat.env.observation) == flat.env
+    assert robust.train == flat.train
+    window = {"window": 16} if agent in ("ddpg_lstm", "td3_lstm", "sac_lstm") else {}
+    assert robust.algorithm == replace(flat.algorithm, **window)
+
+
+@pytest.mark.parametrize("agent", ["ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm"])
+def test_robust_lstm_agents_see_what_their_mlp_versions_see(agent):
+    lstm = load_run_config(f"learning/configs/robust/{agent}.yaml")
+    mlp = load_run_config(f"learning/configs/robust/{agent.removesuffix('_lstm')}.yaml")
+    assert lstm.env == mlp.env
