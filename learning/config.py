@@ -12,11 +12,11 @@ Every section may set only the fields its dataclass declares (anything else is a
 :class:`ConfigError` naming the key and the known ones); omitted fields keep their
 defaults. Values are checked against the field's annotation (``float`` accepts integers,
 ``int`` rejects fractions and booleans, ``tuple[...]`` accepts YAML lists, ``str | Config``
-takes a name or a mapping of ``Config`` fields, ``Config | None`` a mapping or null) and then
-by the dataclass' own ``__post_init__``. :func:`to_dict` writes a config back in the same form, so
-``load_run_config(save_run_config(cfg))`` round-trips. The agent's section is parsed with
-the dataclass its :class:`learning.algorithms.AgentSpec` names, so a recurrent agent's
-config works here unchanged.
+takes a name or a mapping of ``Config`` fields, ``Config | None`` a mapping or null) and
+then by the dataclass' own ``__post_init__``. :func:`to_dict` writes a config back in the
+same form, so ``load_run_config(save_run_config(cfg))`` round-trips. The agent's section is
+parsed with the dataclass its :class:`learning.algorithms.AgentSpec` names, so a recurrent
+agent's config works here unchanged.
 """
 
 from __future__ import annotations

@@ -5,11 +5,10 @@ loop. Each reset draws the episode's ground, true model parameters and sensor no
 ``EnvConfig.randomization`` (:func:`learning.randomization.draw_episode_conditions`; the
 default ``"flat"``, paper 7.3, is the ``terrain`` preset with the nominal model and sensors
 every episode, ``"randomized"`` is issue 11's distribution) and rebuilds the plant when they
-changed. The action ``a`` in [-1, 1]^2 becomes the
-input ``u = (a_0 v_max, a_1 omega_max)`` (m/s, rad/s) of the nominal input limits. The
-observation is built from the EKF estimate by :class:`learning.observations.ObservationBuilder`
-(with the privileged critic's slots, if configured, filled by
-:func:`learning.observations.privileged_terms`); the reward is
+changed. The action ``a`` in [-1, 1]^2 becomes the input ``u = (a_0 v_max, a_1 omega_max)``
+(m/s, rad/s) of the nominal input limits. The observation is built from the EKF estimate by
+:class:`learning.observations.ObservationBuilder` (the privileged critic's slots, if any,
+filled by :func:`learning.observations.privileged_terms`); the reward is
 :func:`learning.reward.reward_terms` of the true state, every term in ``info``.
 
 Episodes (paper 7.3, :class:`TrainingDistribution`): a lemniscate scaled by U[0.75, 1.25]
@@ -235,6 +234,7 @@ class SSMRTrackingEnv(gym.Env):
             obs[config.actor_size :] = privileged_terms(
                 config, self._limits, t, out.state, self._sample, out.patch,
                 self.conditions.params, self.conditions.sensor_noise_scale,
+                nominal=self._base_plant.params,
             )  # fmt: skip
         return obs
 
