@@ -19,6 +19,7 @@ only when a checkpoint is loaded.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +28,7 @@ from controllers import registry
 from controllers.base import ControllerInput
 from learning.algorithms import UnknownAgentError, get_spec
 from learning.config import ConfigError, load_run_config
-from learning.observations import build_observation, reference_sampler
-from plant.params import InputLimits
+from learning.observations import ObservationBuilder, reference_sampler
 
 AGENT_DIR = Path(__file__).resolve().parent / "agents"
 
@@ -65,18 +65,32 @@ class LearnedController:
     observation : learning.observations.ObservationConfig
         The layout the agent was trained on.
     name : str
+    deterministic : bool
+        Act on the policy's mean action (True, the default) or on a sample of it (False), as
+        the stochastic agents (PPO, SAC and their LSTM versions, ``AgentSpec.stochastic``) do
+        while training. Samples come from a torch random stream of the controller's own,
+        seeded by ``reset(seed)`` and swapped in only around ``predict``, so a run is
+        reproducible for its seed and leaves the global torch stream as it was.
+
+    The observation is built by :class:`learning.observations.ObservationBuilder`, reset with
+    the controller, so layouts with ``ekf_correction`` terms (which need the previous
+    estimate) are built exactly as the environment builds them.
     """
 
     solver_failures = 0
 
-    def __init__(self, model, observation, name: str = "learned"):
+    def __init__(self, model, observation, name: str = "learned", deterministic: bool = True):
         self.model, self.observation, self.name = model, observation, name
-        self._limits = InputLimits()
-        self._u_scale = np.array([self._limits.v_max, self._limits.omega_max])
+        self.deterministic = deterministic
+        self._builder = ObservationBuilder(observation)
+        limits = self._builder.limits
+        self._u_scale = np.array([limits.v_max, limits.omega_max])
         self.reset()
 
     @classmethod
-    def from_checkpoint(cls, path, expect_agent: str | None = None) -> LearnedController:
+    def from_checkpoint(
+        cls, path, expect_agent: str | None = None, deterministic: bool = True
+    ) -> LearnedController:
         """Load a checkpoint (see the module docstring); CheckpointError says what is wrong."""
         model_path, config_path = checkpoint_files(path)
         try:
@@ -97,30 +111,48 @@ class LearnedController:
                 f"{type(error).__name__}: {error}"
             ) from None
         _check_spaces(model, config.env.observation.size, model_path)
-        return cls(model, config.env.observation, name=config.agent)
+        return cls(model, config.env.observation, config.agent, deterministic)
 
     def reset(self, seed: int | None = None) -> None:
-        """Forget the previous action and any recurrent memory."""
+        """Forget the previous action, the memory and the previous estimate; reseed sampling."""
         self._prev_action = np.zeros(2)
         self._state = None
         self._episode_start = np.ones(1, dtype=bool)
+        self._builder.reset()
+        self._seed = int(seed or 0)
+        self._torch_state = None  # drawn from the seed at the first sampled action
 
     def act(self, obs: ControllerInput) -> np.ndarray:
-        """u = (a_0 v_max, a_1 omega_max) for the deterministic action a of the agent."""
-        o = build_observation(
-            self.observation,
-            self._limits,
-            obs.t,
-            obs.estimate,
-            reference_sampler(obs.reference),
-            self._prev_action,
-        )
-        action, self._state = self.model.predict(
-            o[None], state=self._state, episode_start=self._episode_start, deterministic=True
-        )
+        """u = (a_0 v_max, a_1 omega_max) for the agent's action a (mean or sampled)."""
+        o = self._builder(obs.t, obs.estimate, reference_sampler(obs.reference), self._prev_action)
+        with self._own_torch_stream():
+            action, self._state = self.model.predict(
+                o[None],
+                state=self._state,
+                episode_start=self._episode_start,
+                deterministic=self.deterministic,
+            )
         self._episode_start = np.zeros(1, dtype=bool)
         self._prev_action = np.clip(np.asarray(action, dtype=float).reshape(-1)[:2], -1.0, 1.0)
         return self._prev_action * self._u_scale
+
+    @contextmanager
+    def _own_torch_stream(self):
+        """Sample from this controller's torch stream, then restore the global one."""
+        if self.deterministic:
+            yield
+            return
+        import torch
+
+        if self._torch_state is None:
+            self._torch_state = torch.Generator().manual_seed(self._seed).get_state()
+        outer = torch.get_rng_state()
+        torch.set_rng_state(self._torch_state)
+        try:
+            yield
+        finally:
+            self._torch_state = torch.get_rng_state()
+            torch.set_rng_state(outer)
 
 
 def _check_spaces(model, obs_size: int, path: Path) -> None:

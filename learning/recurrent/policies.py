@@ -22,6 +22,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
+from learning.privileged import actor_mask
 from learning.recurrent.history import (
     DEFAULT_WINDOW,
     History,
@@ -50,6 +51,9 @@ class RecurrentPolicy(BasePolicy):
         Dense layers after the LSTM in the actor and in each Q head.
     n_critics : int
         Number of Q networks (2 for TD3/SAC, 1 for DDPG).
+    privileged_dim : int
+        Trailing observation entries only the critics read (0: none); the actor's encoder
+        masks them out of every step (:mod:`learning.privileged`).
     activation_fn : nn.Module class
         Activation of the dense layers.
     optimizer_class, optimizer_kwargs
@@ -69,6 +73,7 @@ class RecurrentPolicy(BasePolicy):
         activation_fn: type[nn.Module] = nn.ReLU,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        privileged_dim: int = 0,
     ):
         super().__init__(
             observation_space,
@@ -83,6 +88,7 @@ class RecurrentPolicy(BasePolicy):
         self.obs_dim = int(np.prod(observation_space.shape))
         self.act_dim = int(np.prod(action_space.shape))
         self.step_dim = self.obs_dim + self.act_dim
+        self.privileged_dim = privileged_dim
         self.actor = self.make_actor()
         self.critic = QCritics(
             self.step_dim, self.act_dim, lstm_hidden, self.critic_net, activation_fn, n_critics
@@ -95,7 +101,13 @@ class RecurrentPolicy(BasePolicy):
 
     @abstractmethod
     def make_actor(self) -> nn.Module:
-        """The actor network (deterministic or squashed Gaussian)."""
+        """The actor network (deterministic or squashed Gaussian), on :meth:`actor_step_mask`."""
+
+    def actor_step_mask(self) -> th.Tensor | None:
+        """Mask of one step ``[o, a_prev]`` hiding the privileged entries (None if none)."""
+        if not self.privileged_dim:
+            return None
+        return actor_mask(self.step_dim, self.privileged_dim, hidden_from=self.obs_dim)
 
     @staticmethod
     def _frozen_copy(module: nn.Module) -> nn.Module:
@@ -117,6 +129,8 @@ class RecurrentPolicy(BasePolicy):
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
         )
+        if self.privileged_dim:  # absent from older checkpoints, which load with 0
+            data.update(privileged_dim=self.privileged_dim)
         return data
 
     def set_training_mode(self, mode: bool) -> None:
@@ -189,7 +203,12 @@ class RecurrentTD3Policy(RecurrentPolicy):
 
     def make_actor(self) -> nn.Module:
         return DeterministicActor(
-            self.step_dim, self.act_dim, self.lstm_hidden, self.actor_net, self.activation_fn
+            self.step_dim,
+            self.act_dim,
+            self.lstm_hidden,
+            self.actor_net,
+            self.activation_fn,
+            self.actor_step_mask(),
         )
 
     def _predict(self, observation: History, deterministic: bool = False) -> th.Tensor:
@@ -209,7 +228,12 @@ class RecurrentSACPolicy(RecurrentPolicy):
 
     def make_actor(self) -> nn.Module:
         return SquashedGaussianActor(
-            self.step_dim, self.act_dim, self.lstm_hidden, self.actor_net, self.activation_fn
+            self.step_dim,
+            self.act_dim,
+            self.lstm_hidden,
+            self.actor_net,
+            self.activation_fn,
+            self.actor_step_mask(),
         )
 
     def _predict(self, observation: History, deterministic: bool = False) -> th.Tensor:
