@@ -13,7 +13,11 @@ A checkpoint is a folder holding ``model.zip`` and the run's ``config.yaml`` (wh
 the agent and the observation layout), or the path of a zip with ``config.yaml`` beside it.
 The shipped agents live in ``learning/agents/<name>/``; the registry's factories
 (:data:`ppo`, :data:`td3`, ...) load them, or ``checkpoint=`` instead. torch is imported
-only when a checkpoint is loaded.
+only when a checkpoint is loaded. ``runtime="onnx"`` runs the checkpoint's exported
+``policy.onnx`` (:mod:`learning.export`) through onnxruntime instead, with the same
+``predict`` protocol (:class:`learning.onnx_policy.OnnxPolicy`) and without torch; the
+observation layout then comes from the export's sidecar, whose checksums tie it to the
+folder's ``model.zip`` and ``config.yaml``.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from controllers.base import ControllerInput
 from plant.params import InputLimits
 
 AGENT_DIR = Path(__file__).resolve().parents[1] / "learning" / "agents"
+RUNTIMES = ("torch", "onnx")
 
 
 class CheckpointError(ValueError):
@@ -74,31 +79,24 @@ class LearnedController:
         self.reset()
 
     @classmethod
-    def from_checkpoint(cls, path, expect_agent: str | None = None) -> LearnedController:
-        """Load a checkpoint (see the module docstring); CheckpointError says what is wrong."""
-        from learning.algorithms import UnknownAgentError, get_spec
-        from learning.config import ConfigError, load_run_config
-
+    def from_checkpoint(
+        cls, path, expect_agent: str | None = None, runtime: str = "torch"
+    ) -> LearnedController:
+        """Load a checkpoint (see the module docstring) to run on ``runtime`` (one of
+        :data:`RUNTIMES`); CheckpointError says what is wrong."""
+        if runtime not in RUNTIMES:
+            raise CheckpointError(f"unknown runtime {runtime!r}; runtimes: {', '.join(RUNTIMES)}")
         model_path, config_path = checkpoint_files(path)
-        try:
-            config = load_run_config(config_path)
-        except ConfigError as error:
-            raise CheckpointError(f"checkpoint {path}: bad config.yaml: {error}") from None
-        if expect_agent is not None and config.agent != expect_agent:
+        if runtime == "onnx":
+            model, observation, agent = _load_onnx(model_path.parent, expect_agent)
+        else:
+            model, observation, agent = _load_torch(model_path, config_path, path)
+        if expect_agent is not None and agent != expect_agent:
             raise CheckpointError(
-                f"checkpoint {path} holds a {config.agent!r} agent, not {expect_agent!r}"
+                f"checkpoint {path} holds a {agent!r} agent, not {expect_agent!r}"
             )
-        try:
-            model = get_spec(config.agent).load(str(model_path))
-        except UnknownAgentError as error:
-            raise CheckpointError(f"checkpoint {path}: {error}") from None
-        except Exception as error:  # any unreadable zip gets one clear message
-            raise CheckpointError(
-                f"cannot load the {config.agent} checkpoint {model_path}: "
-                f"{type(error).__name__}: {error}"
-            ) from None
-        _check_spaces(model, config.env.observation.size, model_path)
-        return cls(model, config.env.observation, name=config.agent)
+        _check_spaces(model, observation.size, model_path)
+        return cls(model, observation, name=agent)
 
     def reset(self, seed: int | None = None) -> None:
         """Forget the previous action and any recurrent memory."""
@@ -120,6 +118,38 @@ class LearnedController:
         return self._prev_action * self._u_scale
 
 
+def _load_torch(model_path: Path, config_path: Path, path):
+    """(SB3 model, observation config, agent name) of a checkpoint, read by torch."""
+    from learning.algorithms import UnknownAgentError, get_spec
+    from learning.config import ConfigError, load_run_config
+
+    try:
+        config = load_run_config(config_path)
+    except ConfigError as error:
+        raise CheckpointError(f"checkpoint {path}: bad config.yaml: {error}") from None
+    try:
+        model = get_spec(config.agent).load(str(model_path))
+    except UnknownAgentError as error:
+        raise CheckpointError(f"checkpoint {path}: {error}") from None
+    except Exception as error:  # any unreadable zip gets one clear message
+        raise CheckpointError(
+            f"cannot load the {config.agent} checkpoint {model_path}: "
+            f"{type(error).__name__}: {error}"
+        ) from None
+    return model, config.env.observation, config.agent
+
+
+def _load_onnx(folder: Path, expect_agent: str | None):
+    """(OnnxPolicy, observation config, agent name) of a checkpoint's fresh export."""
+    from learning.onnx_policy import ExportError, OnnxPolicy
+
+    try:
+        policy = OnnxPolicy.from_checkpoint(folder, expect_agent)
+    except ExportError as error:
+        raise CheckpointError(str(error)) from None
+    return policy, policy.observation_config, policy.agent
+
+
 def _check_spaces(model, obs_size: int, path: Path) -> None:
     obs_shape = tuple(model.observation_space.shape)
     act_shape = tuple(model.action_space.shape)
@@ -136,8 +166,8 @@ class ShippedAgent:
     def __init__(self, agent: str):
         self.agent = agent
 
-    def __call__(self, params=None, checkpoint=None) -> LearnedController:
-        """Load the shipped agent, or ``checkpoint`` (a folder or zip) instead.
+    def __call__(self, params=None, checkpoint=None, runtime: str = "torch") -> LearnedController:
+        """Load the shipped agent, or ``checkpoint`` (a folder or zip) instead, on ``runtime``.
 
         ``params`` (the nominal model) is accepted for the registry contract; a learned
         policy does not use it.
@@ -145,6 +175,7 @@ class ShippedAgent:
         return LearnedController.from_checkpoint(
             checkpoint if checkpoint is not None else AGENT_DIR / self.agent,
             expect_agent=self.agent,
+            runtime=runtime,
         )
 
 

@@ -92,6 +92,39 @@ def reference_sampler(reference):
     return getattr(reference, "state_scalar", None) or (lambda t: tuple(reference.state(t)))
 
 
+def observation_entries(config: ObservationConfig, limits: InputLimits) -> list[dict]:
+    """Name, scale and unit of each entry of the observation :func:`build_observation` makes.
+
+    Entry i of the observation is ``clip(q_i / scale_i, -1, 1)`` for the quantity named
+    ``name`` (in ``unit``); the order is the layout's (see the module docstring). A preview
+    entry's name carries its time, e.g. ``d_s@0.5s``.
+
+    Returns
+    -------
+    list of dict
+        ``{"name": str, "scale": float, "unit": str}``, ``config.size`` of them.
+    """
+    e, vm, wm = config.error_scale, limits.v_max, limits.omega_max
+    if config.layout == "paper":
+        p = config.position_scale
+        rows = [
+            ("x", p, "m"), ("y", p, "m"), ("sin_psi", 1.0, "1"), ("cos_psi", 1.0, "1"),
+            ("v", vm, "m/s"), ("omega", wm, "rad/s"), ("e_x", e, "m"), ("e_y", e, "m"),
+            ("e_psi", math.pi, "rad"), ("e_v", vm, "m/s"), ("e_omega", wm, "rad/s"),
+        ]  # fmt: skip
+    else:
+        d = config.preview_scale
+        rows = [
+            ("e_s", e, "m"), ("e_n", e, "m"), ("e_psi", math.pi, "rad"), ("v", vm, "m/s"),
+            ("omega", wm, "rad/s"), ("v_r", vm, "m/s"), ("omega_r", wm, "rad/s"),
+        ]  # fmt: skip
+        for tau in config.preview_times:
+            rows += [(f"d_s@{tau:g}s", d, "m"), (f"d_n@{tau:g}s", d, "m"),
+                     (f"d_psi@{tau:g}s", math.pi, "rad")]  # fmt: skip
+        rows += [("a_v_prev", 1.0, "1"), ("a_omega_prev", 1.0, "1")]
+    return [{"name": name, "scale": float(scale), "unit": unit} for name, scale, unit in rows]
+
+
 def build_observation(
     config: ObservationConfig,
     limits: InputLimits,

@@ -16,6 +16,7 @@ from pathlib import Path
 from analysis import plots, tables
 from analysis.metrics import METRIC_COLUMNS
 from controllers import registry
+from controllers.learned import RUNTIMES
 from plant.interface import ESTIMATORS, PlantConfig
 from plant.params import ModelParams
 from plant.terrain import PRESETS, Terrain
@@ -79,6 +80,13 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
         default="ekf",
         choices=ESTIMATORS,
         help="what the controllers see: the EKF estimate, or the true state (oracle, an ablation)",
+    )
+    parser.add_argument(
+        "--runtime",
+        default="torch",
+        choices=RUNTIMES,
+        help="how learned controllers run their policy: torch (one thread), or onnxruntime "
+        "on the checkpoint's exported policy.onnx (python -m learning.export; extra [deploy])",
     )
     parser.add_argument(
         "--settle-time",
@@ -151,6 +159,14 @@ def plant_config(args) -> PlantConfig:
         terrain=Terrain.from_preset(args.terrain),
         estimator=args.estimator,
     )
+
+
+def one_torch_thread() -> None:
+    """One torch thread: a control step's networks are tiny, and on a busy machine a second
+    thread waits for a core (a two-thread default once made td3_lstm's median step 39 ms)."""
+    import torch
+
+    torch.set_num_threads(1)
 
 
 def check_numbers(args) -> None:
@@ -240,7 +256,12 @@ def run_cli(
         reference = make_reference(args)
         extra_metrics, background = extras(args) if extras else (None, None)
         out = prepare_output(scenario, args.output, args.force)
-        controllers = build_controllers(names)
+        learned = [n for n in names if n not in CLASSICAL]
+        if learned and args.runtime == "torch":
+            one_torch_thread()
+        controllers = build_controllers(
+            names, options={n: {"runtime": args.runtime} for n in learned}
+        )
     except (UsageError, ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -53,11 +53,18 @@ class Experiment:
     labels: dict = field(default_factory=dict)
 
 
-def build_controllers(names: Sequence[str], nominal: ModelParams | None = None) -> dict:
-    """Build each named controller once on the nominal parameters (names checked first)."""
+def build_controllers(
+    names: Sequence[str], nominal: ModelParams | None = None, options: dict[str, dict] | None = None
+) -> dict:
+    """Build each named controller once on the nominal parameters (names checked first);
+    ``options[name]``, if given, holds keyword arguments for that controller's factory."""
     for name in names:
         registry.check(name)
-    return {name: registry.make(name, nominal or ModelParams()) for name in names}
+    options = options or {}
+    return {
+        name: registry.make(name, nominal or ModelParams(), **options.get(name, {}))
+        for name in names
+    }
 
 
 def run_one(controller, experiment: Experiment, seed: int) -> tuple[dict, Trace]:

@@ -19,10 +19,12 @@ identical window from stored transitions (``tests/test_recurrent.py`` checks bot
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-import torch as th
+
+if TYPE_CHECKING:  # torch only where tensors are made: the ONNX runtime pushes windows without it
+    import torch as th
 
 DEFAULT_WINDOW = 8
 """Default window length L (steps of 0.1 s); ours, LSTM-TD3 uses 1-5 on MuJoCo POMDPs."""
@@ -104,6 +106,8 @@ def push(state: HistoryState, obs: np.ndarray, episode_start: np.ndarray) -> His
 
 def to_torch(state: HistoryState, device: th.device | str = "cpu") -> History:
     """The windows of ``state`` as a :class:`History` batch on ``device``."""
+    import torch as th
+
     return History(
         steps=th.as_tensor(state.steps, device=device),
         lengths=th.as_tensor(state.lengths, device=device),

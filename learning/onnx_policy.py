@@ -1,0 +1,193 @@
+"""An exported policy (:mod:`learning.export`) run by onnxruntime, behind SB3's predict protocol.
+
+:class:`OnnxPolicy` reads ``policy.onnx`` and its sidecar ``policy.json`` and answers
+``predict(obs, state, episode_start, deterministic=True) -> (action, state)`` exactly as the
+torch agent does, so :class:`controllers.learned.LearnedController` drives either. The
+memory of a recurrent agent is carried in ``state`` as torch carries it:
+
+``feedforward`` (ppo, ddpg, td3, sac)
+    ``action = f(obs)``; ``state`` stays None.
+``history`` (ddpg_lstm, td3_lstm, sac_lstm)
+    ``state`` is the :class:`learning.recurrent.history.HistoryState` window; each call
+    pushes ``[o_t, a_{t-1}]`` into it with the same :func:`~learning.recurrent.history.push`
+    that torch uses, then ``action = f(window, length)``.
+``lstm`` (ppo_lstm)
+    ``state = (h, c)``, each (1, 1, H); ``(action, h', c') = f(obs, h, c, episode_start)``,
+    the graph zeroing ``h, c`` where ``episode_start`` is 1.
+
+Neither torch nor stable-baselines3 is imported: a robot needs numpy, gymnasium and
+onnxruntime (the optional extra ``[deploy]``). One intra-op and one inter-op thread: the
+networks are tiny and a second thread only costs synchronisation.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+from gymnasium import spaces
+
+from learning.recurrent.history import HistoryState, empty_state, push
+
+ONNX_NAME = "policy.onnx"
+"""File name of a checkpoint's exported policy (beside ``model.zip``)."""
+
+KINDS = ("feedforward", "history", "lstm")
+ACT_DIM = 2
+
+
+class ExportError(ValueError):
+    """An export that is missing, stale, unreadable, or a missing optional extra."""
+
+
+def sidecar_path(onnx_path: str | Path) -> Path:
+    """The sidecar JSON of an ONNX file: the same path with the suffix ``.json``."""
+    return Path(onnx_path).with_suffix(".json")
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes (ties an export to the checkpoint it came from)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def require(module: str, purpose: str):
+    """Import ``module``, or raise ExportError naming the ``[deploy]`` extra that brings it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise ExportError(
+            f"{purpose} needs the Python package {module!r}, which is in the optional extra "
+            "[deploy]: pip install -e '.[deploy]'"
+        ) from None
+
+
+class OnnxPolicy:
+    """An exported policy with the ``predict`` protocol of :mod:`learning.algorithms`.
+
+    Parameters
+    ----------
+    onnx_path : str or Path
+        The ``.onnx`` file; its sidecar (:func:`sidecar_path`) must lie beside it.
+
+    Attributes
+    ----------
+    sidecar : dict
+        The sidecar's content (agent, kind, inputs, outputs, observation layout, scaling).
+    observation_space, action_space : gymnasium.spaces.Box
+        (obs_dim,) and (2,), both in [-1, 1].
+    """
+
+    def __init__(self, onnx_path: str | Path):
+        ort = require("onnxruntime", "the onnx runtime")
+        onnx_path = Path(onnx_path)
+        try:
+            self.sidecar = json.loads(sidecar_path(onnx_path).read_text())
+            self.kind = self.sidecar["kind"]
+            obs_dim = int(self.sidecar["observation"]["size"])
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            raise ExportError(f"unreadable sidecar {sidecar_path(onnx_path)}: {error}") from None
+        if self.kind not in KINDS:
+            raise ExportError(f"{onnx_path}: unknown policy kind {self.kind!r}")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = options.inter_op_num_threads = 1
+        try:
+            self._session = ort.InferenceSession(
+                str(onnx_path), options, providers=["CPUExecutionProvider"]
+            )
+        except Exception as error:  # onnxruntime raises its own types for unreadable files
+            raise ExportError(f"cannot load {onnx_path}: {type(error).__name__}: {error}") from None
+        self._inputs = [i["name"] for i in self.sidecar["inputs"]]
+        self._outputs = [o["name"] for o in self.sidecar["outputs"]]
+        self.obs_dim = obs_dim
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=(obs_dim,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
+
+    @classmethod
+    def from_checkpoint(cls, folder: str | Path, agent: str | None = None) -> OnnxPolicy:
+        """The export in checkpoint ``folder``; ExportError if absent, of another agent than
+        ``agent`` (if given), or made from another ``model.zip`` or ``config.yaml`` than the
+        folder holds now."""
+        folder = Path(folder)
+        onnx_path = folder / ONNX_NAME
+        remedy = f"export it with: python -m learning.export --agent {agent or 'NAME'}"
+        remedy += f" --checkpoint {folder}"
+        if not (onnx_path.is_file() and sidecar_path(onnx_path).is_file()):
+            raise ExportError(f"no ONNX export in {folder}; {remedy}")
+        policy = cls(onnx_path)
+        if agent is not None and policy.agent != agent:
+            raise ExportError(f"{onnx_path} is a {policy.agent!r} policy, not {agent!r}")
+        sources = policy.sidecar.get("source_sha256") or {}
+        for name in ("model.zip", "config.yaml"):
+            file = folder / name
+            if name not in sources or not file.is_file() or file_sha256(file) != sources[name]:
+                raise ExportError(f"{onnx_path} was exported from another {name}; {remedy}")
+        return policy
+
+    @property
+    def agent(self) -> str:
+        """The agent's name, from the sidecar."""
+        return str(self.sidecar.get("agent"))
+
+    @property
+    def observation_config(self):
+        """The :class:`learning.observations.ObservationConfig` the policy was trained on."""
+        from learning.observations import ObservationConfig
+
+        config = dict(self.sidecar["observation"]["config"])
+        return ObservationConfig(**{**config, "preview_times": tuple(config["preview_times"])})
+
+    def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
+        """The deterministic action for ``observation`` (obs_dim,) or (1, obs_dim).
+
+        Parameters
+        ----------
+        observation : array
+            One observation, in [-1, 1].
+        state : None, HistoryState or (h, c)
+            What the previous call returned; None starts a new episode.
+        episode_start : bool array (1,), optional
+            True where ``observation`` opens an episode (memory cleared first).
+        deterministic : bool
+            Must be True: the export holds the deterministic policy only.
+
+        Returns
+        -------
+        action : array (2,) or (1, 2), float32 in [-1, 1]
+        state : None, HistoryState or (h, c)
+        """
+        if not deterministic:
+            raise ValueError("an exported policy is deterministic: call with deterministic=True")
+        single = np.ndim(observation) == 1
+        obs = np.asarray(observation, dtype=np.float32).reshape(-1, self.obs_dim)
+        if len(obs) != 1:
+            raise ValueError(f"an exported policy acts for one robot, got {len(obs)} observations")
+        starts = None if episode_start is None else np.asarray(episode_start, bool).reshape(1)
+        if self.kind == "feedforward":
+            (action,) = self._session.run(self._outputs, {self._inputs[0]: obs})
+        elif self.kind == "history":
+            action, state = self._history_step(obs, state, starts)
+        else:
+            action, state = self._lstm_step(obs, state, starts)
+        return (action[0] if single else action), state
+
+    def _history_step(self, obs, state, starts):
+        window = int(self.sidecar["history"]["window"])
+        if state is None:
+            state, starts = empty_state(1, window, self.obs_dim, ACT_DIM), np.ones(1, bool)
+        state = push(HistoryState(*state), obs, np.zeros(1, bool) if starts is None else starts)
+        feed = dict(zip(self._inputs, (state.steps, state.lengths)))
+        (action,) = self._session.run(self._outputs, feed)
+        return action, state._replace(last_action=action)
+
+    def _lstm_step(self, obs, state, starts):
+        if state is None:
+            zeros = np.zeros((1, 1, int(self.sidecar["lstm"]["hidden"])), dtype=np.float32)
+            state = (zeros, zeros)
+        start = np.zeros(1, np.float32) if starts is None else starts.astype(np.float32)
+        h, c = (np.asarray(s, dtype=np.float32) for s in state)
+        action, h, c = self._session.run(self._outputs, dict(zip(self._inputs, (obs, h, c, start))))
+        return action, (h, c)
