@@ -96,15 +96,24 @@ def _means(rows: list[dict], metric: str) -> dict[str, float]:
     return {k: float(np.mean(v)) for k, v in out.items()}
 
 
+def column_label(row: dict) -> str:
+    """The scoreboard column of a metric row: the test, with its variant unless nominal."""
+    return row["test"] if row["variant"] == "nominal" else f"{row['test']}/{row['variant']}"
+
+
 def write_figures(rows_by_test: dict, out: Path) -> list[Path]:
-    """Path, error and control figures per variant (seed 0), and the robustness curves."""
+    """The scoreboard; path, error and control figures per variant (seed 0), controllers in
+    the suite's order; and the robustness curves."""
     from scenarios.mine_map import shipped_map
 
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
-    made = []
+    rows = [row for test_rows in rows_by_test.values() for row in test_rows]
+    made = [plots.plot_scoreboard(rows, figures / "scoreboard.png", column=column_label)]
+    order = {name: i for i, name in enumerate(dict.fromkeys(r["controller"] for r in rows))}
     for folder in sorted((out / "traces").iterdir()):
-        traces = [Trace.from_csv(p) for p in sorted(folder.glob("*_seed0.csv"))]
+        traces = [Trace.from_csv(p) for p in folder.glob("*_seed0.csv")]
+        traces.sort(key=lambda trace: (order.get(trace.controller, len(order)), trace.controller))
         if not traces:
             continue
         background = shipped_map().draw if folder.name.startswith("mine") else None
@@ -216,8 +225,9 @@ def finding_means(groups: dict) -> dict[str, dict[str, dict[str, float]]]:
 
 
 def _in_report(name: str) -> bool:
-    """Paths and errors of every variant (of the parameter test only at +25 %), the curves."""
-    if name.startswith("params_") and not name.startswith("params__"):
+    """The scoreboard, paths and errors of every variant (of the parameter test only at
+    +25 %), the curves."""
+    if name == "scoreboard.png" or (name.startswith("params_") and not name.startswith("params__")):
         return True
     if not name.endswith(("_paths.png", "_errors.png")):
         return False
@@ -245,6 +255,14 @@ def write_report(path: Path, rows_by_test, groups, figures, wall, commit, comman
         "## What our measurements say about the paper's findings",
         "",
         *findings(finding_means(groups)),
+        "",
+        "## Scoreboard",
+        "",
+        "Each cell: a controller's mean pos_rmse over seeds divided by the NMPC's in the "
+        "same test (below 1, blue: more precise than the NMPC; above 1, red: less); the "
+        "NMPC's row gives its own pos_rmse in m.",
+        "",
+        "![scoreboard](figures/scoreboard.png)",
         "",
     ]
     for test, g in groups.items():

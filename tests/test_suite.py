@@ -39,6 +39,8 @@ def test_quick_suite_writes_tables_figures_and_report(quick_suite):
     assert (out / "figures" / "mine__nominal_paths.png").exists()
     text = report.read_text()
     assert "paper's findings" in text and "Oracle ablation" in text
+    assert "(figures/scoreboard.png)" in text
+    assert (report.parent / "figures" / "scoreboard.png").exists()
     rows = (out / "metrics.csv").read_text().splitlines()
     runs = sum(len(v) for v in build_tests(quick=True).values()) * len(registry.names())
     assert len(rows) == 1 + runs
