@@ -282,3 +282,23 @@ def test_runtime_onnx_reproduces_the_torch_metrics(tmp_path):
             if key in ("controller", "scenario") or key.startswith("step_ms"):
                 continue
             assert float(o_row[key]) == pytest.approx(float(value), rel=1e-4, abs=1e-9), key
+
+
+def test_the_cli_runs_learned_controllers_on_one_torch_thread(tmp_path):
+    import torch
+
+    from scenarios.square import main
+
+    torch.set_num_threads(2)
+    try:
+        argv = ["--controller", "td3", "--compare", "", "--duration", "11", "--no-plot"]
+        assert main([*argv, "--output", str(tmp_path)]) == 0
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(1)
+
+
+@deploy
+def test_onnxruntime_runs_on_one_thread():
+    options = OnnxPolicy(AGENT_DIR / "sac" / ONNX_NAME)._session.get_session_options()
+    assert options.intra_op_num_threads == 1 and options.inter_op_num_threads == 1
