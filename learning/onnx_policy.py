@@ -87,7 +87,11 @@ class OnnxPolicy:
         try:
             self.sidecar = json.loads(sidecar_path(onnx_path).read_text())
             self.kind = self.sidecar["kind"]
-            obs_dim = int(self.sidecar["observation"]["size"])
+            self.obs_dim = int(self.sidecar["observation"]["size"])
+            self._inputs = [i["name"] for i in self.sidecar["inputs"]]
+            self._outputs = [o["name"] for o in self.sidecar["outputs"]]
+            self._window = int(self.sidecar["history"]["window"]) if self.kind == "history" else 0
+            self._hidden = int(self.sidecar["lstm"]["hidden"]) if self.kind == "lstm" else 0
         except (OSError, ValueError, KeyError, TypeError) as error:
             raise ExportError(f"unreadable sidecar {sidecar_path(onnx_path)}: {error}") from None
         if self.kind not in KINDS:
@@ -100,10 +104,13 @@ class OnnxPolicy:
             )
         except Exception as error:  # onnxruntime raises its own types for unreadable files
             raise ExportError(f"cannot load {onnx_path}: {type(error).__name__}: {error}") from None
-        self._inputs = [i["name"] for i in self.sidecar["inputs"]]
-        self._outputs = [o["name"] for o in self.sidecar["outputs"]]
-        self.obs_dim = obs_dim
-        self.observation_space = spaces.Box(-1.0, 1.0, shape=(obs_dim,), dtype=np.float32)
+        graph = (
+            [i.name for i in self._session.get_inputs()],
+            [o.name for o in self._session.get_outputs()],
+        )
+        if graph != (self._inputs, self._outputs):
+            raise ExportError(f"{onnx_path}: its sidecar names other inputs or outputs {graph}")
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=(self.obs_dim,), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
 
     @classmethod
@@ -175,9 +182,8 @@ class OnnxPolicy:
         return (action[0] if single else action), state
 
     def _history_step(self, obs, state, starts):
-        window = int(self.sidecar["history"]["window"])
         if state is None:
-            state, starts = empty_state(1, window, self.obs_dim, ACT_DIM), np.ones(1, bool)
+            state, starts = empty_state(1, self._window, self.obs_dim, ACT_DIM), np.ones(1, bool)
         state = push(HistoryState(*state), obs, np.zeros(1, bool) if starts is None else starts)
         feed = dict(zip(self._inputs, (state.steps, state.lengths)))
         (action,) = self._session.run(self._outputs, feed)
@@ -185,7 +191,7 @@ class OnnxPolicy:
 
     def _lstm_step(self, obs, state, starts):
         if state is None:
-            zeros = np.zeros((1, 1, int(self.sidecar["lstm"]["hidden"])), dtype=np.float32)
+            zeros = np.zeros((1, 1, self._hidden), dtype=np.float32)
             state = (zeros, zeros)
         start = np.zeros(1, np.float32) if starts is None else starts.astype(np.float32)
         h, c = (np.asarray(s, dtype=np.float32) for s in state)

@@ -208,6 +208,9 @@ def test_a_missing_or_foreign_export_is_refused(tmp_path):
         LearnedController.from_checkpoint(folder, expect_agent="sac", runtime="onnx")
     with pytest.raises(CheckpointError, match=r"exported from another model\.zip"):
         LearnedController.from_checkpoint(folder, runtime="onnx")
+    (folder / ONNX_NAME).write_bytes(b"not an onnx graph")
+    with pytest.raises(CheckpointError, match="cannot load .*policy.onnx"):
+        LearnedController.from_checkpoint(folder, runtime="onnx")
     (folder / "policy.json").write_text("{not json")
     with pytest.raises(CheckpointError, match="unreadable sidecar"):
         LearnedController.from_checkpoint(folder, runtime="onnx")
