@@ -196,9 +196,16 @@ def to_onnx(graph: PolicyGraph, path: Path) -> int:
     graph.module.eval()
     names = {"input_names": [i["name"] for i in graph.inputs],
              "output_names": [o["name"] for o in graph.outputs]}  # fmt: skip
-    with _quiet_exporter(), th.no_grad():
-        program = th.onnx.export(graph.module, graph.example, dynamo=True, verbose=False, **names)
-    program.save(str(path))
+    try:
+        with _quiet_exporter(), th.no_grad():
+            program = th.onnx.export(
+                graph.module, graph.example, dynamo=True, verbose=False, **names
+            )
+        program.save(str(path))
+    except Exception as error:  # the exporter's own error types; one line for the user
+        raise ExportError(
+            f"torch's ONNX exporter failed: {type(error).__name__}: {error}"
+        ) from None
     return int(next(o.version for o in program.model_proto.opset_import if o.domain == ""))
 
 
@@ -216,19 +223,19 @@ def _quiet_exporter():
         logger.setLevel(level)
 
 
-def sidecar(agent: str, graph: PolicyGraph, controller, model_zip: Path, config_yaml: Path,
-            opset: int, onnx_name: str) -> dict:  # fmt: skip
-    """The sidecar JSON content (see the module docstring)."""
+def sidecar(graph: PolicyGraph, controller, sources: tuple[Path, Path], opset: int,
+            onnx_name: str) -> dict:  # fmt: skip
+    """The sidecar JSON content (see the module docstring); ``sources`` are the
+    checkpoint's ``model.zip`` and ``config.yaml``."""
     from learning.observations import observation_entries
 
     observation, limits = controller.observation, InputLimits()
     policy = controller.model.policy
     out = {
         "format": "ssmr-tracking exported policy", "format_version": FORMAT_VERSION,
-        "agent": agent, "kind": graph.kind, "onnx": onnx_name, "opset": opset,
+        "agent": controller.name, "kind": graph.kind, "onnx": onnx_name, "opset": opset,
         "torch_version": th.__version__, "control_period_s": PlantConfig().dt,
-        "source_sha256": {model_zip.name: file_sha256(model_zip),
-                          config_yaml.name: file_sha256(config_yaml)},
+        "source_sha256": {file.name: file_sha256(file) for file in sources},
         "inputs": graph.inputs, "outputs": graph.outputs,
         "observation": {
             "layout": observation.layout, "size": observation.size, "dtype": "float32",
@@ -277,7 +284,7 @@ def export_checkpoint(
     controller = LearnedController.from_checkpoint(checkpoint, expect_agent=expect_agent)
     graph = policy_graph(controller.model, controller.observation.size)
     opset = to_onnx(graph, out)
-    meta = sidecar(controller.name, graph, controller, model_zip, config_yaml, opset, out.name)
+    meta = sidecar(graph, controller, (model_zip, config_yaml), opset, out.name)
     sidecar_path(out).write_text(json.dumps(meta, indent=1) + "\n")
     return out, sidecar_path(out)
 
