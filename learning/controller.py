@@ -15,6 +15,11 @@ The shipped agents live in ``learning/agents/<name>/``; the registry's factories
 (``learning.controller:ppo``, ``:td3``, ..., one per learned name of the registry) load
 them, or ``checkpoint=`` instead. torch is imported
 only when a checkpoint is loaded.
+
+Before anything is unpickled, both files are checked against the sha256 record in the
+``manifest.json`` beside them (:func:`learning.integrity.verify`); a checkpoint from
+outside ``learning/agents/`` also prints a one-line notice that checkpoints are code,
+unless ``trust=True`` (or ``SSMR_TRUST_CHECKPOINTS=1``).
 """
 
 from __future__ import annotations
@@ -28,13 +33,8 @@ from controllers import registry
 from controllers.base import ControllerInput
 from learning.algorithms import UnknownAgentError, get_spec
 from learning.config import ConfigError, load_run_config
+from learning.integrity import AGENT_DIR, CheckpointError, notify_untrusted, verify
 from learning.observations import ObservationBuilder, reference_sampler
-
-AGENT_DIR = Path(__file__).resolve().parent / "agents"
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, unreadable or does not match its config."""
 
 
 def checkpoint_files(path) -> tuple[Path, Path]:
@@ -89,10 +89,17 @@ class LearnedController:
 
     @classmethod
     def from_checkpoint(
-        cls, path, expect_agent: str | None = None, deterministic: bool = True
+        cls,
+        path,
+        expect_agent: str | None = None,
+        deterministic: bool = True,
+        trust: bool = False,
     ) -> LearnedController:
-        """Load a checkpoint (see the module docstring); CheckpointError says what is wrong."""
+        """Load a verified checkpoint (see the module docstring); CheckpointError says what is
+        wrong. ``trust`` silences the notice for a checkpoint outside the shipped agents."""
         model_path, config_path = checkpoint_files(path)
+        verify(model_path, config_path)
+        notify_untrusted(path, trust)
         try:
             config = load_run_config(config_path)
         except ConfigError as error:
@@ -171,15 +178,16 @@ class ShippedAgent:
     def __init__(self, agent: str):
         self.agent = agent
 
-    def __call__(self, params=None, checkpoint=None) -> LearnedController:
+    def __call__(self, params=None, checkpoint=None, trust: bool = False) -> LearnedController:
         """Load the shipped agent, or ``checkpoint`` (a folder or zip) instead.
 
         ``params`` (the nominal model) is accepted for the registry contract; a learned
-        policy does not use it.
+        policy does not use it. ``trust`` silences the notice for an outside checkpoint.
         """
         return LearnedController.from_checkpoint(
             checkpoint if checkpoint is not None else AGENT_DIR / self.agent,
             expect_agent=self.agent,
+            trust=trust,
         )
 
 

@@ -17,7 +17,8 @@ Monitor's episode returns) and the ``logger`` SB3 hands every callback, so it se
 agent of :mod:`learning.algorithms`, recurrent or not.
 
 Command line: ``python -m learning.evaluation CHECKPOINT [--seeds 0 1 2 3 4]
-[--duration S]`` prints pos_rmse and TVu per scenario in each action mode of the agent.
+[--duration S] [--trust]`` prints pos_rmse and TVu per scenario in each action mode of the
+agent (``--trust`` silences the notice for a checkpoint outside the shipped agents).
 """
 
 from __future__ import annotations
@@ -102,11 +103,12 @@ def action_modes(agent: str) -> dict[str, bool]:
 
 
 def evaluate_action_modes(
-    checkpoint, seeds, durations: dict[str, float], metrics=("pos_rmse", "tvu")
+    checkpoint, seeds, durations: dict[str, float], metrics=("pos_rmse", "tvu"), trust=False
 ) -> dict[str, dict[str, dict[str, list[float]]]]:
     """:func:`evaluate_metrics` of a checkpoint in each of its :func:`action_modes`:
-    ``{mode: {scenario: {metric: [value for each seed]}}}``."""
-    controller = LearnedController.from_checkpoint(checkpoint)
+    ``{mode: {scenario: {metric: [value for each seed]}}}``; ``trust`` as in
+    :meth:`LearnedController.from_checkpoint`."""
+    controller = LearnedController.from_checkpoint(checkpoint, trust=trust)
     results = {}
     for mode, deterministic in action_modes(controller.name).items():
         controller.deterministic = deterministic
@@ -259,6 +261,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("checkpoint", help="a folder with model.zip and config.yaml")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--duration", type=float, help="run length, s (default: nominal)")
+    parser.add_argument("--trust", action="store_true", help="no notice for an outside checkpoint")
     args = parser.parse_args(argv)
     if args.duration is not None and not args.duration > 10.0:
         parser.error("--duration must exceed the 10-s settle time")
@@ -273,7 +276,7 @@ def main(argv=None) -> int:
     if args.duration is not None:
         lengths = dict.fromkeys(SCENARIOS, args.duration)
     try:
-        results = evaluate_action_modes(args.checkpoint, args.seeds, lengths)
+        results = evaluate_action_modes(args.checkpoint, args.seeds, lengths, trust=args.trust)
     except CheckpointError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

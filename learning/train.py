@@ -16,14 +16,19 @@ model on a ``VecEnv`` of ``train.n_envs`` copies of ``SSMRTracking-v0``, then
 Files. ``--out DIR`` (default ``train_runs/<agent>-seed<N>``) receives only what ships:
 ``model.zip`` (the best checkpoint by tracking score), ``config.yaml`` (the full config),
 ``evaluations.csv`` (periodic evaluations) and ``manifest.json`` (command, config, seed,
-steps, wall time, git commit, throughput and the final evaluation of ``model.zip`` on
-``train.final_seeds`` plus the short ``check`` runs the tests replay). The bulky rest
-(TensorBoard logs, the last checkpoint, the replay buffer) goes to ``--workdir`` (default
-``train_runs/work/<out name>``, git-ignored). An existing non-empty ``--out`` is refused
-unless ``--force`` (which deletes it and its workdir first). ``--resume DIR`` continues the
-run in DIR from its last checkpoint (and its replay buffer, if the agent has one and it was
-saved at the end or on Ctrl-C) up to ``--steps`` (default: the config's), restarting the
-heading curriculum where it stopped.
+steps, wall time, git commit, throughput, the sha256 of model.zip and config.yaml that
+loading verifies (:mod:`learning.integrity`) and the final evaluation of ``model.zip`` on
+``train.final_seeds`` plus the short ``check`` runs the tests replay). They appear at the
+first evaluation (``train.eval_freq`` steps), each replaced by ``os.replace`` of a complete
+file. The bulky rest (TensorBoard logs, the last checkpoint, the replay buffer) goes to
+``--workdir`` (default ``train_runs/work/<out name>-<key of the resolved --out>``,
+git-ignored). An existing non-empty ``--out`` is refused unless ``--force``, which replaces
+only the files this tool wrote there (:mod:`learning.run_folder`): the previous agent stays
+until the new run has a better one, and the user's other files are never touched.
+``--resume DIR`` continues the run in DIR from its last checkpoint (and its replay buffer,
+if the agent has one and it was saved at the end or on Ctrl-C) up to ``--steps`` (default:
+the config's), restarting the heading curriculum where it stopped; it loads them only from
+the run's own working folder and only if their sha256 is the one the run recorded.
 
 Bad input (unknown agent, bad config key or value, missing file, existing output) prints
 ``error: ...`` and exits with status 2; Ctrl-C saves the last checkpoint and exits 130.
@@ -33,15 +38,21 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import shlex
-import shutil
 import sys
 from pathlib import Path
 
 from learning.algorithms import AGENTS
 from learning.config import ConfigError, RunConfig, load_run_config
-from sim.commands import UsageError, prepare_output
+from learning.integrity import CheckpointError, read_manifest, verify
+from learning.run_folder import (
+    check_resumable,
+    claim_output,
+    claim_workdir,
+    default_workdir,
+    is_run_manifest,
+)
+from sim.commands import UsageError
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
@@ -58,7 +69,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--out", help="output folder (default train_runs/<agent>-seed<N>)")
     parser.add_argument("--workdir", help="folder for logs, last checkpoint, replay buffer")
     parser.add_argument("--resume", metavar="DIR", help="continue the run whose --out was DIR")
-    parser.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    parser.add_argument(
+        "--force", action="store_true", help="replace the training run in an existing --out"
+    )
     args = parser.parse_args(argv)
     if (args.agent is None) == (args.resume is None):
         parser.error("give exactly one of --agent NAME or --resume DIR")
@@ -69,31 +82,34 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
-def fresh_run(args) -> tuple[RunConfig, Path, Path]:
-    """Config and folders of a new run; refuses an existing output without --force."""
+def fresh_run(args) -> tuple[RunConfig, Path, Path, dict]:
+    """Config, folders and initial manifest of a new run; refuses an existing output without
+    --force and folders holding files this tool did not write."""
     config = load_run_config(args.config or CONFIG_DIR / f"{args.agent}.yaml")
     if config.agent != args.agent:
         raise ConfigError(f"config is for agent {config.agent!r}, not {args.agent!r}")
     config = dataclasses.replace(config, seed=config.seed if args.seed is None else args.seed)
     out = Path(args.out or f"train_runs/{config.agent}-seed{config.seed}")
-    workdir = Path(args.workdir or Path("train_runs") / "work" / out.name)
-    if args.force and out.is_dir() and any(out.iterdir()):
-        shutil.rmtree(out)
-        shutil.rmtree(workdir, ignore_errors=True)
-    prepare_output(out, refusal="pass --force to overwrite it")
-    return config, out, workdir
+    workdir = Path(args.workdir) if args.workdir else default_workdir(out)
+    claim_output(out, args.force)
+    return config, out, workdir, {"run_id": claim_workdir(workdir, out)}
 
 
 def resumed_run(args) -> tuple[RunConfig, Path, Path, dict]:
-    """Config, folders and manifest of the run in ``--resume DIR``."""
+    """Config, folders and manifest of the run in ``--resume DIR``, after checking that its
+    files are the ones it recorded (:func:`learning.run_folder.check_resumable`)."""
     out = Path(args.resume)
-    manifest_path = out / "manifest.json"
-    if not manifest_path.is_file():
+    if not (out / "manifest.json").is_file():
         raise UsageError(f"cannot resume {out}: no manifest.json there")
-    manifest = json.loads(manifest_path.read_text())
-    workdir = Path(manifest["workdir"])
-    if not (workdir / "last.zip").is_file():
-        raise UsageError(f"cannot resume {out}: no last checkpoint {workdir / 'last.zip'}")
+    manifest = read_manifest(out)
+    if not is_run_manifest(out / "manifest.json") or "run_id" not in manifest:
+        raise UsageError(
+            f"cannot resume {out}: its manifest.json records no run id (not a training run "
+            "of this version); start a new run instead"
+        )
+    verify(out / "model.zip", out / "config.yaml")
+    workdir = Path(args.workdir) if args.workdir else out / manifest.get("workdir", "")
+    check_resumable(out, workdir, manifest)
     return load_run_config(out / "config.yaml"), out, workdir, manifest
 
 
@@ -102,20 +118,17 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
     try:
-        if args.resume:
-            config, out, workdir, manifest = resumed_run(args)
-        else:
-            (config, out, workdir), manifest = fresh_run(args), {}
+        config, out, workdir, manifest = (resumed_run if args.resume else fresh_run)(args)
         if args.steps is not None:
             config = dataclasses.replace(
                 config, train=dataclasses.replace(config.train, total_steps=args.steps)
             )
         from learning.trainer import Trainer
 
-        trainer = Trainer(config, out, workdir, manifest)
+        trainer = Trainer(config, out, workdir, manifest, resumed=bool(args.resume))
         command = "python -m learning.train " + " ".join(map(shlex.quote, argv))
         return trainer.run(command)
-    except (ConfigError, UsageError, OSError) as error:
+    except (ConfigError, CheckpointError, UsageError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
 

@@ -4,6 +4,14 @@
 protocol only (``learn``, ``save``, ``num_timesteps``, ``predict`` via the evaluation, and
 ``save_replay_buffer``/``load_replay_buffer`` where the model has them), so the eight
 agents share it unchanged. See :mod:`learning.train` for the files it writes.
+
+Publication. The evaluation callback saves a new best model to
+:data:`learning.run_folder.STAGED_MODEL`; once that file is complete the trainer renames it
+to ``model.zip`` (``os.replace``, so the previous agent is never missing), writes the config
+beside it the same way, then ``manifest.json`` with the sha256 of both and of the working
+folder's pickles (:meth:`Trainer._publish`, :meth:`Trainer._write_manifest`). Until the first
+publication nothing in ``out`` is changed, so an interrupt before it leaves the previous run
+as it was.
 """
 
 from __future__ import annotations
@@ -11,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import platform
 import time
 from datetime import datetime, timezone
@@ -20,6 +29,8 @@ from learning.algorithms import get_spec
 from learning.config import RunConfig, save_run_config, to_dict
 from learning.env import SSMRTrackingEnv
 from learning.evaluation import TrackingEvalCallback, durations, evaluate_action_modes
+from learning.integrity import integrity_record, write_atomic
+from learning.run_folder import STAGED_MODEL, relative_workdir, resume_hashes
 from sim.commands import git_commit
 
 
@@ -32,14 +43,21 @@ class Trainer:
     out, workdir : Path
         Shipped files and bulky files (see :mod:`learning.train`).
     manifest : dict
-        The run's manifest so far (empty for a new run).
+        The run's manifest so far (for a new run only its ``run_id``).
+    resumed : bool
+        Continue from the working folder's last checkpoint.
     """
 
-    def __init__(self, config: RunConfig, out: Path, workdir: Path, manifest: dict):
+    def __init__(
+        self, config: RunConfig, out: Path, workdir: Path, manifest: dict, resumed: bool = False
+    ):
         self.config, self.out, self.workdir = config, Path(out), Path(workdir)
         self.manifest = dict(manifest)
         self.spec = get_spec(config.agent)
-        self.resumed = bool(manifest)
+        self.resumed = resumed
+        self._published = resumed  # out holds this run's files
+        self._staged_complete = False
+        self._resume_hashes = dict(manifest.get("resume_files") or {})
         self._wall_before = float(manifest.get("wall_time_s", 0.0))
         self._cpu_before = float(manifest.get("cpu_time_s", 0.0))
         self._wall_frozen: float | None = None
@@ -52,14 +70,13 @@ class Trainer:
         torch.set_num_threads(1)
         self.out.mkdir(parents=True, exist_ok=True)
         self.workdir.mkdir(parents=True, exist_ok=True)
-        if not self.resumed:
-            save_run_config(self.config, self.out / "config.yaml")
+        (self.out / STAGED_MODEL).unlink(missing_ok=True)  # half-written by a killed run
         self.manifest.setdefault("commands", []).append(command)
         model = self._model()
         callback = TrackingEvalCallback(
             self.config.env.observation,
             self.config.train,
-            best_path=self.out / "model.zip",
+            best_path=self.out / STAGED_MODEL,
             last_path=self.workdir / "last.zip",
             history_csv=self.out / "evaluations.csv",
             name=self.config.agent,
@@ -78,9 +95,17 @@ class Trainer:
                 reset_num_timesteps=not self.resumed,
             )
         except KeyboardInterrupt:
+            self._publish()  # completes a publication the interrupt cut short
+            (self.out / STAGED_MODEL).unlink(missing_ok=True)
+            if not self._published:
+                print(f"interrupted before the first evaluation: {self.out} unchanged")
+                return 130
             self._save_bulky(model)
             self._write_manifest(model, callback, "interrupted")
             return 130
+        if not self._published:
+            print(f"error: no evaluation gave a finite score; {self.out} unchanged")
+            return 1
         self._save_bulky(model)
         self._wall_frozen, self._cpu_frozen = self._wall(), self._cpu()
         self._write_manifest(model, callback, "trained")
@@ -128,9 +153,24 @@ class Trainer:
         model.save(str(self.workdir / "last.zip"))
         if hasattr(model, "save_replay_buffer"):
             model.save_replay_buffer(str(self.workdir / "replay_buffer.pkl"))
+        self._resume_hashes = resume_hashes(self.workdir)
+
+    def _publish(self) -> None:
+        """Move a complete new best model into ``out/model.zip`` with the config beside it."""
+        staged = self.out / STAGED_MODEL
+        if not (self._staged_complete and staged.is_file()):
+            return
+        temporary = save_run_config(self.config, self.out / "config.yaml.partial")
+        os.replace(temporary, self.out / "config.yaml")
+        os.replace(staged, self.out / "model.zip")
+        self._published, self._staged_complete = True, False
 
     def _checkpoint(self, callback: TrackingEvalCallback) -> None:
+        """After each evaluation (last.zip and any new best saved): publish, log, record."""
         model = callback.model
+        self._staged_complete = True
+        self._publish()
+        self._resume_hashes.update(resume_hashes(self.workdir, names=("last.zip",)))
         with (self.workdir / "progress.log").open("a") as log:
             log.write(json.dumps(self._progress_row(callback)) + "\n")
         print(json.dumps(self._progress_row(callback)), flush=True)
@@ -157,7 +197,10 @@ class Trainer:
         return self._cpu_before + time.process_time() - self._cpu_tic
 
     def _write_manifest(self, model, callback, status: str) -> None:
-        """Record the run's state; keeps evaluations already in the manifest."""
+        """Record the run's state; keeps evaluations already in the manifest. Nothing before
+        the first publication (``out`` may still hold the previous run, left whole)."""
+        if not self._published:
+            return
         env = model.get_env()
         wall = self._wall()
         n_updates = getattr(model, "_n_updates", None)
@@ -174,23 +217,26 @@ class Trainer:
             git_commit=git_commit(),
             updated=datetime.now(timezone.utc).isoformat(timespec="seconds"),
             host=platform.node(),
-            workdir=str(self.workdir),
+            workdir=relative_workdir(self.workdir, self.out),
+            resume_files=self._resume_hashes,
             episodes_per_env=[int(n) for n in env.get_attr("episode_index")],
             episodes=callback.episodes,
             best_score=callback.best_score,
             config=to_dict(self.config),
+            integrity=integrity_record(self.out / "model.zip", self.out / "config.yaml"),
         )
-        path = self.out / "manifest.json"
-        path.write_text(json.dumps(self.manifest, indent=2) + "\n")
+        write_atomic(self.out / "manifest.json", json.dumps(self.manifest, indent=2) + "\n")
 
     def _final_evaluation(self) -> None:
         """The best checkpoint on ``final_seeds`` (full runs, pos_rmse and TVu, the mean
         action and, for a stochastic agent, sampled actions too) and the short check runs."""
         train = self.config.train
         tic = time.perf_counter()
-        modes = evaluate_action_modes(self.out, train.final_seeds, durations(train))
+        modes = evaluate_action_modes(self.out, train.final_seeds, durations(train), trust=True)
         check_durations = {"lemniscate": train.check_duration, "square": train.check_duration}
-        check = evaluate_action_modes(self.out, train.check_seeds, check_durations)["mean"]
+        check = evaluate_action_modes(self.out, train.check_seeds, check_durations, trust=True)[
+            "mean"
+        ]
         self.manifest["evaluation"] = {
             "metric": "pos_rmse after 10 s (m), nominal plant, flat ground, EKF",
             "seeds": list(train.final_seeds),

@@ -16,6 +16,7 @@ from controllers.base import ControllerInput
 from learning.algorithms import AGENTS, UnknownAgentError, get_spec
 from learning.config import ConfigError, load_run_config, parse_run_config
 from learning.controller import CheckpointError, LearnedController
+from learning.integrity import record
 from learning.train import main
 from sim.references import Lemniscate, initial_state
 
@@ -162,6 +163,7 @@ def test_missing_corrupt_and_mismatched_checkpoints_give_clear_errors(tmp_path):
     corrupt.mkdir()
     (corrupt / "config.yaml").write_text((out / "config.yaml").read_text())
     (corrupt / "model.zip").write_bytes(b"not a zip")
+    record(corrupt)  # trusted on purpose: the test is about what loading then says
     with pytest.raises(CheckpointError, match="cannot load the td3 checkpoint"):
         LearnedController.from_checkpoint(corrupt)
     other = tmp_path / "other-layout"
@@ -170,6 +172,7 @@ def test_missing_corrupt_and_mismatched_checkpoints_give_clear_errors(tmp_path):
     config["env"]["observation"]["layout"] = "paper"
     (other / "config.yaml").write_text(yaml.safe_dump(config))
     (other / "model.zip").write_bytes((out / "model.zip").read_bytes())
+    record(other)
     with pytest.raises(CheckpointError, match="does not match its config"):
         LearnedController.from_checkpoint(other)
     assert zipfile.is_zipfile(out / "model.zip")
