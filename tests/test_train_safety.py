@@ -65,7 +65,7 @@ def test_force_refuses_files_without_a_training_manifest(tmp_path, capsys):
     (out / "config.yaml").write_text("my: own\n")
     (out / "readme.txt").write_text("mine")
     before = _files(out)
-    assert main(_args(tmp_path, out, "--force")) == 2
+    assert main(_args(tmp_path, out, "--force", workdir=tmp_path / "work")) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "did not write them" in err
     assert _files(out) == before
