@@ -197,16 +197,28 @@ def parse_run_config(data, where: str = "config") -> RunConfig:
     return dataclasses.replace(base, algorithm=algorithm)
 
 
-def load_run_config(path) -> RunConfig:
-    """Read a run config YAML file (see the module docstring)."""
+def _read_yaml(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
     try:
-        data = yaml.safe_load(path.read_text())
+        return yaml.safe_load(path.read_text())
     except yaml.YAMLError as error:
         raise ConfigError(f"{path}: not valid YAML ({error})") from None
-    return parse_run_config(data, str(path))
+
+
+def load_run_config(path) -> RunConfig:
+    """Read a run config YAML file (see the module docstring)."""
+    return parse_run_config(_read_yaml(path), str(path))
+
+
+def load_env_config(path) -> EnvConfig:
+    """Only the ``env:`` section of a run config file, without importing the agent's module
+    (so no torch): what a deployed policy needs to build its observations."""
+    data = _read_yaml(path)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: needs a mapping at the top level")
+    return from_dict(EnvConfig, data.get("env") or {}, f"{path}.env")
 
 
 def save_run_config(config: RunConfig, path) -> Path:

@@ -19,6 +19,11 @@ through onnxruntime instead, with the same ``predict`` protocol
 (:class:`learning.onnx_policy.OnnxPolicy`) and without torch; the observation layout
 then comes from the export's sidecar, whose checksums tie it to the folder's
 ``model.zip`` and ``config.yaml``.
+
+Before anything is unpickled, both files are checked against the sha256 record in the
+``manifest.json`` beside them (:func:`learning.integrity.verify`); a checkpoint from
+outside ``learning/agents/`` also prints a one-line notice that checkpoints are code,
+unless ``trust=True`` (or ``SSMR_TRUST_CHECKPOINTS=1``).
 """
 
 from __future__ import annotations
@@ -32,14 +37,10 @@ from controllers import registry
 from controllers.base import ControllerInput
 from learning.algorithms import UnknownAgentError, get_spec
 from learning.config import ConfigError, load_run_config
+from learning.integrity import AGENT_DIR, CheckpointError, notify_untrusted, verify
 from learning.observations import ObservationBuilder, reference_sampler
 
-AGENT_DIR = Path(__file__).resolve().parent / "agents"
 RUNTIMES = ("torch", "onnx")
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, unreadable or does not match its config."""
 
 
 def checkpoint_files(path) -> tuple[Path, Path]:
@@ -99,12 +100,16 @@ class LearnedController:
         expect_agent: str | None = None,
         deterministic: bool = True,
         runtime: str = "torch",
+        trust: bool = False,
     ) -> LearnedController:
-        """Load a checkpoint (see the module docstring) to run on ``runtime`` (one of
-        :data:`RUNTIMES`); CheckpointError says what is wrong."""
+        """Load a verified checkpoint (see the module docstring) to run on ``runtime`` (one
+        of :data:`RUNTIMES`); CheckpointError says what is wrong. ``trust`` silences the
+        notice for a checkpoint outside the shipped agents."""
         if runtime not in RUNTIMES:
             raise CheckpointError(f"unknown runtime {runtime!r}; runtimes: {', '.join(RUNTIMES)}")
         model_path, config_path = checkpoint_files(path)
+        verify(model_path, config_path)
+        notify_untrusted(path, trust)
         if runtime == "onnx":
             model, observation, agent = _load_onnx(model_path.parent, expect_agent)
         else:
@@ -203,16 +208,19 @@ class ShippedAgent:
     def __init__(self, agent: str):
         self.agent = agent
 
-    def __call__(self, params=None, checkpoint=None, runtime: str = "torch") -> LearnedController:
+    def __call__(
+        self, params=None, checkpoint=None, runtime: str = "torch", trust: bool = False
+    ) -> LearnedController:
         """Load the shipped agent, or ``checkpoint`` (a folder or zip) instead, on ``runtime``.
 
         ``params`` (the nominal model) is accepted for the registry contract; a learned
-        policy does not use it.
+        policy does not use it. ``trust`` silences the notice for an outside checkpoint.
         """
         return LearnedController.from_checkpoint(
             checkpoint if checkpoint is not None else AGENT_DIR / self.agent,
             expect_agent=self.agent,
             runtime=runtime,
+            trust=trust,
         )
 
 

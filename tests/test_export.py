@@ -26,6 +26,7 @@ from learning.algorithms import AGENTS
 from learning.config import load_run_config
 from learning.controller import AGENT_DIR, CheckpointError, LearnedController
 from learning.env import SSMRTrackingEnv
+from learning.integrity import record as record_integrity
 from learning.observations import ObservationConfig, build_observation, observation_entries
 from learning.onnx_policy import ONNX_NAME, ExportError, OnnxPolicy, require, sidecar_path
 from plant.params import InputLimits
@@ -192,8 +193,9 @@ def test_a_stale_export_is_refused_with_the_command_that_renews_it(tmp_path):
     folder = _copy_checkpoint("td3", tmp_path / "td3")
     with open(folder / "config.yaml", "a") as f:
         f.write("# edited after the export\n")
+    record_integrity(folder)  # as a retrain does: the manifest is renewed, the export is not
     with pytest.raises(CheckpointError, match=r"another config\.yaml.*learning\.export"):
-        LearnedController.from_checkpoint(folder, runtime="onnx")
+        LearnedController.from_checkpoint(folder, runtime="onnx", trust=True)
 
 
 @deploy
