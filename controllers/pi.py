@@ -41,7 +41,7 @@ import numpy as np
 from controllers.base import ControllerInput
 from controllers.kinematics import inverse_point_jacobian, point_velocity, reference_point_motion
 from plant.dynamics import speed_input
-from plant.params import ModelParams
+from plant.params import ModelParams, require_positive
 
 
 @dataclass(frozen=True)
@@ -151,6 +151,16 @@ class PIController:
         bandwidth_omega: float = 4.0,
         dt: float = 0.1,
     ) -> None:
+        if not isinstance(params, ModelParams):
+            raise ValueError(f"params must be a ModelParams, got {params!r}")
+        for name, value in (
+            ("gain", gain),
+            ("max_correction", max_correction),
+            ("bandwidth_v", bandwidth_v),
+            ("bandwidth_omega", bandwidth_omega),
+            ("dt", dt),
+        ):
+            require_positive(f"PI {name}", value)
         b1, b2, _, b4, _, b6 = params.beta
         self.name = "pi"
         self.solver_failures = 0

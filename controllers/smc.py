@@ -42,7 +42,7 @@ import numpy as np
 from controllers.base import ControllerInput
 from controllers.kinematics import inverse_point_jacobian, point_velocity, reference_point_motion
 from plant.dynamics import speed_input
-from plant.params import ModelParams
+from plant.params import ModelParams, require_positive
 
 
 class SlidingModeController:
@@ -70,6 +70,15 @@ class SlidingModeController:
         switching_gain: float = 0.15,
         boundary_layer: float = 0.1,
     ) -> None:
+        if not isinstance(params, ModelParams):
+            raise ValueError(f"params must be a ModelParams, got {params!r}")
+        for name, value in (
+            ("surface_slope", surface_slope),
+            ("reaching_rate", reaching_rate),
+            ("switching_gain", switching_gain),
+            ("boundary_layer", boundary_layer),
+        ):
+            require_positive(f"SMC {name}", value)
         self.name = "smc"
         self.solver_failures = 0
         self.params = params

@@ -26,7 +26,7 @@ import numpy as np
 
 from plant.dynamics import rk4_step_scalar
 from plant.ekf import SSMREKF, EKFConfig
-from plant.params import ModelParams
+from plant.params import ModelParams, require_real
 from plant.sensors import Measurement, SensorConfig, SensorSuite
 from plant.terrain import SlipPatch, Terrain, Unevenness, WheelSlip, wheel_slip
 
@@ -61,11 +61,22 @@ class PlantConfig:
     substeps: int = 4
 
     def __post_init__(self) -> None:
+        for name, kind in (
+            ("params", ModelParams),
+            ("terrain", Terrain),
+            ("sensors", SensorConfig),
+            ("ekf", EKFConfig),
+        ):
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"unknown estimator {self.estimator!r}; choose one of {ESTIMATORS}")
-        if not (math.isfinite(self.dt) and 0 < self.dt <= 1.0):
+        require_real("control period dt", self.dt)
+        if not 0 < self.dt <= 1.0:
             raise ValueError(f"control period dt must be in (0, 1] s, got {self.dt}")
-        if int(self.substeps) != self.substeps or self.substeps < 1:
+        if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)):
+            raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
+        if self.substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {self.substeps}")
 
 
@@ -92,6 +103,10 @@ class Plant:
     """Simulated SSMR with terrain, sensors and estimator."""
 
     def __init__(self, config: PlantConfig | None = None):
+        if config is not None and not isinstance(config, PlantConfig):
+            raise TypeError(
+                f"Plant takes a PlantConfig (e.g. PlantConfig(estimator='ekf')), got {config!r}"
+            )
         self.config = config or PlantConfig()
         p = self.config
         self._ekf = SSMREKF(p.params, p.sensors, p.ekf, p.dt) if p.estimator == "ekf" else None

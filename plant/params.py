@@ -19,6 +19,9 @@ PIONEER_3DX = (0.2604, 0.2509, -0.000499, 0.9965, 0.00263, 1.0768)
 PIONEER_3DX_NO_LASER = (0.5338, 0.2168, -0.0134, 0.9560, -0.0843, 1.0590)
 #: Pioneer 2 (Martins et al. 2008).
 PIONEER_2 = (0.3037, 0.2768, -0.0004018, 0.9835, 0.003818, 1.0725)
+#: Bounds on |x_c|, m: the kinematic laws divide by x_c (det A = x_c), and an ICR offset
+#: beyond 1 m is not a robot of this size.
+X_C_MIN, X_C_MAX = 0.01, 1.0
 
 
 @dataclass(frozen=True)
@@ -49,7 +52,7 @@ class Geometry:
 
     def __post_init__(self) -> None:
         for name in ("axle_offset", "half_track", "wheel_radius", "mass", "yaw_inertia"):
-            _require_positive(name, getattr(self, name))
+            require_positive(name, getattr(self, name))
 
 
 @dataclass(frozen=True)
@@ -75,7 +78,7 @@ class InputLimits:
 
     def __post_init__(self) -> None:
         for name in ("v_max", "omega_max", "dv_max", "domega_max"):
-            _require_positive(name, getattr(self, name))
+            require_positive(name, getattr(self, name))
 
     def clip(self, u) -> np.ndarray:
         """``u`` saturated to ``|u_v| <= v_max``, ``|u_omega| <= omega_max``.
@@ -96,8 +99,9 @@ class ModelParams:
         (b1, b2, b3, b4, b5, b6); b1, b2 in s, b3 in s/rad^2 * m, b4, b6 dimensionless,
         b5 in s/m. b1/b4 and b2/b6 are the speed-loop time constants (about 0.25 s).
     x_c : float
-        ICR longitudinal offset, m. The paper's value is not recoverable; 0.15-0.2 m is
-        what this model family publishes; we take 0.15 m.
+        ICR longitudinal offset, m, with ``X_C_MIN <= |x_c| <= X_C_MAX`` (the kinematic
+        laws divide by it). The paper's value is not recoverable; 0.15-0.2 m is what this
+        model family publishes; we take 0.15 m.
     geometry : Geometry
     limits : InputLimits
     name : str
@@ -111,11 +115,13 @@ class ModelParams:
     name: str = "pioneer3dx"
 
     def __post_init__(self) -> None:
+        if isinstance(self.beta, (str, bytes)) or not hasattr(self.beta, "__len__"):
+            raise ValueError(f"beta must be a sequence of 6 numbers (b1..b6), got {self.beta!r}")
+        if len(self.beta) != 6:
+            raise ValueError(f"beta needs 6 values (b1..b6), got {len(self.beta)}: {self.beta!r}")
+        for k, b in enumerate(self.beta, start=1):
+            require_real(f"b{k}", b)
         beta = tuple(float(b) for b in self.beta)
-        if len(beta) != 6:
-            raise ValueError(f"beta needs 6 values (b1..b6), got {len(beta)}: {self.beta!r}")
-        if not all(math.isfinite(b) for b in beta):
-            raise ValueError(f"beta must be finite, got {beta!r}")
         object.__setattr__(self, "beta", beta)
         b1, b2, _, b4, _, b6 = beta
         if b1 <= 0 or b2 <= 0:
@@ -127,8 +133,15 @@ class ModelParams:
                 "b4 and b6 must be > 0 or the speed loops are unstable "
                 f"(v' = -(b4/b1) v + ...), got b4={b4}, b6={b6}"
             )
-        if not math.isfinite(self.x_c) or abs(self.x_c) > 1.0:
-            raise ValueError(f"x_c must be a finite offset under 1 m, got {self.x_c}")
+        require_real("x_c", self.x_c)
+        if not X_C_MIN <= abs(self.x_c) <= X_C_MAX:
+            raise ValueError(
+                f"x_c must satisfy {X_C_MIN} <= |x_c| <= {X_C_MAX} m (the kinematic laws "
+                f"divide by it), got {self.x_c}"
+            )
+        for name, kind in (("geometry", Geometry), ("limits", InputLimits)):
+            if not isinstance(getattr(self, name), kind):
+                raise ValueError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
 
     @property
     def time_constants(self) -> tuple[float, float]:
@@ -138,6 +151,7 @@ class ModelParams:
 
     def scaled(self, beta_scale: float) -> ModelParams:
         """Return a copy with b1 and b2 multiplied by ``beta_scale`` (paper 7.8: 1.0 to 1.25)."""
+        require_real("beta scale", beta_scale)
         if not math.isfinite(beta_scale) or beta_scale <= 0:
             raise ValueError(f"beta scale must be a positive number, got {beta_scale}")
         b = list(self.beta)
@@ -162,6 +176,16 @@ def parameter_set(name: str = "pioneer3dx", **overrides) -> ModelParams:
     return ModelParams(beta=PARAMETER_SETS[name], name=name, **overrides)
 
 
-def _require_positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+def require_real(name: str, value) -> None:
+    """Raise ValueError naming ``name`` unless ``value`` is a finite real number (not a bool)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+
+
+def require_positive(name: str, value) -> None:
+    """Raise ValueError naming ``name`` unless ``value`` is a finite number > 0."""
+    require_real(name, value)
+    if not value > 0:
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")

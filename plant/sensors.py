@@ -12,12 +12,16 @@ same seed gives every controller the same noise, outliers and dropouts.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 from scipy.special import ndtri
+
+from plant.params import require_real
+
+#: Highest sensor rate, Hz: 100 samples per 0.1-s control period, each one EKF update.
+MAX_RATE_HZ = 1000.0
 
 
 @dataclass(frozen=True)
@@ -27,7 +31,7 @@ class SensorSpec:
     Attributes
     ----------
     rate_hz : float
-        Sample rate, Hz (> 0).
+        Sample rate, Hz, in (0, MAX_RATE_HZ].
     noise_std : float
         Standard deviation of white noise per axis, in the measurement's unit.
     bias : float
@@ -53,14 +57,14 @@ class SensorSpec:
     enabled: bool = True
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
-            raise ValueError(f"sensor rate must be > 0 Hz, got {self.rate_hz}")
+        for name in ("rate_hz", "noise_std", "bias", "outlier_prob", "outlier_std"):
+            require_real(f"sensor {name}", getattr(self, name))
+        if not 0 < self.rate_hz <= MAX_RATE_HZ:
+            raise ValueError(f"sensor rate must be in (0, {MAX_RATE_HZ:g}] Hz, got {self.rate_hz}")
         for name in ("noise_std", "outlier_std"):
             value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
+            if not value >= 0:
                 raise ValueError(f"sensor {name} must be >= 0, got {value}")
-        if not math.isfinite(self.bias):
-            raise ValueError(f"sensor bias must be finite, got {self.bias}")
         if not 0.0 <= self.outlier_prob <= 1.0:
             raise ValueError(f"outlier_prob must be in [0, 1], got {self.outlier_prob}")
         for window in self.dropout_windows:

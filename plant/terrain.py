@@ -16,7 +16,22 @@ from typing import NamedTuple
 
 import numpy as np
 
-from plant.params import Geometry
+from plant.params import Geometry, require_real
+
+#: Allowed range (low, high, unit) of each SlipPatch field. Slip ratios below 1 (the chassis
+#: still moves); drift, rolling resistance and unevenness well beyond the muddiest preset
+#: (0.05 m/s, 0.2 m/s^2, 0.3 m/s^2) but short of reversing the robot at full thrust; a
+#: bandwidth up to 50 Hz (beyond the 5-Hz Nyquist rate of the 0.1-s control period the
+#: disturbance is white anyway).
+PATCH_BOUNDS: dict[str, tuple[float, float, str]] = {
+    "slip_ratio": (0.0, 1.0, ""),
+    "yaw_slip": (0.0, 1.0, ""),
+    "lateral_drift": (-1.0, 1.0, " m/s"),
+    "rolling_resistance": (0.0, 2.0, " m/s^2"),
+    "unevenness": (0.0, 2.0, " m/s^2"),
+    "unevenness_bandwidth": (0.0, 50.0, " Hz"),
+}
+_OPEN_ABOVE = ("slip_ratio", "yaw_slip")
 
 
 @dataclass(frozen=True)
@@ -34,6 +49,8 @@ class SlipPatch:
         Constant sideways ground velocity (side slope, loose soil), m/s, body frame, + left.
     rolling_resistance : float
         Extra deceleration c_roll (m/s^2) opposing the forward speed.
+
+    Each field's allowed range is in :data:`PATCH_BOUNDS`.
     unevenness : float
         Standard deviation of the band-limited disturbance on v' (m/s^2); the one on
         omega' is twice that (rad/s^2), since short wheelbases turn rough ground into yaw.
@@ -50,20 +67,18 @@ class SlipPatch:
     unevenness_bandwidth: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("slip_ratio", "yaw_slip"):
+        if not isinstance(self.name, str):
+            raise ValueError(f"terrain name must be a string, got {self.name!r}")
+        for name, (low, high, unit) in PATCH_BOUNDS.items():
             value = getattr(self, name)
-            if not (math.isfinite(value) and 0.0 <= value < 1.0):
-                raise ValueError(f"{name} of terrain {self.name!r} must be in [0, 1), got {value}")
-        if not math.isfinite(self.lateral_drift) or abs(self.lateral_drift) > 1.0:
-            raise ValueError(
-                f"lateral_drift of terrain {self.name!r} must be within +-1 m/s, "
-                f"got {self.lateral_drift}"
-            )
-        for name in ("rolling_resistance", "unevenness"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} of terrain {self.name!r} must be >= 0, got {value}")
-        if not (math.isfinite(self.unevenness_bandwidth) and self.unevenness_bandwidth > 0):
+            require_real(f"{name} of terrain {self.name!r}", value)
+            if not low <= value <= high or (name in _OPEN_ABOVE and value == high):
+                bracket = ")" if name in _OPEN_ABOVE else "]"
+                raise ValueError(
+                    f"{name} of terrain {self.name!r} must be in [{low:g}, {high:g}{bracket}"
+                    f"{unit}, got {value}"
+                )
+        if not self.unevenness_bandwidth > 0:
             raise ValueError(
                 f"unevenness_bandwidth of terrain {self.name!r} must be > 0 Hz, "
                 f"got {self.unevenness_bandwidth}"
@@ -114,6 +129,10 @@ class Region:
     patch: SlipPatch
 
     def __post_init__(self) -> None:
+        for name in ("x_min", "x_max", "y_min", "y_max"):
+            require_real(f"region {name}", getattr(self, name))
+        if not isinstance(self.patch, SlipPatch):
+            raise ValueError(f"region patch must be a SlipPatch, got {self.patch!r}")
         if not (self.x_min < self.x_max and self.y_min < self.y_max):
             raise ValueError(f"region needs x_min < x_max and y_min < y_max, got {self}")
 
@@ -130,6 +149,14 @@ class Terrain:
     regions: tuple[Region, ...] = ()
 
     def __post_init__(self) -> None:
+        if not isinstance(self.base, SlipPatch):
+            raise ValueError(f"terrain base must be a SlipPatch, got {self.base!r}")
+        for entry in self.schedule:
+            if len(entry) != 2 or not isinstance(entry[1], SlipPatch):
+                raise ValueError(f"schedule entries must be (t_start, SlipPatch), got {entry!r}")
+            require_real("schedule start time", entry[0])
+        if not all(isinstance(r, Region) for r in self.regions):
+            raise ValueError(f"regions must be Region objects, got {self.regions!r}")
         starts = [t for t, _ in self.schedule]
         if any(not math.isfinite(t) or t < 0 for t in starts) or starts != sorted(starts):
             raise ValueError(f"schedule start times must be >= 0 and increasing, got {starts}")

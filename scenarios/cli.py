@@ -2,12 +2,23 @@
 
 Every option is explained by ``--help``. Output (see the README): a folder with
 ``metrics.csv`` (one row per controller and seed), ``summary.md`` (mean ± std over seeds),
-``traces/<controller>_seed<k>.csv`` and PNG plots of paths, errors and controls.
+``traces/<controller>_seed<k>.csv``, PNG plots of paths, errors and controls, and
+``run.json``: the conditions, the code fingerprint of each controller and the text of any
+terrain, parameters or waypoint file, so that the folder alone says how to reproduce it.
+
+Each run's trace and metrics row are written as soon as it finishes. Running the same
+command again on the same ``--output`` resumes: runs already in the folder (same
+conditions, same code) are kept and only the missing ones are run; other controllers or
+more seeds under the same conditions are added. A folder holding runs under other
+conditions is refused; ``--force`` removes the files this tool wrote there (and nothing
+else) and starts over.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -15,12 +26,14 @@ from pathlib import Path
 
 from analysis import plots, tables
 from analysis.metrics import METRIC_COLUMNS
+from analysis.trace import Trace
 from controllers import registry
+from plant.files import BETA_SCALE_RANGE, load_params, load_terrain
 from plant.interface import ESTIMATORS, PlantConfig
 from plant.params import ModelParams
 from plant.terrain import PRESETS, Terrain
-from scenarios.experiment import Experiment, build_controllers, run_experiment
-from sim.commands import UsageError, prepare_output
+from scenarios.experiment import Experiment, build_controllers, code_fingerprint, run_one
+from sim.commands import UsageError, git_commit, prepare_output
 
 #: Columns shown in the terminal table (all columns go to metrics.csv and summary.md).
 TERMINAL_METRICS = (
@@ -34,6 +47,22 @@ TERMINAL_METRICS = (
     "solver_failures",
 )
 LEARNED_DEFAULT_BASELINE = "nmpc"
+#: Most seeds per command (each seed is one run per controller).
+MAX_SEEDS = 10_000
+#: Longest run, s: two hours of robot time, 72 000 control steps, about 50 MB of trace.
+MAX_DURATION = 7200.0
+#: Runs longer than this (s of robot time) report their progress every tenth of the run.
+LONG_RUN = 600.0
+#: Files this tool writes into an output folder (what ``--force`` may remove).
+OWNED_FILES = (
+    "run.json",
+    "metrics.csv",
+    "summary.md",
+    "paths.png",
+    "errors.png",
+    "controls.png",
+)
+OWNED_TRACES = "*_seed*.csv"
 
 
 def build_parser(scenario: str, description: str, waypoints: bool = False):
@@ -59,22 +88,37 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
         "--seeds",
         type=int,
         default=1,
-        help="number of seeds (0..N-1); each seed fixes initial state, noise, "
-        "dropouts and terrain for every controller alike",
+        help=f"number of seeds (0..N-1, N <= {MAX_SEEDS}); each seed fixes initial state, "
+        "noise, dropouts and terrain for every controller alike",
     )
     parser.add_argument(
         "--duration",
         type=float,
         default=None,
-        help="run length in s (default: the reference's own)",
+        help=f"run length in s, at most {MAX_DURATION:g} (default: the reference's own)",
     )
-    parser.add_argument("--terrain", default="flat", help=f"terrain preset: {', '.join(PRESETS)}")
+    parser.add_argument(
+        "--terrain",
+        default="flat",
+        metavar="PRESET|FILE.yaml",
+        help=f"terrain preset ({', '.join(PRESETS)}) or a terrain file (README: 'Your own "
+        "terrain and robot')",
+    )
+    parser.add_argument(
+        "--params",
+        type=Path,
+        default=None,
+        metavar="FILE.yaml",
+        help="the TRUE robot's parameters from a file (a published set or beta b1..b6, "
+        "x_c, beta_scale); default: the nominal Pioneer 3-DX",
+    )
     parser.add_argument(
         "--beta-scale",
         type=float,
         default=1.0,
-        help="multiply the TRUE b1 and b2 by this (paper 7.8 robustness test; "
-        "controllers keep the nominal model)",
+        help=f"multiply the TRUE b1 and b2 by this, in [{BETA_SCALE_RANGE[0]:g}, "
+        f"{BETA_SCALE_RANGE[1]:g}] (paper 7.8 robustness test; controllers keep the nominal "
+        "model)",
     )
     parser.add_argument(
         "--estimator",
@@ -86,7 +130,7 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
         "--settle-time",
         type=float,
         default=10.0,
-        help="pos_rmse and pos_max are taken over t >= this, s",
+        help="pos_rmse and pos_max are taken over t >= this, s (below the run length)",
     )
     parser.add_argument(
         "--paper-units",
@@ -102,7 +146,10 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
             help="CSV with x,y columns (m) to follow instead of the shipped mine route A-B-C",
         )
         parser.add_argument(
-            "--speed", type=float, default=0.3, help="reference speed along the path, m/s"
+            "--speed",
+            type=float,
+            default=0.3,
+            help="reference speed along the path, m/s (at most the robot's input limit)",
         )
     parser.add_argument(
         "--output",
@@ -113,7 +160,8 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
     parser.add_argument(
         "--force",
         action="store_true",
-        help="allow writing into an existing, non-empty --output folder",
+        help="start over in a non-empty --output folder: remove the files this tool wrote "
+        "there (never others); without it, the same command on the same folder resumes",
     )
     parser.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
     return parser
@@ -143,31 +191,85 @@ def _split_names(text: str, option: str) -> list[str]:
     return names
 
 
-def plant_config(args) -> PlantConfig:
-    if args.terrain not in PRESETS:
-        raise UsageError(f"unknown terrain preset {args.terrain!r}; presets: {', '.join(PRESETS)}")
-    if not args.beta_scale > 0:
-        raise UsageError(f"--beta-scale must be > 0, got {args.beta_scale}")
-    return PlantConfig(
-        params=ModelParams().scaled(args.beta_scale),
-        terrain=Terrain.from_preset(args.terrain),
+def plant_config(args) -> tuple[PlantConfig, dict[str, str]]:
+    """The true plant of ``--terrain``, ``--params``, ``--beta-scale`` and ``--estimator``,
+    and the text of the terrain and parameters files used (by output file name)."""
+    files = {}
+    if _is_file_option(args.terrain):
+        terrain, files["terrain.yaml"] = load_terrain(Path(args.terrain))
+    elif args.terrain in PRESETS:
+        terrain = Terrain.from_preset(args.terrain)
+    else:
+        raise UsageError(
+            f"unknown terrain preset {args.terrain!r}; presets: {', '.join(PRESETS)}, "
+            "or a terrain file FILE.yaml"
+        )
+    params, scale = ModelParams(), 1.0
+    if args.params is not None:
+        params, scale, files["params.yaml"] = load_params(args.params)
+        if scale != 1.0 and args.beta_scale != 1.0:
+            raise UsageError(
+                f"--beta-scale {args.beta_scale} and beta_scale {scale} in {args.params}: "
+                "give only one of them"
+            )
+    scale = scale if args.beta_scale == 1.0 else args.beta_scale
+    config = PlantConfig(
+        params=params.scaled(scale) if scale != 1.0 else params,
+        terrain=terrain,
         estimator=args.estimator,
     )
+    return config, files
+
+
+def _is_file_option(value: str) -> bool:
+    return value.endswith((".yaml", ".yml")) or "/" in value
 
 
 def check_numbers(args) -> None:
-    if args.seeds < 1:
-        raise UsageError(f"--seeds must be at least 1, got {args.seeds}")
-    if args.duration is not None and not args.duration > 0:
-        raise UsageError(f"--duration must be a positive number of seconds, got {args.duration}")
-    if args.duration is not None and args.duration <= args.settle_time:
+    """Bounds on every number option, checked before any work; each message names the
+    value and the allowed range."""
+    if not 1 <= args.seeds <= MAX_SEEDS:
+        raise UsageError(f"--seeds must be at least 1 and at most {MAX_SEEDS}, got {args.seeds}")
+    if args.duration is not None and not 0 < args.duration <= MAX_DURATION:
         raise UsageError(
-            f"--duration ({args.duration} s) must exceed --settle-time ({args.settle_time} s)"
+            f"--duration must be a positive number of seconds up to {MAX_DURATION:g}, "
+            f"got {args.duration}"
         )
+    if not (math.isfinite(args.settle_time) and args.settle_time >= 0):
+        raise UsageError(f"--settle-time must be a finite time >= 0 s, got {args.settle_time}")
+    low, high = BETA_SCALE_RANGE
+    if not low <= args.beta_scale <= high:
+        raise UsageError(f"--beta-scale must be in [{low:g}, {high:g}], got {args.beta_scale}")
+    if getattr(args, "speed", None) is not None and not (
+        math.isfinite(args.speed) and args.speed > 0
+    ):
+        raise UsageError(f"--speed must be > 0 m/s, got {args.speed}")
 
 
-def output_folder(scenario: str, output: Path | None, force: bool) -> Path:
-    """``--output``, or a new ``runs/<scenario>_<YYYYmmdd-HHMMSS>[_k]/``, prepared for writing."""
+def check_run(args, reference, config: PlantConfig) -> float:
+    """The run length (s), checked against ``MAX_DURATION`` and ``--settle-time``, and
+    ``--speed`` against the robot's input limit; returns the run length."""
+    length = float(reference.duration if args.duration is None else args.duration)
+    if not 0 < length <= MAX_DURATION:
+        raise UsageError(
+            f"the reference lasts {length:g} s; runs are limited to {MAX_DURATION:g} s "
+            "(give --duration)"
+        )
+    if args.settle_time >= length:
+        raise UsageError(
+            f"--settle-time ({args.settle_time:g} s) must be below the run length ({length:g} s)"
+        )
+    v_max = config.params.limits.v_max
+    if getattr(args, "speed", None) is not None and args.speed > v_max:
+        raise UsageError(
+            f"--speed {args.speed:g} m/s exceeds the robot's limit: it must be in "
+            f"(0, {v_max:g}] m/s"
+        )
+    return length
+
+
+def output_folder(scenario: str, output: Path | None) -> Path:
+    """``--output``, or a new ``runs/<scenario>_<YYYYmmdd-HHMMSS>[_k]/``."""
     if output is None:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         output = Path("runs") / f"{scenario}_{stamp}"
@@ -175,17 +277,127 @@ def output_folder(scenario: str, output: Path | None, force: bool) -> Path:
         while output.exists():
             output = Path("runs") / f"{scenario}_{stamp}_{suffix}"
             suffix += 1
-    return prepare_output(output, force, subfolders=("traces",))
+    return output
 
 
-def write_outputs(
-    out: Path, rows, traces, experiment: Experiment, plot: bool, background: Callable | None
+def open_run_folder(out: Path, force: bool, conditions: dict) -> tuple[list[dict], dict]:
+    """Prepare ``out`` for writing; returns the metric rows already there that this
+    command keeps (same conditions and code) and their controllers' fingerprints.
+
+    A folder with this tool's ``run.json`` under the same conditions is resumed; under
+    other conditions it is refused, or, with ``force``, cleared of this tool's files.
+    """
+    record = _read_record(out)
+    if force and out.is_dir():
+        remove_owned(out)
+        record = None
+    elif record is not None and record.get("conditions") != conditions:
+        changed = sorted(
+            k
+            for k in {**conditions, **record.get("conditions", {})}
+            if record.get("conditions", {}).get(k) != conditions.get(k)
+        )
+        raise UsageError(
+            f"output {out} holds runs under other conditions (differing: "
+            f"{', '.join(changed)}); choose another --output or pass --force to replace them"
+        )
+    prepare_output(out, force=force or record is not None, subfolders=("traces",))
+    if record is None:
+        return [], {}
+    fingerprints = record.get("fingerprints", {})
+    kept = [
+        row
+        for row in _read_rows(out)
+        if _still_valid(row["controller"], fingerprints)
+        and (out / "traces" / trace_name(row["controller"], row["seed"])).is_file()
+    ]
+    return kept, {r["controller"]: fingerprints[r["controller"]] for r in kept}
+
+
+def _read_record(out: Path) -> dict | None:
+    path = out / "run.json"
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise UsageError(f"{path} is unreadable ({err}); pass --force to start over") from None
+    if not isinstance(record, dict):
+        raise UsageError(f"{path} is not a run record; pass --force to start over")
+    return record
+
+
+def _read_rows(out: Path) -> list[dict]:
+    path = out / "metrics.csv"
+    if not path.is_file():
+        return []
+    try:
+        return tables.read_metrics_csv(path)
+    except (OSError, ValueError, KeyError) as err:
+        print(f"warning: {path} is unreadable ({err}); its runs are redone", file=sys.stderr)
+        return []
+
+
+def _still_valid(controller: str, fingerprints: dict) -> bool:
+    if controller not in registry.names():
+        return False
+    return fingerprints.get(controller) == code_fingerprint(controller)
+
+
+def remove_owned(out: Path) -> None:
+    """Remove the files this tool writes (``OWNED_FILES``, terrain and parameters copies,
+    ``traces/*_seed*.csv``) from ``out``; anything else stays."""
+    for name in (*OWNED_FILES, "terrain.yaml", "params.yaml", "waypoints.csv"):
+        (out / name).unlink(missing_ok=True)
+    traces = out / "traces"
+    if traces.is_dir():
+        for path in traces.glob(OWNED_TRACES):
+            path.unlink()
+        if not any(traces.iterdir()):
+            traces.rmdir()
+
+
+def trace_name(controller: str, seed: int) -> str:
+    return f"{controller}_seed{seed}.csv"
+
+
+def write_record(out: Path, conditions: dict, fingerprints: dict, files: dict) -> None:
+    """``run.json`` (conditions, code fingerprints, command, commit) and copies of the
+    terrain, parameters and waypoint files, so the folder alone can reproduce its runs."""
+    record = {
+        "command": " ".join(["python -m", *sys.argv]) if sys.argv else "",
+        "git_commit": git_commit(),
+        "conditions": conditions,
+        "fingerprints": fingerprints,
+    }
+    for name, text in files.items():
+        (out / name).write_text(text)
+    _write_atomic(out / "run.json", json.dumps(record, indent=1) + "\n")
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def write_metrics(out: Path, rows: list[dict]) -> None:
+    """``metrics.csv`` of ``rows``, replaced whole (never half-written)."""
+    tmp = out / "metrics.csv.tmp"
+    tables.write_metrics_csv(rows, tmp)
+    tmp.replace(out / "metrics.csv")
+
+
+def write_summary(
+    out: Path, rows, experiment: Experiment, plot: bool, background: Callable | None
 ) -> None:
-    tables.write_metrics_csv(rows, out / "metrics.csv")
+    """``summary.md`` over every row in the folder and, if ``plot``, the figures of the
+    first seed's traces."""
     groups = tables.aggregate(rows)
     extra = [k for k in rows[0] if k not in METRIC_COLUMNS and k not in experiment.labels]
+    seeds = sorted({r["seed"] for r in rows})
     summary = [
-        f"# {experiment.name}: {len(experiment.seeds)} seed(s), terrain "
+        f"# {experiment.name}: {len(seeds)} seed(s), terrain "
         f"{experiment.plant.terrain.name}, true params {experiment.plant.params.name}, "
         f"estimator {experiment.plant.estimator}",
         "",
@@ -196,18 +408,35 @@ def write_outputs(
         tables.render_markdown(groups, [*METRIC_COLUMNS[3:], *extra]),
     ]
     (out / "summary.md").write_text("\n".join(summary) + "\n")
-    for trace in traces:
-        trace.to_csv(out / "traces" / f"{trace.controller}_seed{trace.seed}.csv")
     if plot:
-        first_seed = [t for t in traces if t.seed == experiment.seeds[0]]
+        names = list(dict.fromkeys(r["controller"] for r in rows if r["seed"] == seeds[0]))
+        first_seed = [Trace.from_csv(out / "traces" / trace_name(n, seeds[0])) for n in names]
         plots.plot_paths(
             first_seed,
             out / "paths.png",
             background=background,
-            title=f"{experiment.name}, seed {experiment.seeds[0]}",
+            title=f"{experiment.name}, seed {seeds[0]}",
         )
         plots.plot_errors(first_seed, out / "errors.png")
         plots.plot_controls(first_seed, out / "controls.png")
+
+
+def conditions_of(scenario: str, args, config: PlantConfig, length: float, files: dict) -> dict:
+    """Everything but the controllers and seeds that determines this command's runs."""
+    return {
+        "scenario": scenario,
+        "terrain": files.get("terrain.yaml", args.terrain),
+        "params": files.get("params.yaml", config.params.name),
+        "true_params": config.params.name,
+        "beta": list(config.params.beta),
+        "x_c": config.params.x_c,
+        "estimator": args.estimator,
+        "duration": length,
+        "settle_time": args.settle_time,
+        "paper_units": args.paper_units,
+        "speed": getattr(args, "speed", None),
+        "waypoints": files.get("waypoints.csv"),
+    }
 
 
 def run_cli(
@@ -218,7 +447,8 @@ def run_cli(
     waypoints: bool = False,
     extras: Callable | None = None,
 ) -> int:
-    """Parse, run, print and write; returns the exit status (2 for a usage error).
+    """Parse, run (each run written as it finishes), print and write; returns the exit
+    status: 0, 2 for a usage error, 1 if a run failed, 130 if interrupted.
 
     ``make_reference(args)`` builds the reference; ``extras(args)``, if given, returns
     ``(extra_metrics, background)``: a ``trace -> dict`` scorer and a map-drawing callable.
@@ -227,35 +457,102 @@ def run_cli(
     try:
         names = controller_names(args)
         check_numbers(args)
-        config = plant_config(args)
+        config, files = plant_config(args)
         reference = make_reference(args)
+        length = check_run(args, reference, config)
+        if getattr(args, "waypoints", None) is not None:
+            files["waypoints.csv"] = args.waypoints.read_text(encoding="utf-8-sig")
         extra_metrics, background = extras(args) if extras else (None, None)
-        out = output_folder(scenario, args.output, args.force)
-        controllers = build_controllers(names)
+        conditions = conditions_of(scenario, args, config, length, files)
+        out = output_folder(scenario, args.output)
+        kept, fingerprints = open_run_folder(out, args.force, conditions)
+        seeds = tuple(range(args.seeds))
+        done = {(r["controller"], r["seed"]) for r in kept}
+        todo = [(n, s) for n in names for s in seeds if (n, s) not in done]
+        controllers = build_controllers(list(dict.fromkeys(n for n, _ in todo)))
     except (UsageError, ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    fingerprints.update({n: code_fingerprint(n) for n in names})
+    write_record(out, conditions, fingerprints, files)
     experiment = Experiment(
         scenario,
         reference,
         config,
-        seeds=tuple(range(args.seeds)),
+        seeds=seeds,
         duration=args.duration,
         settle_time=args.settle_time,
         paper_units=args.paper_units,
         extra_metrics=extra_metrics,
     )
-    rows, traces = run_experiment(
-        controllers,
-        experiment,
-        progress=lambda name, seed: print(f"running {name:10s} seed {seed}", file=sys.stderr),
+    print(
+        f"{len(names) * len(seeds)} runs: {len(names) * len(seeds) - len(todo)} already in "
+        f"{out}/, {len(todo)} to run",
+        file=sys.stderr,
     )
+    rows = list(kept)
+    status = run_and_write(controllers, todo, experiment, length, out, rows)
+    if status != 0:
+        return status
+    rows = order_rows(rows, names)
+    write_metrics(out, rows)
     extra = [k for k in rows[0] if k not in METRIC_COLUMNS]
     tables.print_table(tables.aggregate(rows), [*TERMINAL_METRICS, *extra])
-    write_outputs(out, rows, traces, experiment, not args.no_plot, background)
+    write_summary(out, rows, experiment, not args.no_plot, background)
     print(
-        f"wrote {out}/ (metrics.csv, summary.md, traces/"
+        f"wrote {out}/ (metrics.csv, summary.md, run.json, traces/"
         + ("" if args.no_plot else ", paths.png, errors.png, controls.png")
         + ")"
     )
     return 0
+
+
+def run_and_write(controllers, todo, experiment, length: float, out: Path, rows) -> int:
+    """Run each (controller, seed) of ``todo``, writing its trace and the metrics (``rows``
+    plus it) as it finishes; returns 0, or 1 / 130 with a message after a failure / Ctrl-C."""
+    current = None
+    try:
+        for k, (name, seed) in enumerate(todo, start=1):
+            current = (name, seed)
+            print(f"run {k}/{len(todo)}: {name} seed {seed}", file=sys.stderr)
+            progress = _progress(name, seed, length) if length > LONG_RUN else None
+            row, trace = run_one(controllers[name], experiment, seed, progress)
+            trace.to_csv(out / "traces" / trace_name(name, seed))
+            rows.append(row)
+            write_metrics(out, rows)
+    except KeyboardInterrupt:
+        print(
+            f"interrupted during {current[0]} seed {current[1]}: {len(rows)} finished run(s) "
+            f"kept in {out}/; run the same command again to do the rest",
+            file=sys.stderr,
+        )
+        return 130
+    except Exception as err:  # a failed run keeps the finished ones; the message names it
+        print(
+            f"error: run {current[0]} seed {current[1]} failed ({type(err).__name__}: {err}); "
+            f"{len(rows)} finished run(s) kept in {out}/; run the same command again to "
+            "retry the rest",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _progress(name: str, seed: int, length: float) -> Callable[[int, int], None]:
+    tic = time.perf_counter()
+
+    def report(k: int, n: int) -> None:
+        if k:
+            print(
+                f"  {name} seed {seed}: {100 * k // n} % (t = {length * k / n:.0f} of "
+                f"{length:.0f} s, {time.perf_counter() - tic:.0f} s elapsed)",
+                file=sys.stderr,
+            )
+
+    return report
+
+
+def order_rows(rows: list[dict], names: list[str]) -> list[dict]:
+    """Rows by controller (this command's order first, then the folder's others), seed."""
+    order = {n: k for k, n in enumerate(dict.fromkeys([*names, *(r["controller"] for r in rows)]))}
+    return sorted(rows, key=lambda r: (order[r["controller"]], r["seed"]))

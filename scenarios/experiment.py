@@ -7,14 +7,18 @@ once on the *nominal* model parameters; the plant runs the true (possibly scaled
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
 
 from analysis.metrics import compute_metrics
 from analysis.trace import Trace
 from controllers import registry
 from plant.interface import PlantConfig
 from plant.params import ModelParams
+from sim.commands import ROOT
 from sim.runner import run_episode
 
 
@@ -60,8 +64,11 @@ def build_controllers(names: Sequence[str], nominal: ModelParams | None = None) 
     return {name: registry.make(name, nominal or ModelParams()) for name in names}
 
 
-def run_one(controller, experiment: Experiment, seed: int) -> tuple[dict, Trace]:
-    """One run of one controller: its metric row and trace."""
+def run_one(
+    controller, experiment: Experiment, seed: int, progress: Callable | None = None
+) -> tuple[dict, Trace]:
+    """One run of one controller: its metric row and trace (``progress`` as in
+    :func:`sim.runner.run_episode`)."""
     trace = run_episode(
         controller,
         experiment.reference,
@@ -69,6 +76,7 @@ def run_one(controller, experiment: Experiment, seed: int) -> tuple[dict, Trace]
         seed,
         duration=experiment.duration,
         scenario=experiment.name,
+        progress=progress,
     )
     extra = dict(experiment.labels)
     if experiment.extra_metrics is not None:
@@ -77,17 +85,53 @@ def run_one(controller, experiment: Experiment, seed: int) -> tuple[dict, Trace]
     return row, trace
 
 
-def run_experiment(controllers: dict, experiment: Experiment, progress=None):
-    """Run every controller on every seed; returns (metric rows, traces), controller-major.
+#: Sources that determine every run (the plant, the classical laws, the loop, the metrics,
+#: the scenario definitions and the mine map), relative to the repository root.
+RUN_SOURCES = (
+    "plant",
+    "controllers",
+    "sim",
+    "analysis/metrics.py",
+    "analysis/trace.py",
+    "scenarios/experiment.py",
+    "scenarios/suite_plan.py",
+    "scenarios/mine_map.py",
+    "scenarios/data",
+)
+#: What a learned controller's runs depend on beyond :data:`RUN_SOURCES`.
+LEARNED_SOURCES = ("learning",)
 
-    ``progress(controller_name, seed)`` is called before each run if given.
+
+@lru_cache(maxsize=64)
+def code_fingerprint(controller: str) -> str:
+    """sha256 (hex, 16 characters) of every file that determines a run of ``controller``.
+
+    Hashed: the relative path and bytes of each ``*.py``, ``*.json``, ``*.yaml`` and
+    ``*.zip`` file under :data:`RUN_SOURCES`, plus, for a learned controller, the learning
+    package's sources and configs and its shipped agent files (``learning/agents/<name>/``;
+    other agents' folders are left out, so retraining one agent keeps the others' results).
     """
-    rows, traces = [], []
-    for name, controller in controllers.items():
-        for seed in experiment.seeds:
-            if progress is not None:
-                progress(name, seed)
-            row, trace = run_one(controller, experiment, seed)
-            rows.append(row)
-            traces.append(trace)
-    return rows, traces
+    folders = list(RUN_SOURCES)
+    if registry.kind(controller) == "learned":
+        folders += LEARNED_SOURCES
+    digest = hashlib.sha256()
+    for path in _source_files(folders, controller):
+        digest.update(path.relative_to(ROOT).as_posix().encode() + b"\0")
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _source_files(folders, controller: str) -> list[Path]:
+    agents = ROOT / "learning" / "agents"
+    files = []
+    for name in folders:
+        path = ROOT / name
+        found = [path] if path.is_file() else sorted(path.rglob("*"))
+        files += [
+            f
+            for f in found
+            if f.suffix in (".py", ".json", ".yaml", ".zip")
+            and "__pycache__" not in f.parts
+            and (agents not in f.parents or f.relative_to(agents).parts[0] == controller)
+        ]
+    return files

@@ -7,7 +7,6 @@ import sys
 
 from scenarios.cli import run_cli
 from scenarios.mine_map import MineMap, clearance_scorer
-from sim.commands import UsageError
 from sim.references import WaypointPath
 
 
@@ -15,8 +14,6 @@ def main(argv=None) -> int:
     mine = MineMap.load()
 
     def reference(args):
-        if not args.speed > 0:
-            raise UsageError(f"--speed must be > 0 m/s, got {args.speed}")
         if args.waypoints is None:
             return mine.mine_reference(speed=args.speed)
         return WaypointPath.from_csv(args.waypoints, speed=args.speed)

@@ -363,16 +363,28 @@ def _check_points(points) -> np.ndarray:
 
 
 def _read_xy_csv(path: Path) -> np.ndarray:
-    """The ``x`` and ``y`` columns of a CSV file as a float (N, 2) array."""
+    """The ``x`` and ``y`` columns of a CSV file as a float (N, 2) array.
+
+    A UTF-8 byte-order mark (as spreadsheet programs write) is skipped; a header naming a
+    column twice is refused, and so is a field longer than ``csv.field_size_limit()``.
+    """
     if not path.is_file():
         raise ValueError("file not found")
-    with path.open(newline="") as file:
-        reader = csv.DictReader(file, skipinitialspace=True)
-        columns = [name.strip() for name in reader.fieldnames or []]
-        if "x" not in columns or "y" not in columns:
-            raise ValueError(f"needs header columns 'x' and 'y', found {columns}")
-        reader.fieldnames = columns
-        rows = list(reader)
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as file:
+            reader = csv.DictReader(file, skipinitialspace=True)
+            columns = [name.strip() for name in reader.fieldnames or []]
+            repeated = sorted({c for c in columns if columns.count(c) > 1})
+            if repeated:
+                raise ValueError(f"header names column(s) {repeated} more than once")
+            if "x" not in columns or "y" not in columns:
+                raise ValueError(f"needs header columns 'x' and 'y', found {columns}")
+            reader.fieldnames = columns
+            rows = list(reader)
+    except csv.Error as error:
+        raise ValueError(f"not a waypoint table ({error}; waypoint files hold numbers)") from None
+    except UnicodeDecodeError:
+        raise ValueError("not a UTF-8 text file") from None
     try:
         return np.array([[float(row["x"]), float(row["y"])] for row in rows]).reshape(-1, 2)
     except (TypeError, ValueError) as error:

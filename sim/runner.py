@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -28,6 +29,7 @@ def run_episode(
     duration: float | None = None,
     start_state=None,
     scenario: str | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Trace:
     """Run ``controller`` on ``reference`` for ``duration`` s (default: the reference's).
 
@@ -43,6 +45,8 @@ def run_episode(
         Seeds the plant's noise, dropouts and terrain, and the controller.
     start_state : array (5,), optional
         Default: the reference's start pose offset 0.3 m sideways and 0.2 rad.
+    progress : callable, optional
+        ``progress(k, n)`` is called before steps k = 0, n/10, 2n/10, ... of the n steps.
     """
     duration = float(reference.duration if duration is None else duration)
     if not (math.isfinite(duration) and duration > 0):
@@ -52,7 +56,11 @@ def run_episode(
     out = plant.reset(seed, initial_state(reference) if start_state is None else start_state)
     controller.reset(seed)
     recorder = TraceRecorder(controller.name, scenario or reference.name, seed)
-    for k in range(int(round(duration / dt))):
+    n_steps = int(round(duration / dt))
+    stride = max(n_steps // 10, 1)
+    for k in range(n_steps):
+        if progress is not None and k % stride == 0:
+            progress(k, n_steps)
         t = k * dt
         ref = reference.state(t)
         obs = ControllerInput(t, out.estimate, out.covariance, reference, dt)

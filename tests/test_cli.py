@@ -87,7 +87,7 @@ BAD = [
     (["--compare", "pi,nope2"], "unknown controller 'nope2'"),
     (["--seeds", "0"], "--seeds must be at least 1"),
     (["--duration", "-5"], "--duration must be a positive"),
-    (["--beta-scale", "-1"], "--beta-scale must be > 0"),
+    (["--beta-scale", "-1"], "--beta-scale must be in [0.25, 4], got -1.0"),
     (["--terrain", "lava"], "unknown terrain preset 'lava'"),
 ]
 
