@@ -247,23 +247,26 @@ def check_numbers(args) -> None:
 
 
 def check_run(args, reference, config: PlantConfig) -> float:
-    """The run length (s), checked against ``MAX_DURATION`` and ``--settle-time``, and
-    ``--speed`` against the robot's input limit; returns the run length."""
+    """``--speed`` against the robot's input limit, then the run length (s) against
+    ``MAX_DURATION`` and ``--settle-time`` against the last sample time; returns the
+    run length."""
+    v_max = config.params.limits.v_max
+    if getattr(args, "speed", None) is not None and args.speed > v_max:
+        raise UsageError(
+            f"--speed {args.speed:g} m/s exceeds the robot's limit: it must be in "
+            f"(0, {v_max:g}] m/s"
+        )
     length = float(reference.duration if args.duration is None else args.duration)
     if not 0 < length <= MAX_DURATION:
         raise UsageError(
             f"the reference lasts {length:g} s; runs are limited to {MAX_DURATION:g} s "
             "(give --duration)"
         )
-    if args.settle_time >= length:
+    last = (round(length / config.dt) - 1) * config.dt
+    if args.settle_time > last:
         raise UsageError(
-            f"--settle-time ({args.settle_time:g} s) must be below the run length ({length:g} s)"
-        )
-    v_max = config.params.limits.v_max
-    if getattr(args, "speed", None) is not None and args.speed > v_max:
-        raise UsageError(
-            f"--speed {args.speed:g} m/s exceeds the robot's limit: it must be in "
-            f"(0, {v_max:g}] m/s"
+            f"--settle-time ({args.settle_time:g} s) must be at most the last sample time "
+            f"({last:.1f} s of the {length:g}-s run)"
         )
     return length
 

@@ -10,32 +10,53 @@ results (other settings) is refused. Outputs: ``metrics.csv`` (every run), ``tab
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import multiprocessing
 import os
+import signal
 import sys
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm import tqdm
 
 from controllers import registry
+from plant.files import load_terrain, read_mapping
+from scenarios.experiment import code_fingerprint
 from scenarios.suite_plan import Variant, build_tests
 from sim.commands import UsageError, git_commit, prepare_output
 
 SUITE_VERSION = 1
+MAX_SEEDS = 1_000
+MAX_WORKERS = 256
 _CONTROLLERS: dict = {}  # per worker process: controllers built once, reused across runs
+#: What the suite writes into its folder, relative to it (what ``--force`` may remove).
+OWNED_FILES = ("suite.json", "metrics.csv")
+OWNED_PATTERNS = (
+    "cache/*.json",
+    "cache/*.tmp",
+    "traces/*/*_seed*.csv",
+    "tables/*.md",
+    "tables/*.csv",
+    "tables/*.tex",
+    "figures/*.png",
+)
+OWNED_FOLDERS = ("cache", "traces", "tables", "figures")
 
 
 @dataclass(frozen=True)
 class Task:
-    """One run: a variant, a controller and a seed; ``key`` names its cache file."""
+    """One run: a variant, a controller and a seed; ``key`` names its cache file, and
+    ``fingerprint`` is the code fingerprint its cached result must carry."""
 
     variant: Variant
     controller: str
     seed: int
     save_trace: bool
+    fingerprint: str = ""
 
     @property
     def key(self) -> str:
@@ -60,12 +81,20 @@ def parse_args(argv=None):
         "--seeds",
         type=int,
         default=None,
-        help="seeds 0..N-1 per run (default 5, or 1 with --quick)",
+        help=f"seeds 0..N-1 per run, N <= {MAX_SEEDS} (default 5, or 1 with --quick)",
     )
     parser.add_argument(
         "--quick",
         action="store_true",
         help="short runs, one seed unless --seeds is given, two beta scales",
+    )
+    parser.add_argument(
+        "--terrain",
+        type=Path,
+        default=None,
+        metavar="FILE.yaml",
+        help="a terrain file replacing the flat ground of the lemniscate, square, mine, "
+        "params and oracle tests (the terrain and memory tests keep their own ground)",
     )
     parser.add_argument(
         "--workers", type=int, default=os.cpu_count() or 1, help="parallel worker processes"
@@ -81,7 +110,13 @@ def parse_args(argv=None):
         type=Path,
         default=None,
         help="also write the results report (Markdown) here, with its "
-        "figures beside it in figures/",
+        "figures beside it in figures/ (a file the suite did not write is kept unless --force)",
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="start over: remove the suite's own files from --output (never others) and "
+        "allow replacing a --report file the suite did not write",
     )
     args = parser.parse_args(argv)
     if args.seeds is None:
@@ -90,13 +125,17 @@ def parse_args(argv=None):
 
 
 def plan(args) -> tuple[list[Task], dict]:
-    """The tasks to run and the settings that identify this suite."""
-    tests = build_tests(args.quick)
-    chosen = [t.strip() for t in args.tests.split(",") if t.strip()]
+    """The tasks to run (repeated names dropped) and the settings that identify this suite."""
+    ground = ""
+    if args.terrain is not None:
+        load_terrain(args.terrain)  # every problem of the file reported before any work
+        ground = json.dumps(read_mapping(args.terrain)[0], sort_keys=True)
+    tests = build_tests(args.quick, ground)
+    chosen = list(dict.fromkeys(t.strip() for t in args.tests.split(",") if t.strip()))
     unknown = [t for t in chosen if t not in tests]
     if unknown or not chosen:
         raise UsageError(f"unknown test(s) {unknown}; tests: {', '.join(tests)}")
-    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    names = list(dict.fromkeys(c.strip() for c in args.controllers.split(",") if c.strip()))
     if not names:
         raise UsageError("--controllers needs at least one name")
     for name in names:
@@ -104,12 +143,14 @@ def plan(args) -> tuple[list[Task], dict]:
             registry.check(name)
         except registry.UnknownControllerError as err:
             raise UsageError(str(err)) from None
-    if args.seeds < 1:
-        raise UsageError(f"--seeds must be at least 1, got {args.seeds}")
-    if args.workers < 1:
-        raise UsageError(f"--workers must be at least 1, got {args.workers}")
+    if not 1 <= args.seeds <= MAX_SEEDS:
+        raise UsageError(f"--seeds must be at least 1 and at most {MAX_SEEDS}, got {args.seeds}")
+    if not 1 <= args.workers <= MAX_WORKERS:
+        raise UsageError(
+            f"--workers must be at least 1 and at most {MAX_WORKERS}, got {args.workers}"
+        )
     tasks = [
-        Task(variant, name, seed, save_trace=(seed == 0))
+        Task(variant, name, seed, save_trace=(seed == 0), fingerprint=code_fingerprint(name))
         for test in chosen
         for variant in tests[test]
         for name in names
@@ -123,26 +164,74 @@ def plan(args) -> tuple[list[Task], dict]:
     return tasks, settings
 
 
-def prepare_suite_output(out: Path, settings: dict) -> None:
-    """Create or resume ``out``; refuse a folder that holds anything else."""
+def prepare_suite_output(out: Path, settings: dict, force: bool = False) -> None:
+    """Create or resume ``out``; refuse a folder that holds anything else. ``force`` first
+    removes the suite's own files (:func:`remove_owned`) and starts a new suite there."""
     manifest = out / "suite.json"
+    if force and out.is_dir():
+        remove_owned(out)
     resume = manifest.exists()
-    if resume and json.loads(manifest.read_text()) != json.loads(json.dumps(settings)):
+    if resume and _read_json(manifest) != json.loads(json.dumps(settings)):
         raise UsageError(
-            f"{out} holds results of another suite (different settings, e.g. --quick); "
-            "choose another --output or delete it"
+            f"{out} holds results of another suite (different settings, e.g. --quick or "
+            "--terrain); choose another --output, or pass --force to replace them"
         )
     refusal = "it holds no suite results; choose another --output"
-    prepare_output(out, force=resume, subfolders=("cache", "traces"), refusal=refusal)
+    prepare_output(out, force=resume or force, subfolders=("cache", "traces"), refusal=refusal)
     try:
         manifest.write_text(json.dumps(settings, indent=1) + "\n")
     except OSError as err:
         raise UsageError(f"cannot write to {out}: {err.strerror}") from None
 
 
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def remove_owned(out: Path) -> None:
+    """Remove what the suite writes (:data:`OWNED_FILES`, :data:`OWNED_PATTERNS`) from
+    ``out``, then its folders if they are left empty; anything else stays."""
+    for name in OWNED_FILES:
+        (out / name).unlink(missing_ok=True)
+    for pattern in OWNED_PATTERNS:
+        for path in out.glob(pattern):
+            path.unlink()
+    for folder in sorted(out.glob("traces/*")) + [out / f for f in OWNED_FOLDERS]:
+        if folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()
+
+
+def check_report(report: Path | None, force: bool) -> None:
+    """Refuse to overwrite a ``--report`` file that the suite did not write, unless ``force``."""
+    from scenarios.suite_report import REPORT_TITLE
+
+    if report is None or force or not report.exists():
+        return
+    try:
+        first = report.read_text(errors="replace").split("\n", 1)[0]
+    except OSError as err:
+        raise UsageError(f"cannot read --report {report}: {err.strerror}") from None
+    if first != REPORT_TITLE:
+        raise UsageError(
+            f"--report {report} exists and was not written by the suite; choose another "
+            "file or pass --force to replace it"
+        )
+
+
 def run_task(task: Task, out: str) -> tuple[str, dict]:
     """Worker: one run (through :func:`scenarios.experiment.run_one`, as the CLIs run), its
-    metrics row cached (and its trace kept for seed 0)."""
+    metrics row cached with the code fingerprint (and its trace kept for seed 0). A failure
+    is raised again as a RuntimeError naming the run."""
+    try:
+        return _run_task(task, Path(out))
+    except Exception as err:
+        raise RuntimeError(f"run {task.key} failed ({type(err).__name__}: {err})") from None
+
+
+def _run_task(task: Task, out: Path) -> tuple[str, dict]:
     import torch
 
     from scenarios.experiment import run_one
@@ -155,26 +244,64 @@ def run_task(task: Task, out: str) -> tuple[str, dict]:
     row, trace = run_one(_CONTROLLERS[task.controller], v.experiment(task.seed), task.seed)
     row["wall_s"] = time.perf_counter() - tic
     if task.save_trace:
-        folder = Path(out) / "traces" / f"{v.test}__{v.name}"
+        folder = out / "traces" / f"{v.test}__{v.name}"
         folder.mkdir(parents=True, exist_ok=True)
         trace.to_csv(folder / f"{task.controller}_seed{task.seed}.csv")
-    path = Path(out) / "cache" / f"{task.key}.json"
+    path = out / "cache" / f"{task.key}.json"
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(row))
+    tmp.write_text(json.dumps({**row, "fingerprint": task.fingerprint}))
     tmp.replace(path)  # atomic: an interrupted write never leaves a half cache entry
     return task.key, row
 
 
-def execute(tasks: list[Task], out: Path, workers: int) -> dict[str, dict]:
-    """Run the tasks not yet cached, in parallel, with a progress bar; returns all rows."""
-    rows = {}
-    todo = []
+def read_cache_entry(path: Path) -> tuple[dict | None, str]:
+    """A cache file's metrics row and the fingerprint it was computed under, or
+    ``(None, reason)`` for a file that is not a cache entry (truncated, empty, edited)."""
+    try:
+        entry = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        return None, f"unreadable JSON ({err})"
+    if not isinstance(entry, dict) or not {"controller", "seed", "test", "variant"} <= set(entry):
+        return None, "not a metrics row"
+    fingerprint = entry.pop("fingerprint", "")
+    return entry, fingerprint
+
+
+def load_cached(tasks: list[Task], out: Path) -> tuple[dict[str, dict], list[Task]]:
+    """Rows of the tasks already cached under their current fingerprint, and the tasks to
+    run: missing, corrupt (named on stderr) or stale (computed by other code)."""
+    rows, todo, stale = {}, [], 0
     for task in tasks:
-        cached = out / "cache" / f"{task.key}.json"
-        if cached.exists():
-            rows[task.key] = json.loads(cached.read_text())
-        else:
+        path = out / "cache" / f"{task.key}.json"
+        if not path.exists():
             todo.append(task)
+            continue
+        row, fingerprint = read_cache_entry(path)
+        if row is None:
+            print(
+                f"warning: cache entry {path} is corrupt ({fingerprint}); recomputing it",
+                file=sys.stderr,
+            )
+            todo.append(task)
+        elif fingerprint != task.fingerprint:
+            stale += 1
+            todo.append(task)
+        else:
+            rows[task.key] = row
+    if stale:
+        print(
+            f"{stale} cached run(s) were computed by other code; recomputing them", file=sys.stderr
+        )
+    return rows, todo
+
+
+def execute(tasks: list[Task], out: Path, workers: int) -> dict[str, dict]:
+    """Run the tasks not yet cached, in parallel, with a progress bar; returns all rows.
+
+    Ctrl-C (KeyboardInterrupt) or a failed run stops the workers at once (queued runs are
+    dropped, finished ones stay cached) and is raised again for :func:`main` to report.
+    """
+    rows, todo = load_cached(tasks, out)
     print(
         f"{len(tasks)} runs: {len(rows)} cached, {len(todo)} to run on {workers} worker(s)",
         file=sys.stderr,
@@ -183,37 +310,95 @@ def execute(tasks: list[Task], out: Path, workers: int) -> dict[str, dict]:
         return rows
     # slowest first (long runs, NMPC, recurrent agents) so the pool finishes together
     todo.sort(key=lambda t: -(t.variant.duration * (3 if t.controller == "nmpc" else 1)))
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(run_task, task, str(out)) for task in todo]
-        for future in tqdm(as_completed(futures), total=len(futures), desc="suite", unit="run"):
-            key, row = future.result()
+    pool = multiprocessing.Pool(min(workers, len(todo)), _worker_init, (os.getpid(),))
+    try:
+        results = pool.imap_unordered(functools.partial(run_task, out=str(out)), todo)
+        for key, row in tqdm(results, total=len(todo), desc="suite", unit="run"):
             rows[key] = row
+        pool.close()
+    except BaseException:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not stop cleanup
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
     return rows
+
+
+def _worker_init(parent: int) -> None:
+    """Worker set-up: Ctrl-C is the parent's to handle, and the worker exits when its
+    parent dies (even by ``kill -9``), checked twice a second."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
+
+
+def _exit_with_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(1)
+
+
+def cached_rows(out: Path, variants: dict[str, list[dict]]) -> list[dict]:
+    """Every cached run in ``out`` of the suite's ``variants`` (``suite.json``'s, by test)
+    that the current code would give (stale and corrupt entries are left out), ordered by
+    test, variant, registered controller and seed."""
+    pairs = [(test, v["name"]) for test, vs in variants.items() for v in vs]
+    order = {pair: k for k, pair in enumerate(pairs)}
+    names = {n: k for k, n in enumerate(registry.names())}
+    rows = []
+    for path in sorted((out / "cache").glob("*.json")):
+        row, fingerprint = read_cache_entry(path)
+        if row is None or row["controller"] not in names:
+            continue
+        if (row["test"], row["variant"]) in order and fingerprint == code_fingerprint(
+            row["controller"]
+        ):
+            rows.append(row)
+    return sorted(
+        rows, key=lambda r: (order[r["test"], r["variant"]], names[r["controller"]], r["seed"])
+    )
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         tasks, settings = plan(args)
-        prepare_suite_output(args.output, settings)
-    except UsageError as err:
+        check_report(args.report, args.force)
+        prepare_suite_output(args.output, settings, args.force)
+    except (UsageError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     tic = time.perf_counter()
-    rows = execute(tasks, args.output, args.workers)
+    try:
+        execute(tasks, args.output, args.workers)
+    except KeyboardInterrupt:
+        cached = len(list((args.output / "cache").glob("*.json")))
+        print(
+            f"\ninterrupted: workers stopped; {cached} run(s) cached in {args.output}/cache/ "
+            "(run the same command again to resume)",
+            file=sys.stderr,
+        )
+        return 130
+    except RuntimeError as err:
+        print(f"error: {err}; finished runs stay cached in {args.output}/cache/", file=sys.stderr)
+        return 1
     wall = time.perf_counter() - tic
-    ordered = [rows[t.key] for t in tasks]
+    rows = cached_rows(args.output, settings["variants"])
     from scenarios.suite_report import write_outputs
 
     write_outputs(
-        ordered,
+        rows,
         args.output,
         args.report,
         wall,
         git_commit(),
         " ".join(["python -m scenarios.suite", *(argv if argv is not None else sys.argv[1:])]),
     )
-    print(f"suite finished in {wall:.0f} s wall; results in {args.output}/", file=sys.stderr)
+    print(
+        f"suite finished in {wall:.0f} s wall; {len(rows)} runs in the tables; results in "
+        f"{args.output}/",
+        file=sys.stderr,
+    )
     return 0
 
 

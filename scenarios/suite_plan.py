@@ -18,8 +18,10 @@ so that the whole suite fits in CI.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import json
+from dataclasses import asdict, dataclass, replace
 
+from plant.files import terrain_from_mapping
 from plant.interface import PlantConfig
 from plant.params import ModelParams
 from plant.terrain import Terrain
@@ -42,6 +44,8 @@ class Variant:
     transitions : ((t_s, preset), ...) terrain changes from flat ground
     beta_scale : factor on the true b1 and b2
     estimator : "ekf" | "oracle"
+    ground : JSON text of a terrain file's content (see :mod:`plant.files`) for the
+        ground without transitions, or "" for flat ground
     """
 
     test: str
@@ -51,6 +55,7 @@ class Variant:
     transitions: tuple = ()
     beta_scale: float = 1.0
     estimator: str = "ekf"
+    ground: str = ""
 
     def labels(self) -> dict:
         """Constant columns for this variant's metric rows."""
@@ -72,6 +77,8 @@ class Variant:
         if self.transitions:
             times, names = zip(*self.transitions, strict=True)
             terrain = Terrain.transitions(times, names)
+        elif self.ground:
+            terrain = terrain_from_mapping(json.loads(self.ground))
         else:
             terrain = Terrain.from_preset("flat")
         return PlantConfig(
@@ -115,8 +122,21 @@ def _durations(quick: bool) -> dict:
     }
 
 
-def build_tests(quick: bool = False) -> dict[str, list[Variant]]:
-    """Every test of the suite, by name, as lists of variants."""
+#: The tests on default (flat) ground, which ``--terrain FILE`` replaces.
+DEFAULT_GROUND_TESTS = ("lemniscate", "square", "mine", "params", "oracle")
+
+
+def build_tests(quick: bool = False, ground: str = "") -> dict[str, list[Variant]]:
+    """Every test of the suite, by name, as lists of variants; ``ground`` (a terrain file's
+    content as JSON text) replaces the flat ground of :data:`DEFAULT_GROUND_TESTS`."""
+    tests = _tests(quick)
+    if ground:
+        for name in DEFAULT_GROUND_TESTS:
+            tests[name] = [replace(v, ground=ground) for v in tests[name]]
+    return tests
+
+
+def _tests(quick: bool) -> dict[str, list[Variant]]:
     d = _durations(quick)
     lem_times = (12.6, 20.0) if quick else (100.6, 680.4)
     sq_times = (12.6, 12.8)

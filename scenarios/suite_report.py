@@ -27,6 +27,8 @@ TEST_TITLES = {
     "oracle": "Oracle estimator (true state): the cost of partial observability",
     "memory": "MLP vs LSTM on slippery uneven ground with b1, b2 at +25 %",
 }
+#: The report's first line: a file that starts otherwise was not written by the suite.
+REPORT_TITLE = "# Results: classical and learned SSMR tracking controllers side by side"
 #: The learned agents without memory (each has an ``<name>_lstm`` version).
 MLP = tuple(n for n in registry.names(kind="learned") if not n.endswith("_lstm"))
 
@@ -229,7 +231,7 @@ def write_report(path: Path, rows_by_test, groups, figures, wall, commit, comman
         shutil.copy(fig, fig_dir / fig.name)
     seeds = sorted({r["seed"] for r in rows})
     lines = [
-        "# Results: classical and learned SSMR tracking controllers side by side",
+        REPORT_TITLE,
         "",
         f"Written by `{command}` at git commit `{commit}`: {len(rows)} runs, seeds "
         f"{seeds[0]}..{seeds[-1]}, {wall:.0f} s wall for this invocation "

@@ -1,0 +1,369 @@
+"""Issue 15 items 3-5: interrupted and failed runs keep their work, suite tables aggregate
+every cached run, stale and corrupt cache entries are recomputed, and every bound is
+checked before any work with a message naming the value and the range."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from analysis import tables
+from controllers import registry
+from plant.interface import Plant, PlantConfig
+from plant.params import ModelParams
+from plant.sensors import SensorSpec
+from plant.terrain import SlipPatch
+from scenarios import mine, square, suite
+from scenarios.experiment import code_fingerprint
+from sim.references import WaypointPath
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _start(module: str, *args: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen(
+        [sys.executable, "-m", module, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+
+
+def _wait_for(path_glob, folder: Path, count: int, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while len(list(folder.glob(path_glob))) < count:
+        assert time.monotonic() < deadline, f"no {path_glob} in {folder} after {timeout} s"
+        time.sleep(0.2)
+
+
+# ---- item 3: interrupts and failures keep finished work ------------------------------
+
+
+def test_cli_ctrl_c_keeps_finished_runs_and_the_same_command_completes(tmp_path):
+    out = tmp_path / "run"
+    args = ["--controller", "pi", "--seeds", "6", "--duration", "20", "--no-plot"]
+    proc = _start("scenarios.square", *args, "--output", str(out))
+    _wait_for("traces/*.csv", out, 2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "run the same command again" in err and "Traceback" not in err
+    kept = tables.read_metrics_csv(out / "metrics.csv")
+    assert 2 <= len(kept) < 6
+    assert (
+        code_fingerprint("pi") == json.loads((out / "run.json").read_text())["fingerprints"]["pi"]
+    )
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "traces").glob("*.csv")}
+    assert square.main([*args, "--output", str(out)]) == 0
+    rows = tables.read_metrics_csv(out / "metrics.csv")
+    assert [r["seed"] for r in rows] == list(range(6))
+    for name, mtime in before.items():  # finished runs were not redone
+        assert (out / "traces" / name).stat().st_mtime_ns == mtime
+    for old in kept:  # and their rows are the same numbers
+        new = next(r for r in rows if r["seed"] == old["seed"])
+        assert new["pos_rmse"] == old["pos_rmse"]
+
+
+def test_cli_adds_controllers_and_refuses_other_conditions(tmp_path, capsys):
+    out = str(tmp_path / "run")
+    base = ["--duration", "11", "--no-plot", "--output", out, "--compare", ""]
+    assert square.main(["--controller", "pi", *base]) == 0
+    assert square.main(["--controller", "smc", *base]) == 0
+    rows = tables.read_metrics_csv(Path(out) / "metrics.csv")
+    assert sorted(r["controller"] for r in rows) == ["pi", "smc"]
+    capsys.readouterr()
+    assert square.main(["--controller", "pi", "--terrain", "mud", *base]) == 2
+    err = capsys.readouterr().err
+    assert "other conditions (differing: terrain)" in err and "--force" in err
+
+
+def test_cli_force_removes_only_its_own_files(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "traces").mkdir()
+    (out / "traces" / "smc_seed3.csv").write_text("stale")
+    code = square.main(
+        ["--controller", "pi", "--duration", "11", "--no-plot", "--output", str(out), "--force"]
+    )
+    assert code == 0
+    assert (out / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in (out / "traces").iterdir()) == ["pi_seed0.csv"]
+
+
+def test_cli_failed_run_keeps_the_finished_ones(tmp_path, monkeypatch, capsys):
+    from scenarios import cli
+
+    real = cli.run_one
+
+    def failing(controller, experiment, seed, progress=None):
+        if seed == 2:
+            raise FloatingPointError("plant state diverged")
+        return real(controller, experiment, seed, progress)
+
+    monkeypatch.setattr(cli, "run_one", failing)
+    out = tmp_path / "run"
+    args = ["--controller", "pi", "--seeds", "3", "--duration", "11", "--no-plot"]
+    assert square.main([*args, "--output", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "run pi seed 2 failed (FloatingPointError" in err and "2 finished run(s) kept" in err
+    assert len(tables.read_metrics_csv(out / "metrics.csv")) == 2
+    monkeypatch.setattr(cli, "run_one", real)
+    assert square.main([*args, "--output", str(out)]) == 0
+    assert "1 to run" in capsys.readouterr().err
+
+
+def test_long_runs_report_progress(tmp_path, capsys):
+    out = str(tmp_path / "run")
+    assert (
+        square.main(["--controller", "pi", "--duration", "700", "--no-plot", "--output", out]) == 0
+    )
+    err = capsys.readouterr().err
+    assert "pi seed 0: 50 % (t = 350 of 700 s" in err
+
+
+def test_suite_ctrl_c_stops_within_seconds_and_workers_exit(tmp_path):
+    out = tmp_path / "suite"
+    proc = _start(
+        "scenarios.suite", "--quick", "--tests", "params", "--controllers", "pi,smc",
+        "--seeds", "3", "--workers", "2", "--output", str(out),
+    )  # fmt: skip
+    _wait_for("cache/*.json", out, 1)
+    workers = _children(proc.pid)
+    assert workers
+    tic = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert time.monotonic() - tic < 10
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "cached in" in err and "Traceback" not in err
+    time.sleep(1.0)
+    assert not [pid for pid in workers if _alive(pid)]
+
+
+@pytest.mark.slow
+def test_suite_workers_exit_when_the_parent_is_killed(tmp_path):
+    out = tmp_path / "suite"
+    proc = _start(
+        "scenarios.suite", "--quick", "--tests", "params", "--controllers", "pi,smc",
+        "--seeds", "3", "--workers", "2", "--output", str(out),
+    )  # fmt: skip
+    _wait_for("cache/*.json", out, 1)
+    workers = _children(proc.pid)
+    proc.kill()
+    proc.communicate(timeout=30)
+    deadline = time.monotonic() + 10
+    while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [pid for pid in workers if _alive(pid)]
+
+
+def _children(pid: int) -> list[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    if not path.exists():
+        pytest.skip("needs Linux /proc")
+    return [int(p) for p in path.read_text().split()]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        status = Path(f"/proc/{pid}/stat").read_text().split()[2]
+    except FileNotFoundError:
+        return False
+    return status != "Z"
+
+
+# ---- item 4: suite tables, duplicates, --force, corrupt and stale cache ----------------
+
+
+@pytest.fixture(scope="module")
+def small_suite(tmp_path_factory):
+    out = tmp_path_factory.mktemp("safety") / "suite"
+    argv = ["--quick", "--tests", "square", "--controllers", "pi,pi", "--output", str(out)]
+    assert suite.main([*argv, "--workers", "1"]) == 0
+    return out, argv
+
+
+def test_suite_counts_repeated_names_once(small_suite):
+    out, _ = small_suite
+    assert len(tables.read_metrics_csv(out / "metrics.csv")) == 1
+
+
+def test_narrower_selection_keeps_every_cached_run_in_the_tables(small_suite, tmp_path):
+    out, _ = small_suite
+    wide = tmp_path / "wide"
+    (wide / "cache").mkdir(parents=True)
+    (wide / "suite.json").write_text((out / "suite.json").read_text())
+    for path in (out / "cache").glob("*.json"):
+        (wide / "cache" / path.name).write_text(path.read_text())
+    assert suite.main(["--quick", "--tests", "square", "--controllers", "smc",
+                       "--output", str(wide), "--workers", "1"]) == 0  # fmt: skip
+    rows = tables.read_metrics_csv(wide / "metrics.csv")
+    assert sorted(r["controller"] for r in rows) == ["pi", "smc"]
+    assert "| pi " in (wide / "tables" / "square.md").read_text()
+
+
+def test_corrupt_cache_entry_is_named_and_recomputed(small_suite, capsys):
+    out, argv = small_suite
+    entry = next((out / "cache").glob("*.json"))
+    good = json.loads(entry.read_text())
+    entry.write_text(entry.read_text()[:40])
+    assert suite.main([*argv, "--workers", "1"]) == 0
+    err = capsys.readouterr().err
+    assert f"cache entry {entry} is corrupt" in err and "1 to run" in err
+    assert json.loads(entry.read_text())["pos_rmse"] == pytest.approx(good["pos_rmse"], rel=1e-9)
+
+
+def test_stale_cache_entry_is_recomputed(small_suite, capsys):
+    out, argv = small_suite
+    entry = next((out / "cache").glob("*.json"))
+    row = json.loads(entry.read_text())
+    entry.write_text(json.dumps({**row, "fingerprint": "other-code", "pos_rmse": 99.0}))
+    assert suite.main([*argv, "--workers", "1"]) == 0
+    err = capsys.readouterr().err
+    assert "1 cached run(s) were computed by other code" in err
+    assert json.loads(entry.read_text())["pos_rmse"] == pytest.approx(row["pos_rmse"])
+
+
+def test_suite_force_clears_its_own_outputs_only(small_suite, tmp_path):
+    out, _ = small_suite
+    folder = tmp_path / "forced"
+    (folder / "traces" / "old__variant").mkdir(parents=True)
+    (folder / "traces" / "old__variant" / "nmpc_seed0.csv").write_text("stale")
+    (folder / "cache").mkdir()
+    (folder / "cache" / "old.json").write_text("{}")
+    (folder / "suite.json").write_text("{}")
+    (folder / "notes.txt").write_text("mine")
+    argv = ["--quick", "--tests", "square", "--controllers", "pi", "--output", str(folder)]
+    assert suite.main([*argv, "--workers", "1", "--force"]) == 0
+    assert (folder / "notes.txt").read_text() == "mine"
+    assert not (folder / "traces" / "old__variant").exists()
+    assert [p.name for p in (folder / "cache").iterdir()] == ["square__nominal__pi__seed0.json"]
+
+
+def test_suite_keeps_a_report_it_did_not_write(small_suite, tmp_path, capsys):
+    _, argv = small_suite
+    readme = tmp_path / "README.md"
+    readme.write_text("# my project\n")
+    assert suite.main([*argv, "--report", str(readme)]) == 2
+    assert "was not written by the suite" in capsys.readouterr().err
+    assert readme.read_text() == "# my project\n"
+
+
+# ---- item 5: bounds checked before any work ------------------------------------------
+
+CLI_BOUNDS = [
+    (["--seeds", "1000000000"], "--seeds must be at least 1 and at most 10000, got 1000000000"),
+    (["--duration", "1e9"], "up to 7200, got 1000000000.0"),
+    (["--duration", "inf"], "up to 7200, got inf"),
+    (["--duration", "nan"], "got nan"),
+    (["--settle-time", "nan"], "--settle-time must be a finite time >= 0 s, got nan"),
+    (["--settle-time", "inf"], "got inf"),
+    (["--settle-time", "333.3"], "at most the last sample time (333.2 s of the 333.3"),
+    (["--duration", "20", "--settle-time", "20"], "(19.9 s of the 20-s run)"),
+    (["--beta-scale", "1e-9"], "--beta-scale must be in [0.25, 4], got 1e-09"),
+    (["--beta-scale", "1e9"], "--beta-scale must be in [0.25, 4], got 1000000000.0"),
+]
+
+
+@pytest.mark.parametrize("args, message", CLI_BOUNDS)
+def test_cli_bounds(args, message, tmp_path, capsys):
+    code = square.main(["--controller", "pi", *args, "--output", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and "Traceback" not in err, err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    "speed, message",
+    [("inf", "--speed must be > 0 m/s, got inf"), ("1e9", "must be in (0, 1] m/s")],
+)
+def test_speed_bounds(speed, message, tmp_path, capsys):
+    code = mine.main(["--controller", "pi", "--speed", speed, "--output", str(tmp_path / "o")])
+    assert code == 2 and message in capsys.readouterr().err
+
+
+def test_suite_seed_bound(tmp_path, capsys):
+    code = suite.main(["--quick", "--seeds", "1000000000", "--output", str(tmp_path / "o")])
+    assert code == 2 and "at most 1000, got 1000000000" in capsys.readouterr().err
+
+
+def _csv(tmp_path, data: bytes) -> Path:
+    path = tmp_path / "wp.csv"
+    path.write_bytes(data)
+    return path
+
+
+def test_waypoint_csv_with_a_bom_reads_like_without(tmp_path):
+    text = b"x,y\n0,0\n4,0\n4,3\n"
+    plain = WaypointPath.from_csv(_csv(tmp_path, text), speed=0.3)
+    bom = WaypointPath.from_csv(_csv(tmp_path, b"\xef\xbb\xbf" + text), speed=0.3)
+    assert bom.duration == plain.duration and (bom.points == plain.points).all()
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        (b"x,y,x\n0,0,9\n4,0,9\n", "column(s) ['x'] more than once"),
+        (b"x,y\n0," + b"1" * 200_000 + b"\n4,0\n", "field larger than field limit"),
+    ],
+)
+def test_waypoint_csv_refusals(data, message, tmp_path):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        WaypointPath.from_csv(_csv(tmp_path, data), speed=0.3)
+
+
+CONSTRUCTORS = [
+    (lambda: Plant("ekf"), TypeError, "Plant takes a PlantConfig"),
+    (lambda: ModelParams(x_c=0), ValueError, r"0.01 <= \|x_c\| <= 1.0 m .*got 0"),
+    (lambda: ModelParams(x_c="0.1"), ValueError, "x_c must be a number"),
+    (lambda: ModelParams(beta=(1, 1, 0, 1, 0, math.nan)), ValueError, "b6 must be finite"),
+    (lambda: registry.make("pi", gain=-5), ValueError, "PI gain must be a positive.*-5"),
+    (lambda: registry.make("pi", gain=math.nan), ValueError, "PI gain must be finite, got nan"),
+    (lambda: registry.make("smc", boundary_layer=0), ValueError, "SMC boundary_layer"),
+    (
+        lambda: SlipPatch(rolling_resistance=1e6),
+        ValueError,
+        r"rolling_resistance .* must be in \[0, 2\] m/s\^2, got 1000000.0",
+    ),
+    (lambda: SlipPatch(slip_ratio=True), ValueError, "slip_ratio .* must be a number"),
+    (lambda: SensorSpec(rate_hz=1e6), ValueError, r"sensor rate must be in \(0, 1000\] Hz"),
+    (lambda: SensorSpec(outlier_prob=math.nan), ValueError, "outlier_prob must be finite"),
+    (lambda: PlantConfig(params="pioneer"), ValueError, "params must be a ModelParams"),
+]
+
+
+@pytest.mark.parametrize("build, error, message", CONSTRUCTORS)
+def test_public_constructors_check_types_and_ranges(build, error, message):
+    with pytest.raises(error, match=message):
+        build()
+
+
+def test_values_inside_the_bounds_still_run():
+    """The bounds' edges are usable: the plant steps finitely at each of them."""
+    patch = SlipPatch(rolling_resistance=2.0, unevenness=2.0, unevenness_bandwidth=50.0)
+    from plant.sensors import SensorConfig
+    from plant.terrain import Terrain
+
+    config = PlantConfig(
+        params=ModelParams(x_c=0.01).scaled(0.25),
+        terrain=Terrain(patch),
+        sensors=SensorConfig(position=SensorSpec(1000.0, 0.05)),
+    )
+    plant = Plant(config)
+    out = plant.reset(0, [0, 0, 0, 0, 0])
+    for _ in range(20):
+        out = plant.step([0.5, 0.3])
+    assert all(math.isfinite(v) for v in out.state)
+    assert 90 <= sum(m.sensor == "position" for m in out.measurements) <= 110
