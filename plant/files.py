@@ -209,6 +209,13 @@ def _list(value, key: str) -> list:
 
 
 def _number(value, key: str) -> float:
+    """``value`` as a finite float. YAML 1.1 (PyYAML) reads ``1e6`` (no dot) as text, so
+    text that Python reads as a number is taken as that number."""
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            pass
     try:
         require_real(key, value)
     except ValueError:
