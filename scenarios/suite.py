@@ -5,6 +5,10 @@ Each run (test variant x controller x seed) is cached as one JSON file under
 it. The folder's ``suite.json`` records the settings; a folder holding another suite's
 results (other settings) is refused. Outputs: ``metrics.csv`` (every run), ``tables/``
 (Markdown, CSV and LaTeX per test), ``figures/`` and, with ``--report``, a results report.
+
+``--backend local`` (default) runs on ``--workers`` processes of this machine; ``--backend
+ray [--address ADDR]`` runs each as a Ray task (:mod:`sim.backends`). Both write the same
+cache files, so a suite started on one resumes on the other.
 """
 
 from __future__ import annotations
@@ -14,14 +18,15 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 from tqdm import tqdm
 
 from controllers import registry
 from scenarios.suite_plan import Variant, build_tests
+from sim.backends import add_backend_arguments, make_backend
 from sim.commands import UsageError, git_commit, prepare_output
 
 SUITE_VERSION = 1
@@ -70,6 +75,7 @@ def parse_args(argv=None):
     parser.add_argument(
         "--workers", type=int, default=os.cpu_count() or 1, help="parallel worker processes"
     )
+    add_backend_arguments(parser)
     parser.add_argument(
         "--output",
         type=Path,
@@ -165,8 +171,9 @@ def run_task(task: Task, out: str) -> tuple[str, dict]:
     return task.key, row
 
 
-def execute(tasks: list[Task], out: Path, workers: int) -> dict[str, dict]:
-    """Run the tasks not yet cached, in parallel, with a progress bar; returns all rows."""
+def execute(tasks: list[Task], out: Path, backend) -> dict[str, dict]:
+    """Run the tasks not yet cached on ``backend`` (:mod:`sim.backends`), with a progress
+    bar; returns all rows."""
     rows = {}
     todo = []
     for task in tasks:
@@ -176,18 +183,16 @@ def execute(tasks: list[Task], out: Path, workers: int) -> dict[str, dict]:
         else:
             todo.append(task)
     print(
-        f"{len(tasks)} runs: {len(rows)} cached, {len(todo)} to run on {workers} worker(s)",
+        f"{len(tasks)} runs: {len(rows)} cached, {len(todo)} to run on {backend.describe()}",
         file=sys.stderr,
     )
     if not todo:
         return rows
     # slowest first (long runs, NMPC, recurrent agents) so the pool finishes together
     todo.sort(key=lambda t: -(t.variant.duration * (3 if t.controller == "nmpc" else 1)))
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [pool.submit(run_task, task, str(out)) for task in todo]
-        for future in tqdm(as_completed(futures), total=len(futures), desc="suite", unit="run"):
-            key, row = future.result()
-            rows[key] = row
+    results = backend.map_unordered(partial(run_task, out=str(out)), todo)
+    for key, row in tqdm(results, total=len(todo), desc="suite", unit="run"):
+        rows[key] = row
     return rows
 
 
@@ -195,12 +200,13 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     try:
         tasks, settings = plan(args)
+        backend = make_backend(args.backend, args.workers, args.address)
         prepare_suite_output(args.output, settings)
     except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     tic = time.perf_counter()
-    rows = execute(tasks, args.output, args.workers)
+    rows = execute(tasks, args.output, backend)
     wall = time.perf_counter() - tic
     ordered = [rows[t.key] for t in tasks]
     from scenarios.suite_report import write_outputs
