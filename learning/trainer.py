@@ -33,11 +33,17 @@ class Trainer:
         Shipped files and bulky files (see :mod:`learning.train`).
     manifest : dict
         The run's manifest so far (empty for a new run).
+    on_evaluation : callable, optional
+        ``on_evaluation(row)`` after each periodic evaluation, with its ``evaluations.csv``
+        row; an exception it raises ends the run there (the tuner prunes a trial this way).
     """
 
-    def __init__(self, config: RunConfig, out: Path, workdir: Path, manifest: dict):
+    def __init__(
+        self, config: RunConfig, out: Path, workdir: Path, manifest: dict, on_evaluation=None
+    ):
         self.config, self.out, self.workdir = config, Path(out), Path(workdir)
         self.manifest = dict(manifest)
+        self.on_evaluation = on_evaluation
         self.spec = get_spec(config.agent)
         self.resumed = bool(manifest)
         self._wall_before = float(manifest.get("wall_time_s", 0.0))
@@ -135,6 +141,8 @@ class Trainer:
             log.write(json.dumps(self._progress_row(callback)) + "\n")
         print(json.dumps(self._progress_row(callback)), flush=True)
         self._write_manifest(model, callback, "running")
+        if self.on_evaluation is not None:
+            self.on_evaluation(callback.last_row)
 
     def _progress_row(self, callback) -> dict:
         return {

@@ -1,0 +1,13 @@
+# Optuna search space of sac_lstm for python -m learning.tune: each key is a dotted path
+# into the run config (learning/configs/sac_lstm.yaml), each value a distribution:
+# float/int {low, high, log?, step?} or categorical {choices}. Unlisted fields keep the
+# config's values.
+params:
+  algorithm.actor_learning_rate: {type: float, low: 1.0e-4, high: 3.0e-3, log: true}
+  algorithm.critic_learning_rate: {type: float, low: 1.0e-4, high: 3.0e-3, log: true}
+  algorithm.gamma: {type: categorical, choices: [0.9, 0.95, 0.98, 0.99]}
+  algorithm.batch_size: {type: categorical, choices: [64, 128, 256, 500]}
+  algorithm.tau: {type: float, low: 1.0e-3, high: 5.0e-2, log: true}
+  algorithm.target_entropy: {type: float, low: -8.0, high: -1.0}
+  algorithm.window: {type: categorical, choices: [5, 10, 16]}
+  algorithm.lstm_hidden: {type: categorical, choices: [16, 32, 64]}
