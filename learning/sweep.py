@@ -36,6 +36,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from learning.algorithms import AGENTS
 from learning.config import ConfigError, load_run_config, parse_run_config, to_dict
 from sim.backends import add_backend_arguments, make_backend
 from sim.commands import UsageError, prepare_output
@@ -111,8 +112,9 @@ def parse_args(argv=None) -> argparse.Namespace:
 def plan(args) -> list[SweepRun]:
     """Every (agent, distribution, seed) run with its config and folders."""
     agents = [a.strip() for a in args.agents.split(",") if a.strip()]
-    if not agents:
-        raise UsageError("--agents needs at least one name")
+    unknown = [a for a in agents if a not in AGENTS]
+    if unknown or not agents:
+        raise UsageError(f"unknown agent(s) {unknown}; agents: {', '.join(AGENTS)}")
     seeds = parse_seeds(args.seeds)
     names = args.distribution.split(",") if args.distribution else [None]
     runs = []

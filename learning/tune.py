@@ -48,7 +48,7 @@ import yaml
 
 from learning.algorithms import AGENTS
 from learning.config import ConfigError, load_run_config, parse_run_config, to_dict
-from sim.commands import UsageError, prepare_output
+from sim.commands import UsageError
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 SPEC_KEYS = {
@@ -288,7 +288,8 @@ def main(argv=None) -> int:
     try:
         base = base_config(args)
         space = load_search_space(args.search or CONFIG_DIR / "search" / f"{args.agent}.yaml", base)
-        prepare_output(args.out, force=True, subfolders=("trials", "work"))
+        for folder in ("trials", "work"):  # not prepare_output: other tuners may share out
+            (args.out / folder).mkdir(parents=True, exist_ok=True)
         study = optuna.create_study(
             study_name=args.study_name,
             storage=make_storage(args.storage, args.out),

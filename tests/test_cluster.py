@@ -1,0 +1,259 @@
+"""Tuning, sweeps and backends (issue 13): a 3-trial tune writes a loadable best config, two
+tuners on one journal share a study without losing a trial, the suite on a local Ray head
+gives the local backend's metrics and caches, and a killed sweep resumes without retraining
+what finished."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from learning import sweep, tune
+from learning.config import load_run_config
+from scenarios import suite
+from sim.backends import RAY_MISSING, make_backend
+from sim.commands import UsageError
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = {
+    "agent": "td3",
+    "train": {
+        "total_steps": 256,
+        "eval_freq": 128,
+        "lemniscate_duration": 11.0,
+        "square_duration": 11.0,
+        "final_seeds": [0],
+        "check_duration": 11.0,
+    },
+    "env": {"episode_length": 10.0},
+    "algorithm": {"buffer_size": 2000, "batch_size": 32, "learning_starts": 100},
+}
+SPACE = {
+    "params": {
+        "algorithm.actor_learning_rate": {
+            "type": "float",
+            "low": 1.0e-4,
+            "high": 3.0e-3,
+            "log": True,
+        },
+        "algorithm.gamma": {"type": "categorical", "choices": [0.9, 0.95]},
+        "algorithm.batch_size": {"type": "int", "low": 16, "high": 64},
+    }
+}
+#: Columns that time the run (wall clock, controller step time), not its outcome.
+TIMING = {"wall_s", "step_ms_median", "step_ms_p95"}
+
+
+@pytest.fixture
+def tiny(tmp_path):
+    """A tiny td3 config and search space (files), as ``(config, space)``."""
+    configs = tmp_path / "configs"
+    configs.mkdir()
+    (configs / "td3.yaml").write_text(yaml.safe_dump(TINY))
+    (tmp_path / "space.yaml").write_text(yaml.safe_dump(SPACE))
+    return configs / "td3.yaml", tmp_path / "space.yaml"
+
+
+def _tune_args(config, space, out, *extra):
+    return ["--agent", "td3", "--config", str(config), "--search", str(space)] + [
+        "--out",
+        str(out),
+        *extra,
+    ]
+
+
+def _read_trials(out: Path) -> list[dict]:
+    with (out / "trials.csv").open(newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def test_three_trial_tune_writes_a_loadable_best_config(tiny, tmp_path):
+    config, space = tiny
+    out = tmp_path / "tune"
+    assert tune.main(_tune_args(config, space, out, "--trials", "3", "--pruner", "none")) == 0
+    rows = _read_trials(out)
+    assert [r["state"] for r in rows] == ["COMPLETE"] * 3
+    best_row = min(rows, key=lambda r: float(r["value"]))
+    best = load_run_config(out / "best.yaml")  # what learning.train --config reads
+    assert best.algorithm.actor_learning_rate == pytest.approx(
+        float(best_row["algorithm.actor_learning_rate"])
+    )
+    assert best.algorithm.batch_size == int(best_row["algorithm.batch_size"])
+    assert best.algorithm.gamma == float(best_row["algorithm.gamma"])
+    assert 16 <= best.algorithm.batch_size <= 64 and best.algorithm.gamma in (0.9, 0.95)
+    assert best.train.total_steps == TINY["train"]["total_steps"]
+    # the objective is the worst seed and scenario of the trial's own final evaluation
+    manifest = json.loads((Path(best_row["folder"]) / "manifest.json").read_text())
+    worst = manifest["evaluation"]["worst"]
+    assert float(best_row["value"]) == pytest.approx(max(worst["lemniscate"], worst["square"]))
+    assert (out / "history.png").stat().st_size > 0
+
+
+def test_two_tuners_on_one_journal_share_the_study(tiny, tmp_path):
+    import optuna
+
+    config, space = tiny
+    out = tmp_path / "shared"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "learning.tune"]
+            + _tune_args(config, space, out, "--trials", "2", "--seed", str(seed))
+            + ["--steps", "128"],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for seed in (1, 2)
+    ]
+    for proc in procs:
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err[-2000:]
+    storage = optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(str(out / "journal.log"))
+    )
+    trials = optuna.load_study(study_name="tune-td3", storage=storage).trials
+    assert sorted(t.number for t in trials) == [0, 1, 2, 3]
+    finished = {optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED}
+    assert all(t.state in finished for t in trials)
+    assert len({t.user_attrs["folder"] for t in trials}) == 4
+
+
+def test_search_space_errors_name_the_path(tiny, tmp_path, capsys):
+    config, _ = tiny
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"params": {"algorithm.gama": {"type": "float"}}}))
+    assert tune.main(_tune_args(config, bad, tmp_path / "o")) == 2
+    assert "algorithm.gama: no such field" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def ray_head():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+QUICK_FEW = ["--quick", "--tests", "lemniscate,square", "--controllers", "pi,smc"]
+
+
+def _cache(out: Path) -> dict[str, dict]:
+    return {p.stem: json.loads(p.read_text()) for p in sorted((out / "cache").glob("*.json"))}
+
+
+def _outcome(row: dict) -> dict:
+    return {k: v for k, v in row.items() if k not in TIMING}
+
+
+def test_ray_backend_gives_the_local_metrics_and_caches(ray_head, tmp_path, capsys):
+    local, remote = tmp_path / "local", tmp_path / "ray"
+    assert suite.main([*QUICK_FEW, "--output", str(local), "--workers", "2"]) == 0
+    assert suite.main([*QUICK_FEW, "--output", str(remote), "--backend", "ray"]) == 0
+    a, b = _cache(local), _cache(remote)
+    assert len(a) == 4 and a.keys() == b.keys()
+    for key in a:
+        assert _outcome(a[key]) == _outcome(b[key]), key
+    # a suite started on Ray resumes on the local backend and recomputes only what is missing
+    (remote / "cache" / f"{sorted(b)[0]}.json").unlink()
+    capsys.readouterr()
+    assert suite.main([*QUICK_FEW, "--output", str(remote)]) == 0
+    assert "4 runs: 3 cached, 1 to run" in capsys.readouterr().err
+    assert _outcome(_cache(remote)[sorted(b)[0]]) == _outcome(a[sorted(b)[0]])
+
+
+def test_missing_ray_names_the_extra(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
+    with pytest.raises(UsageError, match=r"\.\[cluster\]"):
+        make_backend("ray", 1)
+    assert suite.main([*QUICK_FEW, "--output", str(tmp_path / "o"), "--backend", "ray"]) == 2
+    assert RAY_MISSING in capsys.readouterr().err
+
+
+def test_missing_optuna_names_the_extra(monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "optuna", None)
+    assert tune.main(["--agent", "td3"]) == 2
+    assert '".[tune]"' in capsys.readouterr().err
+
+
+def test_address_needs_the_ray_backend():
+    with pytest.raises(UsageError, match="--address applies only"):
+        make_backend("local", 2, "ray://head:10001")
+
+
+def _manifest(folder: Path) -> dict:
+    path = folder / "manifest.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def test_killed_sweep_resumes_without_retraining_finished_runs(tiny, tmp_path, capsys):
+    config, _ = tiny
+    out = tmp_path / "sweep"
+    argv = ["--agents", "td3", "--seeds", "0-1", "--configs", str(config.parent)]
+    argv += ["--out", str(out), "--workers", "1"]
+    runs = sweep.plan(sweep.parse_args(argv))
+    first = Path(runs[0].out)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "learning.sweep", *argv],
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,  # its own process group: the pool's worker dies with it
+    )
+    deadline = time.monotonic() + 300
+    while not any(_manifest(Path(r.out)).get("status") == "complete" for r in runs):
+        assert proc.poll() is None and time.monotonic() < deadline, "sweep ended early"
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done = next(r for r in runs if _manifest(Path(r.out)).get("status") == "complete")
+    first = Path(done.out)
+    model_time = (first / "model.zip").stat().st_mtime_ns
+    commands = _manifest(first)["commands"]
+    capsys.readouterr()
+    assert sweep.main(argv) == 0
+    assert "2 runs: 1 finished, 1 to train" in capsys.readouterr().err
+    assert (first / "model.zip").stat().st_mtime_ns == model_time
+    assert _manifest(first)["commands"] == commands
+    with (out / "sweep.csv").open(newline="") as file:
+        rows = list(csv.DictReader(file))
+    assert [(r["seed"], r["status"]) for r in rows] == [("0", "complete"), ("1", "complete")]
+    assert all(float(r["lemniscate_worst_pos_rmse"]) > 0 for r in rows)
+
+
+def test_sweep_folders_are_keyed_by_the_config_hash():
+    base = ["--agents", "td3", "--seeds", "0-2,5"]  # the shipped config
+    runs = sweep.plan(sweep.parse_args(base))
+    assert [r.seed for r in runs] == [0, 1, 2, 5]
+    assert len({r.hash for r in runs}) == 4  # the seed is part of the config
+    again = sweep.plan(sweep.parse_args(base))
+    assert [r.hash for r in again] == [r.hash for r in runs]
+    longer = sweep.plan(sweep.parse_args([*base, "--steps", "512"]))
+    assert not {r.hash for r in longer} & {r.hash for r in runs}
+    robust = sweep.plan(sweep.parse_args([*base, "--distribution", "flat,randomized"]))
+    assert [r.distribution for r in robust] == ["flat"] * 4 + ["randomized"] * 4
+    assert [r.hash for r in robust[:4]] == [r.hash for r in runs]  # flat is the default
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--agents", "td4"], "unknown agent"),
+        (["--agents", "td3", "--seeds", "a-b"], "not N or N-M"),
+        (["--agents", "td3", "--seeds", "3-1"], "empty range"),
+        (["--agents", "td3", "--distribution", "moon"], "unknown randomization"),
+    ],
+)
+def test_sweep_bad_input(args, message, tmp_path, capsys):
+    assert sweep.main([*args, "--out", str(tmp_path / "o")]) == 2
+    assert message in capsys.readouterr().err
