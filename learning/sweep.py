@@ -140,7 +140,7 @@ def _run(args, base: dict, distribution: str | None, seed: int) -> SweepRun:
     digest = config_hash(config)
     label = config["env"]["randomization"]["name"]
     name = f"{config['agent']}-{label}-seed{seed}-{digest}"
-    out = args.out / "runs" / name
+    root = args.out.resolve()  # absolute: a Ray worker does not run in this directory
     return SweepRun(
         name,
         config["agent"],
@@ -148,9 +148,9 @@ def _run(args, base: dict, distribution: str | None, seed: int) -> SweepRun:
         label,
         config,
         digest,
-        str(out),
-        str(args.out / "work" / name),
-        str(args.out / "configs" / f"{name}.yaml"),
+        str(root / "runs" / name),
+        str(root / "work" / name),
+        str(root / "configs" / f"{name}.yaml"),
     )
 
 

@@ -190,7 +190,8 @@ def execute(tasks: list[Task], out: Path, backend) -> dict[str, dict]:
         return rows
     # slowest first (long runs, NMPC, recurrent agents) so the pool finishes together
     todo.sort(key=lambda t: -(t.variant.duration * (3 if t.controller == "nmpc" else 1)))
-    results = backend.map_unordered(partial(run_task, out=str(out)), todo)
+    # absolute: a Ray worker does not run in this process's working directory
+    results = backend.map_unordered(partial(run_task, out=str(out.resolve())), todo)
     for key, row in tqdm(results, total=len(todo), desc="suite", unit="run"):
         rows[key] = row
     return rows
