@@ -257,3 +257,18 @@ def test_sweep_folders_are_keyed_by_the_config_hash():
 def test_sweep_bad_input(args, message, tmp_path, capsys):
     assert sweep.main([*args, "--out", str(tmp_path / "o")]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_evaluations_report_the_worst_scenario_and_prune():
+    import optuna
+
+    study = optuna.create_study(pruner=optuna.pruners.ThresholdPruner(upper=1.0))
+    trial = study.ask()
+    tune.report_evaluation(
+        trial, {"steps": 128, "lemniscate_pos_rmse": 0.4, "square_pos_rmse": 0.9}
+    )
+    with pytest.raises(optuna.TrialPruned, match="256 steps"):
+        tune.report_evaluation(
+            trial, {"steps": 256, "lemniscate_pos_rmse": 1.5, "square_pos_rmse": 0.2}
+        )
+    assert study.trials[0].intermediate_values == {128: 0.9, 256: 1.5}
