@@ -14,7 +14,7 @@ PYTHON ?= python3
 VENV ?= .venv
 TORCH ?= torch==2.13.0
 TORCH_PIP_ARGS ?=
-EXTRAS ?= dev,deploy
+EXTRAS ?= dev,deploy,tune,cluster
 
 BIN := $(VENV)/bin
 SETTINGS := $(TORCH) $(TORCH_PIP_ARGS) $(EXTRAS)

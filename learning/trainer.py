@@ -46,13 +46,23 @@ class Trainer:
         The run's manifest so far (for a new run only its ``run_id``).
     resumed : bool
         Continue from the working folder's last checkpoint.
+    on_evaluation : callable, optional
+        ``on_evaluation(row)`` after each periodic evaluation, with its ``evaluations.csv``
+        row; an exception it raises ends the run there (the tuner prunes a trial this way).
     """
 
     def __init__(
-        self, config: RunConfig, out: Path, workdir: Path, manifest: dict, resumed: bool = False
+        self,
+        config: RunConfig,
+        out: Path,
+        workdir: Path,
+        manifest: dict,
+        resumed: bool = False,
+        on_evaluation=None,
     ):
         self.config, self.out, self.workdir = config, Path(out), Path(workdir)
         self.manifest = dict(manifest)
+        self.on_evaluation = on_evaluation
         self.spec = get_spec(config.agent)
         self.resumed = resumed
         self._published = resumed  # out holds this run's files
@@ -175,6 +185,8 @@ class Trainer:
             log.write(json.dumps(self._progress_row(callback)) + "\n")
         print(json.dumps(self._progress_row(callback)), flush=True)
         self._write_manifest(model, callback, "running")
+        if self.on_evaluation is not None:
+            self.on_evaluation(callback.last_row)
 
     def _progress_row(self, callback) -> dict:
         return {

@@ -5,20 +5,21 @@ Each run (test variant x controller x seed) is cached as one JSON file under
 it. The folder's ``suite.json`` records the settings; a folder holding another suite's
 results (other settings) is refused. Outputs: ``metrics.csv`` (every run), ``tables/``
 (Markdown, CSV and LaTeX per test), ``figures/`` and, with ``--report``, a results report.
+
+``--backend local`` (default) runs on ``--workers`` processes of this machine; ``--backend
+ray [--address ADDR]`` runs each as a Ray task (:mod:`sim.backends`). Both write the same
+cache files, so a suite started on one resumes on the other.
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
 import json
-import multiprocessing
 import os
-import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 from tqdm import tqdm
@@ -27,6 +28,7 @@ from controllers import registry
 from plant.files import load_terrain, read_mapping
 from scenarios.experiment import code_fingerprint
 from scenarios.suite_plan import Variant, build_tests
+from sim.backends import add_backend_arguments, make_backend
 from sim.commands import UsageError, git_commit, prepare_output
 
 SUITE_VERSION = 1
@@ -99,6 +101,7 @@ def parse_args(argv=None):
     parser.add_argument(
         "--workers", type=int, default=os.cpu_count() or 1, help="parallel worker processes"
     )
+    add_backend_arguments(parser)
     parser.add_argument(
         "--output",
         type=Path,
@@ -295,47 +298,27 @@ def load_cached(tasks: list[Task], out: Path) -> tuple[dict[str, dict], list[Tas
     return rows, todo
 
 
-def execute(tasks: list[Task], out: Path, workers: int) -> dict[str, dict]:
-    """Run the tasks not yet cached, in parallel, with a progress bar; returns all rows.
+def execute(tasks: list[Task], out: Path, backend) -> dict[str, dict]:
+    """Run the tasks not yet cached on ``backend`` (:mod:`sim.backends`), with a progress
+    bar; returns all rows.
 
     Ctrl-C (KeyboardInterrupt) or a failed run stops the workers at once (queued runs are
     dropped, finished ones stay cached) and is raised again for :func:`main` to report.
     """
     rows, todo = load_cached(tasks, out)
     print(
-        f"{len(tasks)} runs: {len(rows)} cached, {len(todo)} to run on {workers} worker(s)",
+        f"{len(tasks)} runs: {len(rows)} cached, {len(todo)} to run on {backend.describe()}",
         file=sys.stderr,
     )
     if not todo:
         return rows
     # slowest first (long runs, NMPC, recurrent agents) so the pool finishes together
     todo.sort(key=lambda t: -(t.variant.duration * (3 if t.controller == "nmpc" else 1)))
-    pool = multiprocessing.Pool(min(workers, len(todo)), _worker_init, (os.getpid(),))
-    try:
-        results = pool.imap_unordered(functools.partial(run_task, out=str(out)), todo)
-        for key, row in tqdm(results, total=len(todo), desc="suite", unit="run"):
-            rows[key] = row
-        pool.close()
-    except BaseException:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not stop cleanup
-        pool.terminate()
-        raise
-    finally:
-        pool.join()
+    # absolute: a Ray worker does not run in this process's working directory
+    results = backend.map_unordered(partial(run_task, out=str(out.resolve())), todo)
+    for key, row in tqdm(results, total=len(todo), desc="suite", unit="run"):
+        rows[key] = row
     return rows
-
-
-def _worker_init(parent: int) -> None:
-    """Worker set-up: Ctrl-C is the parent's to handle, and the worker exits when its
-    parent dies (even by ``kill -9``), checked twice a second."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
-
-
-def _exit_with_parent(parent: int) -> None:
-    while os.getppid() == parent:
-        time.sleep(0.5)
-    os._exit(1)
 
 
 def cached_rows(out: Path, variants: dict[str, list[dict]]) -> list[dict]:
@@ -364,13 +347,14 @@ def main(argv=None) -> int:
     try:
         tasks, settings = plan(args)
         check_report(args.report, args.force)
+        backend = make_backend(args.backend, args.workers, args.address)
         prepare_suite_output(args.output, settings, args.force)
     except (UsageError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     tic = time.perf_counter()
     try:
-        execute(tasks, args.output, args.workers)
+        execute(tasks, args.output, backend)
     except KeyboardInterrupt:
         cached = len(list((args.output / "cache").glob("*.json")))
         print(
