@@ -1,29 +1,53 @@
-"""Benchmark the classical controllers on a full 333-s square run on the nominal model.
+"""Benchmark the NMPC solvers side by side, and the adaptive NMPC's cost per control step.
 
-Prints the NMPC's solve-time distribution over the run (3333 solves at N = 20) and the wall
-time of the whole closed loop (controller + RK4 plant on the true state) for pi, smc and
-nmpc. Targets on a 2-core machine: NMPC median <= 1.5 ms and p99 <= 10 ms per solve; a full
-run under 1 s for pi and smc and under 10 s for nmpc.
+Every variant runs in the same process, one after the other, on the same problems:
+
+1. noise-free: the 333-s square closed loop on the true nominal state (3333 solves); prints
+   the solve-time distribution (median, p95, p99, max) and the failures, and the wall time
+   of the whole run for pi, smc and each NMPC variant;
+2. in the loop with the EKF (the figure users see, ``step_ms`` of ``metrics.csv``): the
+   nominal lemniscate and square through the plant, sensors and EKF; prints the distribution
+   of the controller's whole ``act()`` (parameters, solve, unpacking; for ``nmpc_adaptive``
+   its slip EKF too).
+
+Variants: ``nmpc`` interpreted (CasADi's virtual machine), compiled (generated C, the
+default), and compiled real-time iteration (one SQP step per period); ``nmpc_adaptive``
+compiled. Targets (issue 12): nmpc ``step_ms`` median <= 0.5 ms and p99 <= 2 ms in the loop
+with the EKF; nmpc_adaptive <= 1 ms median. The first run compiles each problem (about a
+minute each); later runs load the cached libraries. Timings on a shared machine are noisy:
+compare variants of the same run only.
 
 Run from the repository root::
 
-    .venv/bin/python -m benchmarks.bench_nmpc [--horizon 20] [--qpsol qrqp]
+    python -m benchmarks.bench_nmpc [--horizon 20] [--quick]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before NumPy: no spinning BLAS threads
 
-from controllers.base import ControllerInput
-from controllers.registry import make
-from plant.dynamics import rk4_step_scalar
-from plant.params import ModelParams
-from scenarios.references import Square, initial_state
+import numpy as np  # noqa: E402
+
+from controllers.base import ControllerInput  # noqa: E402
+from controllers.registry import make  # noqa: E402
+from plant.dynamics import rk4_step_scalar  # noqa: E402
+from plant.interface import PlantConfig  # noqa: E402
+from plant.params import ModelParams  # noqa: E402
+from scenarios.references import Lemniscate, Square, initial_state  # noqa: E402
+from scenarios.runner import run_episode  # noqa: E402
 
 DT = 0.1
+#: (label, registered name, keyword arguments), in the order they are run.
+VARIANTS = (
+    ("nmpc interpreted sqp", "nmpc", {"backend": "interpreted"}),
+    ("nmpc compiled sqp", "nmpc", {"backend": "compiled"}),
+    ("nmpc compiled rti", "nmpc", {"backend": "compiled", "scheme": "rti"}),
+    ("nmpc_adaptive compiled", "nmpc_adaptive", {"backend": "compiled"}),
+)
 
 
 def square_run(controller, params: ModelParams, reference: Square) -> float:
@@ -39,32 +63,57 @@ def square_run(controller, params: ModelParams, reference: Square) -> float:
     return time.perf_counter() - started
 
 
+def distribution(times_ms) -> str:
+    """``median, p95, p99, max`` of times in ms, as one line."""
+    times = np.asarray(times_ms, dtype=float)
+    median, p95, p99 = np.percentile(times, [50, 95, 99])
+    return f"median {median:.3f} ms, p95 {p95:.3f}, p99 {p99:.3f}, max {times.max():.2f}"
+
+
+def noise_free(controllers: dict, params: ModelParams, quick: bool) -> None:
+    reference = Square(laps=2 if quick else 10)
+    print(f"1. noise-free square ({reference.duration:.0f} s, true state), solve times:")
+    for name in ("pi", "smc"):
+        wall = square_run(make(name, params), params, reference)
+        print(f"   {name:24s} full run {wall:6.2f} s wall")
+    for label, controller in controllers.items():
+        wall = square_run(controller, params, reference)
+        print(
+            f"   {label:24s} full run {wall:6.2f} s wall; {len(controller.solve_times)} solves: "
+            f"{distribution(1e3 * np.asarray(controller.solve_times))}; "
+            f"failures {controller.solver_failures}, osqp rescues {controller.qp_fallbacks}"
+        )
+
+
+def ekf_loop(controllers: dict, quick: bool) -> None:
+    print("2. in the loop with the EKF (step_ms: the whole act()), nominal ground:")
+    for reference in (Lemniscate(), Square(laps=2 if quick else 10)):
+        duration = 40.0 if quick else reference.duration
+        for label, controller in controllers.items():
+            trace = run_episode(controller, reference, PlantConfig(), 0, duration)
+            print(
+                f"   {reference.name:10s} {label:24s} {len(trace.step_ms)} steps: "
+                f"{distribution(trace.step_ms)}; failures {trace.solver_failures}"
+            )
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--horizon", type=int, default=20, help="NMPC horizon N")
-    parser.add_argument("--qpsol", default="qrqp", help="QP solver of the NMPC's SQP")
+    parser.add_argument("--quick", action="store_true", help="shorter runs (a smoke test)")
     args = parser.parse_args(argv)
-    params, reference = ModelParams(), Square()
-    for name, kwargs in (
-        ("pi", {}),
-        ("smc", {}),
-        ("nmpc", {"horizon": args.horizon, "qpsol": args.qpsol}),
-    ):
-        controller = make(name, params, **kwargs)
-        wall = square_run(controller, params, reference)
-        print(f"{name:5s} full square run ({reference.duration:.0f} s): {wall:6.2f} s wall")
-        if name == "nmpc":
-            print(_solve_time_line(controller, args))
-
-
-def _solve_time_line(nmpc, args) -> str:
-    times = 1e3 * np.asarray(nmpc.solve_times)
-    median, p95, p99 = np.percentile(times, [50, 95, 99])
-    return (
-        f"nmpc  N={args.horizon} {args.qpsol}: {times.size} solves, median {median:.2f} ms, "
-        f"p95 {p95:.2f} ms, p99 {p99:.2f} ms, max {times.max():.2f} ms, "
-        f"failures {nmpc.solver_failures}"
-    )
+    params = ModelParams()
+    controllers = {}
+    for label, name, kwargs in VARIANTS:
+        started = time.perf_counter()
+        controller = make(name, params, horizon=args.horizon, **kwargs)
+        controllers[label] = controller
+        print(
+            f"built {label:24s} backend {controller.backend:11s} "
+            f"in {time.perf_counter() - started:6.1f} s"
+        )
+    noise_free(controllers, params, args.quick)
+    ekf_loop(controllers, args.quick)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 
 Lifecycle (as in do-mpc): build once, ``reset(seed)`` before every run (clears all internal
 state: integrators, warm starts, recurrent memory), then ``act(obs)`` once per 0.1-s
-control period. A controller sees only the estimate, never the true state.
+control period. A controller sees only the estimate and the raw sensor samples behind it,
+never the true state.
 """
 
 from __future__ import annotations
@@ -39,6 +40,10 @@ class ControllerInput:
         The reference; sample ``reference.state(t + k * dt)`` for a preview.
     dt : float
         Control period, s.
+    measurements : tuple of plant.sensors.Measurement
+        The raw sensor samples delivered over the last period (those the estimate was
+        updated with), for a controller that runs its own estimator; empty where the caller
+        has none (the controller then only predicts).
     """
 
     t: float
@@ -46,6 +51,7 @@ class ControllerInput:
     covariance: np.ndarray
     reference: ReferenceLike
     dt: float = 0.1
+    measurements: tuple = ()
 
 
 @runtime_checkable

@@ -21,6 +21,21 @@ of squares, so every QP is convex), warm-started from the previous solution shif
 period (the multipliers are reused unshifted). If the solver reports failure, the
 controller applies the shifted previous plan instead (kept inside the input and rate
 limits) and counts the failure in ``solver_failures``.
+
+Solver options (same NLP, same answers):
+
+- ``backend="compiled"`` (default): the whole solver, SQP loop and QP included, is generated
+  as C, compiled once with the machine's C compiler and cached by a hash of the problem
+  (:mod:`controllers.compiled`); it returns the same iterates as the interpreted solver,
+  about 40 % faster. Convergence is checked on the returned point with the SQP's own test
+  (``max |g - bounds|_+ < tol_pr`` and ``|grad L|_inf < tol_du``), since generated code
+  reports no status. Without a C compiler it warns once and runs interpreted.
+- ``scheme="rti"``: a real-time iteration (one Gauss-Newton QP per period at the shifted
+  plan, full step, Diehl et al. 2005), accepted when its step is finite and feasible: a
+  fraction of the converged SQP's cost for the same tracking here, but not the same answers.
+- ``fallback_qpsol="osqp"``: when the SQP fails, the same SQP is run again with OSQP as
+  its QP solver (slower, does not cycle) before the shifted plan is applied;
+  ``qp_fallbacks`` counts the rescues.
 """
 
 from __future__ import annotations
@@ -33,11 +48,19 @@ import casadi as ca
 import numpy as np
 
 from controllers.base import ControllerInput
+from controllers.compiled import compile_function
 from plant.dynamics import casadi_rk4
 from plant.params import ModelParams
 
 #: Reference channels per horizon step in the parameter vector: x, y, cos psi, sin psi, v, omega.
 _REF_WIDTH = 6
+#: Where the solver runs: generated C compiled by the machine's compiler, or interpreted.
+BACKENDS = ("compiled", "interpreted")
+#: SQP run to convergence each period, or one real-time iteration.
+SCHEMES = ("sqp", "rti")
+#: Convergence tolerances of the SQP: shooting gaps in state units, and the Lagrangian's
+#: gradient (Gauss-Newton converges linearly: 1e-6 costs iterations, not accuracy).
+TOL_PR, TOL_DU = 1e-6, 1e-4
 
 
 @dataclass(frozen=True)
@@ -85,13 +108,23 @@ class NMPCController:
         which the tests use).
     qpsol : str
         QP solver of the SQP, a key of :data:`QP_OPTIONS`.
+    backend : {"compiled", "interpreted"}
+        Compiled C (falls back to interpreted, with a warning, without a C compiler).
+    scheme : {"sqp", "rti"}
+        Converged SQP, or one real-time iteration per period.
+    fallback_qpsol : str or None
+        QP solver of a second SQP tried when the first fails (None: apply the shifted plan).
 
     Attributes
     ----------
+    backend : str
+        The backend in use ("interpreted" if compiling was impossible).
     solve_times : list of float
-        Wall time of every solver call since the last reset, s.
+        Wall time of every solver call since the last reset (fallback solve included), s.
     solver_failures : int
         Solves that failed since the last reset (the shifted plan was applied instead).
+    qp_fallbacks : int
+        Failed solves since the last reset that the fallback QP solver rescued.
     """
 
     def __init__(
@@ -102,20 +135,37 @@ class NMPCController:
         weights: NMPCWeights | None = None,
         max_iter: int = 10,
         qpsol: str = "qrqp",
+        backend: str = "compiled",
+        scheme: str = "sqp",
+        fallback_qpsol: str | None = "osqp",
     ) -> None:
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1 shooting interval, got {horizon}")
+        _check_choice("backend", backend, BACKENDS)
+        _check_choice("scheme", scheme, SCHEMES)
         self.name = "nmpc"
         self.params = params
         self.horizon = horizon
         self.dt = dt
         self.weights = weights or NMPCWeights()
-        self._solver, self._lbg, self._ubg, self._lbw, self._ubw = self._build(max_iter, qpsol)
+        self.scheme = scheme
+        nlp, residuals = self._build_nlp()
+        self._lbg, self._ubg, self._lbw, self._ubw = self._constraint_bounds()
+        if scheme == "rti":
+            self._solver = _rti_step(nlp, residuals, qpsol)
+        else:
+            self._solver = _sqp_solver(nlp, residuals, max_iter, qpsol)
+        self._fallback = (
+            _sqp_solver(nlp, residuals, max_iter, fallback_qpsol) if fallback_qpsol else None
+        )
+        self._compiled = self._compile() if backend == "compiled" else None
+        self.backend = "compiled" if self._compiled is not None else "interpreted"
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
         """Drop the warm start and the last input; clear the counters (``seed`` unused)."""
         self.solver_failures = 0
+        self.qp_fallbacks = 0
         self.solve_times: list[float] = []
         self._u_last = np.zeros(2)
         self._states: np.ndarray | None = None  # (N+1, 5) plan, None until the first solve
@@ -132,15 +182,18 @@ class NMPCController:
         else:
             state[2] = _same_branch(state[2], self._states[0, 2])
             self._states[0] = state
-        params = np.concatenate([state, self._u_last, self._reference_channels(ref).ravel()])
+        params = np.concatenate(
+            [state, self._u_last, self._reference_channels(ref).ravel(), self._model_parameters()]
+        )
         bounds = self._input_bounds()
         started = time.perf_counter()
-        sol = self._solver(
-            x0=self._pack(), p=params, lbg=self._lbg, ubg=self._ubg,
-            lam_x0=self._lam_w, lam_g0=self._lam_g, **bounds,
-        )
+        args = {
+            "x0": self._pack(), "p": params, "lbg": self._lbg, "ubg": self._ubg,
+            "lam_x0": self._lam_w, "lam_g0": self._lam_g, **bounds,
+        }  # fmt: skip
+        sol = self._solve(args)
         self.solve_times.append(time.perf_counter() - started)
-        if self._solver.stats()["success"]:
+        if sol is not None:
             self._unpack(sol)
         else:  # the warm start already is the previous plan shifted by one period
             self.solver_failures += 1
@@ -151,51 +204,105 @@ class NMPCController:
 
     # -- building the NLP (once) ------------------------------------------------------------
 
-    def _build(self, max_iter: int, qpsol: str):
-        """Symbolic NLP and its ``sqpmethod``/``qrqp`` solver; returns solver and bounds."""
-        n, limits = self.horizon, self.params.limits
-        step = casadi_rk4(self.params, dt=self.dt)
+    #: Number of model parameters ``theta`` appended to the NLP's parameter vector (none for
+    #: the nominal model; a subclass that predicts with estimated slip sets its own).
+    n_model_parameters = 0
+
+    def _build_nlp(self) -> tuple[dict, ca.SX]:
+        """Symbolic NLP ``{x, p, f, g}`` and the residuals ``r`` of its cost ``f = |r|^2``."""
+        n = self.horizon
         states = ca.SX.sym("s", 5, n + 1)
         inputs = ca.SX.sym("u", 2, n)
         s_hat, u_last = ca.SX.sym("s_hat", 5), ca.SX.sym("u_last", 2)
         ref = ca.SX.sym("ref", _REF_WIDTH, n + 1)
+        theta = ca.SX.sym("theta", self.n_model_parameters)
+        step = self._prediction_model()
         shooting = [states[:, 0] - s_hat]
-        shooting += [states[:, k + 1] - step(states[:, k], inputs[:, k]) for k in range(n)]
+        shooting += [states[:, k + 1] - step(states[:, k], inputs[:, k], theta) for k in range(n)]
         rates = ca.horzcat(inputs[:, 0] - u_last, ca.diff(inputs, 1, 1))
-        residuals = self._residuals(states, inputs, rates, ref)
+        residuals = self._residuals(states, inputs, rates, ref, theta)
         nlp = {
             "x": self._decision(states, inputs),
-            "p": ca.vertcat(s_hat, u_last, ca.vec(ref)),
+            "p": ca.vertcat(s_hat, u_last, ca.vec(ref), theta),
             "f": ca.sumsqr(residuals),
             "g": ca.vertcat(*shooting, ca.vec(rates[:, 1:])),
         }
-        options = _solver_options(max_iter, qpsol)
-        options["hess_lag"] = _gauss_newton_hessian(nlp, residuals)
-        solver = ca.nlpsol("nmpc", "sqpmethod", nlp, options)
+        return nlp, residuals
+
+    def _constraint_bounds(self) -> tuple[np.ndarray, ...]:
+        """``lbg, ubg`` (shooting gaps 0, rate limits) and the input bounds ``lbw, ubw``."""
+        n, limits = self.horizon, self.params.limits
         rate_bound = np.tile([limits.dv_max, limits.domega_max], n - 1)
         lbg = np.concatenate([np.zeros(5 * (n + 1)), -rate_bound])
         ubg = np.concatenate([np.zeros(5 * (n + 1)), rate_bound])
         u_bound = np.array([limits.v_max, limits.omega_max])
         big = np.full(5, np.inf)
         ubw = self._pack_arrays(np.tile(big, (n + 1, 1)), np.tile(u_bound, (n, 1)))
-        return solver, lbg, ubg, -ubw, ubw
+        return lbg, ubg, -ubw, ubw
 
-    def _residuals(self, states, inputs, rates, ref):
+    def _prediction_model(self):
+        """``F(s_k, u_k, theta) -> s_k+1`` over one period: RK4 of the nominal model."""
+        step = casadi_rk4(self.params, dt=self.dt)
+        return lambda state, u, theta: step(state, u)
+
+    def _tracked_speed(self, states, theta):
+        """The speed compared with ``v_r`` in the cost: the traction speed ``v``."""
+        del theta
+        return states[3, :]
+
+    def _steady_state(self, v_r, omega_r, theta):
+        """``u_ss`` of the effort term for reference speeds (symbolic rows)."""
+        del theta
+        return ca.vertcat(*steady_state_input(v_r, omega_r, self.params.beta))
+
+    def _model_parameters(self) -> np.ndarray:
+        """Current value of ``theta`` (empty for the nominal model)."""
+        return np.zeros(0)
+
+    def _residuals(self, states, inputs, rates, ref, theta):
         """Weighted residuals ``r`` of the cost ``sum r^2`` (module docstring), symbolic."""
         w = self.weights
         tracked, r_next = states[:, 1:], ref[:, 1:]
-        u_ss = ca.vertcat(*steady_state_input(ref[4, :-1], ref[5, :-1], self.params.beta))
+        u_ss = self._steady_state(ref[4, :-1], ref[5, :-1], theta)
+        speed = self._tracked_speed(tracked, theta)
         terms = [
             (w.position, tracked[0:2, :] - r_next[0:2, :]),
             (w.heading, ca.cos(tracked[2, :]) - r_next[2, :]),
             (w.heading, ca.sin(tracked[2, :]) - r_next[3, :]),
-            (w.speed, tracked[3, :] - r_next[4, :]),
+            (w.speed, speed - r_next[4, :]),
             (w.effort[0], inputs[0, :] - u_ss[0, :]),
             (w.effort[1], inputs[1, :] - u_ss[1, :]),
             (w.rate[0], rates[0, :]),
             (w.rate[1], rates[1, :]),
         ]
         return ca.vertcat(*(math.sqrt(weight) * ca.vec(term) for weight, term in terms))
+
+    # -- solving ------------------------------------------------------------------------------
+
+    def _compile(self) -> ca.Function | None:
+        """The solver as compiled C; under ``sqp`` with its convergence test on the result."""
+        if self.scheme == "rti":
+            return compile_function(self._solver)
+        return compile_function(_checked_solver(self._solver))
+
+    def _solve(self, args: dict) -> dict | None:
+        """Solution ``{x, lam_x, lam_g}`` of the NLP, or None if every solver failed."""
+        sol = self._solve_primary(args)
+        if sol is None and self._fallback is not None:
+            sol = self._fallback(**args)
+            if not self._fallback.stats()["success"]:
+                return None
+            self.qp_fallbacks += 1
+        return sol
+
+    def _solve_primary(self, args: dict) -> dict | None:
+        function = self._solver if self._compiled is None else self._compiled
+        sol = function(**args)
+        if function is self._solver and self.scheme == "sqp":
+            converged = self._solver.stats()["success"]  # a large dict: read it once
+        else:
+            converged = bool(sol["converged"])
+        return sol if converged and np.all(np.isfinite(np.asarray(sol["x"]))) else None
 
     def _decision(self, states, inputs):
         """Interleave ``[s_0, u_0, s_1, u_1, ..., s_N]`` (keeps the KKT matrix banded)."""
@@ -278,6 +385,86 @@ def _same_branch(angle: float, target: float) -> float:
     return float(angle + 2.0 * np.pi * np.round((target - angle) / (2.0 * np.pi)))
 
 
+def _check_choice(what: str, value: str, choices: tuple) -> None:
+    if value not in choices:
+        raise ValueError(f"unsupported NMPC {what} {value!r}; supported: {', '.join(choices)}")
+
+
+def _sqp_solver(nlp: dict, residuals, max_iter: int, qpsol: str) -> ca.Function:
+    """``sqpmethod`` with a Gauss-Newton Hessian and the QP solver ``qpsol``."""
+    options = _solver_options(max_iter, qpsol)
+    options["hess_lag"] = _gauss_newton_hessian(nlp, residuals)
+    return ca.nlpsol("nmpc", "sqpmethod", nlp, options)
+
+
+def _rti_step(nlp: dict, residuals, qpsol: str) -> ca.Function:
+    """One real-time iteration: the SQP's Gauss-Newton QP at the warm start, full step.
+
+    At ``w`` (the shifted plan) with ``J = dg/dw`` and ``H = 2 J_r' J_r``, solve
+
+        min_dw  dw' H dw / 2 + grad f' dw   s.t.  lbg <= g + J dw <= ubg,  lbx <= w + dw <= ubx
+
+    and return ``w + dw`` with the QP's multipliers (no line search: Diehl et al. 2005).
+    Output ``converged`` is 1 when the step satisfies the linearised constraints to
+    ``TOL_PR`` (a failed QP returns an infeasible step). Inputs and outputs are named as
+    those of ``nlpsol``.
+    """
+    w, p = nlp["x"], nlp["p"]
+    derivatives = ca.Function(
+        "nlp_jac_fg", [w, p], [ca.gradient(nlp["f"], w), nlp["g"], ca.jacobian(nlp["g"], w)]
+    )
+    hessian = _gauss_newton_hessian(nlp, residuals)
+    sizes = {"x0": w.shape[0], "p": p.shape[0], "lbx": w.shape[0], "ubx": w.shape[0]}
+    sizes.update(lbg=nlp["g"].shape[0], ubg=nlp["g"].shape[0], lam_x0=w.shape[0])
+    sizes["lam_g0"] = nlp["g"].shape[0]
+    a = {name: ca.MX.sym(name, size) for name, size in sizes.items()}
+    grad_f, g, jac_g = derivatives(a["x0"], a["p"])
+    h = hessian(a["x0"], a["p"], 1.0, a["lam_g0"])
+    qp = ca.conic(
+        "nmpc_qp",
+        qpsol,
+        {"h": hessian.sparsity_out(0), "a": derivatives.sparsity_out(2)},
+        QP_OPTIONS[qpsol],
+    )
+    step = qp(
+        h=h, g=grad_f, a=jac_g, lba=a["lbg"] - g, uba=a["ubg"] - g, lbx=a["lbx"] - a["x0"],
+        ubx=a["ubx"] - a["x0"], lam_x0=a["lam_x0"], lam_a0=a["lam_g0"],
+    )  # fmt: skip
+    dw, linear = step["x"], g + ca.mtimes(jac_g, step["x"])
+    violation = ca.vertcat(
+        a["lbg"] - linear, linear - a["ubg"], a["lbx"] - a["x0"] - dw, a["x0"] + dw - a["ubx"]
+    )
+    outputs = {
+        "x": a["x0"] + dw,
+        "lam_x": step["lam_x"],
+        "lam_g": step["lam_a"],
+        "converged": ca.mmax(violation) < TOL_PR,
+    }
+    return ca.Function("nmpc_rti", list(a.values()), list(outputs.values()), list(a), list(outputs))
+
+
+def _checked_solver(solver: ca.Function) -> ca.Function:
+    """``solver`` followed by the SQP's convergence test on its result, as one function.
+
+    Output ``converged`` is 1 when ``max(lbz - z, z - ubz, 0) < TOL_PR`` over variables and
+    constraints and ``|grad f + J_g' lam_g + lam_x|_inf < TOL_DU`` at the returned point:
+    the test that ends the SQP loop, which generated code does not report.
+    """
+    names = ca.nlpsol_in()
+    args = {name: ca.MX.sym(name, solver.sparsity_in(name)) for name in names}
+    sol = solver(**args)
+    _, grad_f, g, jac_g = solver.get_function("nlp_jac_fg")(sol["x"], args["p"])
+    grad_lagrangian = grad_f + ca.mtimes(jac_g.T, sol["lam_g"]) + sol["lam_x"]
+    violation = ca.vertcat(
+        args["lbx"] - sol["x"], sol["x"] - args["ubx"], args["lbg"] - g, g - args["ubg"]
+    )
+    converged = ca.logic_and(ca.mmax(violation) < TOL_PR, ca.norm_inf(grad_lagrangian) < TOL_DU)
+    outputs = {"x": sol["x"], "lam_x": sol["lam_x"], "lam_g": sol["lam_g"], "converged": converged}
+    return ca.Function(
+        "nmpc_checked", [args[n] for n in names], list(outputs.values()), names, list(outputs)
+    )
+
+
 def _gauss_newton_hessian(nlp: dict, residuals) -> ca.Function:
     """``H = 2 lam_f J_r' J_r``: the Gauss-Newton Hessian of ``f = |r|^2`` (positive
     semidefinite, so every QP is convex; the constraints' curvature is dropped)."""
@@ -300,6 +487,12 @@ QP_OPTIONS = {
         "max_iter": 100,
     },
     "piqp": {"error_on_fail": False},
+    "osqp": {
+        "osqp": {"verbose": False, "eps_abs": 1e-8, "eps_rel": 1e-8, "polish": True},
+        "warm_start_primal": True,
+        "warm_start_dual": True,
+        "error_on_fail": False,
+    },
 }
 
 
@@ -311,8 +504,9 @@ def _solver_options(max_iter: int, qpsol: str) -> dict:
         "qpsol": qpsol,
         "qpsol_options": QP_OPTIONS[qpsol],
         "max_iter": max_iter,
-        "tol_pr": 1e-6,  # shooting gaps, in state units
-        "tol_du": 1e-4,  # Gauss-Newton converges linearly: 1e-6 costs iterations, not accuracy
+        "tol_pr": TOL_PR,
+        "tol_du": TOL_DU,
+        "calc_lam_p": False,  # the parameters' multipliers are never used
         "print_header": False,
         "print_iteration": False,
         "print_status": False,

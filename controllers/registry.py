@@ -20,6 +20,7 @@ _REGISTRY: dict[str, str] = {
     "pi": "controllers.pi:PIController",
     "smc": "controllers.smc:SlidingModeController",
     "nmpc": "controllers.nmpc:NMPCController",
+    "nmpc_adaptive": "controllers.nmpc_adaptive:AdaptiveNMPCController",
     "ppo": "controllers.learned:ppo",
     "ddpg": "controllers.learned:ddpg",
     "td3": "controllers.learned:td3",

@@ -170,23 +170,29 @@ def casadi_rhs(params: ModelParams, with_slip: bool = False):
     return ca.Function("ssmr_rhs", inputs, [ca.vertcat(*comps)], names, ["ds"])
 
 
-def casadi_rk4(params: ModelParams, dt: float = 0.1, substeps: int = 4):
-    """CasADi function ``F(s, u) -> s_next``: RK4 over one period on the nominal model."""
+def casadi_rk4(params: ModelParams, dt: float = 0.1, substeps: int = 4, with_slip: bool = False):
+    """CasADi function ``F(s, u[, slip]) -> s_next``: RK4 over one period, slip held.
+
+    The nominal NMPC uses ``with_slip=False``; a controller that estimates slip passes its
+    estimate as the third argument (order of ``SLIP_NAMES``).
+    """
     import casadi as ca
 
     _check_step(dt, substeps)
-    f = casadi_rhs(params)
+    f = casadi_rhs(params, with_slip)
     s = ca.SX.sym("s", 5)
     u = ca.SX.sym("u", 2)
+    extra = [ca.SX.sym("slip", 6)] if with_slip else []
     h = dt / substeps
     x = s
     for _ in range(substeps):
-        k1 = f(x, u)
-        k2 = f(x + 0.5 * h * k1, u)
-        k3 = f(x + 0.5 * h * k2, u)
-        k4 = f(x + h * k3, u)
+        k1 = f(x, u, *extra)
+        k2 = f(x + 0.5 * h * k1, u, *extra)
+        k3 = f(x + 0.5 * h * k2, u, *extra)
+        k4 = f(x + h * k3, u, *extra)
         x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("ssmr_rk4", [s, u], [x], ["s", "u"], ["s_next"])
+    names = ["s", "u", "slip"][: 2 + len(extra)]
+    return ca.Function("ssmr_rk4", [s, u, *extra], [x], names, ["s_next"])
 
 
 def continuous_jacobians(state, params: ModelParams):

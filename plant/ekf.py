@@ -82,7 +82,7 @@ class SSMREKF:
         self.config = config
         self.dt = dt
         self.half_track = params.geometry.half_track
-        self._h = _measurement_jacobians(self.half_track)
+        self._h = measurement_jacobians(self.half_track)
         self._r = {
             name: np.eye(SENSOR_DIMS[name]) * spec.noise_std**2
             for name, spec in sensors.specs().items()
@@ -152,7 +152,7 @@ class SSMREKF:
             return 0
         h_all = np.vstack(hs)
         y_all = np.concatenate(zs).reshape(-1, 1)
-        r_all = _block_diag(rs)
+        r_all = block_diagonal(rs)
         # The residual is computed here (with heading wrap), so hand filterpy z = y + Hx.
         self.filter.update(
             y_all,
@@ -174,21 +174,25 @@ class SSMREKF:
         return resid
 
     def _inside_gate(self, resid: np.ndarray, h: np.ndarray, r: np.ndarray) -> bool:
-        """Squared Mahalanobis distance y^T S^-1 y <= chi-square 99 %, S = H P H^T + R."""
-        s = h @ self.filter.P @ h.T + r
-        if len(resid) == 1:
-            d2 = resid[0] ** 2 / s[0, 0]
-        else:  # closed-form 2 x 2 inverse
-            det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
-            d2 = (
-                s[1, 1] * resid[0] ** 2
-                - 2.0 * s[0, 1] * resid[0] * resid[1]
-                + s[0, 0] * resid[1] ** 2
-            ) / det
-        return d2 <= CHI2_99[len(resid)]
+        return inside_gate(resid, h @ self.filter.P @ h.T + r)
 
 
-def _measurement_jacobians(c: float) -> dict[str, np.ndarray]:
+def inside_gate(resid: np.ndarray, s: np.ndarray) -> bool:
+    """Squared Mahalanobis distance y^T S^-1 y <= chi-square 99 %, S = H P H^T + R.
+
+    ``resid`` is a 1- or 2-axis residual y, ``s`` its innovation covariance S.
+    """
+    if len(resid) == 1:
+        d2 = resid[0] ** 2 / s[0, 0]
+    else:  # closed-form 2 x 2 inverse
+        det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
+        d2 = (
+            s[1, 1] * resid[0] ** 2 - 2.0 * s[0, 1] * resid[0] * resid[1] + s[0, 0] * resid[1] ** 2
+        ) / det
+    return d2 <= CHI2_99[len(resid)]
+
+
+def measurement_jacobians(c: float) -> dict[str, np.ndarray]:
     """H of each sensor with respect to [x, y, psi, v, omega, b_g]; c is the half track (m)."""
     return {
         "position": np.array([[1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0]]),
@@ -198,7 +202,8 @@ def _measurement_jacobians(c: float) -> dict[str, np.ndarray]:
     }
 
 
-def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
+def block_diagonal(blocks: list[np.ndarray]) -> np.ndarray:
+    """Square blocks on the diagonal of one matrix, zeros elsewhere."""
     n = sum(b.shape[0] for b in blocks)
     out = np.zeros((n, n))
     i = 0

@@ -55,7 +55,9 @@ def run_episode(
     for k in range(int(round(duration / dt))):
         t = k * dt
         ref = reference.state(t)
-        obs = ControllerInput(t, out.estimate, out.covariance, reference, dt)
+        obs = ControllerInput(
+            t, out.estimate, out.covariance, reference, dt, tuple(out.measurements)
+        )
         tic = time.perf_counter()
         u = np.asarray(controller.act(obs), dtype=float)
         step_ms = (time.perf_counter() - tic) * 1e3

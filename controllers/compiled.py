@@ -1,0 +1,132 @@
+"""Generated and compiled C code for CasADi functions, cached by a hash of the problem.
+
+``compile_function(f)`` writes ``f`` as C (``casadi.CodeGenerator``), compiles it once with the
+machine's C compiler into a shared library and loads it with ``casadi.external``. The
+library's file name is the SHA-256 of the generated source, the compiler and its flags, so
+the same problem compiles on the first run and loads on every later one, and any change of
+the problem (horizon, weights, model, solver options) makes a new library. Compiling takes
+about a minute for the NMPC at ``-O3`` on a busy 2-core machine; loading takes milliseconds.
+
+Where no C compiler is found (or compiling fails), ``compile_function`` returns ``None`` and
+says why in one warning; the caller keeps the interpreted function.
+
+Cache folder: ``$SSMR_CACHE_DIR`` if set, else ``~/.cache/ssmr-tracking``; the compiler:
+``$CC`` if set, else the first of ``gcc``, ``cc``, ``clang`` on the ``PATH``.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import casadi as ca
+
+#: Compiler flags: optimised, position-independent shared library.
+DEFAULT_FLAGS = ("-O3", "-fPIC", "-shared")
+#: Candidate compilers, tried in order when ``$CC`` is not set.
+COMPILERS = ("gcc", "cc", "clang")
+#: Compiling the NMPC takes about a minute; give up (and stay interpreted) after this, s.
+COMPILE_TIMEOUT_S = 900.0
+
+
+class CompilationWarning(UserWarning):
+    """Compiled code was asked for but cannot be had; the interpreted solver is used."""
+
+
+def find_c_compiler() -> str | None:
+    """Path of the C compiler to use, or None if there is none."""
+    if os.environ.get("CC"):
+        return shutil.which(os.environ["CC"])
+    return next((path for name in COMPILERS if (path := shutil.which(name))), None)
+
+
+def cache_dir() -> Path:
+    """Folder of the compiled libraries (created on demand)."""
+    root = os.environ.get("SSMR_CACHE_DIR")
+    return Path(root) if root else Path.home() / ".cache" / "ssmr-tracking"
+
+
+def compile_function(function: ca.Function, flags=DEFAULT_FLAGS) -> ca.Function | None:
+    """Compiled, loaded copy of ``function``, or None (with a warning) if it cannot be had.
+
+    Parameters
+    ----------
+    function : casadi.Function
+        Any function CasADi can generate C code for (an SX function, or an ``nlpsol`` with
+        ``sqpmethod`` and ``qrqp``).
+    flags : sequence of str
+        Compiler flags.
+    """
+    compiler = find_c_compiler()
+    if compiler is None:
+        warnings.warn(
+            f"no C compiler found (set $CC or install gcc): {function.name()} runs interpreted",
+            CompilationWarning,
+            stacklevel=2,
+        )
+        return None
+    folder = cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=folder) as tmp:
+        source = Path(tmp) / f"{function.name()}.c"
+        generator = ca.CodeGenerator(source.name, {"with_header": False})
+        generator.add(function)
+        generator.generate(f"{tmp}/")
+        key = _problem_hash(source.read_bytes(), compiler, flags)
+        library = folder / f"{function.name()}_{key[:20]}.so"
+        with _locked(folder / f"{library.name}.lock"):
+            if not library.exists():
+                error = _compile(compiler, flags, source, library)
+                if error:
+                    warnings.warn(
+                        f"compiling {function.name()} failed ({error}): it runs interpreted",
+                        CompilationWarning,
+                        stacklevel=2,
+                    )
+                    return None
+    return ca.external(function.name(), str(library))
+
+
+def _problem_hash(source: bytes, compiler: str, flags) -> str:
+    digest = hashlib.sha256(source)
+    digest.update("\0".join([compiler, *flags, ca.__version__]).encode())
+    return digest.hexdigest()
+
+
+def _compile(compiler: str, flags, source: Path, library: Path) -> str | None:
+    """Compile ``source`` into ``library`` (atomically renamed); returns an error or None."""
+    partial = source.with_suffix(".so")
+    command = [compiler, *flags, str(source), "-o", str(partial), "-lm"]
+    try:
+        result = subprocess.run(
+            command, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S, check=False
+        )
+    except (OSError, subprocess.TimeoutExpired) as err:
+        return f"{type(err).__name__}: {err}"
+    if result.returncode != 0:
+        last = (result.stderr.strip().splitlines() or ["no message"])[-1]
+        return f"{Path(compiler).name} exit status {result.returncode}: {last}"
+    os.replace(partial, library)
+    return None
+
+
+class _locked:
+    """Exclusive lock on a file, so parallel workers compile a problem only once."""
+
+    def __init__(self, path: Path) -> None:
+        self._path = path
+
+    def __enter__(self):
+        self._file = open(self._path, "w")  # noqa: SIM115 (closed in __exit__)
+        fcntl.flock(self._file, fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        fcntl.flock(self._file, fcntl.LOCK_UN)
+        self._file.close()

@@ -1,0 +1,143 @@
+"""The fast NMPC: compiled solver, its cache, the no-compiler fallback, RTI and the osqp fallback.
+
+The compiled solver must return the interpreted solver's iterates (same algorithm in C), so
+its closed loop is compared input by input; the cache is checked on a small function so
+that the test compiles in a second. Compiling the NMPC itself happens once per machine
+(about a minute) and is then loaded from the cache by every test that builds ``nmpc``.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from analysis.metrics import compute_metrics
+from controllers import compiled
+from controllers.base import ControllerInput
+from controllers.nmpc import NMPCController, _checked_solver
+from plant.interface import PlantConfig
+from plant.params import ModelParams
+from plant.terrain import Terrain
+from scenarios.references import Lemniscate, Square, initial_state
+from scenarios.runner import run_episode
+
+NOMINAL = ModelParams()
+MUD = PlantConfig(params=NOMINAL.scaled(1.25), terrain=Terrain.from_preset("mud"))
+
+
+def _small_function() -> ca.Function:
+    x = ca.SX.sym("x", 3)
+    return ca.Function("small_test_fn", [x], [ca.sin(x) * ca.sumsqr(x)], ["x"], ["y"])
+
+
+def test_compiled_function_matches_and_is_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("SSMR_CACHE_DIR", str(tmp_path))
+    f = _small_function()
+    g = compiled.compile_function(f)
+    assert g is not None and g.is_a("External")
+    x = np.array([0.3, -1.2, 2.0])
+    np.testing.assert_allclose(np.asarray(g(x)).ravel(), np.asarray(f(x)).ravel(), rtol=1e-14)
+    libraries = sorted(tmp_path.glob("*.so"))
+    assert len(libraries) == 1
+    stamp = libraries[0].stat().st_mtime_ns
+    assert compiled.compile_function(_small_function()) is not None  # loads, no recompile
+    assert [p.stat().st_mtime_ns for p in tmp_path.glob("*.so")] == [stamp]
+    y = ca.SX.sym("x", 3)
+    other = ca.Function("small_test_fn", [y], [ca.cos(y)], ["x"], ["y"])
+    compiled.compile_function(other)  # another problem under the same name: a new hash
+    assert len(list(tmp_path.glob("*.so"))) == 2
+
+
+def test_no_c_compiler_warns_and_runs_interpreted(monkeypatch, tmp_path):
+    monkeypatch.setenv("SSMR_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("CC", "no-such-compiler-anywhere")
+    assert compiled.find_c_compiler() is None
+    with pytest.warns(compiled.CompilationWarning, match="no C compiler found"):
+        nmpc = NMPCController(NOMINAL, backend="compiled")
+    assert nmpc.backend == "interpreted"
+    reference = Lemniscate()
+    obs = ControllerInput(0.0, initial_state(reference), np.zeros((5, 5)), reference)
+    assert np.all(np.isfinite(nmpc.act(obs))) and nmpc.solver_failures == 0
+    assert not list(tmp_path.glob("*.so"))
+
+
+def test_failing_compiler_warns_and_returns_none(monkeypatch, tmp_path):
+    monkeypatch.setenv("SSMR_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("CC", "false")  # exists, always exits 1
+    with pytest.warns(compiled.CompilationWarning, match="exit status 1"):
+        assert compiled.compile_function(_small_function()) is None
+
+
+@pytest.mark.skipif(compiled.find_c_compiler() is None, reason="needs a C compiler")
+def test_compiled_nmpc_gives_the_interpreted_inputs():
+    """Same algorithm in C: the closed loops agree to round-off (EKF, mud, beta +25 %)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", compiled.CompilationWarning)
+        fast = NMPCController(NOMINAL, backend="compiled")
+    reference = Lemniscate()
+    slow = NMPCController(NOMINAL, backend="interpreted")
+    a = run_episode(fast, reference, MUD, seed=1, duration=15.0)
+    b = run_episode(slow, reference, MUD, seed=1, duration=15.0)
+    assert fast.backend == "compiled"
+    np.testing.assert_allclose(a.u_v, b.u_v, atol=1e-9)
+    np.testing.assert_allclose(a.u_omega, b.u_omega, atol=1e-9)
+    assert fast.solver_failures == slow.solver_failures
+
+
+def test_convergence_test_of_compiled_code_agrees_with_the_solver_status():
+    """``_checked_solver``'s flag (what compiled code reports) against sqpmethod's status,
+    on converging solves and on solves cut at one iteration."""
+    reference, state = Square(), initial_state(Square())
+    for max_iter in (10, 1):
+        nmpc = NMPCController(
+            NOMINAL, max_iter=max_iter, backend="interpreted", fallback_qpsol=None
+        )
+        checked = _checked_solver(nmpc._solver)
+        captured = []
+
+        def capture(args, nmpc=nmpc, checked=checked, captured=captured):
+            sol = nmpc._solver(**args)
+            captured.append((nmpc._solver.stats()["success"], checked(**args)["converged"]))
+            return sol if captured[-1][0] else None
+
+        nmpc._solve_primary = capture
+        for k in range(5):
+            nmpc.act(ControllerInput(k * 0.1, state, np.zeros((5, 5)), reference))
+        statuses = [(bool(s), bool(c)) for s, c in captured]
+        assert all(s == c for s, c in statuses), statuses
+        assert any(s for s, _ in statuses) == (max_iter == 10)
+
+
+def test_osqp_fallback_rescues_a_failed_solve():
+    reference, state = Lemniscate(), initial_state(Lemniscate())
+    obs = ControllerInput(0.0, state, np.zeros((5, 5)), reference)
+    plain = NMPCController(NOMINAL, backend="interpreted")
+    rescued = NMPCController(NOMINAL, backend="interpreted")
+    rescued._solve_primary = lambda args: None  # the first solver fails
+    u_plain, u_rescued = plain.act(obs), rescued.act(obs)
+    assert rescued.qp_fallbacks == 1 and rescued.solver_failures == 0
+    np.testing.assert_allclose(u_rescued, u_plain, atol=1e-4)  # same NLP, another QP solver
+    rescued.reset()
+    assert rescued.qp_fallbacks == 0
+
+
+def test_unknown_backend_or_scheme_is_a_clear_error():
+    with pytest.raises(ValueError, match="unsupported NMPC backend 'gpu'"):
+        NMPCController(NOMINAL, backend="gpu")
+    with pytest.raises(ValueError, match="unsupported NMPC scheme 'ipm'; supported: sqp, rti"):
+        NMPCController(NOMINAL, scheme="ipm")
+
+
+@pytest.mark.parametrize("reference", [Lemniscate(), Square()], ids=lambda r: r.name)
+def test_real_time_iteration_tracks_like_the_converged_sqp(reference):
+    """One QP per period from the shifted plan: pos_rmse within 2 % of the SQP's (EKF)."""
+    rows = {}
+    for scheme in ("sqp", "rti"):
+        nmpc = NMPCController(NOMINAL, backend="interpreted", scheme=scheme)
+        trace = run_episode(nmpc, reference, PlantConfig(), seed=0, duration=30.0)
+        rows[scheme] = compute_metrics(trace)
+        assert nmpc.solver_failures == 0
+    assert rows["rti"]["pos_rmse"] == pytest.approx(rows["sqp"]["pos_rmse"], rel=0.02)
