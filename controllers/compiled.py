@@ -10,6 +10,10 @@ about a minute for the NMPC at ``-O3`` on a busy 2-core machine; loading takes m
 Where no C compiler is found (or compiling fails), ``compile_function`` returns ``None`` and
 says why in one warning; the caller keeps the interpreted function.
 
+:class:`BufferedCall` evaluates a function on preallocated NumPy arrays (CasADi's
+``Function.buffer``), which skips the conversion of every argument to and from ``DM``: a
+fixed cost of the order of 0.1 ms per NMPC solve, a fifth of a compiled real-time iteration.
+
 Cache folder: ``$SSMR_CACHE_DIR`` if set, else ``~/.cache/ssmr-tracking``; the compiler:
 ``$CC`` if set, else the first of ``gcc``, ``cc``, ``clang`` on the ``PATH``.
 """
@@ -26,6 +30,7 @@ import warnings
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 #: Compiler flags: optimised, position-independent shared library.
 DEFAULT_FLAGS = ("-O3", "-fPIC", "-shared")
@@ -65,12 +70,22 @@ def compile_function(function: ca.Function, flags=DEFAULT_FLAGS) -> ca.Function 
     """
     compiler = find_c_compiler()
     if compiler is None:
+        error = "no C compiler found (set $CC or install gcc)"
+    else:
+        try:
+            library, error = _cached_library(function, compiler, tuple(flags))
+        except OSError as err:  # e.g. a cache folder that cannot be written
+            error = f"cache folder {cache_dir()}: {err.strerror or err}"
+    if error:
         warnings.warn(
-            f"no C compiler found (set $CC or install gcc): {function.name()} runs interpreted",
-            CompilationWarning,
-            stacklevel=2,
+            f"{error}: {function.name()} runs interpreted", CompilationWarning, stacklevel=2
         )
         return None
+    return ca.external(function.name(), str(library))
+
+
+def _cached_library(function: ca.Function, compiler: str, flags: tuple) -> tuple:
+    """``(library path, None)``, compiling it unless cached, or ``(None, error)``."""
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=folder) as tmp:
@@ -84,13 +99,8 @@ def compile_function(function: ca.Function, flags=DEFAULT_FLAGS) -> ca.Function 
             if not library.exists():
                 error = _compile(compiler, flags, source, library)
                 if error:
-                    warnings.warn(
-                        f"compiling {function.name()} failed ({error}): it runs interpreted",
-                        CompilationWarning,
-                        stacklevel=2,
-                    )
-                    return None
-    return ca.external(function.name(), str(library))
+                    return None, f"compiling failed ({error})"
+    return library, None
 
 
 def _problem_hash(source: bytes, compiler: str, flags) -> str:
@@ -114,6 +124,39 @@ def _compile(compiler: str, flags, source: Path, library: Path) -> str | None:
         return f"{Path(compiler).name} exit status {result.returncode}: {last}"
     os.replace(partial, library)
     return None
+
+
+class BufferedCall:
+    """Call ``function`` on preallocated arrays; inputs and outputs by name.
+
+    ``call(inputs)`` copies each given input (missing ones keep their last value), evaluates,
+    and returns a dict of the output arrays, or None if the evaluation reported failure.
+    The arrays are reused by the next call: copy what you keep.
+    """
+
+    def __init__(self, function: ca.Function) -> None:
+        self.function = function
+        self._inputs = {
+            function.name_in(i): np.zeros(function.nnz_in(i)) for i in range(function.n_in())
+        }
+        self._outputs = {
+            function.name_out(i): np.zeros(function.nnz_out(i)) for i in range(function.n_out())
+        }
+        self._buffer, self._evaluate = function.buffer()
+        for i, array in enumerate(self._inputs.values()):
+            self._buffer.set_arg(i, memoryview(array))
+        for i, array in enumerate(self._outputs.values()):
+            self._buffer.set_res(i, memoryview(array))
+
+    def call(self, inputs: dict) -> dict[str, np.ndarray] | None:
+        for name, value in inputs.items():
+            np.copyto(self._inputs[name], np.ravel(value))
+        self._evaluate()
+        return self._outputs if self._buffer.ret() == 0 else None
+
+    def stats(self) -> dict:
+        """The function's statistics of the last call (e.g. an ``nlpsol``'s ``success``)."""
+        return self._buffer.stats()
 
 
 class _locked:

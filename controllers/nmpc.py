@@ -48,7 +48,7 @@ import casadi as ca
 import numpy as np
 
 from controllers.base import ControllerInput
-from controllers.compiled import compile_function
+from controllers.compiled import BufferedCall, compile_function
 from plant.dynamics import casadi_rk4
 from plant.params import ModelParams
 
@@ -158,8 +158,9 @@ class NMPCController:
         self._fallback = (
             _sqp_solver(nlp, residuals, max_iter, fallback_qpsol) if fallback_qpsol else None
         )
-        self._compiled = self._compile() if backend == "compiled" else None
-        self.backend = "compiled" if self._compiled is not None else "interpreted"
+        compiled = self._compile() if backend == "compiled" else None
+        self.backend = "compiled" if compiled is not None else "interpreted"
+        self._primary = BufferedCall(self._solver if compiled is None else compiled)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -296,13 +297,14 @@ class NMPCController:
         return sol
 
     def _solve_primary(self, args: dict) -> dict | None:
-        function = self._solver if self._compiled is None else self._compiled
-        sol = function(**args)
-        if function is self._solver and self.scheme == "sqp":
-            converged = self._solver.stats()["success"]  # a large dict: read it once
+        sol = self._primary.call(args)
+        if sol is None:  # generated code reports a failed QP as a failed call
+            return None
+        if self.backend == "interpreted" and self.scheme == "sqp":
+            converged = self._primary.stats()["success"]  # a large dict: read it once
         else:
-            converged = bool(sol["converged"])
-        return sol if converged and np.all(np.isfinite(np.asarray(sol["x"]))) else None
+            converged = bool(sol["converged"][0])
+        return sol if converged and np.all(np.isfinite(sol["x"])) else None
 
     def _decision(self, states, inputs):
         """Interleave ``[s_0, u_0, s_1, u_1, ..., s_N]`` (keeps the KKT matrix banded)."""
@@ -355,8 +357,8 @@ class NMPCController:
         body = w[: 7 * self.horizon].reshape(self.horizon, 7)
         self._states = np.vstack([body[:, :5], w[7 * self.horizon :]])
         self._inputs = body[:, 5:].copy()
-        self._lam_g = np.asarray(sol["lam_g"]).ravel()
-        self._lam_w = np.asarray(sol["lam_x"]).ravel()
+        self._lam_g = np.array(sol["lam_g"], dtype=float).ravel()  # a copy: buffers are reused
+        self._lam_w = np.array(sol["lam_x"], dtype=float).ravel()
 
     def _shift(self) -> None:
         """Advance the plan by one period, repeating its last state and input."""

@@ -35,7 +35,7 @@ it stands still they stop being observable and their variance grows by the rando
 
 Gating is the base EKF's (:func:`plant.ekf.inside_gate`, chi-square 99 %, re-anchoring
 after ``max_rejections`` consecutive rejections); accepted samples are fused in one
-stacked update (Joseph form).
+stacked update.
 """
 
 from __future__ import annotations
@@ -187,23 +187,38 @@ class SlipEKF:
         self.p = f @ self.p @ f.T + self._q
 
     def update(self, measurements: list[Measurement]) -> int:
-        """Gate each sample, fuse the accepted ones; returns how many were accepted."""
-        rows, residuals, noises = [], [], []
-        for m in measurements:
-            h, resid = self._linearised(m)
-            r = self._r[m.sensor]
-            if self.config.gate and not inside_gate(resid, h @ self.p @ h.T + r):
+        """Gate each sample, fuse the accepted ones; returns how many were accepted.
+
+        Every sample is gated against the prior (its block of ``S = H P H' + R``, stacked
+        over all samples of the period), then the accepted rows are fused at once.
+        """
+        if not measurements:
+            return 0
+        linear = [self._linearised(m) for m in measurements]
+        h = np.vstack([h for h, _ in linear])
+        y = np.concatenate([resid for _, resid in linear])
+        r = block_diagonal([self._r[m.sensor] for m in measurements])
+        ph = self.p @ h.T
+        s = h @ ph + r
+        keep, row, accepted = [], 0, 0
+        for m, (_, resid) in zip(measurements, linear):
+            rows = range(row, row + len(resid))
+            row += len(resid)
+            block = s[rows.start : rows.stop, rows.start : rows.stop]
+            if self.config.gate and not inside_gate(resid, block):
                 if self._streak[m.sensor] < self.config.max_rejections:
                     self._streak[m.sensor] += 1
                     self.rejected += 1
                     continue
             self._streak[m.sensor] = 0
-            rows.append(h)
-            residuals.append(resid)
-            noises.append(r)
-        if rows:
-            self._fuse(np.vstack(rows), np.concatenate(residuals), block_diagonal(noises))
-        return len(rows)
+            keep.extend(rows)
+            accepted += 1
+        if len(keep) < len(y):
+            if not keep:
+                return 0
+            ph, s, y = ph[:, keep], s[np.ix_(keep, keep)], y[keep]
+        self._fuse(ph, s, y)
+        return accepted
 
     def _linearised(self, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
         """Jacobian H and residual z - h(z_hat) of one sample (the gyro's h is bilinear)."""
@@ -221,15 +236,15 @@ class SlipEKF:
             resid = wrap_angle(resid)
         return h, resid
 
-    def _fuse(self, h: np.ndarray, y: np.ndarray, r: np.ndarray) -> None:
-        """Stacked update, K = P H' S^-1, Joseph form; wraps psi, clips the slip ratios."""
-        s = h @ self.p @ h.T + r
-        gain = np.linalg.solve(s, h @ self.p).T
+    def _fuse(self, ph: np.ndarray, s: np.ndarray, y: np.ndarray) -> None:
+        """``K = P H' S^-1``, ``z += K y``, ``P -= K H P`` (symmetrised); wraps psi and clips
+        the slip ratios. ``ph`` is ``P H'`` and ``s`` is ``H P H' + R`` of the fused rows."""
+        gain = np.linalg.solve(s, ph.T).T
         self.z = self.z + gain @ y
         self.z[2] = wrap_angle(float(self.z[2]))
         self.z[6:8] = np.clip(self.z[6:8], *self.config.slip_ratio_bounds)
-        joseph = np.eye(DIM) - gain @ h
-        self.p = joseph @ self.p @ joseph.T + gain @ r @ gain.T
+        p = self.p - gain @ ph.T
+        self.p = 0.5 * (p + p.T)
 
 
 def continuous_jacobian(z, params: ModelParams) -> np.ndarray:

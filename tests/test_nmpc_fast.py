@@ -67,7 +67,15 @@ def test_no_c_compiler_warns_and_runs_interpreted(monkeypatch, tmp_path):
 def test_failing_compiler_warns_and_returns_none(monkeypatch, tmp_path):
     monkeypatch.setenv("SSMR_CACHE_DIR", str(tmp_path))
     monkeypatch.setenv("CC", "false")  # exists, always exits 1
-    with pytest.warns(compiled.CompilationWarning, match="exit status 1"):
+    with pytest.warns(compiled.CompilationWarning, match="compiling failed.*exit status 1"):
+        assert compiled.compile_function(_small_function()) is None
+
+
+def test_unwritable_cache_folder_warns_and_returns_none(monkeypatch, tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.setenv("SSMR_CACHE_DIR", str(blocker / "cache"))  # under a plain file
+    with pytest.warns(compiled.CompilationWarning, match="cache folder"):
         assert compiled.compile_function(_small_function()) is None
 
 
