@@ -14,9 +14,8 @@ that enter the plant's own slip-aware model (:func:`plant.dynamics.rhs_component
 the robot drives forward). Prediction: RK4 of that model over the period with the applied
 input; the covariance uses the fourth-order series of the transition matrix of the
 continuous Jacobian (as :func:`plant.dynamics.jacobians` does for the nominal model).
-Measurements are
-the raw sensor samples every controller's plant delivers (the estimator never sees the
-true slip):
+Measurements are the raw sensor samples every controller's plant delivers (the estimator
+never sees the true slip):
 
     position  z = [x, y]                    heading   z = psi (residual wrapped)
     gyro      z = (1 - i_yaw) omega + b_g   encoders  z = [v - c omega, v + c omega]
@@ -50,8 +49,6 @@ from plant.ekf import block_diagonal, inside_gate, measurement_jacobians, wrap_a
 from plant.params import ModelParams
 from plant.sensors import SENSOR_DIMS, Measurement, SensorConfig
 
-#: Disturbance states after the gyro bias, in filter order.
-SLIP_STATE_NAMES = ("slip_ratio", "yaw_slip", "lateral_drift", "d_v", "d_omega")
 #: Filter dimension: 5 robot states, the gyro bias and the 5 disturbance states.
 DIM = 11
 _BIAS = 5
