@@ -8,7 +8,8 @@ Every variant runs in the same process, one after the other, on the same problem
 2. in the loop with the EKF (the figure users see, ``step_ms`` of ``metrics.csv``): the
    nominal lemniscate and square through the plant, sensors and EKF; prints the distribution
    of the controller's whole ``act()`` (parameters, solve, unpacking; for ``nmpc_adaptive``
-   its slip EKF too).
+   its slip EKF too), as wall time and as the thread's CPU time (free of the time a shared
+   machine's scheduler gives to other processes).
 
 Variants: ``nmpc`` interpreted (CasADi's virtual machine), compiled (generated C, the
 default), and compiled real-time iteration (one SQP step per period); ``nmpc_adaptive``
@@ -85,15 +86,44 @@ def noise_free(controllers: dict, params: ModelParams, quick: bool) -> None:
         )
 
 
+class ThreadTimed:
+    """A controller whose every ``act()`` is also timed in the thread's CPU time.
+
+    On a shared machine the wall time of a step includes the time the scheduler gave other
+    processes; the thread's CPU time (``time.thread_time``) does not.
+    """
+
+    def __init__(self, controller) -> None:
+        self.controller = controller
+        self.name = controller.name
+        self.cpu_ms: list[float] = []
+
+    @property
+    def solver_failures(self) -> int:
+        return self.controller.solver_failures
+
+    def reset(self, seed=None) -> None:
+        self.cpu_ms = []
+        self.controller.reset(seed)
+
+    def act(self, obs):
+        started = time.thread_time()
+        u = self.controller.act(obs)
+        self.cpu_ms.append(1e3 * (time.thread_time() - started))
+        return u
+
+
 def ekf_loop(controllers: dict, quick: bool) -> None:
     print("2. in the loop with the EKF (step_ms: the whole act()), nominal ground:")
     for reference in (Lemniscate(), Square(laps=2 if quick else 10)):
         duration = 40.0 if quick else reference.duration
         for label, controller in controllers.items():
-            trace = run_episode(controller, reference, PlantConfig(), 0, duration)
+            timed = ThreadTimed(controller)
+            trace = run_episode(timed, reference, PlantConfig(), 0, duration)
             print(
-                f"   {reference.name:10s} {label:24s} {len(trace.step_ms)} steps: "
-                f"{distribution(trace.step_ms)}; failures {trace.solver_failures}"
+                f"   {reference.name:10s} {label:24s} {len(trace.step_ms)} steps, wall: "
+                f"{distribution(trace.step_ms)}; failures {trace.solver_failures}\n"
+                f"   {'':10s} {'':24s} thread CPU: {distribution(timed.cpu_ms)}"
             )
 
 

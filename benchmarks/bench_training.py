@@ -90,9 +90,20 @@ def time_to_target(agent: str) -> dict:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--agents", nargs="+", default=[
-        "ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm",
-    ])
+    parser.add_argument(
+        "--agents",
+        nargs="+",
+        default=[
+            "ppo",
+            "ddpg",
+            "td3",
+            "sac",
+            "ppo_lstm",
+            "ddpg_lstm",
+            "td3_lstm",
+            "sac_lstm",
+        ],
+    )
     parser.add_argument("--steps", type=int, default=2000, help="env steps timed")
     parser.add_argument("--updates", type=int, default=300, help="gradient steps timed")
     args = parser.parse_args(argv)
