@@ -35,7 +35,9 @@ Solver options (same NLP, same answers):
   fraction of the converged SQP's cost for the same tracking here, but not the same answers.
 - ``fallback_qpsol="osqp"``: when the SQP fails, the same SQP is run again with OSQP as
   its QP solver (slower, does not cycle) before the shifted plan is applied;
-  ``qp_fallbacks`` counts the rescues.
+  ``qp_fallbacks`` counts the rescues. OSQP keeps internal state between solves (its
+  answers to the same QP differ in the last bits), so that solver is built afresh at its
+  first use after each reset: a run does not depend on the runs before it.
 """
 
 from __future__ import annotations
@@ -155,9 +157,8 @@ class NMPCController:
             self._solver = _rti_step(nlp, residuals, qpsol)
         else:
             self._solver = _sqp_solver(nlp, residuals, max_iter, qpsol)
-        self._fallback = (
-            _sqp_solver(nlp, residuals, max_iter, fallback_qpsol) if fallback_qpsol else None
-        )
+        self._fallback_spec = (nlp, residuals, max_iter, fallback_qpsol)
+        self._fallback: ca.Function | None = None  # built at its first use after a reset
         compiled = self._compile() if backend == "compiled" else None
         self.backend = "compiled" if compiled is not None else "interpreted"
         self._primary = BufferedCall(self._solver if compiled is None else compiled)
@@ -167,6 +168,7 @@ class NMPCController:
         """Drop the warm start and the last input; clear the counters (``seed`` unused)."""
         self.solver_failures = 0
         self.qp_fallbacks = 0
+        self._fallback = None  # OSQP keeps state between solves: a fresh one per run
         self.solve_times: list[float] = []
         self._u_last = np.zeros(2)
         self._states: np.ndarray | None = None  # (N+1, 5) plan, None until the first solve
@@ -289,7 +291,9 @@ class NMPCController:
     def _solve(self, args: dict) -> dict | None:
         """Solution ``{x, lam_x, lam_g}`` of the NLP, or None if every solver failed."""
         sol = self._solve_primary(args)
-        if sol is None and self._fallback is not None:
+        if sol is None and self._fallback_spec[-1] is not None:
+            if self._fallback is None:
+                self._fallback = _sqp_solver(*self._fallback_spec)
             sol = self._fallback(**args)
             if not self._fallback.stats()["success"]:
                 return None

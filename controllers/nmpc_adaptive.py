@@ -13,11 +13,12 @@ over the horizon in the plant's slip-aware model (``plant.dynamics.rhs_component
            v_t = v_r / (1 - i),  omega_t = omega_r / (1 - i_yaw)
 
 (the traction speeds that hold the reference's ground speeds on that ground). With
-``theta = 0`` this is exactly the nominal NMPC, so a comparison with ``nmpc`` isolates the
-estimation. The robot state handed to the NMPC is the slip EKF's own (unbiased on slipping
-ground, where the nominal EKF lags); under the oracle ablation (zero covariance) the true
-state is used and only the slip comes from the filter. The controller never sees the
-true slip.
+``theta = 0`` this is exactly the nominal NMPC's NLP, so a comparison with ``nmpc`` isolates
+the estimation; it is solved by one real-time iteration per period by default (see
+``scheme``: the converged SQP tracks the same here at twice the cost). The robot state
+handed to the NMPC is the slip EKF's own (unbiased on slipping ground, where the nominal
+EKF lags); under the oracle ablation (zero covariance) the true state is used and only the
+slip comes from the filter. The controller never sees the true slip.
 
 Why an augmented EKF with slip states rather than a robust (scenario-tree) NMPC: under the
 memory test the NMPC given the terrain's true mean slip tracks about 40 % better, and a
@@ -54,8 +55,14 @@ class AdaptiveNMPCController(NMPCController):
         Noise model of the slip EKF.
     sensors : SensorConfig, optional
         The sensors' noise (the designer's datasheet values; default: the spec's).
+    scheme : {"rti", "sqp"}
+        One real-time iteration per period (default), or the converged SQP of ``nmpc``.
+        Measured over 5 seeds on the memory test and on nominal ground (lemniscate and
+        square), the two give the same pos_rmse to three digits (0.0314 / 0.0315 m, 0.0405 /
+        0.0405 m, 0.0184 / 0.0184 m, 0.0233 / 0.0233 m) and the same TVu, for about half the
+        cost per step: with the estimator the converged SQP is over the 1-ms budget.
     **solver_options
-        ``max_iter``, ``qpsol``, ``backend``, ``scheme``, ``fallback_qpsol`` of the NMPC.
+        ``max_iter``, ``qpsol``, ``backend``, ``fallback_qpsol`` of the NMPC.
 
     Attributes
     ----------
@@ -74,13 +81,14 @@ class AdaptiveNMPCController(NMPCController):
         weights: NMPCWeights | None = None,
         estimator: SlipEKFConfig | None = None,
         sensors: SensorConfig | None = None,
+        scheme: str = "rti",
         **solver_options,
     ) -> None:
         self.estimator = SlipEKF(params, sensors, estimator, dt)
         self._theta = np.zeros(self.n_model_parameters)
         self._started = False
         self.slip_history: list[np.ndarray] = []
-        super().__init__(params, horizon, dt, weights, **solver_options)
+        super().__init__(params, horizon, dt, weights, scheme=scheme, **solver_options)
         self.name = "nmpc_adaptive"
 
     def reset(self, seed: int | None = None) -> None:
