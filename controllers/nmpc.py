@@ -26,18 +26,19 @@ Solver options (same NLP, same answers):
 
 - ``backend="compiled"`` (default): the whole solver, SQP loop and QP included, is generated
   as C, compiled once with the machine's C compiler and cached by a hash of the problem
-  (:mod:`controllers.compiled`); it returns the same iterates as the interpreted solver,
-  about 40 % faster. Convergence is checked on the returned point with the SQP's own test
-  (``max |g - bounds|_+ < tol_pr`` and ``|grad L|_inf < tol_du``), since generated code
-  reports no status. Without a C compiler it warns once and runs interpreted.
+  (:mod:`controllers.compiled`); it returns the same iterates as the interpreted solver
+  in 20-50 % less time (benchmarks/bench_nmpc.py). Convergence is checked on the returned
+  point with the SQP's own test (``max |g - bounds|_+ < tol_pr`` and
+  ``|grad L|_inf < tol_du``), since generated code reports no status. Without a C
+  compiler it warns once and runs interpreted.
 - ``scheme="rti"``: a real-time iteration (one Gauss-Newton QP per period at the shifted
   plan, full step, Diehl et al. 2005), accepted when its step is finite and feasible: a
   fraction of the converged SQP's cost for the same tracking here, but not the same answers.
 - ``fallback_qpsol="osqp"``: when the SQP fails, the same SQP is run again with OSQP as
   its QP solver (slower, does not cycle) before the shifted plan is applied;
   ``qp_fallbacks`` counts the rescues. OSQP keeps internal state between solves (its
-  answers to the same QP differ in the last bits), so that solver is built afresh at its
-  first use after each reset: a run does not depend on the runs before it.
+  answers to the same QP differ in the last bits), so a reset after a run that used it
+  builds it afresh (outside the timed steps): a run does not depend on the runs before it.
 """
 
 from __future__ import annotations
@@ -158,7 +159,8 @@ class NMPCController:
         else:
             self._solver = _sqp_solver(nlp, residuals, max_iter, qpsol)
         self._fallback_spec = (nlp, residuals, max_iter, fallback_qpsol)
-        self._fallback: ca.Function | None = None  # built at its first use after a reset
+        self._fallback: ca.Function | None = None
+        self._fallback_used = True  # (re)built by reset()
         compiled = self._compile() if backend == "compiled" else None
         self.backend = "compiled" if compiled is not None else "interpreted"
         self._primary = BufferedCall(self._solver if compiled is None else compiled)
@@ -168,7 +170,9 @@ class NMPCController:
         """Drop the warm start and the last input; clear the counters (``seed`` unused)."""
         self.solver_failures = 0
         self.qp_fallbacks = 0
-        self._fallback = None  # OSQP keeps state between solves: a fresh one per run
+        if self._fallback_used and self._fallback_spec[-1] is not None:
+            self._fallback = _sqp_solver(*self._fallback_spec)  # OSQP keeps state: a fresh one
+        self._fallback_used = False
         self.solve_times: list[float] = []
         self._u_last = np.zeros(2)
         self._states: np.ndarray | None = None  # (N+1, 5) plan, None until the first solve
@@ -291,9 +295,8 @@ class NMPCController:
     def _solve(self, args: dict) -> dict | None:
         """Solution ``{x, lam_x, lam_g}`` of the NLP, or None if every solver failed."""
         sol = self._solve_primary(args)
-        if sol is None and self._fallback_spec[-1] is not None:
-            if self._fallback is None:
-                self._fallback = _sqp_solver(*self._fallback_spec)
+        if sol is None and self._fallback is not None:
+            self._fallback_used = True
             sol = self._fallback(**args)
             if not self._fallback.stats()["success"]:
                 return None
