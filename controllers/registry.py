@@ -37,6 +37,7 @@ _REGISTRY: dict[str, Entry] = {
     "pi": Entry("controllers.pi:PIController", "classical"),
     "smc": Entry("controllers.smc:SlidingModeController", "classical"),
     "nmpc": Entry("controllers.nmpc:NMPCController", "classical"),
+    "nmpc_adaptive": Entry("controllers.nmpc_adaptive:AdaptiveNMPCController", "classical"),
     **{
         agent: Entry(f"learning.controller:{agent}", "learned")
         for agent in ("ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm")

@@ -487,7 +487,7 @@ def test_speed_input_inverts_the_speed_equations():
 def test_ekf_block_diagonal_matches_scipy():
     from scipy.linalg import block_diag
 
-    from plant.ekf import _block_diag
+    from plant.ekf import block_diagonal as _block_diag
 
     rng = np.random.default_rng(2)
     blocks = [rng.normal(size=(k, k)) for k in (2, 1, 1, 2)]
