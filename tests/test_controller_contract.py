@@ -83,7 +83,7 @@ def test_register_refuses_to_replace_silently():
 
 def test_names_by_kind_split_the_registry():
     classical, learned = registry.names(kind="classical"), registry.names(kind="learned")
-    assert classical == ["pi", "smc", "nmpc"]
+    assert classical == ["pi", "smc", "nmpc", "nmpc_adaptive"]
     assert registry.names() == classical + learned and len(learned) == 8
     assert {registry.kind(n) for n in learned} == {"learned"}
     with pytest.raises(ValueError, match="kind must be one of"):
