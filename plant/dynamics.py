@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -39,33 +38,42 @@ SLIP_NAMES = ("slip_ratio", "yaw_slip", "lateral_drift", "rolling_resistance", "
 ROLLING_V_EPS = 0.02
 #: Zero slip, the nominal model.
 NO_SLIP = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+#: Implementations of the batched RK4 (:func:`rk4_step_rows`).
+KERNELS = ("numpy", "numba")
 
-_FLOAT_MATH = SimpleNamespace(cos=math.cos, sin=math.sin, tanh=math.tanh)
-_NUMPY_MATH = SimpleNamespace(cos=np.cos, sin=np.sin, tanh=np.tanh)
 
+def make_rhs(cos, sin, tanh) -> Callable:
+    """The one definition of the model, for the given ``cos``, ``sin`` and ``tanh``.
 
-def rhs_components(s, u, coefficients, x_c, slip, lib):
-    """The one definition of the model: time derivatives as a tuple of 5 expressions.
-
-    ``s``, ``u``, ``slip`` are sequences of components (floats, NumPy arrays of any common
-    shape, or CasADi symbols); ``coefficients`` come from :func:`model_coefficients`;
-    ``lib`` supplies ``cos``, ``sin`` and ``tanh`` for that type.
+    Returns ``components(s, u, coefficients, x_c, slip)``: the time derivatives as a tuple
+    of 5 expressions. ``s``, ``u``, ``slip`` are sequences of components (floats, NumPy
+    arrays of any common shape, or CasADi symbols); ``coefficients`` come from
+    :func:`model_coefficients`. The functions are free variables of the closure, so the
+    numba kernels (:mod:`plant.kernels`) compile this same closure.
     """
-    _, _, psi, v, omega = s
-    u_v, u_omega = u
-    a3, a4, a_u, a5, a6, a_w = coefficients
-    i_long, i_yaw, v_drift, c_roll, d_v, d_omega = slip
-    u_g = (1.0 - i_long) * v
-    r_g = (1.0 - i_yaw) * omega
-    w_g = x_c * r_g + v_drift
-    cos_psi, sin_psi = lib.cos(psi), lib.sin(psi)
-    return (
-        u_g * cos_psi - w_g * sin_psi,
-        u_g * sin_psi + w_g * cos_psi,
-        r_g,
-        a3 * omega * omega - a4 * v + a_u * u_v - c_roll * lib.tanh(v / ROLLING_V_EPS) + d_v,
-        -a5 * v * omega - a6 * omega + a_w * u_omega + d_omega,
-    )
+
+    def components(s, u, coefficients, x_c, slip):
+        _, _, psi, v, omega = s
+        u_v, u_omega = u
+        a3, a4, a_u, a5, a6, a_w = coefficients
+        i_long, i_yaw, v_drift, c_roll, d_v, d_omega = slip
+        u_g = (1.0 - i_long) * v
+        r_g = (1.0 - i_yaw) * omega
+        w_g = x_c * r_g + v_drift
+        cos_psi, sin_psi = cos(psi), sin(psi)
+        return (
+            u_g * cos_psi - w_g * sin_psi,
+            u_g * sin_psi + w_g * cos_psi,
+            r_g,
+            a3 * omega * omega - a4 * v + a_u * u_v - c_roll * tanh(v / ROLLING_V_EPS) + d_v,
+            -a5 * v * omega - a6 * omega + a_w * u_omega + d_omega,
+        )
+
+    return components
+
+
+_FLOAT_RHS = make_rhs(math.cos, math.sin, math.tanh)
+_NUMPY_RHS = make_rhs(np.cos, np.sin, np.tanh)
 
 
 def model_coefficients(beta) -> tuple:
@@ -90,13 +98,8 @@ def rhs(state, u, params: ModelParams, slip=NO_SLIP) -> np.ndarray:
     array, shape (..., 5)
     """
     state, u, slip = _as_batch(state, u, slip)
-    comps = rhs_components(
-        _split(state),
-        _split(u),
-        model_coefficients(params.beta),
-        params.x_c,
-        _split(slip),
-        _NUMPY_MATH,
+    comps = _NUMPY_RHS(
+        _split(state), _split(u), model_coefficients(params.beta), params.x_c, _split(slip)
     )
     return np.stack(np.broadcast_arrays(*comps), axis=-1)
 
@@ -114,10 +117,55 @@ def rk4_step(state, u, params: ModelParams, slip=NO_SLIP, dt: float = 0.1, subst
     coeffs = model_coefficients(params.beta)
 
     def f(comps):
-        return rhs_components(comps, us, coeffs, params.x_c, slips, _NUMPY_MATH)
+        return _NUMPY_RHS(comps, us, coeffs, params.x_c, slips)
 
     comps = _rk4(f, _split(state), dt / substeps, substeps)
     return np.stack(np.broadcast_arrays(*comps), axis=-1)
+
+
+def rk4_step_rows(
+    rows, u_rows, coefficient_rows, x_c, slip_rows, dt=0.1, substeps=4, kernel="numpy"
+):
+    """Advance B robots, each with its own parameters, over one control period ``dt`` (s).
+
+    The batch is a structure of arrays: each component is one contiguous row, robots along
+    the last axis, which is what both kernels run fastest on.
+
+    Parameters
+    ----------
+    rows : array (5, B)
+        States [x, y, psi, v, omega] of the B robots (m, m, rad, m/s, rad/s).
+    u_rows : array (2, B)
+        Inputs [u_v, u_omega] held over the period.
+    coefficient_rows : array (6, B)
+        :func:`model_coefficients` of each robot's beta.
+    x_c : array (B,)
+        ICR offsets, m.
+    slip_rows : array (6, B)
+        Slip parameters in the order of ``SLIP_NAMES``, held over the period.
+    kernel : {"numpy", "numba"}
+        "numpy": :func:`make_rhs` on NumPy rows. "numba": the same closure compiled by
+        :mod:`plant.kernels` (needs the optional ``fast`` extra; headings beyond its
+        ``PSI_LIMIT`` run on NumPy); equal to rounding.
+
+    Returns
+    -------
+    array (5, B), a new array.
+    """
+    _check_step(dt, substeps)
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown kernel {kernel!r}; choose one of {KERNELS}")
+    if kernel == "numba":
+        from plant import kernels
+
+        if kernels.in_range(rows[2]):
+            return kernels.rk4_rows(rows, u_rows, coefficient_rows, x_c, slip_rows, dt, substeps)
+    us, coeffs, slips = tuple(u_rows), tuple(coefficient_rows), tuple(slip_rows)
+
+    def f(comps):
+        return _NUMPY_RHS(comps, us, coeffs, x_c, slips)
+
+    return np.array(_rk4(f, tuple(rows), dt / substeps, substeps))
 
 
 def rk4_step_scalar(state, u, params: ModelParams, slip=NO_SLIP, dt=0.1, substeps=4):
@@ -126,7 +174,7 @@ def rk4_step_scalar(state, u, params: ModelParams, slip=NO_SLIP, dt=0.1, substep
     coeffs = model_coefficients(params.beta)
 
     def f(comps):
-        return rhs_components(comps, u, coeffs, params.x_c, slip, _FLOAT_MATH)
+        return _FLOAT_RHS(comps, u, coeffs, params.x_c, slip)
 
     return _rk4(f, tuple(state), dt / substeps, substeps)
 
@@ -146,7 +194,7 @@ def _rk4(f: Callable, comps, h: float, substeps: int) -> tuple:
 
 
 def casadi_rhs(params: ModelParams, with_slip: bool = False):
-    """CasADi function ``f(s, u[, slip]) -> ds/dt`` built from :func:`rhs_components`.
+    """CasADi function ``f(s, u[, slip]) -> ds/dt`` built from :func:`make_rhs`.
 
     The NMPC uses the nominal model (``with_slip=False``): it knows neither slip nor a
     parameter change.
@@ -156,14 +204,12 @@ def casadi_rhs(params: ModelParams, with_slip: bool = False):
     s = ca.SX.sym("s", 5)
     u = ca.SX.sym("u", 2)
     slip = ca.SX.sym("slip", 6) if with_slip else ca.DM(NO_SLIP)
-    lib = SimpleNamespace(cos=ca.cos, sin=ca.sin, tanh=ca.tanh)
-    comps = rhs_components(
+    comps = make_rhs(ca.cos, ca.sin, ca.tanh)(
         [s[i] for i in range(5)],
         [u[0], u[1]],
         model_coefficients(params.beta),
         params.x_c,
         [slip[i] for i in range(6)],
-        lib,
     )
     inputs = [s, u, slip] if with_slip else [s, u]
     names = ["s", "u", "slip"] if with_slip else ["s", "u"]
@@ -192,19 +238,32 @@ def casadi_rk4(params: ModelParams, dt: float = 0.1, substeps: int = 4):
 def continuous_jacobians(state, params: ModelParams):
     """Jacobians A = df/ds (5 x 5) and B = df/du (5 x 2) of the nominal model at ``state``."""
     _, _, psi, v, omega = (float(c) for c in state)
-    a3, a4, a_u, a5, a6, a_w = model_coefficients(params.beta)
-    x_c = params.x_c
-    c, s = math.cos(psi), math.sin(psi)
+    coeffs = model_coefficients(params.beta)
     a = np.zeros((5, 5))
-    a[0, 2:] = (-v * s - x_c * omega * c, c, -x_c * s)
-    a[1, 2:] = (v * c - x_c * omega * s, s, x_c * c)
-    a[2, 4] = 1.0
-    a[3, 3:] = (-a4, 2.0 * a3 * omega)
-    a[4, 3:] = (-a5 * omega, -a5 * v - a6)
+    _fill_state_jacobian(a, math.cos(psi), math.sin(psi), v, omega, coeffs, params.x_c)
     b = np.zeros((5, 2))
-    b[3, 0] = a_u
-    b[4, 1] = a_w
+    b[3, 0] = coeffs[2]
+    b[4, 1] = coeffs[5]
     return a, b
+
+
+def _fill_state_jacobian(a, cos_psi, sin_psi, v, omega, coefficients, x_c) -> None:
+    """Write the nonzero entries of A = df/ds (nominal model) into ``a[..., 5, 5]``.
+
+    The arguments are floats for one robot or arrays (B,) for a batch (``a`` then (B, 5, 5)).
+    """
+    a3, a4, _, a5, a6, _ = coefficients
+    a[..., 0, 2] = -v * sin_psi - x_c * omega * cos_psi
+    a[..., 0, 3] = cos_psi
+    a[..., 0, 4] = -x_c * sin_psi
+    a[..., 1, 2] = v * cos_psi - x_c * omega * sin_psi
+    a[..., 1, 3] = sin_psi
+    a[..., 1, 4] = x_c * cos_psi
+    a[..., 2, 4] = 1.0
+    a[..., 3, 3] = -a4
+    a[..., 3, 4] = 2.0 * a3 * omega
+    a[..., 4, 3] = -a5 * omega
+    a[..., 4, 4] = -a5 * v - a6
 
 
 def jacobians(state, u, params: ModelParams, dt: float = 0.1):
@@ -230,9 +289,38 @@ def jacobians(state, u, params: ModelParams, dt: float = 0.1):
     ad2 = ad @ ad
     ad3 = ad2 @ ad
     eye = np.eye(5)
-    f = eye + ad + ad2 / 2.0 + ad3 / 6.0 + ad3 @ ad / 24.0
+    f = _transition_series(eye, ad, ad2, ad3)
     g = (eye + ad / 2.0 + ad2 / 6.0 + ad3 / 24.0) @ b * dt
     return f, g
+
+
+def transition_matrices(rows, coefficient_rows, x_c, dt: float = 0.1) -> np.ndarray:
+    """F of :func:`jacobians` for B robots at once (the EKF's covariance prediction).
+
+    Parameters
+    ----------
+    rows : array (5, B)
+        States, one component per row (as in :func:`rk4_step_rows`).
+    coefficient_rows : array (6, B)
+        :func:`model_coefficients` of each robot.
+    x_c : array (B,)
+        ICR offsets, m.
+
+    Returns
+    -------
+    array (B, 5, 5)
+    """
+    _, _, psi, v, omega = rows
+    a = np.zeros((len(x_c), 5, 5))
+    _fill_state_jacobian(a, np.cos(psi), np.sin(psi), v, omega, coefficient_rows, x_c)
+    ad = a * dt
+    ad2 = ad @ ad
+    return _transition_series(np.eye(5), ad, ad2, ad2 @ ad)
+
+
+def _transition_series(eye, ad, ad2, ad3):
+    """F = I + A dt + (A dt)^2/2 + (A dt)^3/6 + (A dt)^4/24 from the powers of A dt."""
+    return eye + ad + ad2 / 2.0 + ad3 / 6.0 + ad3 @ ad / 24.0
 
 
 def _split(arr: np.ndarray) -> tuple:

@@ -188,14 +188,28 @@ class SSMREKF:
         return d2 <= CHI2_99[len(resid)]
 
 
+def measurement_rows(c) -> dict[str, tuple]:
+    """The measurement models, sparse: per sensor, per axis, the (state index, coefficient)
+    pairs of its row of H over [x, y, psi, v, omega, b_g]; c is the half track (m, a float
+    or an array of one per robot)."""
+    return {
+        "position": (((0, 1.0),), ((1, 1.0),)),
+        "gyro": (((4, 1.0), (5, 1.0)),),
+        "heading": (((2, 1.0),),),
+        "encoders": (((3, 1.0), (4, -c)), ((3, 1.0), (4, c))),
+    }
+
+
 def _measurement_jacobians(c: float) -> dict[str, np.ndarray]:
     """H of each sensor with respect to [x, y, psi, v, omega, b_g]; c is the half track (m)."""
-    return {
-        "position": np.array([[1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0]]),
-        "gyro": np.array([[0, 0, 0, 0, 1.0, 1.0]]),
-        "heading": np.array([[0, 0, 1.0, 0, 0, 0]]),
-        "encoders": np.array([[0, 0, 0, 1.0, -c, 0], [0, 0, 0, 1.0, c, 0]]),
-    }
+    out = {}
+    for sensor, rows in measurement_rows(c).items():
+        h = np.zeros((len(rows), 6))
+        for axis, row in enumerate(rows):
+            for index, coefficient in row:
+                h[axis, index] = coefficient
+        out[sensor] = h
+    return out
 
 
 def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:

@@ -218,11 +218,30 @@ def wheel_slip(v: float, omega: float, patch: SlipPatch, geometry: Geometry, x_c
     skid-steer's inherent sideways skid remains.
     """
     pos = _WHEEL_SIGNS * np.array([geometry.axle_offset, geometry.half_track])
-    wheel = v - omega * pos[:, 1]
-    u_g = (1.0 - patch.slip_ratio) * v
-    r_g = (1.0 - patch.yaw_slip) * omega
-    w_g = x_c * r_g + patch.lateral_drift
-    vx = u_g - r_g * pos[:, 1]
-    vy = w_g + r_g * pos[:, 0]
+    ground = (patch.slip_ratio, patch.yaw_slip, patch.lateral_drift)
+    return wheel_slip_arrays(v, omega, ground, pos[:, 0], pos[:, 1], x_c)
+
+
+def wheel_slip_arrays(v, omega, ground, pos_x, pos_y, x_c) -> WheelSlip:
+    """:func:`wheel_slip` on arrays: one robot (floats, positions (4,)) or B robots (v, omega,
+    the ground's (slip_ratio, yaw_slip, lateral_drift) and x_c as (B, 1), positions (B, 4)).
+
+    ``pos_x``, ``pos_y``: contact points relative to the reference point (m), ordered FL,
+    FR, RL, RR.
+    """
+    slip_ratio, yaw_slip, drift = ground
+    wheel = v - omega * pos_y
+    u_g = (1.0 - slip_ratio) * v
+    r_g = (1.0 - yaw_slip) * omega
+    w_g = x_c * r_g + drift
+    vx = u_g - r_g * pos_y
+    vy = w_g + r_g * pos_x
     denom = np.maximum(np.maximum(np.abs(wheel), np.abs(vx)), SLIP_EPS)
     return WheelSlip(wheel, vx, vy, (wheel - vx) / denom, vy)
+
+
+def wheel_positions(axle_offset, half_track) -> tuple[np.ndarray, np.ndarray]:
+    """Contact points (pos_x, pos_y), m, of robots with these geometries: arrays (B, 4)."""
+    pos_x = np.multiply.outer(np.asarray(axle_offset, float), _WHEEL_SIGNS[:, 0])
+    pos_y = np.multiply.outer(np.asarray(half_track, float), _WHEEL_SIGNS[:, 1])
+    return pos_x, pos_y

@@ -1,0 +1,202 @@
+"""B extended Kalman filters in NumPy arrays: :class:`plant.ekf.SSMREKF` for many robots.
+
+The filter of each robot is the single-robot one (same state, models, noise, gating and
+re-anchoring), held in a structure of arrays: the estimates ``x`` (6, B) and covariances
+``P`` (6, 6, B), robots along the last axis so that every entry is one contiguous row.
+
+Prediction: the mean by RK4 of the nominal model (:func:`plant.dynamics.rk4_step_rows`),
+the covariance ``P <- F P F^T + Q`` with F of :func:`plant.dynamics.transition_matrices`.
+
+Update: every sample is gated at the prior, as in the single filter (squared Mahalanobis
+distance ``y^T S^-1 y``, S = H P H^T + R, against the chi-square 99 % bound, with the same
+per-sensor streak that re-anchors after ``max_rejections``). The accepted rows are then
+fused one scalar row at a time: with R diagonal and the models linear in the filter state,
+this is algebraically the stacked update of the single filter,
+
+    e = y - h (x - x_prior),  s = h P h^T + r,  x <- x + P h^T e / s,
+    P <- P - (P h^T)(P h^T)^T / s,
+
+and the sum of e^2 / s over the rows is the stacked NIS y^T S^-1 y. No matrix inverse.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from plant.batch_sensors import SENSORS, SampleSlot
+from plant.dynamics import rk4_step_rows, transition_matrices
+from plant.ekf import CHI2_99, EKFConfig, measurement_rows, wrap_angle
+
+_HEADING = "heading"
+
+
+class BatchEKF:
+    """The EKFs of B robots. :meth:`configure`, :meth:`reset` by mask, then each period
+    :meth:`predict` and :meth:`update`.
+
+    Attributes
+    ----------
+    x : array (6, B)
+        Estimates [x, y, psi, v, omega, b_g].
+    P : array (6, 6, B)
+        Covariances.
+    rejected : array (B,) of int
+        Samples gated out since each robot's reset.
+    nis : array (B,)
+        NIS of the last update (NaN where nothing was fused), with ``nis_dof`` its
+        degrees of freedom (the number of fused rows).
+    last_gating : list of (residuals (dim, B), accepted (B,))
+        Per sample slot of the last update: prior residuals z - h(x) and who fused it.
+    """
+
+    def __init__(self, n_robots: int, dt: float, predict_substeps: int, kernel: str = "numpy"):
+        self.dt = dt
+        self.predict_substeps = predict_substeps
+        self.kernel = kernel
+        self.x = np.zeros((6, n_robots))
+        self.P = np.zeros((6, 6, n_robots))
+        self.rejected = np.zeros(n_robots, dtype=np.int64)
+        self.nis = np.full(n_robots, np.nan)
+        self.nis_dof = np.zeros(n_robots, dtype=np.int64)
+        self._streak = {name: np.zeros(n_robots, dtype=np.int64) for name in SENSORS}
+        self._no_slip = np.zeros((6, n_robots))
+        self.last_gating: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def configure(self, coefficient_rows, x_c, half_track, configs: list[EKFConfig], noise_var):
+        """Per-robot model (:func:`model_coefficients` rows (6, B), x_c (B,), half track
+        (B,)), filter settings (one EKFConfig each) and sensor noise variances (sensor ->
+        (B,))."""
+        self._coefficients = coefficient_rows
+        self._x_c = x_c
+        self._rows = measurement_rows(half_track)
+        self._noise_var = noise_var
+        self._q = np.array([np.square(c.process_std) for c in configs]).T
+        self._initial_std = np.array([c.initial_std for c in configs]).T
+        self._gate = np.array([c.gate for c in configs])
+        self._max_rejections = np.array([c.max_rejections for c in configs])
+
+    def reset(self, mask, true_rows, draws) -> None:
+        """Restart the robots in ``mask`` at the truth (5, B) perturbed by the initial
+        covariance: x = [s + std * draws, 0], draws (5, B) standard normals."""
+        std = self._initial_std
+        x0 = np.vstack([true_rows + std[:5] * draws, np.zeros(true_rows.shape[1])])
+        x0[2] = wrap_angle(x0[2])
+        p0 = np.zeros_like(self.P)
+        p0[np.arange(6), np.arange(6)] = std**2
+        self.x = np.where(mask, x0, self.x)
+        self.P = np.where(mask, p0, self.P)
+        self.rejected[mask] = 0
+        self.nis[mask] = np.nan
+        self.nis_dof[mask] = 0
+        for streak in self._streak.values():
+            streak[mask] = 0
+
+    @property
+    def estimate(self) -> np.ndarray:
+        """Estimated robot states (B, 5) (a copy)."""
+        return self.x[:5].T.copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Covariances of the robot states (B, 5, 5) (a copy)."""
+        return self.P[:5, :5].transpose(2, 0, 1).copy()
+
+    def predict(self, u_rows, mask=None) -> None:
+        """Propagate the robots in ``mask`` (default all) over one period with the applied
+        inputs ``u_rows`` (2, B)."""
+        rows = self.x[:5]
+        f5 = transition_matrices(rows, self._coefficients, self._x_c, self.dt)
+        mean = rk4_step_rows(
+            rows,
+            u_rows,
+            self._coefficients,
+            self._x_c,
+            self._no_slip,
+            self.dt,
+            self.predict_substeps,
+            self.kernel,
+        )
+        mean[2] = wrap_angle(mean[2])
+        f = np.zeros((rows.shape[1], 6, 6))
+        f[:, :5, :5] = f5
+        f[:, 5, 5] = 1.0
+        p = np.ascontiguousarray(self.P.transpose(2, 0, 1))
+        p = np.ascontiguousarray((f @ p @ f.transpose(0, 2, 1)).transpose(1, 2, 0))
+        p[np.arange(6), np.arange(6)] += self._q
+        if mask is None:
+            self.x[:5] = mean
+            self.P = p
+        else:
+            self.x[:5] = np.where(mask, mean, rows)
+            self.P = np.where(mask, p, self.P)
+
+    def update(self, slots: list[SampleSlot]) -> None:
+        """Gate every delivered sample at the prior, then fuse the accepted ones."""
+        x_prior = self.x.copy()
+        gated = [self._gate_slot(slot, x_prior) for slot in slots]
+        self.last_gating = gated
+        nis = np.zeros(self.x.shape[1])
+        dof = np.zeros(self.x.shape[1], dtype=np.int64)
+        for slot, (resid, accepted) in zip(slots, gated, strict=True):
+            if not accepted.any():
+                continue
+            for axis, row in enumerate(self._rows[slot.sensor]):
+                e = resid[axis] - _apply(row, self.x - x_prior)
+                nis += self._fuse(row, e, self._noise_var[slot.sensor], accepted)
+                dof += accepted
+        fused = dof > 0
+        self.x[2] = np.where(fused, wrap_angle(self.x[2]), self.x[2])
+        self.nis = np.where(fused, nis, np.nan)
+        self.nis_dof = dof
+
+    def _gate_slot(self, slot: SampleSlot, x_prior) -> tuple[np.ndarray, np.ndarray]:
+        """Prior residuals (dim, B) of one slot and which robots accept it; counts the
+        rejections and keeps each sensor's streak (as ``SSMREKF.update``)."""
+        rows = self._rows[slot.sensor]
+        resid = np.array([z - _apply(row, x_prior) for z, row in zip(slot.z, rows, strict=True)])
+        if slot.sensor == _HEADING:
+            resid = wrap_angle(resid)
+        inside = (
+            _mahalanobis2(rows, resid, self.P, self._noise_var[slot.sensor]) <= CHI2_99[len(rows)]
+        )
+        streak = self._streak[slot.sensor]
+        tolerated = slot.delivered & self._gate & ~inside & (streak < self._max_rejections)
+        accepted = slot.delivered & ~tolerated
+        self._streak[slot.sensor] = np.where(tolerated, streak + 1, np.where(accepted, 0, streak))
+        self.rejected += tolerated
+        return resid, accepted
+
+    def _fuse(self, row, e, r, accepted) -> np.ndarray:
+        """One scalar row into x and P where ``accepted``; returns e^2 / s (0 elsewhere)."""
+        ph = _apply(row, self.P)  # P h^T, (6, B)
+        s = _apply(row, ph) + r
+        inv_s = np.where(accepted, 1.0 / s, 0.0)
+        e = np.where(accepted, e, 0.0)
+        self.x += ph * (inv_s * e)
+        self.P -= ph[:, None, :] * ph[None, :, :] * inv_s
+        return e * e * inv_s
+
+
+def _apply(row, rows):
+    """h . v along the first axis of ``rows`` for a sparse row h [(index, coefficient)]."""
+    out = None
+    for index, coefficient in row:
+        term = (
+            rows[index]
+            if np.isscalar(coefficient) and coefficient == 1.0
+            else (coefficient * rows[index])
+        )
+        out = term if out is None else out + term
+    return out
+
+
+def _mahalanobis2(rows, resid, p, r) -> np.ndarray:
+    """y^T S^-1 y with S = H P H^T + R for a 1- or 2-row sensor (closed-form 2 x 2 inverse)."""
+    ph = [_apply(row, p) for row in rows]
+    s00 = _apply(rows[0], ph[0]) + r
+    if len(rows) == 1:
+        return resid[0] ** 2 / s00
+    s01 = _apply(rows[1], ph[0])
+    s11 = _apply(rows[1], ph[1]) + r
+    det = s00 * s11 - s01 * s01
+    return (s11 * resid[0] ** 2 - 2.0 * s01 * resid[0] * resid[1] + s00 * resid[1] ** 2) / det

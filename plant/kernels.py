@@ -1,0 +1,227 @@
+"""Optional compiled RK4 for many robots (numba, the ``fast`` extra), from the one model.
+
+The kernel compiles the closure of :func:`plant.dynamics.make_rhs` itself, so there is no
+second copy of the model; only ``cos``, ``sin`` and ``tanh`` are swapped for the versions
+below, which the compiler can vectorise across robots (calls into libm cannot be, and cost
+most of the time). They are within 2 units in the last place of libm's:
+
+    sin, cos:  x = j pi/2 + r, |r| <= pi/4 (Cody-Waite: pi/2 = C1 + C2 + C3, C1 and C2 of
+               33 bits, so j C1 and j C2 are exact for |j| < 2^20), then the Taylor series
+               of sin r to r^17 and of cos r to r^18 (truncation < 1e-19) and the quadrant
+               j mod 4 picks +-sin r or +-cos r.
+    tanh:      tanh t = -m / (2 + m) with m = expm1(-2 |t|), sign restored;
+               expm1(y) = 2^n (1 + p) - 1, y = n ln2 + r, |r| <= ln2/2, p the Taylor series
+               of expm1 r to r^13; tanh is exactly +-1 in double beyond |t| = 22.
+
+The reduction is exact for |x| < 2^19 pi/2 (about 8e5 rad); :func:`rk4_rows` takes headings
+up to :data:`PSI_LIMIT` and :func:`plant.dynamics.rk4_step_rows` runs the NumPy kernel beyond.
+"""
+
+from __future__ import annotations
+
+import math
+from decimal import Decimal, localcontext
+from fractions import Fraction
+
+import numpy as np
+
+from plant.dynamics import make_rhs
+
+try:
+    import numba
+except ImportError:  # the optional "fast" extra is not installed
+    numba = None
+
+#: Whether the compiled kernel can be used (numba importable).
+AVAILABLE = numba is not None
+#: Largest |psi| (rad) the compiled kernel takes; beyond it the NumPy kernel runs.
+PSI_LIMIT = 1.0e5
+
+_PI_DIGITS = "3.14159265358979323846264338327950288419716939937510582097494459230781640628620899"
+_LN2_DIGITS = "0.69314718055994530941723212145817656807550013436025525412068000949339362196969471"
+
+
+def _exact(digits: str) -> Fraction:
+    with localcontext() as ctx:
+        ctx.prec = 90
+        return Fraction(Decimal(digits))
+
+
+def _split(value: Fraction, bits: int, parts: int) -> tuple[float, ...]:
+    """``value`` as a sum of floats, each but the last with ``bits`` significant bits."""
+    out, rest = [], value
+    for _ in range(parts - 1):
+        scale = Fraction(2) ** (bits - math.frexp(float(rest))[1])
+        head = Fraction(math.floor(rest * scale)) / scale
+        out.append(float(head))
+        rest -= head
+    return (*out, float(rest))
+
+
+_HALF_PI = _exact(_PI_DIGITS) / 2
+_LN2 = _exact(_LN2_DIGITS)
+_C1, _C2, _C3 = _split(_HALF_PI, 33, 3)
+_L1, _L2 = _split(_LN2, 32, 2)
+_TWO_OVER_PI = float(1 / _HALF_PI)
+_INV_LN2 = float(1 / _LN2)
+#: Taylor coefficients: sin r = r + r z (S1 + z (S2 + ...)), z = r^2, S_k = (-1)^k/(2k+1)!
+_S = tuple(float(Fraction((-1) ** k, math.factorial(2 * k + 1))) for k in range(1, 9))
+#: cos r = 1 - z/2 + z^2 (K2 + z (K3 + ...)), K_k = (-1)^k/(2k)!
+_K = tuple(float(Fraction((-1) ** k, math.factorial(2 * k))) for k in range(2, 10))
+#: expm1 r = r + r^2 (E2 + r (E3 + ...)), E_k = 1/k!
+_E = tuple(float(Fraction(1, math.factorial(k))) for k in range(2, 14))
+#: 2^-k for the exponent of expm1 (n >= -64 since 2 |t| <= 44).
+_POW2 = np.array([2.0**-k for k in range(66)])
+_TANH_ONE = 22.0
+
+
+def _reduce(x):
+    """Quadrant j mod 4 and (sin r, cos r) of x = j pi/2 + r."""
+    j = math.floor(x * _TWO_OVER_PI + 0.5)
+    r = ((x - j * _C1) - j * _C2) - j * _C3
+    z = r * r
+    s1, s2, s3, s4, s5, s6, s7, s8 = _S
+    k2, k3, k4, k5, k6, k7, k8, k9 = _K
+    sin_r = r + r * z * (
+        s1 + z * (s2 + z * (s3 + z * (s4 + z * (s5 + z * (s6 + z * (s7 + z * s8))))))
+    )
+    cos_r = (
+        1.0
+        - 0.5 * z
+        + z * z * (k2 + z * (k3 + z * (k4 + z * (k5 + z * (k6 + z * (k7 + z * (k8 + z * k9)))))))
+    )
+    return np.int64(j) & 3, sin_r, cos_r
+
+
+def _sin(x):
+    q, sin_r, cos_r = _reduce(x)
+    value = cos_r if q & 1 else sin_r
+    return -value if q & 2 else value
+
+
+def _cos(x):
+    q, sin_r, cos_r = _reduce(x)
+    value = sin_r if q & 1 else cos_r
+    return -value if (q + 1) & 2 else value
+
+
+def _tanh(x):
+    y = -2.0 * min(abs(x), _TANH_ONE)
+    n = math.floor(y * _INV_LN2 + 0.5)
+    r = (y - n * _L1) - n * _L2
+    e2, e3, e4, e5, e6, e7, e8, e9, e10, e11, e12, e13 = _E
+    p = r + r * r * (
+        e2
+        + r
+        * (
+            e3
+            + r
+            * (
+                e4
+                + r
+                * (
+                    e5
+                    + r
+                    * (
+                        e6
+                        + r
+                        * (e7 + r * (e8 + r * (e9 + r * (e10 + r * (e11 + r * (e12 + r * e13))))))
+                    )
+                )
+            )
+        )
+    )
+    scale = _POW2[np.int64(-n)]
+    m = scale * p + (scale - 1.0)
+    return math.copysign(-m / (2.0 + m), x)
+
+
+def _make_rk4_rows(rhs, stage):
+    """RK4 over robots, in place on ``rows`` (5, B), built on the compiled ``rhs``.
+
+    The loop over robots is innermost so that the compiler vectorises it.
+    """
+
+    def rk4_rows_inplace(rows, u_rows, coefficient_rows, x_c, slip_rows, h, substeps):
+        for _ in range(substeps):
+            for b in range(rows.shape[1]):
+                s = (rows[0, b], rows[1, b], rows[2, b], rows[3, b], rows[4, b])
+                u = (u_rows[0, b], u_rows[1, b])
+                c = (
+                    coefficient_rows[0, b],
+                    coefficient_rows[1, b],
+                    coefficient_rows[2, b],
+                    coefficient_rows[3, b],
+                    coefficient_rows[4, b],
+                    coefficient_rows[5, b],
+                )
+                slip = (
+                    slip_rows[0, b],
+                    slip_rows[1, b],
+                    slip_rows[2, b],
+                    slip_rows[3, b],
+                    slip_rows[4, b],
+                    slip_rows[5, b],
+                )
+                xc = x_c[b]
+                k1 = rhs(s, u, c, xc, slip)
+                k2 = rhs(stage(s, k1, 0.5 * h), u, c, xc, slip)
+                k3 = rhs(stage(s, k2, 0.5 * h), u, c, xc, slip)
+                k4 = rhs(stage(s, k3, h), u, c, xc, slip)
+                rows[0, b] = s[0] + (h / 6.0) * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+                rows[1, b] = s[1] + (h / 6.0) * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+                rows[2, b] = s[2] + (h / 6.0) * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+                rows[3, b] = s[3] + (h / 6.0) * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+                rows[4, b] = s[4] + (h / 6.0) * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+
+    return rk4_rows_inplace
+
+
+def _stage(s, k, step):
+    """s + step k for 5-tuples (written out: the compiler keeps it in registers)."""
+    return (
+        s[0] + step * k[0],
+        s[1] + step * k[1],
+        s[2] + step * k[2],
+        s[3] + step * k[3],
+        s[4] + step * k[4],
+    )
+
+
+if AVAILABLE:
+    _inline = numba.njit(inline="always", error_model="numpy")
+    _reduce = _inline(_reduce)
+    sin, cos, tanh = _inline(_sin), _inline(_cos), _inline(_tanh)
+    _rk4_rows_inplace = numba.njit(error_model="numpy")(
+        _make_rk4_rows(_inline(make_rhs(cos, sin, tanh)), _inline(_stage))
+    )
+
+
+def in_range(psi) -> bool:
+    """Whether every heading in ``psi`` (rad) is within :data:`PSI_LIMIT`."""
+    return bool(np.all(np.abs(psi) <= PSI_LIMIT))
+
+
+def rk4_rows(rows, u_rows, coefficient_rows, x_c, slip_rows, dt: float, substeps: int):
+    """Compiled counterpart of :func:`plant.dynamics.rk4_step_rows` (same arguments).
+
+    Returns a new (5, B) array. Raises ImportError without numba, ValueError for a heading
+    beyond :data:`PSI_LIMIT`.
+    """
+    if not AVAILABLE:
+        raise ImportError(
+            "the numba kernel needs the optional 'fast' extra: pip install 'ssmr-tracking[fast]'"
+        )
+    out = np.array(rows, dtype=float, order="C")
+    if not in_range(out[2]):
+        raise ValueError(f"the numba kernel takes headings within +-{PSI_LIMIT:g} rad")
+    _rk4_rows_inplace(
+        out,
+        np.ascontiguousarray(u_rows, dtype=float),
+        np.ascontiguousarray(coefficient_rows, dtype=float),
+        np.ascontiguousarray(x_c, dtype=float),
+        np.ascontiguousarray(slip_rows, dtype=float),
+        dt / substeps,
+        substeps,
+    )
+    return out
