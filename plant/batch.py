@@ -3,7 +3,7 @@
 Usage::
 
     from plant.batch import BatchPlant
-    from plant.interface import PlantConfig
+    from plant.interface import PlantConfig, resolve_kernel
     from plant.terrain import Terrain
 
     plants = BatchPlant([PlantConfig(terrain=Terrain.from_preset("mud"))] * 256)
@@ -32,13 +32,20 @@ from typing import NamedTuple
 
 import numpy as np
 
-from plant import kernels
 from plant.batch_ekf import BatchEKF
-from plant.batch_sensors import SENSORS, BatchSensors, NormalStreams, SampleSlot
-from plant.dynamics import KERNELS, model_coefficients, rk4_step_rows
-from plant.interface import PlantConfig
+from plant.batch_sensors import SENSORS, BatchSensors, SampleSlot
+from plant.dynamics import model_coefficients, rk4_step_rows
+from plant.interface import PlantConfig, resolve_kernel
 from plant.sensors import SENSOR_DIMS
-from plant.terrain import SlipPatch, Terrain, WheelSlip, wheel_positions, wheel_slip_arrays
+from plant.streams import NormalStreams
+from plant.terrain import (
+    SlipPatch,
+    Terrain,
+    Unevenness,
+    WheelSlip,
+    wheel_positions,
+    wheel_slip_arrays,
+)
 
 #: Columns of :attr:`BatchStep.innovation` and :attr:`BatchStep.z`: the measurement axes.
 MEASUREMENT_AXES = tuple(
@@ -107,7 +114,7 @@ class BatchPlant:
     ):
         configs = _config_list(configs, n_robots)
         self.n_robots = len(configs)
-        self.kernel = _resolve_kernel(kernel)
+        self.kernel = resolve_kernel(kernel)
         first = configs[0]
         self.dt, self.substeps = first.dt, first.substeps
         self._predict_substeps = first.ekf.predict_substeps
@@ -369,9 +376,8 @@ class TerrainTable:
                 self.region_patch[k, j] = number(region.patch)
         self.patches = tuple(patches)
         table = {f: np.array([getattr(p, f) for p in self.patches]) for f in self._FIELDS}
-        a = [math.exp(-2.0 * math.pi * p.unevenness_bandwidth * dt) for p in self.patches]
-        table["a"] = np.array(a)
-        table["b"] = np.array([math.sqrt(1.0 - x * x) for x in a])
+        a, b = zip(*(Unevenness.coefficients(p.unevenness_bandwidth, dt) for p in self.patches))
+        table["a"], table["b"] = np.array(a), np.array(b)
         self._table = table
 
     def lookup(self, t, x, y) -> np.ndarray:
@@ -393,16 +399,6 @@ class TerrainTable:
     def columns(self, patch: np.ndarray) -> dict[str, np.ndarray]:
         """Per-robot slip fields of the patches ``patch`` (B,), plus the filter's a and b."""
         return {name: values[patch] for name, values in self._table.items()}
-
-
-def _resolve_kernel(kernel: str) -> str:
-    if kernel == "auto":
-        return "numba" if kernels.AVAILABLE else "numpy"
-    if kernel not in KERNELS:
-        raise ValueError(f"unknown kernel {kernel!r}; choose 'auto' or one of {KERNELS}")
-    if kernel == "numba" and not kernels.AVAILABLE:
-        raise ValueError("kernel 'numba' needs the optional 'fast' extra (numba is not installed)")
-    return kernel
 
 
 def _config_list(configs, n_robots) -> list[PlantConfig]:

@@ -25,7 +25,7 @@ import numpy as np
 
 from plant.batch_sensors import SENSORS, SampleSlot
 from plant.dynamics import rk4_step_rows, transition_matrices
-from plant.ekf import CHI2_99, EKFConfig, measurement_rows, wrap_angle
+from plant.ekf import CHI2_99, EKFConfig, mahalanobis2, measurement_rows, wrap_angle
 
 _HEADING = "heading"
 
@@ -105,7 +105,7 @@ class BatchEKF:
         """Propagate the robots in ``mask`` (default all) over one period with the applied
         inputs ``u_rows`` (2, B)."""
         rows = self.x[:5]
-        f5 = transition_matrices(rows, self._coefficients, self._x_c, self.dt)
+        f5 = transition_matrices(rows[2], rows[3], rows[4], self._coefficients, self._x_c, self.dt)
         mean = rk4_step_rows(
             rows,
             u_rows,
@@ -191,12 +191,9 @@ def _apply(row, rows):
 
 
 def _mahalanobis2(rows, resid, p, r) -> np.ndarray:
-    """y^T S^-1 y with S = H P H^T + R for a 1- or 2-row sensor (closed-form 2 x 2 inverse)."""
+    """y^T S^-1 y per robot, S = H P H^T + R of a 1- or 2-row sensor (:func:`mahalanobis2`)."""
     ph = [_apply(row, p) for row in rows]
-    s00 = _apply(rows[0], ph[0]) + r
-    if len(rows) == 1:
-        return resid[0] ** 2 / s00
-    s01 = _apply(rows[1], ph[0])
-    s11 = _apply(rows[1], ph[1]) + r
-    det = s00 * s11 - s01 * s01
-    return (s11 * resid[0] ** 2 - 2.0 * s01 * resid[0] * resid[1] + s00 * resid[1] ** 2) / det
+    s = [[_apply(row_b, ph_a) for row_b in rows] for ph_a in ph]
+    for axis in range(len(rows)):
+        s[axis][axis] = s[axis][axis] + r
+    return mahalanobis2(resid, s)

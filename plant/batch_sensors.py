@@ -3,9 +3,8 @@
 Each robot keeps its own seeded generator per sensor, its own sample clock and its own
 :class:`plant.sensors.SensorSpec` (rate, noise, bias, outliers, dropout windows and zones),
 held here as arrays (one entry per robot; windows and zones padded with boxes that contain
-nothing). A robot's draws are taken from blocks drawn ahead: a NumPy Generator's normals
-drawn a block at a time continue the same sequence as drawn one sample at a time, so robot
-k sees the very numbers a single-robot suite seeded alike would.
+nothing). A robot's draws come from :class:`plant.streams.NormalStreams`, so robot k sees
+the very numbers a single-robot suite seeded alike would.
 """
 
 from __future__ import annotations
@@ -16,42 +15,11 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import ndtri
 
-from plant.sensors import SENSOR_DIMS, SensorConfig
+from plant.sensors import SENSOR_DIMS, SensorConfig, true_measurement
+from plant.streams import NormalStreams
 
 #: Sensor order, as the single-robot suite draws and delivers them.
 SENSORS = tuple(SENSOR_DIMS)
-
-
-class NormalStreams:
-    """Standard normals of B independent generators, ``width`` per draw, drawn ahead.
-
-    Row k of :meth:`take` is what generator k's ``standard_normal(width)`` returns next.
-    """
-
-    def __init__(self, n_robots: int, width: int, block: int = 64):
-        self.width = width
-        self.block = block
-        self._generators: list[np.random.Generator | None] = [None] * n_robots
-        self._buffer = np.zeros((n_robots, block, width))
-        self._next = np.full(n_robots, block)
-        self._rows = np.arange(n_robots)
-
-    def seed(self, robot: int, generator: np.random.Generator) -> None:
-        """Give robot ``robot`` a fresh generator (its buffered draws are dropped)."""
-        self._generators[robot] = generator
-        self._next[robot] = self.block
-
-    def take(self, mask: np.ndarray | None = None) -> np.ndarray:
-        """The next draw (B, width) of the robots in ``mask`` (all if None); the rows of the
-        others are meaningless and their streams do not advance."""
-        for robot in np.flatnonzero(self._next >= self.block):
-            generator = self._generators[robot]
-            if generator is not None:
-                self._buffer[robot] = generator.standard_normal((self.block, self.width))
-                self._next[robot] = 0
-        draws = self._buffer[self._rows, np.minimum(self._next, self.block - 1)]
-        self._next += 1 if mask is None else mask
-        return draws
 
 
 class SampleSlot(NamedTuple):
@@ -81,7 +49,7 @@ class _SpecArrays(NamedTuple):
 class BatchSensors:
     """The four sensors of B robots; configure with :meth:`configure`, seed per robot."""
 
-    def __init__(self, n_robots: int, block: int = 64):
+    def __init__(self, n_robots: int, block: int = 256):
         self.n_robots = n_robots
         self._streams = {
             name: NormalStreams(n_robots, 2 * dim + 1, block) for name, dim in SENSOR_DIMS.items()
@@ -115,12 +83,6 @@ class BatchSensors:
         mask : array (B,) of bool, optional
             Robots that sample now (default all); the others' clocks and streams stay.
         """
-        truth = {
-            "position": rows[0:2],
-            "gyro": ground_yaw_rate[None, :],
-            "heading": rows[2:3],
-            "encoders": np.stack([rows[3] - half_track * rows[4], rows[3] + half_track * rows[4]]),
-        }
         slots = []
         for name in SENSORS:
             spec, index = self._specs[name], self._sample_index[name]
@@ -134,7 +96,8 @@ class BatchSensors:
                 draws = self._streams[name].take(due)
                 index += due
                 delivered = due & (t_s > t0 - 1e-9) & _available(spec, t_s, rows[0], rows[1])
-                z = _measure(truth[name], draws.T, spec, SENSOR_DIMS[name])
+                truth = true_measurement(name, rows, ground_yaw_rate, half_track)
+                z = _measure(np.array(truth), draws.T, spec, SENSOR_DIMS[name])
                 slots.append(SampleSlot(name, delivered, t_s, z))
         return slots
 

@@ -168,10 +168,26 @@ def rk4_step_rows(
     return np.array(_rk4(f, tuple(rows), dt / substeps, substeps))
 
 
-def rk4_step_scalar(state, u, params: ModelParams, slip=NO_SLIP, dt=0.1, substeps=4):
-    """Fast path of :func:`rk4_step` for one robot with plain floats; returns a tuple of 5."""
+def rk4_step_scalar(
+    state, u, params: ModelParams, slip=NO_SLIP, dt=0.1, substeps=4, kernel="numpy"
+):
+    """Fast path of :func:`rk4_step` for one robot with plain floats; returns a tuple of 5.
 
+    ``kernel="numba"`` runs :func:`plant.kernels.rk4_scalar`, the same numbers bit for bit.
+    """
     coeffs = model_coefficients(params.beta)
+    if kernel == "numba":
+        from plant import kernels
+
+        return kernels.rk4_scalar(
+            tuple(map(float, state)),
+            (float(u[0]), float(u[1])),
+            coeffs,
+            params.x_c,
+            tuple(map(float, slip)),
+            dt,
+            substeps,
+        )
 
     def f(comps):
         return _FLOAT_RHS(comps, u, coeffs, params.x_c, slip)
@@ -239,31 +255,42 @@ def continuous_jacobians(state, params: ModelParams):
     """Jacobians A = df/ds (5 x 5) and B = df/du (5 x 2) of the nominal model at ``state``."""
     _, _, psi, v, omega = (float(c) for c in state)
     coeffs = model_coefficients(params.beta)
-    a = np.zeros((5, 5))
-    _fill_state_jacobian(a, math.cos(psi), math.sin(psi), v, omega, coeffs, params.x_c)
+    a = _state_jacobian(math.cos(psi), math.sin(psi), v, omega, coeffs, params.x_c)
     b = np.zeros((5, 2))
     b[3, 0] = coeffs[2]
     b[4, 1] = coeffs[5]
     return a, b
 
 
-def _fill_state_jacobian(a, cos_psi, sin_psi, v, omega, coefficients, x_c) -> None:
-    """Write the nonzero entries of A = df/ds (nominal model) into ``a[..., 5, 5]``.
+#: Where A = df/ds (nominal model) can be nonzero: rows and columns of its entries.
+_A_ROWS = (0, 0, 0, 1, 1, 1, 2, 3, 3, 4, 4)
+_A_COLS = (2, 3, 4, 2, 3, 4, 4, 3, 4, 3, 4)
+_A_FLAT = np.ravel_multi_index((_A_ROWS, _A_COLS), (5, 5))
 
-    The arguments are floats for one robot or arrays (B,) for a batch (``a`` then (B, 5, 5)).
-    """
+
+def _state_jacobian(cos_psi, sin_psi, v, omega, coefficients, x_c) -> np.ndarray:
+    """A = df/ds of the nominal model: (5, 5) for floats, (B, 5, 5) for arrays (B,)."""
     a3, a4, _, a5, a6, _ = coefficients
-    a[..., 0, 2] = -v * sin_psi - x_c * omega * cos_psi
-    a[..., 0, 3] = cos_psi
-    a[..., 0, 4] = -x_c * sin_psi
-    a[..., 1, 2] = v * cos_psi - x_c * omega * sin_psi
-    a[..., 1, 3] = sin_psi
-    a[..., 1, 4] = x_c * cos_psi
-    a[..., 2, 4] = 1.0
-    a[..., 3, 3] = -a4
-    a[..., 3, 4] = 2.0 * a3 * omega
-    a[..., 4, 3] = -a5 * omega
-    a[..., 4, 4] = -a5 * v - a6
+    entries = (
+        -v * sin_psi - x_c * omega * cos_psi,
+        cos_psi,
+        -x_c * sin_psi,
+        v * cos_psi - x_c * omega * sin_psi,
+        sin_psi,
+        x_c * cos_psi,
+        1.0,
+        -a4,
+        2.0 * a3 * omega,
+        -a5 * omega,
+        -a5 * v - a6,
+    )
+    if isinstance(cos_psi, float):
+        a = np.zeros(25)
+        a[_A_FLAT] = entries
+        return a.reshape(5, 5)
+    a = np.zeros((*np.shape(cos_psi), 5, 5))
+    a[:, _A_ROWS, _A_COLS] = np.array(np.broadcast_arrays(*entries)).T
+    return a
 
 
 def jacobians(state, u, params: ModelParams, dt: float = 0.1):
@@ -278,49 +305,55 @@ def jacobians(state, u, params: ModelParams, dt: float = 0.1):
 
     (explicit Euler, F = I + A dt, under-propagates the speed covariance by ~10 % at
     dt = 0.1 s because b4/b1 is about 3.8/s.) ``u`` is unused: the model is affine in u.
+    F comes from :func:`transition_matrices`.
 
     Returns
     -------
     F : array (5, 5), G : array (5, 2)
     """
     del u
+    _, _, psi, v, omega = (float(c) for c in state)
+    f = transition_matrices(psi, v, omega, model_coefficients(params.beta), params.x_c, dt)
     a, b = continuous_jacobians(state, params)
     ad = a * dt
     ad2 = ad @ ad
-    ad3 = ad2 @ ad
-    eye = np.eye(5)
-    f = _transition_series(eye, ad, ad2, ad3)
-    g = (eye + ad / 2.0 + ad2 / 6.0 + ad3 / 24.0) @ b * dt
+    g = (np.eye(5) + ad / 2.0 + ad2 / 6.0 + ad2 @ ad / 24.0) @ b * dt
     return f, g
 
 
-def transition_matrices(rows, coefficient_rows, x_c, dt: float = 0.1) -> np.ndarray:
-    """F of :func:`jacobians` for B robots at once (the EKF's covariance prediction).
+def transition_matrices(psi, v, omega, coefficients, x_c, dt: float = 0.1) -> np.ndarray:
+    """F = I + A dt + (A dt)^2/2 + (A dt)^3/6 + (A dt)^4/24 of :func:`jacobians`, for one
+    robot (floats: (5, 5)) or B robots (arrays (B,), coefficients (6, B): (B, 5, 5)).
+
+    A has no x and y columns (the model is invariant to translation), so with
+    C = (A dt)[:, psi:] (5 x 3) and L = C[psi:, :] (3 x 3), (A dt)^k = [0 | C L^(k-1)] and
+
+        F = I + [0 | C (I + L (I/2 + L (I/6 + L/24)))],
+
+    the same series in 3 x 3 products (Horner form).
 
     Parameters
     ----------
-    rows : array (5, B)
-        States, one component per row (as in :func:`rk4_step_rows`).
-    coefficient_rows : array (6, B)
+    psi, v, omega : float or array (B,)
+        Heading (rad), traction speeds (m/s, rad/s) where the model is linearised.
+    coefficients : 6 floats or array (6, B)
         :func:`model_coefficients` of each robot.
-    x_c : array (B,)
-        ICR offsets, m.
-
-    Returns
-    -------
-    array (B, 5, 5)
+    x_c : float or array (B,)
+        ICR offset, m.
+    dt : float
+        Control period, s.
     """
-    _, _, psi, v, omega = rows
-    a = np.zeros((len(x_c), 5, 5))
-    _fill_state_jacobian(a, np.cos(psi), np.sin(psi), v, omega, coefficient_rows, x_c)
-    ad = a * dt
-    ad2 = ad @ ad
-    return _transition_series(np.eye(5), ad, ad2, ad2 @ ad)
+    cos, sin = (math.cos, math.sin) if isinstance(psi, float) else (np.cos, np.sin)
+    ad = _state_jacobian(cos(psi), sin(psi), v, omega, coefficients, x_c) * dt
+    lin = ad[..., 2:, 2:]
+    series = _EYE3 + lin @ (_EYE3_2 + lin @ (_EYE3_6 + lin / 24.0))
+    f = ad * 0.0 + _EYE5
+    f[..., :, 2:] += ad[..., :, 2:] @ series
+    return f
 
 
-def _transition_series(eye, ad, ad2, ad3):
-    """F = I + A dt + (A dt)^2/2 + (A dt)^3/6 + (A dt)^4/24 from the powers of A dt."""
-    return eye + ad + ad2 / 2.0 + ad3 / 6.0 + ad3 @ ad / 24.0
+_EYE3, _EYE5 = np.eye(3), np.eye(5)
+_EYE3_2, _EYE3_6 = _EYE3 / 2.0, _EYE3 / 6.0
 
 
 def _split(arr: np.ndarray) -> tuple:

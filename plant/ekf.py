@@ -20,11 +20,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+from scipy.linalg import lapack
 
-from plant.dynamics import jacobians, rk4_step_scalar
+from plant.dynamics import model_coefficients, rk4_step_scalar, transition_matrices
 from plant.params import ModelParams
 from plant.sensors import SENSOR_DIMS, Measurement, SensorConfig
 
+#: Implementations of the update (``EKFConfig.backend``).
+EKF_BACKENDS = ("fast", "filterpy")
 #: chi-square 99 % quantiles for 1 and 2 degrees of freedom.
 CHI2_99 = {1: 6.635, 2: 9.210}
 _HEADING_ROWS = {"heading"}
@@ -58,6 +61,9 @@ class EKFConfig:
     predict_substeps : int
         RK4 sub-steps of the mean prediction (2 of 0.05 s: the speed loops' time constant
         is about 0.25 s, so the one-period error is below 1e-5 of the state).
+    backend : {"fast", "filterpy"}
+        Linear algebra of the update: "filterpy" is the reference implementation, "fast"
+        the same update in one small solve (equal to rounding, about 1e-15).
     """
 
     process_std: tuple = (0.02, 0.02, 0.01, 0.02, 0.03, 0.0002)
@@ -65,8 +71,11 @@ class EKFConfig:
     gate: bool = True
     max_rejections: int = 10
     predict_substeps: int = 2
+    backend: str = "fast"
 
     def __post_init__(self) -> None:
+        if self.backend not in EKF_BACKENDS:
+            raise ValueError(f"unknown EKF backend {self.backend!r}; choose one of {EKF_BACKENDS}")
         for name in ("process_std", "initial_std"):
             values = getattr(self, name)
             if len(values) != 6 or not all(math.isfinite(v) and v >= 0 for v in values):
@@ -75,20 +84,40 @@ class EKFConfig:
 
 class SSMREKF:
     """The estimator every controller sees. Build, ``reset(x0_true, rng)``, then each period
-    ``predict(u)`` and ``update(measurements)``."""
+    ``predict(u)`` and ``update(measurements)``.
 
-    def __init__(self, params: ModelParams, sensors: SensorConfig, config: EKFConfig, dt: float):
+    ``config.backend`` picks the update's linear algebra: "filterpy" (the reference) or
+    "fast" (the same stacked update with one small solve, no inverse or copies; equal to
+    rounding). ``kernel`` picks the RK4 of the mean prediction (the same numbers either way).
+    """
+
+    def __init__(
+        self,
+        params: ModelParams,
+        sensors: SensorConfig,
+        config: EKFConfig,
+        dt: float,
+        kernel: str = "numpy",
+    ):
         self.params = params
         self.config = config
         self.dt = dt
+        self.kernel = kernel
         self.half_track = params.geometry.half_track
+        self._coefficients = model_coefficients(params.beta)
         self._h = _measurement_jacobians(self.half_track)
         self._r = {
             name: np.eye(SENSOR_DIMS[name]) * spec.noise_std**2
             for name, spec in sensors.specs().items()
         }
         self._q = np.diag(np.square(config.process_std))
-        self.filter = ExtendedKalmanFilter(dim_x=6, dim_z=2)
+        self.filter = (
+            ExtendedKalmanFilter(dim_x=6, dim_z=2) if config.backend == "filterpy" else None
+        )
+        self._x = np.zeros(6)
+        self._p = np.zeros((6, 6))
+        self._stacks: dict[tuple[str, ...], tuple] = {}
+        self._f = np.eye(6)  # the transition; its bias row and column stay those of I
         self.rejected = 0
 
     def reset(self, true_state, rng: np.random.Generator) -> None:
@@ -97,9 +126,8 @@ class SSMREKF:
         x0 = np.append(np.asarray(true_state, float), 0.0)
         x0[:5] += std[:5] * rng.standard_normal(5)
         x0[2] = wrap_angle(x0[2])
-        self.filter.x = x0.reshape(6, 1)
-        self.filter.P = np.diag(std**2)
-        self.filter.Q = self._q
+        self._x = x0
+        self._p = np.diag(std**2)
         self.rejected = 0
         self.last_nis: tuple[float, int] | None = None
         self._streak = dict.fromkeys(SENSOR_DIMS, 0)
@@ -107,42 +135,42 @@ class SSMREKF:
     @property
     def estimate(self) -> np.ndarray:
         """Estimated robot state [x, y, psi, v, omega] (a copy)."""
-        return self.filter.x[:5, 0].copy()
+        return self._x[:5].copy()
 
     @property
     def covariance(self) -> np.ndarray:
         """Covariance of the robot state (5 x 5, a copy)."""
-        return self.filter.P[:5, :5].copy()
+        return self._p[:5, :5].copy()
 
     def predict(self, u) -> None:
         """Propagate over one period with the applied input u = [u_v, u_omega]."""
-        x = self.filter.x[:, 0].tolist()  # Python floats: scalar arithmetic is much faster
-        f5, _ = jacobians(x[:5], u, self.params, self.dt)
-        f = np.eye(6)
-        f[:5, :5] = f5
+        x = self._x.tolist()  # Python floats: scalar arithmetic is much faster
+        f = self._f
+        f[:5, :5] = transition_matrices(
+            x[2], x[3], x[4], self._coefficients, self.params.x_c, self.dt
+        )
         nxt = rk4_step_scalar(
             x[:5],
             (float(u[0]), float(u[1])),
             self.params,
             dt=self.dt,
             substeps=self.config.predict_substeps,
+            kernel=self.kernel,
         )
-        self.filter.F = f
-        self.filter.x = np.array([*nxt[:2], wrap_angle(nxt[2]), *nxt[3:], x[5]]).reshape(6, 1)
-        self.filter.P = f @ self.filter.P @ f.T + self._q
+        self._x = np.array([*nxt[:2], wrap_angle(nxt[2]), *nxt[3:], x[5]])
+        self._p = f @ self._p @ f.T + self._q
 
     def update(self, measurements: list[Measurement]) -> int:
         """Gate each measurement, fuse the accepted ones; returns how many were accepted."""
+        if self.config.backend == "fast":
+            return self._update_fast(measurements)
         rows, zs, hs, rs = [], [], [], []
         for m in measurements:
             h, r = self._h[m.sensor], self._r[m.sensor]
             resid = self._residual(m.sensor, m.z, h)
-            if self.config.gate and not self._inside_gate(resid, h, r):
-                if self._streak[m.sensor] < self.config.max_rejections:
-                    self._streak[m.sensor] += 1
-                    self.rejected += 1
-                    continue
-            self._streak[m.sensor] = 0
+            inside = not self.config.gate or self._inside_gate(resid, h, r)
+            if not self._accept(m.sensor, inside):
+                continue
             rows.append(m.sensor)
             zs.append(resid)
             hs.append(h)
@@ -154,6 +182,8 @@ class SSMREKF:
         y_all = np.concatenate(zs).reshape(-1, 1)
         r_all = _block_diag(rs)
         # The residual is computed here (with heading wrap), so hand filterpy z = y + Hx.
+        self.filter.x = self._x.reshape(6, 1)
+        self.filter.P = self._p
         self.filter.update(
             y_all,
             lambda _x: h_all,
@@ -161,31 +191,108 @@ class SSMREKF:
             R=r_all,
             residual=lambda z, _hx: z,
         )
-        self.filter.x[2, 0] = wrap_angle(float(self.filter.x[2, 0]))
+        self._x = self.filter.x[:, 0].copy()
+        self._p = self.filter.P
+        self._x[2] = wrap_angle(float(self._x[2]))
         nis = (self.filter.y.T @ self.filter.SI @ self.filter.y).item()
         self.last_nis = (nis, len(y_all))
         return len(rows)
 
+    def _update_fast(self, measurements: list[Measurement]) -> int:
+        """The update of :meth:`update` with all priors in one product and one solve.
+
+        Residuals y = z - H x and S = H P H^T + R of every delivered axis at once; the
+        gate reads each measurement's block of S; with K^T = S^-1 (P H^T)^T for the
+        accepted axes, x <- x + P H^T S^-1 y and P <- P - P H^T S^-1 H P, symmetrised.
+        """
+        if not measurements:
+            self.last_nis = None
+            return 0
+        h, r, axes = self._stacked(tuple(m.sensor for m in measurements))
+        y = (np.concatenate([m.z for m in measurements]) - h @ self._x).tolist()
+        ph = self._p @ h.T
+        s = h @ ph + r
+        s_list = s.tolist()
+        keep, accepted = [], 0
+        for m, rows in zip(measurements, axes, strict=True):
+            if m.sensor in _HEADING_ROWS:
+                y[rows[0]] = wrap_angle(y[rows[0]])
+            block = [[s_list[a][b] for b in rows] for a in rows]
+            resid = [y[a] for a in rows]
+            inside = not self.config.gate or mahalanobis2(resid, block) <= CHI2_99[len(rows)]
+            if self._accept(m.sensor, inside):
+                keep.extend(rows)
+                accepted += 1
+        if not keep:
+            self.last_nis = None
+            return 0
+        if len(keep) < len(y):
+            ph, s = ph[:, keep], s[np.ix_(keep, keep)]
+        y_kept = np.array([y[k] for k in keep])
+        w = _solve_spd(s, np.vstack((ph, y_kept)).T)  # [S^-1 H P | S^-1 y]
+        s_inv_y = w[:, 6]
+        x = (self._x + ph @ s_inv_y).tolist()
+        x[2] = wrap_angle(x[2])
+        self._x = np.array(x)
+        p = self._p - ph @ w[:, :6]
+        self._p = 0.5 * (p + p.T)  # without it, rounding's asymmetric part grows through S
+        self.last_nis = (float(y_kept @ s_inv_y), len(keep))
+        return accepted
+
+    def _stacked(self, sensors: tuple[str, ...]):
+        """H (m, 6), R (m, m) and each measurement's axes for this list of sensors (cached:
+        the same few lists come every period)."""
+        if sensors not in self._stacks:
+            axes, start = [], 0
+            for name in sensors:
+                axes.append(range(start, start + SENSOR_DIMS[name]))
+                start += SENSOR_DIMS[name]
+            h = np.vstack([self._h[name] for name in sensors])
+            self._stacks[sensors] = (h, _block_diag([self._r[name] for name in sensors]), axes)
+        return self._stacks[sensors]
+
+    def _accept(self, sensor: str, inside: bool) -> bool:
+        """Take a measurement inside the gate; outside, reject it unless the sensor's
+        streak of rejections has reached ``max_rejections`` (then re-anchor)."""
+        if not inside and self._streak[sensor] < self.config.max_rejections:
+            self._streak[sensor] += 1
+            self.rejected += 1
+            return False
+        self._streak[sensor] = 0
+        return True
+
     def _residual(self, sensor: str, z: np.ndarray, h: np.ndarray) -> np.ndarray:
         """z - h(x); all models are linear in the filter state, h(x) = H x."""
-        resid = np.asarray(z, float) - h @ self.filter.x[:, 0]
+        resid = np.asarray(z, float) - h @ self._x
         if sensor in _HEADING_ROWS:
             resid = wrap_angle(resid)
         return resid
 
     def _inside_gate(self, resid: np.ndarray, h: np.ndarray, r: np.ndarray) -> bool:
         """Squared Mahalanobis distance y^T S^-1 y <= chi-square 99 %, S = H P H^T + R."""
-        s = h @ self.filter.P @ h.T + r
-        if len(resid) == 1:
-            d2 = resid[0] ** 2 / s[0, 0]
-        else:  # closed-form 2 x 2 inverse
-            det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
-            d2 = (
-                s[1, 1] * resid[0] ** 2
-                - 2.0 * s[0, 1] * resid[0] * resid[1]
-                + s[0, 0] * resid[1] ** 2
-            ) / det
-        return d2 <= CHI2_99[len(resid)]
+        s = h @ self._p @ h.T + r
+        return mahalanobis2(resid, s) <= CHI2_99[len(resid)]
+
+
+def _solve_spd(s: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """S^-1 rhs for a symmetric positive definite S (LAPACK dposv: Cholesky, small-call
+    overhead); a general LU solve if S is not positive definite."""
+    _, solution, info = lapack.dposv(s, rhs)
+    return solution if info == 0 else np.linalg.solve(s, rhs)
+
+
+def mahalanobis2(resid, s):
+    """y^T S^-1 y of a 1- or 2-axis measurement (closed-form 2 x 2 inverse).
+
+    ``resid`` holds the axes' residuals and ``s[i][j]`` the entries of S; each a float, or
+    an array (B,) for a batch.
+    """
+    if len(resid) == 1:
+        return resid[0] ** 2 / s[0][0]
+    det = s[0][0] * s[1][1] - s[0][1] * s[1][0]
+    return (
+        s[1][1] * resid[0] ** 2 - 2.0 * s[0][1] * resid[0] * resid[1] + s[0][0] * resid[1] ** 2
+    ) / det
 
 
 def measurement_rows(c) -> dict[str, tuple]:

@@ -24,11 +24,18 @@ from typing import NamedTuple
 
 import numpy as np
 
-from plant.dynamics import rk4_step_scalar
+from plant.dynamics import KERNELS, rk4_step_scalar
 from plant.ekf import SSMREKF, EKFConfig
 from plant.params import ModelParams
 from plant.sensors import Measurement, SensorConfig, SensorSuite
-from plant.terrain import SlipPatch, Terrain, Unevenness, WheelSlip, wheel_slip
+from plant.terrain import (
+    SlipPatch,
+    Terrain,
+    Unevenness,
+    WheelSlip,
+    wheel_positions,
+    wheel_slip_arrays,
+)
 
 ESTIMATORS = ("ekf", "oracle")
 
@@ -89,14 +96,26 @@ class PlantStep(NamedTuple):
 
 
 class Plant:
-    """Simulated SSMR with terrain, sensors and estimator."""
+    """Simulated SSMR with terrain, sensors and estimator.
 
-    def __init__(self, config: PlantConfig | None = None):
+    ``kernel`` picks the RK4 of the plant and of the EKF's prediction: "numpy" (plain
+    Python floats) or "numba" (:func:`plant.kernels.rk4_scalar`, the optional ``fast``
+    extra); both give the same numbers bit for bit, "auto" takes numba when installed.
+    """
+
+    def __init__(self, config: PlantConfig | None = None, kernel: str = "auto"):
         self.config = config or PlantConfig()
         p = self.config
-        self._ekf = SSMREKF(p.params, p.sensors, p.ekf, p.dt) if p.estimator == "ekf" else None
+        self.kernel = resolve_kernel(kernel)
+        self._ekf = (
+            SSMREKF(p.params, p.sensors, p.ekf, p.dt, self.kernel) if p.estimator == "ekf" else None
+        )
         self._state: tuple | None = None
         self._step_index = 0
+        self._wheel_pos = tuple(
+            pos[0]
+            for pos in wheel_positions(p.params.geometry.axle_offset, p.params.geometry.half_track)
+        )
 
     @property
     def estimator(self) -> SSMREKF | None:
@@ -131,14 +150,15 @@ class Plant:
         """Apply u = [u_v, u_omega] (saturated at the input limits) for one control period."""
         if self._state is None:
             raise RuntimeError("call reset(seed, initial_state) before step()")
-        u = self._saturate(_checked_vector(u, 2, "control input u"))
+        u = self._saturate(u)
         p = self.config
         patch = self._patch()
         noise = self._unevenness.step(patch.unevenness_bandwidth, p.dt)
-        slip = patch.slip_vector(float(noise[0]), float(noise[1]))
+        slip = patch.slip_vector(noise[0], noise[1])
         t0 = self.t
-        u_float = (float(u[0]), float(u[1]))
-        self._state = rk4_step_scalar(self._state, u_float, p.params, slip, p.dt, p.substeps)
+        self._state = rk4_step_scalar(
+            self._state, u, p.params, slip, p.dt, p.substeps, kernel=self.kernel
+        )
         self._step_index += 1
         if not all(math.isfinite(s) for s in self._state):
             raise FloatingPointError(f"plant state diverged at t={self.t:.1f} s: {self._state}")
@@ -147,7 +167,7 @@ class Plant:
         if self._ekf is not None:
             self._ekf.predict(u)
             self._ekf.update(measurements)
-        return self._output(measurements, patch, u)
+        return self._output(measurements, patch, np.array(u))
 
     def _patch(self) -> SlipPatch:
         x, y = self._state[0], self._state[1]
@@ -157,11 +177,19 @@ class Plant:
         """The chassis' yaw rate over the ground, (1 - i_yaw) omega, what a gyro measures."""
         return (1.0 - patch.yaw_slip) * self._state[4]
 
-    def _saturate(self, u: np.ndarray) -> np.ndarray:
+    def _saturate(self, u) -> tuple[float, float]:
+        """The checked input clipped to +-v_max, +-omega_max (floats)."""
+        if isinstance(u, (tuple, list)) and len(u) == 2:  # the common case, checked cheaply
+            u_v, u_omega = float(u[0]), float(u[1])
+            if not (math.isfinite(u_v) and math.isfinite(u_omega)):
+                _checked_vector(u, 2, "control input u")
+        else:
+            u_v, u_omega = _checked_vector(u, 2, "control input u").tolist()
         lim = self.config.params.limits
-        u_v = min(max(float(u[0]), -lim.v_max), lim.v_max)
-        u_omega = min(max(float(u[1]), -lim.omega_max), lim.omega_max)
-        return np.array([u_v, u_omega])
+        return (
+            min(max(u_v, -lim.v_max), lim.v_max),
+            min(max(u_omega, -lim.omega_max), lim.omega_max),
+        )
 
     def _output(self, measurements, patch: SlipPatch, u: np.ndarray) -> PlantStep:
         state = np.array(self._state)
@@ -169,9 +197,24 @@ class Plant:
             estimate, cov = state.copy(), np.zeros((5, 5))
         else:
             estimate, cov = self._ekf.estimate, self._ekf.covariance
-        p = self.config.params
-        wheels = wheel_slip(state[3], state[4], patch, p.geometry, p.x_c)
+        ground = (patch.slip_ratio, patch.yaw_slip, patch.lateral_drift)
+        wheels = wheel_slip_arrays(
+            self._state[3], self._state[4], ground, *self._wheel_pos, self.config.params.x_c
+        )
         return PlantStep(self.t, state, estimate, cov, measurements, wheels, patch, u)
+
+
+def resolve_kernel(kernel: str) -> str:
+    """ "auto" -> "numba" when it is installed, else "numpy"; checks the name."""
+    from plant import kernels
+
+    if kernel == "auto":
+        return "numba" if kernels.AVAILABLE else "numpy"
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown kernel {kernel!r}; choose 'auto' or one of {KERNELS}")
+    if kernel == "numba" and not kernels.AVAILABLE:
+        raise ValueError("kernel 'numba' needs the optional 'fast' extra (numba is not installed)")
+    return kernel
 
 
 def _checked_vector(value, n: int, what: str) -> np.ndarray:

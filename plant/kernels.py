@@ -1,9 +1,11 @@
-"""Optional compiled RK4 for many robots (numba, the ``fast`` extra), from the one model.
+"""Optional compiled RK4 (numba, the ``fast`` extra), from the one model definition.
 
-The kernel compiles the closure of :func:`plant.dynamics.make_rhs` itself, so there is no
-second copy of the model; only ``cos``, ``sin`` and ``tanh`` are swapped for the versions
-below, which the compiler can vectorise across robots (calls into libm cannot be, and cost
-most of the time). They are within 2 units in the last place of libm's:
+The kernels compile the closure of :func:`plant.dynamics.make_rhs` itself, so there is no
+second copy of the model. :func:`rk4_scalar` (one robot) calls libm like the interpreted
+path and matches it bit for bit. :func:`rk4_rows` (B robots) swaps ``cos``, ``sin`` and
+``tanh`` for the versions below, which the compiler can vectorise across robots (calls
+into libm cannot be, and cost most of the time); they are within 2 units in the last place
+of libm's:
 
     sin, cos:  x = j pi/2 + r, |r| <= pi/4 (Cody-Waite: pi/2 = C1 + C2 + C3, C1 and C2 of
                33 bits, so j C1 and j C2 are exact for |j| < 2^20), then the Taylor series
@@ -188,12 +190,37 @@ def _stage(s, k, step):
     )
 
 
+def _make_rk4_scalar(rhs, stage):
+    """RK4 of one robot on 5-tuples of floats, in the operation order of
+    ``plant.dynamics._rk4`` (so that with libm's functions it gives the same bits)."""
+
+    def rk4_scalar(s, u, c, x_c, slip, h, substeps):
+        for _ in range(substeps):
+            k1 = rhs(s, u, c, x_c, slip)
+            k2 = rhs(stage(s, k1, 0.5 * h), u, c, x_c, slip)
+            k3 = rhs(stage(s, k2, 0.5 * h), u, c, x_c, slip)
+            k4 = rhs(stage(s, k3, h), u, c, x_c, slip)
+            s = (
+                s[0] + (h / 6.0) * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
+                s[1] + (h / 6.0) * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
+                s[2] + (h / 6.0) * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
+                s[3] + (h / 6.0) * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
+                s[4] + (h / 6.0) * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4]),
+            )
+        return s
+
+    return rk4_scalar
+
+
 if AVAILABLE:
     _inline = numba.njit(inline="always", error_model="numpy")
     _reduce = _inline(_reduce)
     sin, cos, tanh = _inline(_sin), _inline(_cos), _inline(_tanh)
     _rk4_rows_inplace = numba.njit(error_model="numpy")(
         _make_rk4_rows(_inline(make_rhs(cos, sin, tanh)), _inline(_stage))
+    )
+    _rk4_scalar = numba.njit(error_model="numpy")(
+        _make_rk4_scalar(_inline(make_rhs(math.cos, math.sin, math.tanh)), _inline(_stage))
     )
 
 
@@ -225,3 +252,17 @@ def rk4_rows(rows, u_rows, coefficient_rows, x_c, slip_rows, dt: float, substeps
         substeps,
     )
     return out
+
+
+def rk4_scalar(state, u, coefficients, x_c, slip, dt: float, substeps: int) -> tuple:
+    """Compiled counterpart of :func:`plant.dynamics.rk4_step_scalar` for one robot.
+
+    It calls libm's cos, sin and tanh, as the interpreted path does, and keeps its order of
+    operations, so the two give the same numbers bit for bit. Arguments are tuples of
+    floats (state 5, u 2, coefficients 6, slip 6); returns a tuple of 5 floats.
+    """
+    if not AVAILABLE:
+        raise ImportError(
+            "the numba kernel needs the optional 'fast' extra: pip install 'ssmr-tracking[fast]'"
+        )
+    return _rk4_scalar(state, u, coefficients, x_c, slip, dt / substeps, substeps)

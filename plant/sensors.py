@@ -19,6 +19,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.special import ndtri
 
+from plant.streams import DrawAhead
+
 
 @dataclass(frozen=True)
 class SensorSpec:
@@ -111,20 +113,21 @@ class Measurement(NamedTuple):
 SENSOR_DIMS = {"position": 2, "gyro": 1, "heading": 1, "encoders": 2}
 
 
-def true_measurement(sensor: str, state, ground_yaw_rate: float, half_track: float):
-    """Noise-free value of ``sensor`` for true state [x, y, psi, v, omega].
+def true_measurement(sensor: str, state, ground_yaw_rate, half_track) -> tuple:
+    """Noise-free value of ``sensor`` for true state [x, y, psi, v, omega], one entry per axis.
 
     position: (x, y) m; gyro: the chassis' ground yaw rate (rad/s); heading: psi (rad);
-    encoders: left and right track surface speeds (v - c omega, v + c omega) (m/s).
+    encoders: left and right track surface speeds (v - c omega, v + c omega) (m/s). The
+    arguments are floats for one robot, or arrays (B,) (``state`` rows (5, B)) for a batch.
     """
     x, y, psi, v, omega = state
     if sensor == "position":
-        return np.array([x, y])
+        return (x, y)
     if sensor == "gyro":
-        return np.array([ground_yaw_rate])
+        return (ground_yaw_rate,)
     if sensor == "heading":
-        return np.array([psi])
-    return np.array([v - half_track * omega, v + half_track * omega])
+        return (psi,)
+    return (v - half_track * omega, v + half_track * omega)
 
 
 class SensorSuite:
@@ -133,7 +136,10 @@ class SensorSuite:
     def __init__(self, config: SensorConfig, half_track: float, rng: np.random.Generator):
         self.config = config
         self.half_track = half_track
-        self._rngs = dict(zip(SENSOR_DIMS, rng.spawn(len(SENSOR_DIMS)), strict=True))
+        self._draws = {
+            name: DrawAhead(child, 2 * SENSOR_DIMS[name] + 1)
+            for name, child in zip(SENSOR_DIMS, rng.spawn(len(SENSOR_DIMS)), strict=True)
+        }
         self._specs = config.specs()
         self._outlier_quantile = {
             name: float(ndtri(spec.outlier_prob)) for name, spec in self._specs.items()
@@ -148,16 +154,16 @@ class SensorSuite:
                 self._sample_index[name] += 1
                 z = self._draw(name, spec, state, ground_yaw_rate)
                 if t_s > t0 - 1e-9 and spec.available(t_s, state[0], state[1]):
-                    out.append(Measurement(name, t_s, z))
+                    out.append(Measurement(name, t_s, np.array(z)))
         return out
 
-    def _draw(self, name, spec: SensorSpec, state, ground_yaw_rate) -> np.ndarray:
+    def _draw(self, name, spec: SensorSpec, state, ground_yaw_rate) -> list[float]:
         """One sample: truth + bias + N(0, noise_std^2), plus N(0, outlier_std^2) with
         probability outlier_prob (decided by a third standard normal below its quantile)."""
         dim = SENSOR_DIMS[name]
-        draws = self._rngs[name].standard_normal(2 * dim + 1)
+        draws = self._draws[name].next()
         z = true_measurement(name, state, ground_yaw_rate, self.half_track)
-        z += draws[:dim] * spec.noise_std + spec.bias
+        z = [zi + (d * spec.noise_std + spec.bias) for zi, d in zip(z, draws)]
         if draws[-1] < self._outlier_quantile[name]:
-            z += draws[dim:-1] * spec.outlier_std
+            z = [zi + d * spec.outlier_std for zi, d in zip(z, draws[dim:-1])]
         return z

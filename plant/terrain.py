@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from plant.params import Geometry
+from plant.streams import DrawAhead
 
 
 @dataclass(frozen=True)
@@ -174,12 +175,20 @@ class Unevenness:
     """
 
     def __init__(self, rng: np.random.Generator):
-        self._rng = rng
-        self.state = rng.standard_normal(2)
+        self._draws = DrawAhead(rng, 2)
+        self.state = tuple(self._draws.next())
 
-    def step(self, bandwidth_hz: float, dt: float) -> np.ndarray:
+    @staticmethod
+    def coefficients(bandwidth_hz: float, dt: float) -> tuple[float, float]:
+        """(a, sqrt(1 - a^2)) with a = exp(-2 pi B dt) for bandwidth B (Hz) and period dt (s)."""
         a = math.exp(-2.0 * math.pi * bandwidth_hz * dt)
-        self.state = a * self.state + math.sqrt(1.0 - a * a) * self._rng.standard_normal(2)
+        return a, math.sqrt(1.0 - a * a)
+
+    def step(self, bandwidth_hz: float, dt: float) -> tuple[float, float]:
+        """Advance one period; returns the two channels (n_v, n_omega)."""
+        a, b = self.coefficients(bandwidth_hz, dt)
+        w = self._draws.next()
+        self.state = (a * self.state[0] + b * w[0], a * self.state[1] + b * w[1])
         return self.state
 
 

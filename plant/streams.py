@@ -1,0 +1,63 @@
+"""Seeded standard normals drawn ahead in blocks, for one robot or for B robots.
+
+A NumPy Generator's normals drawn a block at a time continue the very sequence they would
+as drawn one sample at a time (``standard_normal((n, w))`` fills row after row), so
+drawing ahead changes no number; it only saves a call per sample.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class DrawAhead:
+    """Draws of ``width`` standard normals from one generator, as Python floats."""
+
+    def __init__(self, rng: np.random.Generator, width: int, block: int = 256):
+        self._rng = rng
+        self._width = width
+        self._block = block
+        self._rows: list[list[float]] = []
+        self._next = 0
+
+    def next(self) -> list[float]:
+        """What ``rng.standard_normal(width)`` would return next, as a list."""
+        if self._next == len(self._rows):
+            self._rows = self._rng.standard_normal((self._block, self._width)).tolist()
+            self._next = 0
+        row = self._rows[self._next]
+        self._next += 1
+        return row
+
+
+class NormalStreams:
+    """Standard normals of B independent generators, ``width`` per draw, drawn ahead.
+
+    Row k of :meth:`take` is what generator k's ``standard_normal(width)`` returns next.
+    """
+
+    def __init__(self, n_robots: int, width: int, block: int = 256):
+        self.width = width
+        self.block = block
+        self._generators: list[np.random.Generator | None] = [None] * n_robots
+        self._buffer = np.zeros((n_robots, block, width))
+        self._next = np.full(n_robots, block)
+        self._robots = np.arange(n_robots)
+
+    def seed(self, robot: int, generator: np.random.Generator) -> None:
+        """Give robot ``robot`` a fresh generator (its buffered draws are dropped)."""
+        self._generators[robot] = generator
+        self._next[robot] = self.block
+
+    def take(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """The next draw (B, width) of the robots in ``mask`` (all if None); the rows of the
+        others are meaningless and their streams do not advance."""
+        if self._next.max() >= self.block:
+            for robot in np.flatnonzero(self._next >= self.block):
+                generator = self._generators[robot]
+                if generator is not None:
+                    self._buffer[robot] = generator.standard_normal((self.block, self.width))
+                    self._next[robot] = 0
+        draws = self._buffer[self._robots, np.minimum(self._next, self.block - 1)]
+        self._next += 1 if mask is None else mask
+        return draws
