@@ -71,7 +71,8 @@ class BatchStep(NamedTuple):
     this call. z, innovation : (B, 6) the last delivered sample of each measurement axis
     (:data:`MEASUREMENT_AXES`) and its prior residual z - h(x) (heading wrapped), NaN where
     none. nis : (B,) NIS of the update (NaN where nothing was fused), nis_dof : (B,) its
-    degrees of freedom. rejected : (B,) samples gated out since the reset.
+    degrees of freedom. rejected : (B,) samples gated out since the reset. Robots under the
+    oracle estimator have no filter: nothing accepted, no innovation, NIS or rejection.
 
     Robots that a call neither resets nor steps report their current state, estimate and
     covariance, with nothing delivered.
@@ -303,13 +304,16 @@ class BatchPlant:
         accepted = np.zeros_like(delivered)
         z = np.full((n, len(MEASUREMENT_AXES)), np.nan)
         innovation = np.full_like(z, np.nan)
+        filtered = ~self._oracle
         for slot, (resid, ok) in zip(slots, self._ekf.last_gating, strict=True):
             column = SENSORS.index(slot.sensor)
             delivered[:, column] += slot.delivered
-            accepted[:, column] += ok
+            accepted[:, column] += ok & filtered
             axes = _AXIS_SLICES[slot.sensor]
             z[:, axes] = np.where(slot.delivered[:, None], slot.z.T, z[:, axes])
-            innovation[:, axes] = np.where(slot.delivered[:, None], resid.T, innovation[:, axes])
+            innovation[:, axes] = np.where(
+                (slot.delivered & filtered)[:, None], resid.T, innovation[:, axes]
+            )
         return BatchStep(
             self.t,
             state,
@@ -322,9 +326,9 @@ class BatchPlant:
             accepted,
             z,
             innovation,
-            self._ekf.nis.copy(),
-            self._ekf.nis_dof.copy(),
-            self._ekf.rejected.copy(),
+            np.where(filtered, self._ekf.nis, np.nan),
+            np.where(filtered, self._ekf.nis_dof, 0),
+            np.where(filtered, self._ekf.rejected, 0),
         )
 
     def _mask(self, mask, what: str) -> np.ndarray:

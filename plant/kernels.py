@@ -4,8 +4,8 @@ The kernels compile the closure of :func:`plant.dynamics.make_rhs` itself, so th
 second copy of the model. :func:`rk4_scalar` (one robot) calls libm like the interpreted
 path and matches it bit for bit. :func:`rk4_rows` (B robots) swaps ``cos``, ``sin`` and
 ``tanh`` for the versions below, which the compiler can vectorise across robots (calls
-into libm cannot be, and cost most of the time); they are within 2 units in the last place
-of libm's:
+into libm cannot be, and cost most of the time); sin and cos are within 2.3e-16 of libm's,
+tanh within 3 units in the last place:
 
     sin, cos:  x = j pi/2 + r, |r| <= pi/4 (Cody-Waite: pi/2 = C1 + C2 + C3, C1 and C2 of
                33 bits, so j C1 and j C2 are exact for |j| < 2^20), then the Taylor series

@@ -433,3 +433,55 @@ def test_plant_step_matches_the_model():
     expected = dynamics.rk4_step(out.state, [0.5, 0.3], replace(P, x_c=0.2))
     np.testing.assert_allclose(nxt.state, expected, rtol=1e-12)
     assert nxt.t == pytest.approx(0.1)
+
+
+# --- EKF backends and kernels ----------------------------------------------------------
+
+
+def _backend_run(backend, kernel, steps):
+    """A mud run with frequent position outliers, a dropout and a short re-anchoring limit."""
+    sensors = SensorConfig(
+        position=SensorSpec(
+            10.0, 0.05, outlier_prob=0.05, outlier_std=1.0, dropout_windows=((20.0, 40.0),)
+        ),
+        gyro=SensorSpec(20.0, 0.02, bias=0.01),
+    )
+    config = PlantConfig(
+        terrain=Terrain.from_preset("mud"),
+        sensors=sensors,
+        ekf=EKFConfig(backend=backend, max_rejections=5),
+    )
+    plant = Plant(config, kernel=kernel)
+    out = plant.reset(4, np.zeros(5))
+    trace, nis = [], []
+    for k in range(steps):
+        out = plant.step([0.5, 0.4 * math.sin(0.02 * k)])
+        trace.append(np.concatenate([out.state, out.estimate, out.covariance.ravel()]))
+        nis.append(plant.estimator.last_nis)
+    return np.array(trace), nis, plant.estimator
+
+
+def test_fast_ekf_backend_reproduces_filterpy_over_a_square_run():
+    fast, fast_nis, fast_ekf = _backend_run("fast", "numpy", 3330)
+    ref, ref_nis, ref_ekf = _backend_run("filterpy", "numpy", 3330)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-9)
+    assert fast_ekf.rejected == ref_ekf.rejected > 100  # outliers and re-anchoring
+    assert [n is None for n in fast_nis] == [n is None for n in ref_nis]
+    both = [(a, b) for a, b in zip(fast_nis, ref_nis, strict=True) if a is not None]
+    assert all(a[1] == b[1] and a[0] == pytest.approx(b[0], rel=1e-9) for a, b in both)
+    p = fast_ekf._p
+    assert np.abs(p - p.T).max() < 1e-18 * np.abs(p).max()
+
+
+def test_numba_kernel_plant_is_bit_identical():
+    pytest.importorskip("numba")
+    numba_run, _, _ = _backend_run("fast", "numba", 300)
+    numpy_run, _, _ = _backend_run("fast", "numpy", 300)
+    np.testing.assert_array_equal(numba_run, numpy_run)
+
+
+def test_bad_backend_and_kernel_names():
+    with pytest.raises(ValueError, match="unknown EKF backend"):
+        EKFConfig(backend="ukf")
+    with pytest.raises(ValueError, match="unknown kernel"):
+        Plant(kernel="gpu")
