@@ -171,7 +171,7 @@ class BatchPlant:
             self._unevenness_draws.seed(k, terrain_rng)
             self._sensors.seed(k, sensor_rng)
             ekf_draws[:, k] = ekf_rng.standard_normal(5)
-        self._unevenness = np.where(mask, self._unevenness_draws.take(mask).T, self._unevenness)
+        self._unevenness = np.where(mask, self._unevenness_draws.take(mask), self._unevenness)
         self._rows = np.where(mask, rows, self._rows)
         self._step_index[mask] = 0
         self._started |= mask
@@ -191,18 +191,19 @@ class BatchPlant:
         u_rows = self._saturate(_input_array(u, self.n_robots))
         t0 = self.t
         patch = self._terrain.lookup(t0, self._rows[0], self._rows[1])
-        ground = self._terrain.columns(patch)
-        a = ground["a"]
-        w = self._unevenness_draws.take(active).T
-        noise = a * self._unevenness + ground["b"] * w
+        a, b, slip_ratio, yaw_slip, drift, rolling, unevenness = self._terrain.columns(
+            patch, ("a", "b", *TerrainTable.FIELDS)
+        )
+        w = self._unevenness_draws.take(active)
+        noise = a * self._unevenness + b * w
         slip = np.stack(
             [
-                ground["slip_ratio"],
-                ground["yaw_slip"],
-                ground["lateral_drift"],
-                ground["rolling_resistance"],
-                ground["unevenness"] * noise[0],
-                2.0 * ground["unevenness"] * noise[1],
+                slip_ratio,
+                yaw_slip,
+                drift,
+                rolling,
+                unevenness * noise[0],
+                2.0 * unevenness * noise[1],
             ]
         )
         nxt = rk4_step_rows(
@@ -251,6 +252,7 @@ class BatchPlant:
             [p.geometry.axle_offset for p in params], self._half_track
         )
         self._oracle = np.array([c.estimator == "oracle" for c in configs])
+        self._any_oracle = bool(self._oracle.any())
         self._terrain = TerrainTable([c.terrain for c in configs], self.dt)
         self._sensors.configure([c.sensors for c in configs])
         noise_var = {
@@ -280,7 +282,8 @@ class BatchPlant:
     # --- one period ------------------------------------------------------------------
 
     def _sample(self, t0, t1, patch, mask) -> list[SampleSlot]:
-        ground_yaw = (1.0 - self._terrain.columns(patch)["yaw_slip"]) * self._rows[4]
+        (yaw_slip,) = self._terrain.columns(patch, ("yaw_slip",))
+        ground_yaw = (1.0 - yaw_slip) * self._rows[4]
         return self._sensors.sample(t0, t1, self._rows, ground_yaw, self._half_track, mask)
 
     def _saturate(self, u: np.ndarray) -> np.ndarray:
@@ -290,30 +293,39 @@ class BatchPlant:
     def _output(self, slots, patch, u_rows) -> BatchStep:
         n = self.n_robots
         state = self._rows.T.copy()
-        estimate = np.where(self._oracle[:, None], state, self._ekf.estimate)
-        covariance = np.where(self._oracle[:, None, None], 0.0, self._ekf.covariance)
-        ground = self._terrain.columns(patch)
+        estimate = self._ekf.estimate
+        covariance = self._ekf.covariance
+        nis, nis_dof, rejected = self._ekf.nis, self._ekf.nis_dof, self._ekf.rejected
+        filtered = ~self._oracle
+        if self._any_oracle:
+            estimate[self._oracle] = state[self._oracle]
+            covariance[self._oracle] = 0.0
+            nis, nis_dof = np.where(filtered, nis, np.nan), np.where(filtered, nis_dof, 0)
+            rejected = np.where(filtered, rejected, 0)
+        slip_ratio, yaw_slip, drift = self._terrain.columns(
+            patch, ("slip_ratio", "yaw_slip", "lateral_drift")
+        )
         wheels = wheel_slip_arrays(
             self._rows[3][:, None],
             self._rows[4][:, None],
-            tuple(ground[k][:, None] for k in ("slip_ratio", "yaw_slip", "lateral_drift")),
+            (slip_ratio[:, None], yaw_slip[:, None], drift[:, None]),
             *self._wheel_pos,
             self._x_c[:, None],
         )
-        delivered = np.zeros((n, len(SENSORS)), dtype=np.int64)
+        delivered = np.zeros((len(SENSORS), n), dtype=np.int64)
         accepted = np.zeros_like(delivered)
-        z = np.full((n, len(MEASUREMENT_AXES)), np.nan)
+        z = np.full((len(MEASUREMENT_AXES), n), np.nan)
         innovation = np.full_like(z, np.nan)
-        filtered = ~self._oracle
         for slot, (resid, ok) in zip(slots, self._ekf.last_gating, strict=True):
-            column = SENSORS.index(slot.sensor)
-            delivered[:, column] += slot.delivered
-            accepted[:, column] += ok & filtered
+            row = SENSORS.index(slot.sensor)
+            delivered[row] += slot.delivered
             axes = _AXIS_SLICES[slot.sensor]
-            z[:, axes] = np.where(slot.delivered[:, None], slot.z.T, z[:, axes])
-            innovation[:, axes] = np.where(
-                (slot.delivered & filtered)[:, None], resid.T, innovation[:, axes]
-            )
+            z[axes] = np.where(slot.delivered, slot.z, z[axes])
+            if self._any_oracle:
+                ok = ok & filtered
+                resid = np.where(filtered, resid, np.nan)
+            accepted[row] += ok
+            innovation[axes] = np.where(slot.delivered, resid, innovation[axes])
         return BatchStep(
             self.t,
             state,
@@ -322,13 +334,13 @@ class BatchPlant:
             u_rows.T.copy(),
             wheels,
             patch,
-            delivered,
-            accepted,
-            z,
-            innovation,
-            np.where(filtered, self._ekf.nis, np.nan),
-            np.where(filtered, self._ekf.nis_dof, 0),
-            np.where(filtered, self._ekf.rejected, 0),
+            delivered.T,
+            accepted.T,
+            z.T,
+            innovation.T,
+            nis.copy(),
+            nis_dof.copy(),
+            rejected.copy(),
         )
 
     def _mask(self, mask, what: str) -> np.ndarray:
@@ -349,7 +361,7 @@ class TerrainTable:
     and b = sqrt(1 - a^2) (:class:`plant.terrain.Unevenness`).
     """
 
-    _FIELDS = (
+    FIELDS = (
         "slip_ratio",
         "yaw_slip",
         "lateral_drift",
@@ -379,7 +391,7 @@ class TerrainTable:
                 self.boxes[k, j] = (region.x_min, region.x_max, region.y_min, region.y_max)
                 self.region_patch[k, j] = number(region.patch)
         self.patches = tuple(patches)
-        table = {f: np.array([getattr(p, f) for p in self.patches]) for f in self._FIELDS}
+        table = {f: np.array([getattr(p, f) for p in self.patches]) for f in self.FIELDS}
         a, b = zip(*(Unevenness.coefficients(p.unevenness_bandwidth, dt) for p in self.patches))
         table["a"], table["b"] = np.array(a), np.array(b)
         self._table = table
@@ -400,9 +412,10 @@ class TerrainTable:
             patch = np.where(inside.any(axis=1), region, patch)
         return patch
 
-    def columns(self, patch: np.ndarray) -> dict[str, np.ndarray]:
-        """Per-robot slip fields of the patches ``patch`` (B,), plus the filter's a and b."""
-        return {name: values[patch] for name, values in self._table.items()}
+    def columns(self, patch: np.ndarray, names) -> list[np.ndarray]:
+        """Per-robot values (B,) of the patches ``patch`` (B,) for the fields ``names``:
+        SlipPatch fields, or "a" and "b" of the unevenness filter."""
+        return [self._table[name][patch] for name in names]
 
 
 def _config_list(configs, n_robots) -> list[PlantConfig]:

@@ -5,7 +5,7 @@ re-anchoring), held in a structure of arrays: the estimates ``x`` (6, B) and cov
 ``P`` (6, 6, B), robots along the last axis so that every entry is one contiguous row.
 
 Prediction: the mean by RK4 of the nominal model (:func:`plant.dynamics.rk4_step_rows`),
-the covariance ``P <- F P F^T + Q`` with F of :func:`plant.dynamics.transition_matrices`.
+the covariance ``P <- F P F^T + Q`` with F of :func:`plant.dynamics.transition_columns`.
 
 Update: every sample is gated at the prior, as in the single filter (squared Mahalanobis
 distance ``y^T S^-1 y``, S = H P H^T + R, against the chi-square 99 % bound, with the same
@@ -14,7 +14,7 @@ fused one scalar row at a time: with R diagonal and the models linear in the fil
 this is algebraically the stacked update of the single filter,
 
     e = y - h (x - x_prior),  s = h P h^T + r,  x <- x + P h^T e / s,
-    P <- P - (P h^T)(P h^T)^T / s,
+    P <- P - (P h^T)(P h^T / s)^T,
 
 and the sum of e^2 / s over the rows is the stacked NIS y^T S^-1 y. No matrix inverse.
 """
@@ -24,10 +24,12 @@ from __future__ import annotations
 import numpy as np
 
 from plant.batch_sensors import SENSORS, SampleSlot
-from plant.dynamics import rk4_step_rows, transition_matrices
+from plant.dynamics import rk4_step_rows, transition_columns
 from plant.ekf import CHI2_99, EKFConfig, mahalanobis2, measurement_rows, wrap_angle
 
 _HEADING = "heading"
+_EYE6 = np.eye(6)
+_DIAG = np.arange(6)
 
 
 class BatchEKF:
@@ -60,6 +62,8 @@ class BatchEKF:
         self.nis_dof = np.zeros(n_robots, dtype=np.int64)
         self._streak = {name: np.zeros(n_robots, dtype=np.int64) for name in SENSORS}
         self._no_slip = np.zeros((6, n_robots))
+        self._f = np.tile(_EYE6, (n_robots, 1, 1))  # F, (B, 6, 6); only F[:, :5, 2:5] varies
+        self._outer = np.zeros((6, 6, n_robots))
         self.last_gating: list[tuple[np.ndarray, np.ndarray]] = []
 
     def configure(self, coefficient_rows, x_c, half_track, configs: list[EKFConfig], noise_var):
@@ -68,11 +72,18 @@ class BatchEKF:
         (B,))."""
         self._coefficients = coefficient_rows
         self._x_c = x_c
-        self._rows = measurement_rows(half_track)
+        self._rows = {
+            sensor: tuple(
+                tuple((i, None if np.isscalar(c) and c == 1.0 else c) for i, c in row)
+                for row in rows
+            )
+            for sensor, rows in measurement_rows(half_track).items()
+        }
         self._noise_var = noise_var
         self._q = np.array([np.square(c.process_std) for c in configs]).T
         self._initial_std = np.array([c.initial_std for c in configs]).T
         self._gate = np.array([c.gate for c in configs])
+        self._all_gated = bool(self._gate.all())
         self._max_rejections = np.array([c.max_rejections for c in configs])
 
     def reset(self, mask, true_rows, draws) -> None:
@@ -105,7 +116,7 @@ class BatchEKF:
         """Propagate the robots in ``mask`` (default all) over one period with the applied
         inputs ``u_rows`` (2, B)."""
         rows = self.x[:5]
-        f5 = transition_matrices(rows[2], rows[3], rows[4], self._coefficients, self._x_c, self.dt)
+        d = transition_columns(rows[2], rows[3], rows[4], self._coefficients, self._x_c, self.dt)
         mean = rk4_step_rows(
             rows,
             u_rows,
@@ -117,12 +128,11 @@ class BatchEKF:
             self.kernel,
         )
         mean[2] = wrap_angle(mean[2])
-        f = np.zeros((rows.shape[1], 6, 6))
-        f[:, :5, :5] = f5
-        f[:, 5, 5] = 1.0
+        f = self._f
+        np.add(d, _EYE6[:5, 2:5], out=f[:, :5, 2:5])
         p = np.ascontiguousarray(self.P.transpose(2, 0, 1))
         p = np.ascontiguousarray((f @ p @ f.transpose(0, 2, 1)).transpose(1, 2, 0))
-        p[np.arange(6), np.arange(6)] += self._q
+        p[_DIAG, _DIAG] += self._q
         if mask is None:
             self.x[:5] = mean
             self.P = p
@@ -137,14 +147,16 @@ class BatchEKF:
         self.last_gating = gated
         nis = np.zeros(self.x.shape[1])
         dof = np.zeros(self.x.shape[1], dtype=np.int64)
+        dx = np.zeros_like(x_prior)
         for slot, (resid, accepted) in zip(slots, gated, strict=True):
             if not accepted.any():
                 continue
             for axis, row in enumerate(self._rows[slot.sensor]):
-                e = resid[axis] - _apply(row, self.x - x_prior)
-                nis += self._fuse(row, e, self._noise_var[slot.sensor], accepted)
+                e = resid[axis] - _apply(row, dx)
+                nis += self._fuse(row, e, self._noise_var[slot.sensor], accepted, dx)
                 dof += accepted
         fused = dof > 0
+        self.x = x_prior + dx
         self.x[2] = np.where(fused, wrap_angle(self.x[2]), self.x[2])
         self.nis = np.where(fused, nis, np.nan)
         self.nis_dof = dof
@@ -156,36 +168,37 @@ class BatchEKF:
         resid = np.array([z - _apply(row, x_prior) for z, row in zip(slot.z, rows, strict=True)])
         if slot.sensor == _HEADING:
             resid = wrap_angle(resid)
-        inside = (
-            _mahalanobis2(rows, resid, self.P, self._noise_var[slot.sensor]) <= CHI2_99[len(rows)]
-        )
+        d2 = _mahalanobis2(rows, resid, self.P, self._noise_var[slot.sensor])
+        outside = slot.delivered & (d2 > CHI2_99[len(rows)])
+        if not self._all_gated:
+            outside &= self._gate
         streak = self._streak[slot.sensor]
-        tolerated = slot.delivered & self._gate & ~inside & (streak < self._max_rejections)
-        accepted = slot.delivered & ~tolerated
-        self._streak[slot.sensor] = np.where(tolerated, streak + 1, np.where(accepted, 0, streak))
+        tolerated = outside & (streak < self._max_rejections)
+        accepted = slot.delivered ^ tolerated
+        self._streak[slot.sensor] = np.where(accepted, 0, streak + tolerated)
         self.rejected += tolerated
         return resid, accepted
 
-    def _fuse(self, row, e, r, accepted) -> np.ndarray:
-        """One scalar row into x and P where ``accepted``; returns e^2 / s (0 elsewhere)."""
+    def _fuse(self, row, e, r, accepted, dx) -> np.ndarray:
+        """One scalar row into dx (the update of x) and P where ``accepted``; returns
+        e^2 / s (0 elsewhere)."""
         ph = _apply(row, self.P)  # P h^T, (6, B)
         s = _apply(row, ph) + r
         inv_s = np.where(accepted, 1.0 / s, 0.0)
         e = np.where(accepted, e, 0.0)
-        self.x += ph * (inv_s * e)
-        self.P -= ph[:, None, :] * ph[None, :, :] * inv_s
+        gain = ph * inv_s
+        dx += gain * e
+        np.multiply(ph[:, None, :], gain[None, :, :], out=self._outer)
+        self.P -= self._outer
         return e * e * inv_s
 
 
 def _apply(row, rows):
-    """h . v along the first axis of ``rows`` for a sparse row h [(index, coefficient)]."""
+    """h . v along the first axis of ``rows`` for a sparse row h: (index, coefficient)
+    pairs, a coefficient of None standing for 1."""
     out = None
     for index, coefficient in row:
-        term = (
-            rows[index]
-            if np.isscalar(coefficient) and coefficient == 1.0
-            else (coefficient * rows[index])
-        )
+        term = rows[index] if coefficient is None else coefficient * rows[index]
         out = term if out is None else out + term
     return out
 

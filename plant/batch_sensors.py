@@ -97,7 +97,7 @@ class BatchSensors:
                 index += due
                 delivered = due & (t_s > t0 - 1e-9) & _available(spec, t_s, rows[0], rows[1])
                 truth = true_measurement(name, rows, ground_yaw_rate, half_track)
-                z = _measure(np.array(truth), draws.T, spec, SENSOR_DIMS[name])
+                z = _measure(np.array(truth), draws, spec, SENSOR_DIMS[name])
                 slots.append(SampleSlot(name, delivered, t_s, z))
         return slots
 

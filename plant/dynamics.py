@@ -255,21 +255,23 @@ def continuous_jacobians(state, params: ModelParams):
     """Jacobians A = df/ds (5 x 5) and B = df/du (5 x 2) of the nominal model at ``state``."""
     _, _, psi, v, omega = (float(c) for c in state)
     coeffs = model_coefficients(params.beta)
-    a = _state_jacobian(math.cos(psi), math.sin(psi), v, omega, coeffs, params.x_c)
+    a = np.zeros((5, 5))
+    a[:, 2:] = _state_jacobian_columns(math.cos(psi), math.sin(psi), v, omega, coeffs, params.x_c)
     b = np.zeros((5, 2))
     b[3, 0] = coeffs[2]
     b[4, 1] = coeffs[5]
     return a, b
 
 
-#: Where A = df/ds (nominal model) can be nonzero: rows and columns of its entries.
-_A_ROWS = (0, 0, 0, 1, 1, 1, 2, 3, 3, 4, 4)
-_A_COLS = (2, 3, 4, 2, 3, 4, 4, 3, 4, 3, 4)
-_A_FLAT = np.ravel_multi_index((_A_ROWS, _A_COLS), (5, 5))
+#: Nonzero entries of the psi, v, omega columns of A, as flat indices of a (5, 3) block.
+_A_COLUMN_ENTRIES = np.array([0, 1, 2, 3, 4, 5, 8, 10, 11, 13, 14])
 
 
-def _state_jacobian(cos_psi, sin_psi, v, omega, coefficients, x_c) -> np.ndarray:
-    """A = df/ds of the nominal model: (5, 5) for floats, (B, 5, 5) for arrays (B,)."""
+def _state_jacobian_columns(cos_psi, sin_psi, v, omega, coefficients, x_c) -> np.ndarray:
+    """Columns psi, v, omega of A = df/ds (nominal model); its x and y columns are zero.
+
+    (5, 3) for floats, (B, 5, 3) for arrays (B,) (a contiguous array either way).
+    """
     a3, a4, _, a5, a6, _ = coefficients
     entries = (
         -v * sin_psi - x_c * omega * cos_psi,
@@ -285,12 +287,13 @@ def _state_jacobian(cos_psi, sin_psi, v, omega, coefficients, x_c) -> np.ndarray
         -a5 * v - a6,
     )
     if isinstance(cos_psi, float):
-        a = np.zeros(25)
-        a[_A_FLAT] = entries
-        return a.reshape(5, 5)
-    a = np.zeros((*np.shape(cos_psi), 5, 5))
-    a[:, _A_ROWS, _A_COLS] = np.array(np.broadcast_arrays(*entries)).T
-    return a
+        columns = np.zeros(15)
+        columns[_A_COLUMN_ENTRIES] = entries
+        return columns.reshape(5, 3)
+    rows = np.zeros((15, len(cos_psi)))
+    for index, entry in zip(_A_COLUMN_ENTRIES, entries, strict=True):
+        rows[index] = entry
+    return np.ascontiguousarray(rows.T).reshape(-1, 5, 3)
 
 
 def jacobians(state, u, params: ModelParams, dt: float = 0.1):
@@ -325,6 +328,19 @@ def transition_matrices(psi, v, omega, coefficients, x_c, dt: float = 0.1) -> np
     """F = I + A dt + (A dt)^2/2 + (A dt)^3/6 + (A dt)^4/24 of :func:`jacobians`, for one
     robot (floats: (5, 5)) or B robots (arrays (B,), coefficients (6, B): (B, 5, 5)).
 
+    Arguments as for :func:`transition_columns`, which gives F - I in the only columns
+    where it is not zero.
+    """
+    d = transition_columns(psi, v, omega, coefficients, x_c, dt)
+    f = np.zeros((*d.shape[:-2], 5, 5))
+    f[..., :, 2:] = d
+    f += _EYE5
+    return f
+
+
+def transition_columns(psi, v, omega, coefficients, x_c, dt: float = 0.1) -> np.ndarray:
+    """Columns psi, v, omega of F - I, F of :func:`transition_matrices`: (5, 3) or (B, 5, 3).
+
     A has no x and y columns (the model is invariant to translation), so with
     C = (A dt)[:, psi:] (5 x 3) and L = C[psi:, :] (3 x 3), (A dt)^k = [0 | C L^(k-1)] and
 
@@ -344,12 +360,9 @@ def transition_matrices(psi, v, omega, coefficients, x_c, dt: float = 0.1) -> np
         Control period, s.
     """
     cos, sin = (math.cos, math.sin) if isinstance(psi, float) else (np.cos, np.sin)
-    ad = _state_jacobian(cos(psi), sin(psi), v, omega, coefficients, x_c) * dt
-    lin = ad[..., 2:, 2:]
-    series = _EYE3 + lin @ (_EYE3_2 + lin @ (_EYE3_6 + lin / 24.0))
-    f = ad * 0.0 + _EYE5
-    f[..., :, 2:] += ad[..., :, 2:] @ series
-    return f
+    c = _state_jacobian_columns(cos(psi), sin(psi), v, omega, coefficients, x_c) * dt
+    lin = np.ascontiguousarray(c[..., 2:, :])
+    return c @ (_EYE3 + lin @ (_EYE3_2 + lin @ (_EYE3_6 + lin / 24.0)))
 
 
 _EYE3, _EYE5 = np.eye(3), np.eye(5)

@@ -33,14 +33,14 @@ class DrawAhead:
 class NormalStreams:
     """Standard normals of B independent generators, ``width`` per draw, drawn ahead.
 
-    Row k of :meth:`take` is what generator k's ``standard_normal(width)`` returns next.
+    Column k of :meth:`take` is what generator k's ``standard_normal(width)`` returns next.
     """
 
     def __init__(self, n_robots: int, width: int, block: int = 256):
         self.width = width
         self.block = block
         self._generators: list[np.random.Generator | None] = [None] * n_robots
-        self._buffer = np.zeros((n_robots, block, width))
+        self._buffer = np.zeros((block, width, n_robots))
         self._next = np.full(n_robots, block)
         self._robots = np.arange(n_robots)
 
@@ -50,14 +50,19 @@ class NormalStreams:
         self._next[robot] = self.block
 
     def take(self, mask: np.ndarray | None = None) -> np.ndarray:
-        """The next draw (B, width) of the robots in ``mask`` (all if None); the rows of the
-        others are meaningless and their streams do not advance."""
-        if self._next.max() >= self.block:
-            for robot in np.flatnonzero(self._next >= self.block):
+        """The next draw (width, B) of the robots in ``mask`` (all if None); the columns of
+        the others are meaningless and their streams do not advance."""
+        nxt = self._next
+        if nxt.max() >= self.block:
+            for robot in np.flatnonzero(nxt >= self.block):
                 generator = self._generators[robot]
                 if generator is not None:
-                    self._buffer[robot] = generator.standard_normal((self.block, self.width))
-                    self._next[robot] = 0
-        draws = self._buffer[self._robots, np.minimum(self._next, self.block - 1)]
-        self._next += 1 if mask is None else mask
+                    self._buffer[:, :, robot] = generator.standard_normal((self.block, self.width))
+                    nxt[robot] = 0
+        first = nxt[0]
+        if first < self.block and (nxt == first).all():  # robots in step: a view
+            draws = self._buffer[first]
+        else:
+            draws = self._buffer[np.minimum(nxt, self.block - 1), :, self._robots].T
+        nxt += 1 if mask is None else mask
         return draws

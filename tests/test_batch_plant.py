@@ -299,12 +299,14 @@ def test_draws_ahead_continue_the_generator_sequence():
     mask = np.array([True, False])
     taken, second = [], []
     for k in range(5000):
-        taken.append(streams.take(None if k % 2 else mask)[0])
+        taken.append(streams.take(None if k % 2 else mask)[:, 0].copy())
         if k % 2:
             second.append(other.standard_normal(3))
     np.testing.assert_array_equal(taken, expected)
     streams.seed(1, np.random.default_rng(10))
-    np.testing.assert_array_equal([streams.take(~mask)[1] for _ in range(len(second))], second)
+    np.testing.assert_array_equal(
+        [streams.take(~mask)[:, 1].copy() for _ in range(len(second))], second
+    )
 
 
 # --- dynamics in rows and the compiled kernels ------------------------------------------------
