@@ -151,10 +151,11 @@ class BatchEKF:
         for slot, (resid, accepted) in zip(slots, gated, strict=True):
             if not accepted.any():
                 continue
+            weight = accepted.astype(float)
             for axis, row in enumerate(self._rows[slot.sensor]):
                 e = resid[axis] - _apply(row, dx)
-                nis += self._fuse(row, e, self._noise_var[slot.sensor], accepted, dx)
-                dof += accepted
+                nis += self._fuse(row, e, self._noise_var[slot.sensor], weight, dx)
+            dof += len(resid) * accepted
         fused = dof > 0
         self.x = x_prior + dx
         self.x[2] = np.where(fused, wrap_angle(self.x[2]), self.x[2])
@@ -179,13 +180,11 @@ class BatchEKF:
         self.rejected += tolerated
         return resid, accepted
 
-    def _fuse(self, row, e, r, accepted, dx) -> np.ndarray:
-        """One scalar row into dx (the update of x) and P where ``accepted``; returns
-        e^2 / s (0 elsewhere)."""
+    def _fuse(self, row, e, r, weight, dx) -> np.ndarray:
+        """One scalar row into dx (the update of x) and P for the robots of weight 1 (0 for
+        the others); returns e^2 / s (0 where the weight is 0). e is finite everywhere."""
         ph = _apply(row, self.P)  # P h^T, (6, B)
-        s = _apply(row, ph) + r
-        inv_s = np.where(accepted, 1.0 / s, 0.0)
-        e = np.where(accepted, e, 0.0)
+        inv_s = weight / (_apply(row, ph) + r)
         gain = ph * inv_s
         dx += gain * e
         np.multiply(ph[:, None, :], gain[None, :, :], out=self._outer)

@@ -63,7 +63,7 @@ class EKFConfig:
         is about 0.25 s, so the one-period error is below 1e-5 of the state).
     backend : {"fast", "filterpy"}
         Linear algebra of the update: "filterpy" is the reference implementation, "fast"
-        the same update in one small solve (equal to rounding, about 1e-15).
+        the same update through one small Cholesky factor (equal to rounding, ~1e-15).
     """
 
     process_std: tuple = (0.02, 0.02, 0.01, 0.02, 0.03, 0.0002)
@@ -202,8 +202,10 @@ class SSMREKF:
         """The update of :meth:`update` with all priors in one product and one solve.
 
         Residuals y = z - H x and S = H P H^T + R of every delivered axis at once; the
-        gate reads each measurement's block of S; with K^T = S^-1 (P H^T)^T for the
-        accepted axes, x <- x + P H^T S^-1 y and P <- P - P H^T S^-1 H P, symmetrised.
+        gate reads each measurement's block of S. For the accepted axes, with W = S^-1 H P
+        and w = S^-1 y from one Cholesky factor of S: x <- x + P H^T w,
+        P <- P - P H^T W, NIS = y^T w. (Solving with the factor of one triangle matters:
+        an LU solve of S lets rounding's asymmetric part of P grow without bound.)
         """
         if not measurements:
             self.last_nis = None
@@ -228,15 +230,16 @@ class SSMREKF:
             return 0
         if len(keep) < len(y):
             ph, s = ph[:, keep], s[np.ix_(keep, keep)]
-        y_kept = np.array([y[k] for k in keep])
-        w = _solve_spd(s, np.vstack((ph, y_kept)).T)  # [S^-1 H P | S^-1 y]
+        rhs = np.empty((len(keep), 7), order="F")
+        rhs[:, :6] = ph.T
+        rhs[:, 6] = [y[k] for k in keep]
+        w = _solve_spd(s, rhs)  # S^-1 [H P | y]
         s_inv_y = w[:, 6]
         x = (self._x + ph @ s_inv_y).tolist()
         x[2] = wrap_angle(x[2])
         self._x = np.array(x)
-        p = self._p - ph @ w[:, :6]
-        self._p = 0.5 * (p + p.T)  # without it, rounding's asymmetric part grows through S
-        self.last_nis = (float(y_kept @ s_inv_y), len(keep))
+        self._p = self._p - ph @ w[:, :6]
+        self.last_nis = (float(rhs[:, 6] @ s_inv_y), len(keep))
         return accepted
 
     def _stacked(self, sensors: tuple[str, ...]):
@@ -275,10 +278,16 @@ class SSMREKF:
 
 
 def _solve_spd(s: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """S^-1 rhs for a symmetric positive definite S (LAPACK dposv: Cholesky, small-call
-    overhead); a general LU solve if S is not positive definite."""
+    """S^-1 rhs for the innovation covariance S (symmetric positive definite) by LAPACK
+    dposv: a Cholesky factor of one triangle of S, in one call of small overhead (and, for
+    these sizes, on one thread)."""
     _, solution, info = lapack.dposv(s, rhs)
-    return solution if info == 0 else np.linalg.solve(s, rhs)
+    if info != 0:
+        raise FloatingPointError(
+            "EKF innovation covariance S = H P H^T + R is not positive definite "
+            "(a sensor with zero noise_std?)"
+        )
+    return solution
 
 
 def mahalanobis2(resid, s):

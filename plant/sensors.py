@@ -76,9 +76,12 @@ class SensorSpec:
         """Whether the sensor delivers at time t (s) and position (x, y) (m)."""
         if not self.enabled:
             return False
-        if any(t0 <= t < t1 for t0, t1 in self.dropout_windows):
+        if self.dropout_windows and any(t0 <= t < t1 for t0, t1 in self.dropout_windows):
             return False
-        return not any(x0 <= x <= x1 and y0 <= y <= y1 for x0, x1, y0, y1 in self.dropout_zones)
+        return not (
+            self.dropout_zones
+            and any(x0 <= x <= x1 and y0 <= y <= y1 for x0, x1, y0, y1 in self.dropout_zones)
+        )
 
 
 @dataclass(frozen=True)

@@ -469,8 +469,8 @@ def test_fast_ekf_backend_reproduces_filterpy_over_a_square_run():
     assert [n is None for n in fast_nis] == [n is None for n in ref_nis]
     both = [(a, b) for a, b in zip(fast_nis, ref_nis, strict=True) if a is not None]
     assert all(a[1] == b[1] and a[0] == pytest.approx(b[0], rel=1e-9) for a, b in both)
-    p = fast_ekf._p
-    assert np.abs(p - p.T).max() < 1e-18 * np.abs(p).max()
+    p = fast_ekf._p  # rounding's asymmetric part must not grow (it did through an LU of S)
+    assert np.abs(p - p.T).max() < 1e-12 * np.abs(p).max()
 
 
 def test_numba_kernel_plant_is_bit_identical():
