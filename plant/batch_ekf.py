@@ -142,7 +142,7 @@ class BatchEKF:
 
     def update(self, slots: list[SampleSlot]) -> None:
         """Gate every delivered sample at the prior, then fuse the accepted ones."""
-        x_prior = self.x.copy()
+        x_prior = self.x  # x stays the prior until the end: the rows update dx
         gated = [self._gate_slot(slot, x_prior) for slot in slots]
         self.last_gating = gated
         nis = np.zeros(self.x.shape[1])

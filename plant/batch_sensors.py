@@ -44,6 +44,8 @@ class _SpecArrays(NamedTuple):
     enabled: np.ndarray
     windows: np.ndarray  # (B, W, 2): t_start, t_end
     zones: np.ndarray  # (B, Z, 4): x_min, x_max, y_min, y_max
+    always_available: bool  # every robot's sensor enabled, without windows or zones
+    has_outliers: bool  # some robot's outlier_prob > 0
 
 
 class BatchSensors:
@@ -84,20 +86,25 @@ class BatchSensors:
             Robots that sample now (default all); the others' clocks and streams stay.
         """
         slots = []
+        end, start = t1 + 1e-9, t0 - 1e-9
         for name in SENSORS:
             spec, index = self._specs[name], self._sample_index[name]
+            truth = None
             while True:
                 t_s = index / spec.rate
-                due = t_s <= t1 + 1e-9
+                due = t_s <= end
                 if mask is not None:
                     due &= mask
                 if not due.any():
                     break
                 draws = self._streams[name].take(due)
                 index += due
-                delivered = due & (t_s > t0 - 1e-9) & _available(spec, t_s, rows[0], rows[1])
-                truth = true_measurement(name, rows, ground_yaw_rate, half_track)
-                z = _measure(np.array(truth), draws, spec, SENSOR_DIMS[name])
+                delivered = due & (t_s > start)
+                if not spec.always_available:
+                    delivered &= _available(spec, t_s, rows[0], rows[1])
+                if truth is None:
+                    truth = np.array(true_measurement(name, rows, ground_yaw_rate, half_track))
+                z = _measure(truth, draws, spec, SENSOR_DIMS[name])
                 slots.append(SampleSlot(name, delivered, t_s, z))
         return slots
 
@@ -106,6 +113,8 @@ def _measure(truth, draws, spec: _SpecArrays, dim: int) -> np.ndarray:
     """truth + bias + N(0, noise_std^2), plus N(0, outlier_std^2) where the last draw is
     below the outlier quantile (as ``SensorSuite._draw``); draws is (2 dim + 1, B)."""
     z = truth + (draws[:dim] * spec.noise_std + spec.bias)
+    if not spec.has_outliers:
+        return z
     outlier = draws[-1] < spec.outlier_quantile
     return np.where(outlier, z + draws[dim:-1] * spec.outlier_std, z)
 
@@ -133,13 +142,16 @@ def _spec_arrays(specs) -> _SpecArrays:
     for k, s in enumerate(specs):
         windows[k, : len(s.dropout_windows)] = s.dropout_windows or np.empty((0, 2))
         zones[k, : len(s.dropout_zones)] = s.dropout_zones or np.empty((0, 4))
+    enabled = np.array([s.enabled for s in specs])
     return _SpecArrays(
         rate=np.array([s.rate_hz for s in specs]),
         noise_std=np.array([s.noise_std for s in specs]),
         bias=np.array([s.bias for s in specs]),
         outlier_quantile=np.array([float(ndtri(s.outlier_prob)) for s in specs]),
         outlier_std=np.array([s.outlier_std for s in specs]),
-        enabled=np.array([s.enabled for s in specs]),
+        enabled=enabled,
         windows=windows,
         zones=zones,
+        always_available=bool(enabled.all()) and not n_windows and not n_zones,
+        has_outliers=any(s.outlier_prob > 0 for s in specs),
     )
