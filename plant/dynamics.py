@@ -175,24 +175,33 @@ def rk4_step_scalar(
 
     ``kernel="numba"`` runs :func:`plant.kernels.rk4_scalar`, the same numbers bit for bit.
     """
+    step = scalar_stepper(params, kernel)
+    floats = (tuple(map(float, state)), (float(u[0]), float(u[1])), tuple(map(float, slip)))
+    return step(*floats, dt, substeps)
+
+
+def scalar_stepper(params: ModelParams, kernel: str = "numpy") -> Callable:
+    """:func:`rk4_step_scalar` with the parameters and the kernel bound, for a plant's loop:
+    ``step(state, u, slip, dt, substeps)`` with tuples of floats (5, 2 and 6)."""
     coeffs = model_coefficients(params.beta)
+    x_c = params.x_c
     if kernel == "numba":
         from plant import kernels
 
-        return kernels.rk4_scalar(
-            tuple(map(float, state)),
-            (float(u[0]), float(u[1])),
-            coeffs,
-            params.x_c,
-            tuple(map(float, slip)),
-            dt,
-            substeps,
-        )
+        compiled = kernels.rk4_scalar
 
-    def f(comps):
-        return _FLOAT_RHS(comps, u, coeffs, params.x_c, slip)
+        def step(state, u, slip, dt, substeps):
+            return compiled(state, u, coeffs, x_c, slip, dt, substeps)
 
-    return _rk4(f, tuple(state), dt / substeps, substeps)
+        return step
+
+    def step(state, u, slip, dt, substeps):
+        def f(comps):
+            return _FLOAT_RHS(comps, u, coeffs, x_c, slip)
+
+        return _rk4(f, state, dt / substeps, substeps)
+
+    return step
 
 
 def _rk4(f: Callable, comps, h: float, substeps: int) -> tuple:

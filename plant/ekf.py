@@ -22,7 +22,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.linalg import lapack
 
-from plant.dynamics import model_coefficients, rk4_step_scalar, transition_matrices
+from plant.dynamics import NO_SLIP, model_coefficients, scalar_stepper, transition_columns
 from plant.params import ModelParams
 from plant.sensors import SENSOR_DIMS, Measurement, SensorConfig
 
@@ -31,6 +31,7 @@ EKF_BACKENDS = ("fast", "filterpy")
 #: chi-square 99 % quantiles for 1 and 2 degrees of freedom.
 CHI2_99 = {1: 6.635, 2: 9.210}
 _HEADING_ROWS = {"heading"}
+_EYE6 = np.eye(6)
 
 
 def wrap_angle(a):
@@ -105,6 +106,7 @@ class SSMREKF:
         self.kernel = kernel
         self.half_track = params.geometry.half_track
         self._coefficients = model_coefficients(params.beta)
+        self._rk4 = scalar_stepper(params, kernel)
         self._h = _measurement_jacobians(self.half_track)
         self._r = {
             name: np.eye(SENSOR_DIMS[name]) * spec.noise_std**2
@@ -145,18 +147,11 @@ class SSMREKF:
     def predict(self, u) -> None:
         """Propagate over one period with the applied input u = [u_v, u_omega]."""
         x = self._x.tolist()  # Python floats: scalar arithmetic is much faster
-        f = self._f
-        f[:5, :5] = transition_matrices(
-            x[2], x[3], x[4], self._coefficients, self.params.x_c, self.dt
-        )
-        nxt = rk4_step_scalar(
-            x[:5],
-            (float(u[0]), float(u[1])),
-            self.params,
-            dt=self.dt,
-            substeps=self.config.predict_substeps,
-            kernel=self.kernel,
-        )
+        f = self._f  # F - I is zero but in rows 0-4 of columns 2-4
+        d = transition_columns(x[2], x[3], x[4], self._coefficients, self.params.x_c, self.dt)
+        np.add(d, _EYE6[:5, 2:5], out=f[:5, 2:5])
+        u = (float(u[0]), float(u[1]))
+        nxt = self._rk4(tuple(x[:5]), u, NO_SLIP, self.dt, self.config.predict_substeps)
         self._x = np.array([*nxt[:2], wrap_angle(nxt[2]), *nxt[3:], x[5]])
         self._p = f @ self._p @ f.T + self._q
 

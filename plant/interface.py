@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from plant.dynamics import KERNELS, rk4_step_scalar
+from plant.dynamics import KERNELS, scalar_stepper
 from plant.ekf import SSMREKF, EKFConfig
 from plant.params import ModelParams
 from plant.sensors import Measurement, SensorConfig, SensorSuite
@@ -110,6 +110,7 @@ class Plant:
         self._ekf = (
             SSMREKF(p.params, p.sensors, p.ekf, p.dt, self.kernel) if p.estimator == "ekf" else None
         )
+        self._rk4 = scalar_stepper(p.params, self.kernel)
         self._state: tuple | None = None
         self._step_index = 0
         self._wheel_pos = tuple(
@@ -156,9 +157,7 @@ class Plant:
         noise = self._unevenness.step(patch.unevenness_bandwidth, p.dt)
         slip = patch.slip_vector(noise[0], noise[1])
         t0 = self.t
-        self._state = rk4_step_scalar(
-            self._state, u, p.params, slip, p.dt, p.substeps, kernel=self.kernel
-        )
+        self._state = self._rk4(self._state, u, slip, p.dt, p.substeps)
         self._step_index += 1
         if not all(math.isfinite(s) for s in self._state):
             raise FloatingPointError(f"plant state diverged at t={self.t:.1f} s: {self._state}")

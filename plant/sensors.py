@@ -152,21 +152,25 @@ class SensorSuite:
     def sample(self, t0: float, t1: float, state, ground_yaw_rate: float) -> list[Measurement]:
         """Measurements of every sensor whose sample times fall in (t0, t1] (t1 at t0 == 0)."""
         out = []
+        end, start = t1 + 1e-9, t0 - 1e-9
         for name, spec in self._specs.items():
-            while (t_s := self._sample_index[name] / spec.rate_hz) <= t1 + 1e-9:
-                self._sample_index[name] += 1
+            index = self._sample_index[name]
+            while (t_s := index / spec.rate_hz) <= end:
+                index += 1
                 z = self._draw(name, spec, state, ground_yaw_rate)
-                if t_s > t0 - 1e-9 and spec.available(t_s, state[0], state[1]):
+                if t_s > start and spec.available(t_s, state[0], state[1]):
                     out.append(Measurement(name, t_s, np.array(z)))
+            self._sample_index[name] = index
         return out
 
     def _draw(self, name, spec: SensorSpec, state, ground_yaw_rate) -> list[float]:
         """One sample: truth + bias + N(0, noise_std^2), plus N(0, outlier_std^2) with
         probability outlier_prob (decided by a third standard normal below its quantile)."""
-        dim = SENSOR_DIMS[name]
         draws = self._draws[name].next()
         z = true_measurement(name, state, ground_yaw_rate, self.half_track)
-        z = [zi + (d * spec.noise_std + spec.bias) for zi, d in zip(z, draws)]
+        std, bias = spec.noise_std, spec.bias
+        z = [zi + (d * std + bias) for zi, d in zip(z, draws)]
         if draws[-1] < self._outlier_quantile[name]:
+            dim = len(z)
             z = [zi + d * spec.outlier_std for zi, d in zip(z, draws[dim:-1])]
         return z
