@@ -54,11 +54,8 @@ class NormalStreams:
         the others are meaningless and their streams do not advance."""
         nxt = self._next
         if nxt.max() >= self.block:
-            for robot in np.flatnonzero(nxt >= self.block):
-                generator = self._generators[robot]
-                if generator is not None:
-                    self._buffer[:, :, robot] = generator.standard_normal((self.block, self.width))
-                    nxt[robot] = 0
+            due = np.flatnonzero(nxt >= self.block)
+            self._refill([r for r in due if self._generators[r] is not None])
         first = nxt[0]
         if first < self.block and (nxt == first).all():  # robots in step: a view
             draws = self._buffer[first]
@@ -66,3 +63,15 @@ class NormalStreams:
             draws = self._buffer[np.minimum(nxt, self.block - 1), :, self._robots].T
         nxt += 1 if mask is None else mask
         return draws
+
+    def _refill(self, robots: list[int]) -> None:
+        """Draw the next block of these robots: contiguous per robot, then one transposed
+        copy into the (block, width, B) buffer."""
+        if not robots:
+            return
+        fresh = np.empty((len(robots), self.block, self.width))
+        for row, robot in zip(fresh, robots, strict=True):
+            self._generators[robot].standard_normal((self.block, self.width), out=row)
+        target = slice(None) if len(robots) == len(self._generators) else robots
+        self._buffer[:, :, target] = fresh.transpose(1, 2, 0)
+        self._next[robots] = 0
