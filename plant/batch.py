@@ -3,7 +3,8 @@
 Usage::
 
     from plant.batch import BatchPlant
-    from plant.interface import PlantConfig, resolve_kernel
+    from plant import kernels
+from plant.interface import PlantConfig
     from plant.terrain import Terrain
 
     plants = BatchPlant([PlantConfig(terrain=Terrain.from_preset("mud"))] * 256)
@@ -32,10 +33,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from plant import kernels
 from plant.batch_ekf import BatchEKF
 from plant.batch_sensors import SENSORS, BatchSensors, SampleSlot
 from plant.dynamics import model_coefficients, rk4_step_rows
-from plant.interface import PlantConfig, resolve_kernel
+from plant.interface import PlantConfig
 from plant.sensors import SENSOR_DIMS
 from plant.streams import NormalStreams
 from plant.terrain import (
@@ -53,11 +55,18 @@ MEASUREMENT_AXES = tuple(
     for name, dim in SENSOR_DIMS.items()
     for axis in range(dim)
 )
-_AXIS_SLICES = {}
-_start = 0
-for _name, _dim in SENSOR_DIMS.items():
-    _AXIS_SLICES[_name] = slice(_start, _start + _dim)
-    _start += _dim
+
+
+def _axis_slices() -> dict[str, slice]:
+    """Each sensor's columns among :data:`MEASUREMENT_AXES`."""
+    out, start = {}, 0
+    for name, dim in SENSOR_DIMS.items():
+        out[name] = slice(start, start + dim)
+        start += dim
+    return out
+
+
+_AXIS_SLICES = _axis_slices()
 
 
 class BatchStep(NamedTuple):
@@ -115,7 +124,7 @@ class BatchPlant:
     ):
         configs = _config_list(configs, n_robots)
         self.n_robots = len(configs)
-        self.kernel = resolve_kernel(kernel)
+        self.kernel = kernels.resolve(kernel)
         first = configs[0]
         self.dt, self.substeps = first.dt, first.substeps
         self._predict_substeps = first.ekf.predict_substeps

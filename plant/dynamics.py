@@ -1,4 +1,4 @@
-"""SSMR dynamics (paper Eq. 10) with terrain slip, from one definition for NumPy, floats and CasADi.
+"""SSMR dynamics (paper Eq. 10) with terrain slip, one definition for NumPy, floats, CasADi, numba.
 
 State ``s = [x, y, psi, v, omega]``: position of the reference point in the world frame (m),
 heading (rad), and the traction speeds that the robot's low-level speed loops regulate:

@@ -210,13 +210,19 @@ class SSMREKF:
         ph = self._p @ h.T
         s = h @ ph + r
         s_list = s.tolist()
+        gate = self.config.gate
         keep, accepted = [], 0
         for m, rows in zip(measurements, axes, strict=True):
-            if m.sensor in _HEADING_ROWS:
-                y[rows[0]] = wrap_angle(y[rows[0]])
-            block = [[s_list[a][b] for b in rows] for a in rows]
-            resid = [y[a] for a in rows]
-            inside = not self.config.gate or mahalanobis2(resid, block) <= CHI2_99[len(rows)]
+            a = rows[0]
+            if len(rows) == 1:
+                if m.sensor in _HEADING_ROWS:
+                    y[a] = wrap_angle(y[a])
+                resid, block = (y[a],), ((s_list[a][a],),)
+            else:  # two axes, a and a + 1
+                s_a, s_b = s_list[a], s_list[a + 1]
+                resid = (y[a], y[a + 1])
+                block = ((s_a[a], s_a[a + 1]), (s_b[a], s_b[a + 1]))
+            inside = not gate or mahalanobis2(resid, block) <= CHI2_99[len(rows)]
             if self._accept(m.sensor, inside):
                 keep.extend(rows)
                 accepted += 1
@@ -224,10 +230,10 @@ class SSMREKF:
             self.last_nis = None
             return 0
         if len(keep) < len(y):
-            ph, s = ph[:, keep], s[np.ix_(keep, keep)]
+            ph, s, y = ph[:, keep], s[np.ix_(keep, keep)], [y[k] for k in keep]
         rhs = np.empty((len(keep), 7), order="F")
         rhs[:, :6] = ph.T
-        rhs[:, 6] = [y[k] for k in keep]
+        rhs[:, 6] = y
         w = _solve_spd(s, rhs)  # S^-1 [H P | y]
         s_inv_y = w[:, 6]
         x = (self._x + ph @ s_inv_y).tolist()
@@ -243,7 +249,7 @@ class SSMREKF:
         if sensors not in self._stacks:
             axes, start = [], 0
             for name in sensors:
-                axes.append(range(start, start + SENSOR_DIMS[name]))
+                axes.append(tuple(range(start, start + SENSOR_DIMS[name])))
                 start += SENSOR_DIMS[name]
             h = np.vstack([self._h[name] for name in sensors])
             self._stacks[sensors] = (h, _block_diag([self._r[name] for name in sensors]), axes)

@@ -24,7 +24,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from plant.dynamics import KERNELS, scalar_stepper
+from plant import kernels
+from plant.dynamics import scalar_stepper
 from plant.ekf import SSMREKF, EKFConfig
 from plant.params import ModelParams
 from plant.sensors import Measurement, SensorConfig, SensorSuite
@@ -106,7 +107,7 @@ class Plant:
     def __init__(self, config: PlantConfig | None = None, kernel: str = "auto"):
         self.config = config or PlantConfig()
         p = self.config
-        self.kernel = resolve_kernel(kernel)
+        self.kernel = kernels.resolve(kernel)
         self._ekf = (
             SSMREKF(p.params, p.sensors, p.ekf, p.dt, self.kernel) if p.estimator == "ekf" else None
         )
@@ -201,19 +202,6 @@ class Plant:
             self._state[3], self._state[4], ground, *self._wheel_pos, self.config.params.x_c
         )
         return PlantStep(self.t, state, estimate, cov, measurements, wheels, patch, u)
-
-
-def resolve_kernel(kernel: str) -> str:
-    """ "auto" -> "numba" when it is installed, else "numpy"; checks the name."""
-    from plant import kernels
-
-    if kernel == "auto":
-        return "numba" if kernels.AVAILABLE else "numpy"
-    if kernel not in KERNELS:
-        raise ValueError(f"unknown kernel {kernel!r}; choose 'auto' or one of {KERNELS}")
-    if kernel == "numba" and not kernels.AVAILABLE:
-        raise ValueError("kernel 'numba' needs the optional 'fast' extra (numba is not installed)")
-    return kernel
 
 
 def _checked_vector(value, n: int, what: str) -> np.ndarray:

@@ -27,7 +27,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from plant.dynamics import make_rhs
+from plant.dynamics import KERNELS, make_rhs
 
 try:
     import numba
@@ -66,15 +66,24 @@ _C1, _C2, _C3 = _split(_HALF_PI, 33, 3)
 _L1, _L2 = _split(_LN2, 32, 2)
 _TWO_OVER_PI = float(1 / _HALF_PI)
 _INV_LN2 = float(1 / _LN2)
-#: Taylor coefficients: sin r = r + r z (S1 + z (S2 + ...)), z = r^2, S_k = (-1)^k/(2k+1)!
-_S = tuple(float(Fraction((-1) ** k, math.factorial(2 * k + 1))) for k in range(1, 9))
-#: cos r = 1 - z/2 + z^2 (K2 + z (K3 + ...)), K_k = (-1)^k/(2k)!
-_K = tuple(float(Fraction((-1) ** k, math.factorial(2 * k))) for k in range(2, 10))
-#: expm1 r = r + r^2 (E2 + r (E3 + ...)), E_k = 1/k!
-_E = tuple(float(Fraction(1, math.factorial(k))) for k in range(2, 14))
+#: Taylor coefficients, highest power first (for :func:`_horner`), in the variable z = r^2
+#: for sin r = r + r z S(z), S = sum (-1)^k/(2k+1)! z^(k-1), k = 1..8, and for
+#: cos r = 1 - z/2 + z^2 K(z), K = sum (-1)^k/(2k)! z^(k-2), k = 2..9; in r for
+#: expm1 r = r + r^2 E(r), E = sum r^(k-2)/k!, k = 2..13.
+_S = tuple(float(Fraction((-1) ** k, math.factorial(2 * k + 1))) for k in range(8, 0, -1))
+_K = tuple(float(Fraction((-1) ** k, math.factorial(2 * k))) for k in range(9, 1, -1))
+_E = tuple(float(Fraction(1, math.factorial(k))) for k in range(13, 1, -1))
 #: 2^-k for the exponent of expm1 (n >= -64 since 2 |t| <= 44).
 _POW2 = np.array([2.0**-k for k in range(66)])
 _TANH_ONE = 22.0
+
+
+def _horner(coefficients, x):
+    """c_0 x^(n-1) + ... + c_(n-1), coefficients highest power first."""
+    acc = coefficients[0]
+    for c in coefficients[1:]:
+        acc = acc * x + c
+    return acc
 
 
 def _reduce(x):
@@ -82,16 +91,8 @@ def _reduce(x):
     j = math.floor(x * _TWO_OVER_PI + 0.5)
     r = ((x - j * _C1) - j * _C2) - j * _C3
     z = r * r
-    s1, s2, s3, s4, s5, s6, s7, s8 = _S
-    k2, k3, k4, k5, k6, k7, k8, k9 = _K
-    sin_r = r + r * z * (
-        s1 + z * (s2 + z * (s3 + z * (s4 + z * (s5 + z * (s6 + z * (s7 + z * s8))))))
-    )
-    cos_r = (
-        1.0
-        - 0.5 * z
-        + z * z * (k2 + z * (k3 + z * (k4 + z * (k5 + z * (k6 + z * (k7 + z * (k8 + z * k9)))))))
-    )
+    sin_r = r + r * z * _horner(_S, z)
+    cos_r = 1.0 - 0.5 * z + z * z * _horner(_K, z)
     return np.int64(j) & 3, sin_r, cos_r
 
 
@@ -111,30 +112,8 @@ def _tanh(x):
     y = -2.0 * min(abs(x), _TANH_ONE)
     n = math.floor(y * _INV_LN2 + 0.5)
     r = (y - n * _L1) - n * _L2
-    e2, e3, e4, e5, e6, e7, e8, e9, e10, e11, e12, e13 = _E
-    p = r + r * r * (
-        e2
-        + r
-        * (
-            e3
-            + r
-            * (
-                e4
-                + r
-                * (
-                    e5
-                    + r
-                    * (
-                        e6
-                        + r
-                        * (e7 + r * (e8 + r * (e9 + r * (e10 + r * (e11 + r * (e12 + r * e13))))))
-                    )
-                )
-            )
-        )
-    )
     scale = _POW2[np.int64(-n)]
-    m = scale * p + (scale - 1.0)
+    m = scale * (r + r * r * _horner(_E, r)) + (scale - 1.0)
     return math.copysign(-m / (2.0 + m), x)
 
 
@@ -214,6 +193,7 @@ def _make_rk4_scalar(rhs, stage):
 
 if AVAILABLE:
     _inline = numba.njit(inline="always", error_model="numpy")
+    _horner = _inline(_horner)
     _reduce = _inline(_reduce)
     sin, cos, tanh = _inline(_sin), _inline(_cos), _inline(_tanh)
     _rk4_rows_inplace = numba.njit(error_model="numpy")(
@@ -222,6 +202,17 @@ if AVAILABLE:
     _rk4_scalar = numba.njit(error_model="numpy")(
         _make_rk4_scalar(_inline(make_rhs(math.cos, math.sin, math.tanh)), _inline(_stage))
     )
+
+
+def resolve(kernel: str) -> str:
+    """The RK4 kernel to use: "auto" gives "numba" when it is installed, else "numpy"."""
+    if kernel == "auto":
+        return "numba" if AVAILABLE else "numpy"
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown kernel {kernel!r}; choose 'auto' or one of {KERNELS}")
+    if kernel == "numba" and not AVAILABLE:
+        raise ValueError("kernel 'numba' needs the optional 'fast' extra (numba is not installed)")
+    return kernel
 
 
 def in_range(psi) -> bool:
