@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
@@ -83,9 +84,22 @@ class EKFConfig:
                 raise ValueError(f"EKF {name} needs 6 finite values >= 0, got {values}")
 
 
+class LastUpdate(NamedTuple):
+    """The gain and innovation of the fast backend's last update, under filterpy's names.
+
+    K : (6, m) Kalman gain P H^T S^-1. y : (m, 1) innovation z - H x of the fused axes.
+    """
+
+    K: np.ndarray
+    y: np.ndarray
+
+
 class SSMREKF:
     """The estimator every controller sees. Build, ``reset(x0_true, rng)``, then each period
     ``predict(u)`` and ``update(measurements)``.
+
+    ``filter`` is the filterpy filter (backend "filterpy") or the :class:`LastUpdate` of the
+    fast backend; ``filter.K @ filter.y`` is the last update's correction either way.
 
     ``config.backend`` picks the update's linear algebra: "filterpy" (the reference) or
     "fast" (the same stacked update with one small solve, no inverse or copies; equal to
@@ -240,6 +254,7 @@ class SSMREKF:
         x[2] = wrap_angle(x[2])
         self._x = np.array(x)
         self._p = self._p - ph @ w[:, :6]
+        self.filter = LastUpdate(w[:, :6].T, rhs[:, 6:])  # K = P H^T S^-1, y
         self.last_nis = (float(rhs[:, 6] @ s_inv_y), len(keep))
         return accepted
 

@@ -456,7 +456,10 @@ def _backend_run(backend, kernel, steps):
     trace, nis = [], []
     for k in range(steps):
         out = plant.step([0.5, 0.4 * math.sin(0.02 * k)])
-        trace.append(np.concatenate([out.state, out.estimate, out.covariance.ravel()]))
+        correction = np.zeros(6)
+        if plant.estimator.last_nis is not None:
+            correction = (plant.estimator.filter.K @ plant.estimator.filter.y)[:, 0]
+        trace.append(np.concatenate([out.state, out.estimate, out.covariance.ravel(), correction]))
         nis.append(plant.estimator.last_nis)
     return np.array(trace), nis, plant.estimator
 
