@@ -14,7 +14,7 @@ PYTHON ?= python3
 VENV ?= .venv
 TORCH ?= torch==2.13.0
 TORCH_PIP_ARGS ?=
-EXTRAS ?= dev,deploy,tune,cluster
+EXTRAS ?= dev,deploy,tune,cluster,fast
 
 BIN := $(VENV)/bin
 SETTINGS := $(TORCH) $(TORCH_PIP_ARGS) $(EXTRAS)

@@ -1,4 +1,4 @@
-"""SSMR dynamics (paper Eq. 10) with terrain slip, from one definition for NumPy, floats and CasADi.
+"""SSMR dynamics (paper Eq. 10) with terrain slip, one definition for NumPy, floats, CasADi, numba.
 
 State ``s = [x, y, psi, v, omega]``: position of the reference point in the world frame (m),
 heading (rad), and the traction speeds that the robot's low-level speed loops regulate:
@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -39,33 +38,42 @@ SLIP_NAMES = ("slip_ratio", "yaw_slip", "lateral_drift", "rolling_resistance", "
 ROLLING_V_EPS = 0.02
 #: Zero slip, the nominal model.
 NO_SLIP = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+#: Implementations of the batched RK4 (:func:`rk4_step_rows`).
+KERNELS = ("numpy", "numba")
 
-_FLOAT_MATH = SimpleNamespace(cos=math.cos, sin=math.sin, tanh=math.tanh)
-_NUMPY_MATH = SimpleNamespace(cos=np.cos, sin=np.sin, tanh=np.tanh)
 
+def make_rhs(cos, sin, tanh) -> Callable:
+    """The one definition of the model, for the given ``cos``, ``sin`` and ``tanh``.
 
-def rhs_components(s, u, coefficients, x_c, slip, lib):
-    """The one definition of the model: time derivatives as a tuple of 5 expressions.
-
-    ``s``, ``u``, ``slip`` are sequences of components (floats, NumPy arrays of any common
-    shape, or CasADi symbols); ``coefficients`` come from :func:`model_coefficients`;
-    ``lib`` supplies ``cos``, ``sin`` and ``tanh`` for that type.
+    Returns ``components(s, u, coefficients, x_c, slip)``: the time derivatives as a tuple
+    of 5 expressions. ``s``, ``u``, ``slip`` are sequences of components (floats, NumPy
+    arrays of any common shape, or CasADi symbols); ``coefficients`` come from
+    :func:`model_coefficients`. The functions are free variables of the closure, so the
+    numba kernels (:mod:`plant.kernels`) compile this same closure.
     """
-    _, _, psi, v, omega = s
-    u_v, u_omega = u
-    a3, a4, a_u, a5, a6, a_w = coefficients
-    i_long, i_yaw, v_drift, c_roll, d_v, d_omega = slip
-    u_g = (1.0 - i_long) * v
-    r_g = (1.0 - i_yaw) * omega
-    w_g = x_c * r_g + v_drift
-    cos_psi, sin_psi = lib.cos(psi), lib.sin(psi)
-    return (
-        u_g * cos_psi - w_g * sin_psi,
-        u_g * sin_psi + w_g * cos_psi,
-        r_g,
-        a3 * omega * omega - a4 * v + a_u * u_v - c_roll * lib.tanh(v / ROLLING_V_EPS) + d_v,
-        -a5 * v * omega - a6 * omega + a_w * u_omega + d_omega,
-    )
+
+    def components(s, u, coefficients, x_c, slip):
+        _, _, psi, v, omega = s
+        u_v, u_omega = u
+        a3, a4, a_u, a5, a6, a_w = coefficients
+        i_long, i_yaw, v_drift, c_roll, d_v, d_omega = slip
+        u_g = (1.0 - i_long) * v
+        r_g = (1.0 - i_yaw) * omega
+        w_g = x_c * r_g + v_drift
+        cos_psi, sin_psi = cos(psi), sin(psi)
+        return (
+            u_g * cos_psi - w_g * sin_psi,
+            u_g * sin_psi + w_g * cos_psi,
+            r_g,
+            a3 * omega * omega - a4 * v + a_u * u_v - c_roll * tanh(v / ROLLING_V_EPS) + d_v,
+            -a5 * v * omega - a6 * omega + a_w * u_omega + d_omega,
+        )
+
+    return components
+
+
+_FLOAT_RHS = make_rhs(math.cos, math.sin, math.tanh)
+_NUMPY_RHS = make_rhs(np.cos, np.sin, np.tanh)
 
 
 def model_coefficients(beta) -> tuple:
@@ -106,13 +114,8 @@ def rhs(state, u, params: ModelParams, slip=NO_SLIP) -> np.ndarray:
     array, shape (..., 5)
     """
     state, u, slip = _as_batch(state, u, slip)
-    comps = rhs_components(
-        _split(state),
-        _split(u),
-        model_coefficients(params.beta),
-        params.x_c,
-        _split(slip),
-        _NUMPY_MATH,
+    comps = _NUMPY_RHS(
+        _split(state), _split(u), model_coefficients(params.beta), params.x_c, _split(slip)
     )
     return np.stack(np.broadcast_arrays(*comps), axis=-1)
 
@@ -130,21 +133,91 @@ def rk4_step(state, u, params: ModelParams, slip=NO_SLIP, dt: float = 0.1, subst
     coeffs = model_coefficients(params.beta)
 
     def f(comps):
-        return rhs_components(comps, us, coeffs, params.x_c, slips, _NUMPY_MATH)
+        return _NUMPY_RHS(comps, us, coeffs, params.x_c, slips)
 
     comps = _rk4(f, _split(state), dt / substeps, substeps)
     return np.stack(np.broadcast_arrays(*comps), axis=-1)
 
 
-def rk4_step_scalar(state, u, params: ModelParams, slip=NO_SLIP, dt=0.1, substeps=4):
-    """Fast path of :func:`rk4_step` for one robot with plain floats; returns a tuple of 5."""
+def rk4_step_rows(
+    rows, u_rows, coefficient_rows, x_c, slip_rows, dt=0.1, substeps=4, kernel="numpy"
+):
+    """Advance B robots, each with its own parameters, over one control period ``dt`` (s).
 
-    coeffs = model_coefficients(params.beta)
+    The batch is a structure of arrays: each component is one contiguous row, robots along
+    the last axis, which is what both kernels run fastest on.
+
+    Parameters
+    ----------
+    rows : array (5, B)
+        States [x, y, psi, v, omega] of the B robots (m, m, rad, m/s, rad/s).
+    u_rows : array (2, B)
+        Inputs [u_v, u_omega] held over the period.
+    coefficient_rows : array (6, B)
+        :func:`model_coefficients` of each robot's beta.
+    x_c : array (B,)
+        ICR offsets, m.
+    slip_rows : array (6, B)
+        Slip parameters in the order of ``SLIP_NAMES``, held over the period.
+    kernel : {"numpy", "numba"}
+        "numpy": :func:`make_rhs` on NumPy rows. "numba": the same closure compiled by
+        :mod:`plant.kernels` (needs the optional ``fast`` extra; headings beyond its
+        ``PSI_LIMIT`` run on NumPy); equal to rounding.
+
+    Returns
+    -------
+    array (5, B), a new array.
+    """
+    _check_step(dt, substeps)
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown kernel {kernel!r}; choose one of {KERNELS}")
+    if kernel == "numba":
+        from plant import kernels
+
+        if kernels.in_range(rows[2]):
+            return kernels.rk4_rows(rows, u_rows, coefficient_rows, x_c, slip_rows, dt, substeps)
+    us, coeffs, slips = tuple(u_rows), tuple(coefficient_rows), tuple(slip_rows)
 
     def f(comps):
-        return rhs_components(comps, u, coeffs, params.x_c, slip, _FLOAT_MATH)
+        return _NUMPY_RHS(comps, us, coeffs, x_c, slips)
 
-    return _rk4(f, tuple(state), dt / substeps, substeps)
+    return np.array(_rk4(f, tuple(rows), dt / substeps, substeps))
+
+
+def rk4_step_scalar(
+    state, u, params: ModelParams, slip=NO_SLIP, dt=0.1, substeps=4, kernel="numpy"
+):
+    """Fast path of :func:`rk4_step` for one robot with plain floats; returns a tuple of 5.
+
+    ``kernel="numba"`` runs :func:`plant.kernels.rk4_scalar`, the same numbers bit for bit.
+    """
+    step = scalar_stepper(params, kernel)
+    floats = (tuple(map(float, state)), (float(u[0]), float(u[1])), tuple(map(float, slip)))
+    return step(*floats, dt, substeps)
+
+
+def scalar_stepper(params: ModelParams, kernel: str = "numpy") -> Callable:
+    """:func:`rk4_step_scalar` with the parameters and the kernel bound, for a plant's loop:
+    ``step(state, u, slip, dt, substeps)`` with tuples of floats (5, 2 and 6)."""
+    coeffs = model_coefficients(params.beta)
+    x_c = params.x_c
+    if kernel == "numba":
+        from plant import kernels
+
+        compiled = kernels.rk4_scalar
+
+        def step(state, u, slip, dt, substeps):
+            return compiled(state, u, coeffs, x_c, slip, dt, substeps)
+
+        return step
+
+    def step(state, u, slip, dt, substeps):
+        def f(comps):
+            return _FLOAT_RHS(comps, u, coeffs, x_c, slip)
+
+        return _rk4(f, state, dt / substeps, substeps)
+
+    return step
 
 
 def _rk4(f: Callable, comps, h: float, substeps: int) -> tuple:
@@ -162,7 +235,7 @@ def _rk4(f: Callable, comps, h: float, substeps: int) -> tuple:
 
 
 def casadi_rhs(params: ModelParams, with_slip: bool = False):
-    """CasADi function ``f(s, u[, slip]) -> ds/dt`` built from :func:`rhs_components`.
+    """CasADi function ``f(s, u[, slip]) -> ds/dt`` built from :func:`make_rhs`.
 
     The NMPC uses the nominal model (``with_slip=False``): it knows neither slip nor a
     parameter change.
@@ -172,14 +245,12 @@ def casadi_rhs(params: ModelParams, with_slip: bool = False):
     s = ca.SX.sym("s", 5)
     u = ca.SX.sym("u", 2)
     slip = ca.SX.sym("slip", 6) if with_slip else ca.DM(NO_SLIP)
-    lib = SimpleNamespace(cos=ca.cos, sin=ca.sin, tanh=ca.tanh)
-    comps = rhs_components(
+    comps = make_rhs(ca.cos, ca.sin, ca.tanh)(
         [s[i] for i in range(5)],
         [u[0], u[1]],
         model_coefficients(params.beta),
         params.x_c,
         [slip[i] for i in range(6)],
-        lib,
     )
     inputs = [s, u, slip] if with_slip else [s, u]
     names = ["s", "u", "slip"] if with_slip else ["s", "u"]
@@ -208,19 +279,46 @@ def casadi_rk4(params: ModelParams, dt: float = 0.1, substeps: int = 4):
 def continuous_jacobians(state, params: ModelParams):
     """Jacobians A = df/ds (5 x 5) and B = df/du (5 x 2) of the nominal model at ``state``."""
     _, _, psi, v, omega = (float(c) for c in state)
-    a3, a4, a_u, a5, a6, a_w = model_coefficients(params.beta)
-    x_c = params.x_c
-    c, s = math.cos(psi), math.sin(psi)
+    coeffs = model_coefficients(params.beta)
     a = np.zeros((5, 5))
-    a[0, 2:] = (-v * s - x_c * omega * c, c, -x_c * s)
-    a[1, 2:] = (v * c - x_c * omega * s, s, x_c * c)
-    a[2, 4] = 1.0
-    a[3, 3:] = (-a4, 2.0 * a3 * omega)
-    a[4, 3:] = (-a5 * omega, -a5 * v - a6)
+    a[:, 2:] = _state_jacobian_columns(math.cos(psi), math.sin(psi), v, omega, coeffs, params.x_c)
     b = np.zeros((5, 2))
-    b[3, 0] = a_u
-    b[4, 1] = a_w
+    b[3, 0] = coeffs[2]
+    b[4, 1] = coeffs[5]
     return a, b
+
+
+#: Nonzero entries of the psi, v, omega columns of A, as flat indices of a (5, 3) block.
+_A_COLUMN_ENTRIES = np.array([0, 1, 2, 3, 4, 5, 8, 10, 11, 13, 14])
+
+
+def _state_jacobian_columns(cos_psi, sin_psi, v, omega, coefficients, x_c) -> np.ndarray:
+    """Columns psi, v, omega of A = df/ds (nominal model); its x and y columns are zero.
+
+    (5, 3) for floats, (B, 5, 3) for arrays (B,) (a contiguous array either way).
+    """
+    a3, a4, _, a5, a6, _ = coefficients
+    entries = (
+        -v * sin_psi - x_c * omega * cos_psi,
+        cos_psi,
+        -x_c * sin_psi,
+        v * cos_psi - x_c * omega * sin_psi,
+        sin_psi,
+        x_c * cos_psi,
+        1.0,
+        -a4,
+        2.0 * a3 * omega,
+        -a5 * omega,
+        -a5 * v - a6,
+    )
+    if isinstance(cos_psi, float):
+        columns = np.zeros(15)
+        columns[_A_COLUMN_ENTRIES] = entries
+        return columns.reshape(5, 3)
+    rows = np.zeros((15, len(cos_psi)))
+    for index, entry in zip(_A_COLUMN_ENTRIES, entries, strict=True):
+        rows[index] = entry
+    return np.ascontiguousarray(rows.T).reshape(-1, 5, 3)
 
 
 def jacobians(state, u, params: ModelParams, dt: float = 0.1):
@@ -235,20 +333,65 @@ def jacobians(state, u, params: ModelParams, dt: float = 0.1):
 
     (explicit Euler, F = I + A dt, under-propagates the speed covariance by ~10 % at
     dt = 0.1 s because b4/b1 is about 3.8/s.) ``u`` is unused: the model is affine in u.
+    F comes from :func:`transition_matrices`.
 
     Returns
     -------
     F : array (5, 5), G : array (5, 2)
     """
     del u
+    _, _, psi, v, omega = (float(c) for c in state)
+    f = transition_matrices(psi, v, omega, model_coefficients(params.beta), params.x_c, dt)
     a, b = continuous_jacobians(state, params)
     ad = a * dt
     ad2 = ad @ ad
-    ad3 = ad2 @ ad
-    eye = np.eye(5)
-    f = eye + ad + ad2 / 2.0 + ad3 / 6.0 + ad3 @ ad / 24.0
-    g = (eye + ad / 2.0 + ad2 / 6.0 + ad3 / 24.0) @ b * dt
+    g = (np.eye(5) + ad / 2.0 + ad2 / 6.0 + ad2 @ ad / 24.0) @ b * dt
     return f, g
+
+
+def transition_matrices(psi, v, omega, coefficients, x_c, dt: float = 0.1) -> np.ndarray:
+    """F = I + A dt + (A dt)^2/2 + (A dt)^3/6 + (A dt)^4/24 of :func:`jacobians`, for one
+    robot (floats: (5, 5)) or B robots (arrays (B,), coefficients (6, B): (B, 5, 5)).
+
+    Arguments as for :func:`transition_columns`, which gives F - I in the only columns
+    where it is not zero.
+    """
+    d = transition_columns(psi, v, omega, coefficients, x_c, dt)
+    f = np.zeros((*d.shape[:-2], 5, 5))
+    f[..., :, 2:] = d
+    f += _EYE5
+    return f
+
+
+def transition_columns(psi, v, omega, coefficients, x_c, dt: float = 0.1) -> np.ndarray:
+    """Columns psi, v, omega of F - I, F of :func:`transition_matrices`: (5, 3) or (B, 5, 3).
+
+    A has no x and y columns (the model is invariant to translation), so with
+    C = (A dt)[:, psi:] (5 x 3) and L = C[psi:, :] (3 x 3), (A dt)^k = [0 | C L^(k-1)] and
+
+        F = I + [0 | C (I + L (I/2 + L (I/6 + L/24)))],
+
+    the same series in 3 x 3 products (Horner form).
+
+    Parameters
+    ----------
+    psi, v, omega : float or array (B,)
+        Heading (rad), traction speeds (m/s, rad/s) where the model is linearised.
+    coefficients : 6 floats or array (6, B)
+        :func:`model_coefficients` of each robot.
+    x_c : float or array (B,)
+        ICR offset, m.
+    dt : float
+        Control period, s.
+    """
+    cos, sin = (math.cos, math.sin) if isinstance(psi, float) else (np.cos, np.sin)
+    c = _state_jacobian_columns(cos(psi), sin(psi), v, omega, coefficients, x_c) * dt
+    lin = np.ascontiguousarray(c[..., 2:, :])
+    return c @ (_EYE3 + lin @ (_EYE3_2 + lin @ (_EYE3_6 + lin / 24.0)))
+
+
+_EYE3, _EYE5 = np.eye(3), np.eye(5)
+_EYE3_2, _EYE3_6 = _EYE3 / 2.0, _EYE3 / 6.0
 
 
 def _split(arr: np.ndarray) -> tuple:

@@ -18,18 +18,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+from scipy.linalg import lapack
 
 from plant.angles import wrap_angle
-from plant.dynamics import jacobians, rk4_step_scalar
+from plant.dynamics import NO_SLIP, model_coefficients, scalar_stepper, transition_columns
 from plant.params import ModelParams
 from plant.sensors import SENSOR_DIMS, Measurement, SensorConfig
 
+#: Implementations of the update (``EKFConfig.backend``).
+EKF_BACKENDS = ("fast", "filterpy")
 #: chi-square 99 % quantiles for 1 and 2 degrees of freedom.
 CHI2_99 = {1: 6.635, 2: 9.210}
 _HEADING_ROWS = {"heading"}
+_EYE6 = np.eye(6)
 
 
 @dataclass(frozen=True)
@@ -53,6 +58,9 @@ class EKFConfig:
     predict_substeps : int
         RK4 sub-steps of the mean prediction (2 of 0.05 s: the speed loops' time constant
         is about 0.25 s, so the one-period error is below 1e-5 of the state).
+    backend : {"fast", "filterpy"}
+        Linear algebra of the update: "filterpy" is the reference implementation, "fast"
+        the same update through one small Cholesky factor (equal to rounding, ~1e-15).
     """
 
     process_std: tuple = (0.02, 0.02, 0.01, 0.02, 0.03, 0.0002)
@@ -60,30 +68,67 @@ class EKFConfig:
     gate: bool = True
     max_rejections: int = 10
     predict_substeps: int = 2
+    backend: str = "fast"
 
     def __post_init__(self) -> None:
+        if self.backend not in EKF_BACKENDS:
+            raise ValueError(f"unknown EKF backend {self.backend!r}; choose one of {EKF_BACKENDS}")
         for name in ("process_std", "initial_std"):
             values = getattr(self, name)
             if len(values) != 6 or not all(math.isfinite(v) and v >= 0 for v in values):
                 raise ValueError(f"EKF {name} needs 6 finite values >= 0, got {values}")
 
 
+class LastUpdate(NamedTuple):
+    """The gain and innovation of the fast backend's last update, under filterpy's names.
+
+    K : (6, m) Kalman gain P H^T S^-1. y : (m, 1) innovation z - H x of the fused axes.
+    """
+
+    K: np.ndarray
+    y: np.ndarray
+
+
 class SSMREKF:
     """The estimator every controller sees. Build, ``reset(x0_true, rng)``, then each period
-    ``predict(u)`` and ``update(measurements)``."""
+    ``predict(u)`` and ``update(measurements)``.
 
-    def __init__(self, params: ModelParams, sensors: SensorConfig, config: EKFConfig, dt: float):
+    ``filter`` is the filterpy filter (backend "filterpy") or the :class:`LastUpdate` of the
+    fast backend; ``filter.K @ filter.y`` is the last update's correction either way.
+
+    ``config.backend`` picks the update's linear algebra: "filterpy" (the reference) or
+    "fast" (the same stacked update with one small solve, no inverse or copies; equal to
+    rounding). ``kernel`` picks the RK4 of the mean prediction (the same numbers either way).
+    """
+
+    def __init__(
+        self,
+        params: ModelParams,
+        sensors: SensorConfig,
+        config: EKFConfig,
+        dt: float,
+        kernel: str = "numpy",
+    ):
         self.params = params
         self.config = config
         self.dt = dt
+        self.kernel = kernel
         self.half_track = params.geometry.half_track
+        self._coefficients = model_coefficients(params.beta)
+        self._rk4 = scalar_stepper(params, kernel)
         self._h = _measurement_jacobians(self.half_track)
         self._r = {
             name: np.eye(SENSOR_DIMS[name]) * spec.noise_std**2
             for name, spec in sensors.specs().items()
         }
         self._q = np.diag(np.square(config.process_std))
-        self.filter = ExtendedKalmanFilter(dim_x=6, dim_z=2)
+        self.filter = (
+            ExtendedKalmanFilter(dim_x=6, dim_z=2) if config.backend == "filterpy" else None
+        )
+        self._x = np.zeros(6)
+        self._p = np.zeros((6, 6))
+        self._stacks: dict[tuple[str, ...], tuple] = {}
+        self._f = np.eye(6)  # the transition; its bias row and column stay those of I
         self.rejected = 0
 
     def reset(self, true_state, rng: np.random.Generator) -> None:
@@ -92,9 +137,8 @@ class SSMREKF:
         x0 = np.append(np.asarray(true_state, float), 0.0)
         x0[:5] += std[:5] * rng.standard_normal(5)
         x0[2] = wrap_angle(x0[2])
-        self.filter.x = x0.reshape(6, 1)
-        self.filter.P = np.diag(std**2)
-        self.filter.Q = self._q
+        self._x = x0
+        self._p = np.diag(std**2)
         self.rejected = 0
         self.last_nis: tuple[float, int] | None = None
         self._streak = dict.fromkeys(SENSOR_DIMS, 0)
@@ -102,42 +146,35 @@ class SSMREKF:
     @property
     def estimate(self) -> np.ndarray:
         """Estimated robot state [x, y, psi, v, omega] (a copy)."""
-        return self.filter.x[:5, 0].copy()
+        return self._x[:5].copy()
 
     @property
     def covariance(self) -> np.ndarray:
         """Covariance of the robot state (5 x 5, a copy)."""
-        return self.filter.P[:5, :5].copy()
+        return self._p[:5, :5].copy()
 
     def predict(self, u) -> None:
         """Propagate over one period with the applied input u = [u_v, u_omega]."""
-        x = self.filter.x[:, 0].tolist()  # Python floats: scalar arithmetic is much faster
-        f5, _ = jacobians(x[:5], u, self.params, self.dt)
-        f = np.eye(6)
-        f[:5, :5] = f5
-        nxt = rk4_step_scalar(
-            x[:5],
-            (float(u[0]), float(u[1])),
-            self.params,
-            dt=self.dt,
-            substeps=self.config.predict_substeps,
-        )
-        self.filter.F = f
-        self.filter.x = np.array([*nxt[:2], wrap_angle(nxt[2]), *nxt[3:], x[5]]).reshape(6, 1)
-        self.filter.P = f @ self.filter.P @ f.T + self._q
+        x = self._x.tolist()  # Python floats: scalar arithmetic is much faster
+        f = self._f  # F - I is zero but in rows 0-4 of columns 2-4
+        d = transition_columns(x[2], x[3], x[4], self._coefficients, self.params.x_c, self.dt)
+        np.add(d, _EYE6[:5, 2:5], out=f[:5, 2:5])
+        u = (float(u[0]), float(u[1]))
+        nxt = self._rk4(tuple(x[:5]), u, NO_SLIP, self.dt, self.config.predict_substeps)
+        self._x = np.array([*nxt[:2], wrap_angle(nxt[2]), *nxt[3:], x[5]])
+        self._p = f @ self._p @ f.T + self._q
 
     def update(self, measurements: list[Measurement]) -> int:
         """Gate each measurement, fuse the accepted ones; returns how many were accepted."""
+        if self.config.backend == "fast":
+            return self._update_fast(measurements)
         rows, zs, hs, rs = [], [], [], []
         for m in measurements:
             h, r = self._h[m.sensor], self._r[m.sensor]
             resid = self._residual(m.sensor, m.z, h)
-            if self.config.gate and not self._inside_gate(resid, h, r):
-                if self._streak[m.sensor] < self.config.max_rejections:
-                    self._streak[m.sensor] += 1
-                    self.rejected += 1
-                    continue
-            self._streak[m.sensor] = 0
+            inside = not self.config.gate or self._inside_gate(resid, h, r)
+            if not self._accept(m.sensor, inside):
+                continue
             rows.append(m.sensor)
             zs.append(resid)
             hs.append(h)
@@ -149,6 +186,8 @@ class SSMREKF:
         y_all = np.concatenate(zs).reshape(-1, 1)
         r_all = _block_diag(rs)
         # The residual is computed here (with heading wrap), so hand filterpy z = y + Hx.
+        self.filter.x = self._x.reshape(6, 1)
+        self.filter.P = self._p
         self.filter.update(
             y_all,
             lambda _x: h_all,
@@ -156,41 +195,148 @@ class SSMREKF:
             R=r_all,
             residual=lambda z, _hx: z,
         )
-        self.filter.x[2, 0] = wrap_angle(float(self.filter.x[2, 0]))
+        self._x = self.filter.x[:, 0].copy()
+        self._p = self.filter.P
+        self._x[2] = wrap_angle(float(self._x[2]))
         nis = (self.filter.y.T @ self.filter.SI @ self.filter.y).item()
         self.last_nis = (nis, len(y_all))
         return len(rows)
 
+    def _update_fast(self, measurements: list[Measurement]) -> int:
+        """The update of :meth:`update` with all priors in one product and one solve.
+
+        Residuals y = z - H x and S = H P H^T + R of every delivered axis at once; the
+        gate reads each measurement's block of S. For the accepted axes, with W = S^-1 H P
+        and w = S^-1 y from one Cholesky factor of S: x <- x + P H^T w,
+        P <- P - P H^T W, NIS = y^T w. (Solving with the factor of one triangle matters:
+        an LU solve of S lets rounding's asymmetric part of P grow without bound.)
+        """
+        if not measurements:
+            self.last_nis = None
+            return 0
+        h, r, axes = self._stacked(tuple(m.sensor for m in measurements))
+        y = (np.concatenate([m.z for m in measurements]) - h @ self._x).tolist()
+        ph = self._p @ h.T
+        s = h @ ph + r
+        s_list = s.tolist()
+        gate = self.config.gate
+        keep, accepted = [], 0
+        for m, rows in zip(measurements, axes, strict=True):
+            a = rows[0]
+            if len(rows) == 1:
+                if m.sensor in _HEADING_ROWS:
+                    y[a] = wrap_angle(y[a])
+                resid, block = (y[a],), ((s_list[a][a],),)
+            else:  # two axes, a and a + 1
+                s_a, s_b = s_list[a], s_list[a + 1]
+                resid = (y[a], y[a + 1])
+                block = ((s_a[a], s_a[a + 1]), (s_b[a], s_b[a + 1]))
+            inside = not gate or mahalanobis2(resid, block) <= CHI2_99[len(rows)]
+            if self._accept(m.sensor, inside):
+                keep.extend(rows)
+                accepted += 1
+        if not keep:
+            self.last_nis = None
+            return 0
+        if len(keep) < len(y):
+            ph, s, y = ph[:, keep], s[np.ix_(keep, keep)], [y[k] for k in keep]
+        rhs = np.empty((len(keep), 7), order="F")
+        rhs[:, :6] = ph.T
+        rhs[:, 6] = y
+        w = _solve_spd(s, rhs)  # S^-1 [H P | y]
+        s_inv_y = w[:, 6]
+        x = (self._x + ph @ s_inv_y).tolist()
+        x[2] = wrap_angle(x[2])
+        self._x = np.array(x)
+        self._p = self._p - ph @ w[:, :6]
+        self.filter = LastUpdate(w[:, :6].T, rhs[:, 6:])  # K = P H^T S^-1, y
+        self.last_nis = (float(rhs[:, 6] @ s_inv_y), len(keep))
+        return accepted
+
+    def _stacked(self, sensors: tuple[str, ...]):
+        """H (m, 6), R (m, m) and each measurement's axes for this list of sensors (cached:
+        the same few lists come every period)."""
+        if sensors not in self._stacks:
+            axes, start = [], 0
+            for name in sensors:
+                axes.append(tuple(range(start, start + SENSOR_DIMS[name])))
+                start += SENSOR_DIMS[name]
+            h = np.vstack([self._h[name] for name in sensors])
+            self._stacks[sensors] = (h, _block_diag([self._r[name] for name in sensors]), axes)
+        return self._stacks[sensors]
+
+    def _accept(self, sensor: str, inside: bool) -> bool:
+        """Take a measurement inside the gate; outside, reject it unless the sensor's
+        streak of rejections has reached ``max_rejections`` (then re-anchor)."""
+        if not inside and self._streak[sensor] < self.config.max_rejections:
+            self._streak[sensor] += 1
+            self.rejected += 1
+            return False
+        self._streak[sensor] = 0
+        return True
+
     def _residual(self, sensor: str, z: np.ndarray, h: np.ndarray) -> np.ndarray:
         """z - h(x); all models are linear in the filter state, h(x) = H x."""
-        resid = np.asarray(z, float) - h @ self.filter.x[:, 0]
+        resid = np.asarray(z, float) - h @ self._x
         if sensor in _HEADING_ROWS:
             resid = wrap_angle(resid)
         return resid
 
     def _inside_gate(self, resid: np.ndarray, h: np.ndarray, r: np.ndarray) -> bool:
         """Squared Mahalanobis distance y^T S^-1 y <= chi-square 99 %, S = H P H^T + R."""
-        s = h @ self.filter.P @ h.T + r
-        if len(resid) == 1:
-            d2 = resid[0] ** 2 / s[0, 0]
-        else:  # closed-form 2 x 2 inverse
-            det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
-            d2 = (
-                s[1, 1] * resid[0] ** 2
-                - 2.0 * s[0, 1] * resid[0] * resid[1]
-                + s[0, 0] * resid[1] ** 2
-            ) / det
-        return d2 <= CHI2_99[len(resid)]
+        s = h @ self._p @ h.T + r
+        return mahalanobis2(resid, s) <= CHI2_99[len(resid)]
+
+
+def _solve_spd(s: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """S^-1 rhs for the innovation covariance S (symmetric positive definite) by LAPACK
+    dposv: a Cholesky factor of one triangle of S, in one call of small overhead (and, for
+    these sizes, on one thread)."""
+    _, solution, info = lapack.dposv(s, rhs)
+    if info != 0:
+        raise FloatingPointError(
+            "EKF innovation covariance S = H P H^T + R is not positive definite "
+            "(a sensor with zero noise_std?)"
+        )
+    return solution
+
+
+def mahalanobis2(resid, s):
+    """y^T S^-1 y of a 1- or 2-axis measurement (closed-form 2 x 2 inverse).
+
+    ``resid`` holds the axes' residuals and ``s[i][j]`` the entries of S; each a float, or
+    an array (B,) for a batch.
+    """
+    if len(resid) == 1:
+        return resid[0] ** 2 / s[0][0]
+    det = s[0][0] * s[1][1] - s[0][1] * s[1][0]
+    return (
+        s[1][1] * resid[0] ** 2 - 2.0 * s[0][1] * resid[0] * resid[1] + s[0][0] * resid[1] ** 2
+    ) / det
+
+
+def measurement_rows(c) -> dict[str, tuple]:
+    """The measurement models, sparse: per sensor, per axis, the (state index, coefficient)
+    pairs of its row of H over [x, y, psi, v, omega, b_g]; c is the half track (m, a float
+    or an array of one per robot)."""
+    return {
+        "position": (((0, 1.0),), ((1, 1.0),)),
+        "gyro": (((4, 1.0), (5, 1.0)),),
+        "heading": (((2, 1.0),),),
+        "encoders": (((3, 1.0), (4, -c)), ((3, 1.0), (4, c))),
+    }
 
 
 def _measurement_jacobians(c: float) -> dict[str, np.ndarray]:
     """H of each sensor with respect to [x, y, psi, v, omega, b_g]; c is the half track (m)."""
-    return {
-        "position": np.array([[1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0]]),
-        "gyro": np.array([[0, 0, 0, 0, 1.0, 1.0]]),
-        "heading": np.array([[0, 0, 1.0, 0, 0, 0]]),
-        "encoders": np.array([[0, 0, 0, 1.0, -c, 0], [0, 0, 0, 1.0, c, 0]]),
-    }
+    out = {}
+    for sensor, rows in measurement_rows(c).items():
+        h = np.zeros((len(rows), 6))
+        for axis, row in enumerate(rows):
+            for index, coefficient in row:
+                h[axis, index] = coefficient
+        out[sensor] = h
+    return out
 
 
 def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:

@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 
 from plant.params import Geometry, require_real
+from plant.streams import DrawAhead
 
 #: Allowed range (low, high, unit) of each SlipPatch field. Slip ratios below 1 (the chassis
 #: still moves); drift, rolling resistance and unevenness well beyond the muddiest preset
@@ -201,12 +202,20 @@ class Unevenness:
     """
 
     def __init__(self, rng: np.random.Generator):
-        self._rng = rng
-        self.state = rng.standard_normal(2)
+        self._draws = DrawAhead(rng, 2)
+        self.state = tuple(self._draws.next())
 
-    def step(self, bandwidth_hz: float, dt: float) -> np.ndarray:
+    @staticmethod
+    def coefficients(bandwidth_hz: float, dt: float) -> tuple[float, float]:
+        """(a, sqrt(1 - a^2)) with a = exp(-2 pi B dt) for bandwidth B (Hz) and period dt (s)."""
         a = math.exp(-2.0 * math.pi * bandwidth_hz * dt)
-        self.state = a * self.state + math.sqrt(1.0 - a * a) * self._rng.standard_normal(2)
+        return a, math.sqrt(1.0 - a * a)
+
+    def step(self, bandwidth_hz: float, dt: float) -> tuple[float, float]:
+        """Advance one period; returns the two channels (n_v, n_omega)."""
+        a, b = self.coefficients(bandwidth_hz, dt)
+        w = self._draws.next()
+        self.state = (a * self.state[0] + b * w[0], a * self.state[1] + b * w[1])
         return self.state
 
 
@@ -245,11 +254,30 @@ def wheel_slip(v: float, omega: float, patch: SlipPatch, geometry: Geometry, x_c
     skid-steer's inherent sideways skid remains.
     """
     pos = _WHEEL_SIGNS * np.array([geometry.axle_offset, geometry.half_track])
-    wheel = v - omega * pos[:, 1]
-    u_g = (1.0 - patch.slip_ratio) * v
-    r_g = (1.0 - patch.yaw_slip) * omega
-    w_g = x_c * r_g + patch.lateral_drift
-    vx = u_g - r_g * pos[:, 1]
-    vy = w_g + r_g * pos[:, 0]
+    ground = (patch.slip_ratio, patch.yaw_slip, patch.lateral_drift)
+    return wheel_slip_arrays(v, omega, ground, pos[:, 0], pos[:, 1], x_c)
+
+
+def wheel_slip_arrays(v, omega, ground, pos_x, pos_y, x_c) -> WheelSlip:
+    """:func:`wheel_slip` on arrays: one robot (floats, positions (4,)) or B robots (v, omega,
+    the ground's (slip_ratio, yaw_slip, lateral_drift) and x_c as (B, 1), positions (B, 4)).
+
+    ``pos_x``, ``pos_y``: contact points relative to the reference point (m), ordered FL,
+    FR, RL, RR.
+    """
+    slip_ratio, yaw_slip, drift = ground
+    wheel = v - omega * pos_y
+    u_g = (1.0 - slip_ratio) * v
+    r_g = (1.0 - yaw_slip) * omega
+    w_g = x_c * r_g + drift
+    vx = u_g - r_g * pos_y
+    vy = w_g + r_g * pos_x
     denom = np.maximum(np.maximum(np.abs(wheel), np.abs(vx)), SLIP_EPS)
     return WheelSlip(wheel, vx, vy, (wheel - vx) / denom, vy)
+
+
+def wheel_positions(axle_offset, half_track) -> tuple[np.ndarray, np.ndarray]:
+    """Contact points (pos_x, pos_y), m, of robots with these geometries: arrays (B, 4)."""
+    pos_x = np.multiply.outer(np.asarray(axle_offset, float), _WHEEL_SIGNS[:, 0])
+    pos_y = np.multiply.outer(np.asarray(half_track, float), _WHEEL_SIGNS[:, 1])
+    return pos_x, pos_y

@@ -492,3 +492,58 @@ def test_ekf_block_diagonal_matches_scipy():
     rng = np.random.default_rng(2)
     blocks = [rng.normal(size=(k, k)) for k in (2, 1, 1, 2)]
     np.testing.assert_array_equal(_block_diag(blocks), block_diag(*blocks))
+
+
+# --- EKF backends and kernels ----------------------------------------------------------
+
+
+def _backend_run(backend, kernel, steps):
+    """A mud run with frequent position outliers, a dropout and a short re-anchoring limit."""
+    sensors = SensorConfig(
+        position=SensorSpec(
+            10.0, 0.05, outlier_prob=0.05, outlier_std=1.0, dropout_windows=((20.0, 40.0),)
+        ),
+        gyro=SensorSpec(20.0, 0.02, bias=0.01),
+    )
+    config = PlantConfig(
+        terrain=Terrain.from_preset("mud"),
+        sensors=sensors,
+        ekf=EKFConfig(backend=backend, max_rejections=5),
+    )
+    plant = Plant(config, kernel=kernel)
+    out = plant.reset(4, np.zeros(5))
+    trace, nis = [], []
+    for k in range(steps):
+        out = plant.step([0.5, 0.4 * math.sin(0.02 * k)])
+        correction = np.zeros(6)
+        if plant.estimator.last_nis is not None:
+            correction = (plant.estimator.filter.K @ plant.estimator.filter.y)[:, 0]
+        trace.append(np.concatenate([out.state, out.estimate, out.covariance.ravel(), correction]))
+        nis.append(plant.estimator.last_nis)
+    return np.array(trace), nis, plant.estimator
+
+
+def test_fast_ekf_backend_reproduces_filterpy_over_a_square_run():
+    fast, fast_nis, fast_ekf = _backend_run("fast", "numpy", 3330)
+    ref, ref_nis, ref_ekf = _backend_run("filterpy", "numpy", 3330)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-9)
+    assert fast_ekf.rejected == ref_ekf.rejected > 100  # outliers and re-anchoring
+    assert [n is None for n in fast_nis] == [n is None for n in ref_nis]
+    both = [(a, b) for a, b in zip(fast_nis, ref_nis, strict=True) if a is not None]
+    assert all(a[1] == b[1] and a[0] == pytest.approx(b[0], rel=1e-9) for a, b in both)
+    p = fast_ekf._p  # rounding's asymmetric part must not grow (it did through an LU of S)
+    assert np.abs(p - p.T).max() < 1e-12 * np.abs(p).max()
+
+
+def test_numba_kernel_plant_is_bit_identical():
+    pytest.importorskip("numba")
+    numba_run, _, _ = _backend_run("fast", "numba", 300)
+    numpy_run, _, _ = _backend_run("fast", "numpy", 300)
+    np.testing.assert_array_equal(numba_run, numpy_run)
+
+
+def test_bad_backend_and_kernel_names():
+    with pytest.raises(ValueError, match="unknown EKF backend"):
+        EKFConfig(backend="ukf")
+    with pytest.raises(ValueError, match="unknown kernel"):
+        Plant(kernel="gpu")
