@@ -38,6 +38,10 @@ class ConfigError(ValueError):
     """A config file or value that cannot be used; the message says where and why."""
 
 
+#: How the training copies are stepped (TrainSettings.vec_backend).
+VEC_BACKENDS = ("dummy", "batched")
+
+
 @dataclass(frozen=True)
 class TrainSettings:
     """How long to train and how to evaluate.
@@ -47,7 +51,13 @@ class TrainSettings:
     total_steps : int
         Environment steps (0.1 s each, summed over environment copies).
     n_envs : int
-        Environment copies stepped together (a DummyVecEnv).
+        Environment copies stepped together.
+    vec_backend : {"dummy", "batched"}
+        How they are stepped: "dummy", SB3's ``DummyVecEnv`` of ``Monitor``-wrapped single
+        envs (the default: the shipped agents were trained on it, and their runs reproduce
+        bit for bit only there), or "batched", one batched plant
+        (:class:`learning.vec_env.BatchedVecEnv`; the same episodes to rounding, faster at
+        many copies).
     eval_freq : int
         Environment steps between tracking evaluations.
     eval_seeds : tuple of int
@@ -68,6 +78,7 @@ class TrainSettings:
 
     total_steps: int = 150_000
     n_envs: int = 1
+    vec_backend: str = "dummy"
     eval_freq: int = 10_000
     eval_seeds: tuple[int, ...] = (0,)
     final_seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -82,6 +93,8 @@ class TrainSettings:
         for name in ("total_steps", "n_envs", "eval_freq"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.vec_backend not in VEC_BACKENDS:
+            raise ValueError(f"vec_backend must be one of {VEC_BACKENDS}, got {self.vec_backend!r}")
         if not self.eval_seeds or not self.final_seeds or not self.check_seeds:
             raise ValueError("eval_seeds, final_seeds and check_seeds must not be empty")
 

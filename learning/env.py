@@ -188,7 +188,7 @@ class SSMRTrackingEnv(gym.Env):
         if seed is not None:
             self.episode_index = self.config.distribution.curriculum_start_episode
         rng = self.np_random
-        self.reference, self._t0 = self._draw_reference(rng)
+        self.reference, self._t0 = draw_reference(rng, self.config)
         self._sample = reference_sampler(self.reference)
         self.conditions = draw_episode_conditions(
             rng, self.config.randomization, self._base_plant.terrain, self._base_plant.params
@@ -197,7 +197,11 @@ class SSMRTrackingEnv(gym.Env):
         if episode_plant != self._plant.config:
             self._plant = Plant(episode_plant)
         self._observation.reset()
-        out = self._plant.reset(int(rng.integers(2**31 - 1)), self._start_state(rng))
+        plant_seed = int(rng.integers(2**31 - 1))
+        start = start_state(
+            rng, self.config.distribution, self._sample(self._t0), self.episode_index
+        )
+        out = self._plant.reset(plant_seed, start)
         self.episode_index += 1
         ref = self._sample(self._t0)
         e_x, e_y = ref[0] - out.state[0], ref[1] - out.state[1]
@@ -244,25 +248,34 @@ class SSMRTrackingEnv(gym.Env):
             )
         return obs
 
-    def _draw_reference(self, rng: np.random.Generator):
-        """A training reference and the phase (s) it is entered at."""
-        d = self.config.distribution
-        horizon = self.config.episode_length + max(self.config.observation.preview_times) + 1.0
-        if rng.random() < d.rectangle_fraction:
-            side, speed = rng.uniform(*d.rectangle_side), rng.uniform(*d.rectangle_speed)
-            lap = 4.0 * side / speed
-            t0 = rng.uniform(0.0, lap) if d.random_phase else 0.0
-            start = tuple(rng.uniform(-0.5 * side, 0.0, size=2))
-            return Square(side, speed, laps=int((t0 + horizon) // lap) + 1, start=start), t0
-        period = 2.0 * math.pi / Lemniscate().frequency
-        t0 = rng.uniform(0.0, period) if d.random_phase else 0.0
-        return Lemniscate.randomised(rng, spread=d.spread, duration=t0 + horizon), t0
 
-    def _start_state(self, rng: np.random.Generator) -> np.ndarray:
-        d = self.config.distribution
-        x0, y0, psi0 = self._sample(self._t0)[:3]
-        lateral = rng.uniform(-d.lateral_offset, d.lateral_offset)
-        heading = rng.choice([-1.0, 1.0]) * d.heading_offset(self.episode_index)
-        return np.array(
-            [x0 - lateral * math.sin(psi0), y0 + lateral * math.cos(psi0), psi0 + heading, 0, 0]
-        )
+def draw_reference(rng: np.random.Generator, config: EnvConfig):
+    """A training reference and the phase ``t0`` (s) it is entered at (module docstring).
+
+    Pure in ``rng``: the single and the vector environment draw through it alike.
+    """
+    d = config.distribution
+    horizon = config.episode_length + max(config.observation.preview_times) + 1.0
+    if rng.random() < d.rectangle_fraction:
+        side, speed = rng.uniform(*d.rectangle_side), rng.uniform(*d.rectangle_speed)
+        lap = 4.0 * side / speed
+        t0 = rng.uniform(0.0, lap) if d.random_phase else 0.0
+        start = tuple(rng.uniform(-0.5 * side, 0.0, size=2))
+        return Square(side, speed, laps=int((t0 + horizon) // lap) + 1, start=start), t0
+    period = 2.0 * math.pi / Lemniscate().frequency
+    t0 = rng.uniform(0.0, period) if d.random_phase else 0.0
+    return Lemniscate.randomised(rng, spread=d.spread, duration=t0 + horizon), t0
+
+
+def start_state(
+    rng: np.random.Generator, distribution: TrainingDistribution, ref_pose, episode: int
+) -> np.ndarray:
+    """The robot at rest at ``ref_pose`` = (x_r, y_r, psi_r, ...), shifted sideways by
+    U[-lateral_offset, lateral_offset] m and turned by +-h_n (episode ``n``); (5,)."""
+    d = distribution
+    x0, y0, psi0 = ref_pose[:3]
+    lateral = rng.uniform(-d.lateral_offset, d.lateral_offset)
+    heading = rng.choice([-1.0, 1.0]) * d.heading_offset(episode)
+    return np.array(
+        [x0 - lateral * math.sin(psi0), y0 + lateral * math.cos(psi0), psi0 + heading, 0, 0]
+    )

@@ -5,6 +5,7 @@ Usage::
     python -m learning.train --agent td3                      # learning/configs/td3.yaml
     python -m learning.train --agent sac --config my.yaml --seed 3 --steps 200000
     python -m learning.train --agent td3 --out learning/agents/td3   # ship it
+    python -m learning.train --agent ppo --n-envs 16 --vec-backend batched   # one batched plant
     python -m learning.train --resume learning/agents/td3 --steps 300000
 
 Works for every name of :data:`learning.algorithms.AGENTS` through its
@@ -43,7 +44,7 @@ import sys
 from pathlib import Path
 
 from learning.algorithms import AGENTS
-from learning.config import ConfigError, RunConfig, load_run_config
+from learning.config import VEC_BACKENDS, ConfigError, RunConfig, load_run_config
 from learning.integrity import CheckpointError, read_manifest, verify
 from learning.run_folder import (
     check_resumable,
@@ -66,6 +67,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--config", help="run config YAML (default learning/configs/<agent>.yaml)")
     parser.add_argument("--seed", type=int, help="override the config's seed")
     parser.add_argument("--steps", type=int, help="override train.total_steps")
+    parser.add_argument("--n-envs", type=int, help="override train.n_envs")
+    parser.add_argument(
+        "--vec-backend",
+        choices=VEC_BACKENDS,
+        help="override train.vec_backend: dummy (DummyVecEnv) or batched (one batched plant)",
+    )
     parser.add_argument("--out", help="output folder (default train_runs/<agent>-seed<N>)")
     parser.add_argument("--workdir", help="folder for logs, last checkpoint, replay buffer")
     parser.add_argument("--resume", metavar="DIR", help="continue the run whose --out was DIR")
@@ -79,6 +86,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error("--resume takes its config, seed and folder from DIR")
     if args.steps is not None and args.steps < 1:
         parser.error("--steps must be a positive integer")
+    if args.n_envs is not None and args.n_envs < 1:
+        parser.error("--n-envs must be a positive integer")
+    if args.resume and (args.n_envs is not None or args.vec_backend):
+        parser.error("--resume takes its --n-envs and --vec-backend from DIR")
     return args
 
 
@@ -89,6 +100,9 @@ def fresh_run(args) -> tuple[RunConfig, Path, Path, dict]:
     if config.agent != args.agent:
         raise ConfigError(f"config is for agent {config.agent!r}, not {args.agent!r}")
     config = dataclasses.replace(config, seed=config.seed if args.seed is None else args.seed)
+    overrides = {"n_envs": args.n_envs, "vec_backend": args.vec_backend}
+    overrides = {name: value for name, value in overrides.items() if value is not None}
+    config = dataclasses.replace(config, train=dataclasses.replace(config.train, **overrides))
     out = Path(args.out or f"train_runs/{config.agent}-seed{config.seed}")
     workdir = Path(args.workdir) if args.workdir else default_workdir(out)
     claim_output(out, args.force)

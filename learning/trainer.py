@@ -133,6 +133,10 @@ class Trainer:
                 cfg.distribution, curriculum_start_episode=start_episode
             ),
         )
+        if self.config.train.vec_backend == "batched":
+            from learning.vec_env import BatchedVecEnv
+
+            return BatchedVecEnv(self.config.train.n_envs, cfg, seed=seed)
         return make_vec_env(
             SSMRTrackingEnv,
             n_envs=self.config.train.n_envs,
