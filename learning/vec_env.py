@@ -18,6 +18,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from learning.env import EnvConfig
 from learning.vector_env import SSMRTrackingVectorEnv
 
+#: Attributes the vector env holds one of per env (lists or arrays indexed by env).
+PER_ENV_ATTRIBUTES = ("episode_index", "conditions", "references")
+
 
 class BatchedVecEnv(VecEnv):
     """SB3 view of N ``SSMRTracking-v0`` copies on one batched plant.
@@ -72,11 +75,21 @@ class BatchedVecEnv(VecEnv):
         self.venv.close()
 
     def get_attr(self, attr_name: str, indices=None) -> list:
-        """The vector env's attribute, once per selected env (they share it)."""
-        return [getattr(self.venv, attr_name)] * len(self._get_indices(indices))
+        """Env k's value of a per-env attribute (:data:`PER_ENV_ATTRIBUTES`), else the vector
+        env's, once per selected env (they share it)."""
+        value = getattr(self.venv, attr_name)
+        indices = list(self._get_indices(indices))
+        if attr_name in PER_ENV_ATTRIBUTES:
+            return [value[k] for k in indices]
+        return [value] * len(indices)
 
     def set_attr(self, attr_name: str, value, indices=None) -> None:
-        setattr(self.venv, attr_name, value)
+        """Set env k's value of a per-env attribute, or the shared one."""
+        if attr_name not in PER_ENV_ATTRIBUTES:
+            setattr(self.venv, attr_name, value)
+            return
+        for k in self._get_indices(indices):
+            getattr(self.venv, attr_name)[k] = value
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list:
         result = getattr(self.venv, method_name)(*method_args, **method_kwargs)

@@ -171,24 +171,26 @@ def test_sb3_adapter_matches_dummy_vec_env_of_monitored_single_envs():
             assert bi["episode"]["r"] == pytest.approx(di["episode"]["r"], abs=1e-4)
     assert ends >= n
     assert batched.env_is_wrapped(Monitor) == [True] * n
+    assert batched.get_attr("episode_index") == dummy.get_attr("episode_index")
+    assert batched.get_attr("episode_index", indices=[2]) == dummy.get_attr("episode_index", [2])
 
 
+_OFF_POLICY = {"buffer_size": 2000, "batch_size": 16, "learning_starts": 200}
+_LSTM = {"window": 3, "lstm_hidden": 8, "actor_net": [16], "critic_net": [16]}
 TINY = {
     "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 1},
     "ppo_lstm": {"n_steps": 32, "batch_size": 32, "n_epochs": 1, "lstm_hidden": 8},
-    "td3_lstm": {
-        "buffer_size": 2000,
-        "batch_size": 16,
-        "learning_starts": 200,
-        "window": 3,
-        "lstm_hidden": 8,
-        "actor_net": [16],
-        "critic_net": [16],
-    },
+    **{name: _OFF_POLICY for name in ("ddpg", "td3", "sac")},
+    **{f"{name}_lstm": {**_OFF_POLICY, **_LSTM} for name in ("ddpg", "td3", "sac")},
 }
+#: One MLP agent, one off-policy LSTM agent and PPO-LSTM run by default; the rest are slow.
+_DEFAULT = ("ppo", "td3_lstm", "ppo_lstm")
 
 
-@pytest.mark.parametrize("agent", sorted(TINY))
+@pytest.mark.parametrize(
+    "agent",
+    [a if a in _DEFAULT else pytest.param(a, marks=pytest.mark.slow) for a in sorted(TINY)],
+)
 def test_training_smoke_run_on_four_batched_envs(tmp_path, agent):
     data = {
         "agent": agent,
