@@ -3,6 +3,7 @@
 Usage::
 
     python benchmarks/bench_training.py [--agents ppo td3 ...] [--steps 2000] [--updates 300]
+    python benchmarks/bench_training.py --training [--agents ppo ppo_lstm] [--train-steps 4000]
 
 For each agent (default config from ``learning/configs/<agent>.yaml``, one thread):
 
@@ -14,6 +15,12 @@ For each agent (default config from ``learning/configs/<agent>.yaml``, one threa
   time of the first periodic evaluation with score <= 1 (both targets met on the evaluation
   seed), and the whole run's wall and CPU time, read from ``evaluations.csv`` and
   ``manifest.json``. The machine is shared, so wall times are upper bounds of a free core.
+
+With ``--training``: env steps/s and gradient steps/s IN training (``model.learn`` of
+``--train-steps`` steps, collection and updates together, as the manifests'
+``env_steps_per_s``), at n_envs = 1 (DummyVecEnv) and 16 (DummyVecEnv and the batched
+vector env, ``train.vec_backend: batched``), after a warm-up that fills ``learning_starts``
+(off-policy) or runs one rollout (PPO), so every timed step trains.
 """
 
 from __future__ import annotations
@@ -72,6 +79,47 @@ def gradient_steps_per_s(config, updates: int) -> float:
     return repeats * per_train / (time.perf_counter() - tic)
 
 
+def _training_env(config, n_envs: int, backend: str):
+    if backend == "batched":
+        from learning.vec_env import BatchedVecEnv
+
+        return BatchedVecEnv(n_envs, config.env, seed=0)
+    from stable_baselines3.common.env_util import make_vec_env
+
+    return make_vec_env(SSMRTrackingEnv, n_envs, seed=0, env_kwargs={"config": config.env})
+
+
+def training_rates(config, n_envs: int, backend: str, steps: int) -> tuple[float, float]:
+    """(env steps/s, gradient steps/s) of ``model.learn`` on ``n_envs`` copies."""
+    model = get_spec(config.agent).build(
+        _training_env(config, n_envs, backend), config.algorithm, 0, None
+    )
+    off_policy = hasattr(model, "replay_buffer")
+    if off_policy:
+        warm = config.algorithm.learning_starts + n_envs
+        per_update = 1
+    else:
+        warm = model.n_steps * n_envs
+        per_update = math.ceil(model.n_steps * n_envs / model.batch_size)  # epochs -> batches
+    model.learn(warm)
+    steps0, updates0 = model.num_timesteps, model._n_updates
+    tic = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    wall = time.perf_counter() - tic
+    updates = (model._n_updates - updates0) * per_update
+    return (model.num_timesteps - steps0) / wall, updates / wall
+
+
+def training_table(agents, steps: int) -> None:
+    """Print :func:`training_rates` per agent at n_envs 1 (dummy) and 16 (dummy, batched)."""
+    print(f"{'agent':9} {'n_envs':>6} {'backend':>8} {'env st/s':>9} {'grad st/s':>10}")
+    for agent in agents:
+        config = load_run_config(ROOT / "learning" / "configs" / f"{agent}.yaml")
+        for n_envs, backend in ((1, "dummy"), (16, "dummy"), (16, "batched")):
+            env_rate, grad_rate = training_rates(config, n_envs, backend, steps)
+            print(f"{agent:9} {n_envs:6d} {backend:>8} {env_rate:9.0f} {grad_rate:10.0f}")
+
+
 def time_to_target(agent: str) -> dict:
     """Wall time to the first evaluation meeting both targets, and the run's totals."""
     folder = ROOT / "learning" / "agents" / agent
@@ -94,8 +142,15 @@ def main(argv=None) -> None:
     parser.add_argument("--agents", nargs="+", default=registry.names(kind="learned"))
     parser.add_argument("--steps", type=int, default=2000, help="env steps timed")
     parser.add_argument("--updates", type=int, default=300, help="gradient steps timed")
+    parser.add_argument(
+        "--training", action="store_true", help="time model.learn at n_envs 1 and 16 instead"
+    )
+    parser.add_argument("--train-steps", type=int, default=4000, help="env steps of learn")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
+    if args.training:
+        training_table(args.agents, args.train_steps)
+        return
     print(
         f"{'agent':9} {'env st/s':>9} {'grad st/s':>10} {'target s':>9} {'at step':>8} "
         f"{'run wall s':>10} {'run cpu s':>9}"
