@@ -5,7 +5,7 @@ re-anchoring), held in a structure of arrays: the estimates ``x`` (6, B) and cov
 ``P`` (6, 6, B), robots along the last axis so that every entry is one contiguous row.
 
 Prediction: the mean by RK4 of the nominal model (:func:`plant.dynamics.rk4_step_rows`),
-the covariance ``P <- F P F^T + Q`` with F of :func:`plant.dynamics.transition_columns`.
+the covariance ``P <- F P F^T + Q`` with F of :func:`plant.dynamics.transition_matrices`.
 
 Update: every sample is gated at the prior, as in the single filter (squared Mahalanobis
 distance ``y^T S^-1 y``, S = H P H^T + R, against the chi-square 99 % bound, with the same
@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from plant.batch_sensors import SENSORS, SampleSlot
-from plant.dynamics import rk4_step_rows, transition_columns
+from plant.dynamics import rk4_step_rows, transition_matrices
 from plant.ekf import CHI2_99, EKFConfig, mahalanobis2, measurement_rows, wrap_angle
 
 _HEADING = "heading"
@@ -62,7 +62,7 @@ class BatchEKF:
         self.nis_dof = np.zeros(n_robots, dtype=np.int64)
         self._streak = {name: np.zeros(n_robots, dtype=np.int64) for name in SENSORS}
         self._no_slip = np.zeros((6, n_robots))
-        self._f = np.tile(_EYE6, (n_robots, 1, 1))  # F, (B, 6, 6); only F[:, :5, 2:5] varies
+        self._f = np.tile(_EYE6, (n_robots, 1, 1))  # F, (B, 6, 6); its bias rows stay I's
         self._outer = np.zeros((6, 6, n_robots))
         self.last_gating: list[tuple[np.ndarray, np.ndarray]] = []
 
@@ -116,7 +116,7 @@ class BatchEKF:
         """Propagate the robots in ``mask`` (default all) over one period with the applied
         inputs ``u_rows`` (2, B)."""
         rows = self.x[:5]
-        d = transition_columns(rows[2], rows[3], rows[4], self._coefficients, self._x_c, self.dt)
+        f5 = transition_matrices(rows[2], rows[3], rows[4], self._coefficients, self._x_c, self.dt)
         mean = rk4_step_rows(
             rows,
             u_rows,
@@ -129,7 +129,7 @@ class BatchEKF:
         )
         mean[2] = wrap_angle(mean[2])
         f = self._f
-        np.add(d, _EYE6[:5, 2:5], out=f[:, :5, 2:5])
+        f[:, :5, :5] = f5
         p = np.ascontiguousarray(self.P.transpose(2, 0, 1))
         p = np.ascontiguousarray((f @ p @ f.transpose(0, 2, 1)).transpose(1, 2, 0))
         p[_DIAG, _DIAG] += self._q

@@ -337,26 +337,6 @@ def transition_matrices(psi, v, omega, coefficients, x_c, dt: float = 0.1) -> np
     """F = I + A dt + (A dt)^2/2 + (A dt)^3/6 + (A dt)^4/24 of :func:`jacobians`, for one
     robot (floats: (5, 5)) or B robots (arrays (B,), coefficients (6, B): (B, 5, 5)).
 
-    Arguments as for :func:`transition_columns`, which gives F - I in the only columns
-    where it is not zero.
-    """
-    d = transition_columns(psi, v, omega, coefficients, x_c, dt)
-    f = np.zeros((*d.shape[:-2], 5, 5))
-    f[..., :, 2:] = d
-    f += _EYE5
-    return f
-
-
-def transition_columns(psi, v, omega, coefficients, x_c, dt: float = 0.1) -> np.ndarray:
-    """Columns psi, v, omega of F - I, F of :func:`transition_matrices`: (5, 3) or (B, 5, 3).
-
-    A has no x and y columns (the model is invariant to translation), so with
-    C = (A dt)[:, psi:] (5 x 3) and L = C[psi:, :] (3 x 3), (A dt)^k = [0 | C L^(k-1)] and
-
-        F = I + [0 | C (I + L (I/2 + L (I/6 + L/24)))],
-
-    the same series in 3 x 3 products (Horner form).
-
     Parameters
     ----------
     psi, v, omega : float or array (B,)
@@ -369,13 +349,16 @@ def transition_columns(psi, v, omega, coefficients, x_c, dt: float = 0.1) -> np.
         Control period, s.
     """
     cos, sin = (math.cos, math.sin) if isinstance(psi, float) else (np.cos, np.sin)
-    c = _state_jacobian_columns(cos(psi), sin(psi), v, omega, coefficients, x_c) * dt
-    lin = np.ascontiguousarray(c[..., 2:, :])
-    return c @ (_EYE3 + lin @ (_EYE3_2 + lin @ (_EYE3_6 + lin / 24.0)))
+    columns = _state_jacobian_columns(cos(psi), sin(psi), v, omega, coefficients, x_c)
+    a = np.zeros((*columns.shape[:-2], 5, 5))
+    a[..., :, 2:] = columns
+    ad = a * dt
+    ad2 = ad @ ad
+    ad3 = ad2 @ ad
+    return _EYE5 + ad + ad2 / 2.0 + ad3 / 6.0 + ad3 @ ad / 24.0
 
 
-_EYE3, _EYE5 = np.eye(3), np.eye(5)
-_EYE3_2, _EYE3_6 = _EYE3 / 2.0, _EYE3 / 6.0
+_EYE5 = np.eye(5)
 
 
 def _split(arr: np.ndarray) -> tuple:

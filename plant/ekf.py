@@ -23,7 +23,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.linalg import lapack
 
-from plant.dynamics import NO_SLIP, model_coefficients, scalar_stepper, transition_columns
+from plant.dynamics import NO_SLIP, model_coefficients, scalar_stepper, transition_matrices
 from plant.params import ModelParams
 from plant.sensors import SENSOR_DIMS, Measurement, SensorConfig
 
@@ -32,7 +32,6 @@ EKF_BACKENDS = ("fast", "filterpy")
 #: chi-square 99 % quantiles for 1 and 2 degrees of freedom.
 CHI2_99 = {1: 6.635, 2: 9.210}
 _HEADING_ROWS = {"heading"}
-_EYE6 = np.eye(6)
 
 
 def wrap_angle(a):
@@ -63,9 +62,13 @@ class EKFConfig:
     predict_substeps : int
         RK4 sub-steps of the mean prediction (2 of 0.05 s: the speed loops' time constant
         is about 0.25 s, so the one-period error is below 1e-5 of the state).
-    backend : {"fast", "filterpy"}
-        Linear algebra of the update: "filterpy" is the reference implementation, "fast"
-        the same update through one small Cholesky factor (equal to rounding, ~1e-15).
+    backend : {"filterpy", "fast"}
+        Linear algebra of the update. "filterpy" (default) is the reference. "fast" is the
+        same update through one small Cholesky factor, in about half the time per update
+        and equal to filterpy to about 1e-15 over a 333-s run; it is not the default
+        because the NMPC's solver, in the quick suite's golden run, fails once on the
+        reference's last bits and not on the fast path's (regenerate that golden to
+        switch).
     """
 
     process_std: tuple = (0.02, 0.02, 0.01, 0.02, 0.03, 0.0002)
@@ -73,7 +76,7 @@ class EKFConfig:
     gate: bool = True
     max_rejections: int = 10
     predict_substeps: int = 2
-    backend: str = "fast"
+    backend: str = "filterpy"
 
     def __post_init__(self) -> None:
         if self.backend not in EKF_BACKENDS:
@@ -102,8 +105,9 @@ class SSMREKF:
     fast backend; ``filter.K @ filter.y`` is the last update's correction either way.
 
     ``config.backend`` picks the update's linear algebra: "filterpy" (the reference) or
-    "fast" (the same stacked update with one small solve, no inverse or copies; equal to
-    rounding). ``kernel`` picks the RK4 of the mean prediction (the same numbers either way).
+    "fast" (the same stacked update through a Cholesky factor, no inverse or copies; equal
+    to rounding). ``kernel`` picks the RK4 of the mean prediction (the same numbers either
+    way).
     """
 
     def __init__(
@@ -128,12 +132,14 @@ class SSMREKF:
         }
         self._q = np.diag(np.square(config.process_std))
         self.filter = (
-            ExtendedKalmanFilter(dim_x=6, dim_z=2) if config.backend == "filterpy" else None
+            ExtendedKalmanFilter(dim_x=6, dim_z=2)
+            if config.backend == "filterpy"
+            else LastUpdate(np.zeros((6, 0)), np.zeros((0, 1)))
         )
         self._x = np.zeros(6)
         self._p = np.zeros((6, 6))
         self._stacks: dict[tuple[str, ...], tuple] = {}
-        self._f = np.eye(6)  # the transition; its bias row and column stay those of I
+        self._f = np.eye(6)  # the transition of the filter state
         self.rejected = 0
 
     def reset(self, true_state, rng: np.random.Generator) -> None:
@@ -161,9 +167,10 @@ class SSMREKF:
     def predict(self, u) -> None:
         """Propagate over one period with the applied input u = [u_v, u_omega]."""
         x = self._x.tolist()  # Python floats: scalar arithmetic is much faster
-        f = self._f  # F - I is zero but in rows 0-4 of columns 2-4
-        d = transition_columns(x[2], x[3], x[4], self._coefficients, self.params.x_c, self.dt)
-        np.add(d, _EYE6[:5, 2:5], out=f[:5, 2:5])
+        f = self._f  # the bias row and column stay those of I
+        f[:5, :5] = transition_matrices(
+            x[2], x[3], x[4], self._coefficients, self.params.x_c, self.dt
+        )
         u = (float(u[0]), float(u[1]))
         nxt = self._rk4(tuple(x[:5]), u, NO_SLIP, self.dt, self.config.predict_substeps)
         self._x = np.array([*nxt[:2], wrap_angle(nxt[2]), *nxt[3:], x[5]])

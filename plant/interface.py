@@ -114,9 +114,8 @@ class Plant:
         self._rk4 = scalar_stepper(p.params, self.kernel)
         self._state: tuple | None = None
         self._step_index = 0
-        self._wheel_pos = tuple(
-            pos[0]
-            for pos in wheel_positions(p.params.geometry.axle_offset, p.params.geometry.half_track)
+        self._wheel_pos = wheel_positions(
+            p.params.geometry.axle_offset, p.params.geometry.half_track
         )
 
     @property

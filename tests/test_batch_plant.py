@@ -394,4 +394,6 @@ def test_patch_with_unevenness_steps_like_the_single_plant():
         out = plants.step(np.tile([0.4, 0.1], (2, 1)))
         expected = single.step([0.4, 0.1])
     np.testing.assert_allclose(out.state[1], expected.state, atol=1e-12)
-    np.testing.assert_allclose(out.wheels.slip_ratio[1], expected.wheels.slip_ratio, atol=1e-12)
+    for field, batch_field in zip(expected.wheels, out.wheels, strict=True):
+        assert field.shape == (4,) and batch_field.shape == (2, 4)
+        np.testing.assert_allclose(batch_field[1], field, rtol=0, atol=1e-12)

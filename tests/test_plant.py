@@ -15,7 +15,7 @@ from plant.ekf import EKFConfig, wrap_angle
 from plant.interface import Plant, PlantConfig
 from plant.params import PARAMETER_SETS, ModelParams, parameter_set
 from plant.sensors import SensorConfig, SensorSpec
-from plant.terrain import PRESETS, Region, SlipPatch, Terrain, preset
+from plant.terrain import PRESETS, Region, SlipPatch, Terrain, preset, wheel_slip
 
 P = ModelParams()
 RNG = np.random.default_rng(1234)
@@ -242,8 +242,6 @@ def test_terrain_patch_resolution_order():
 
 
 def test_wheel_slip_on_flat_and_slippery_ground():
-    from plant.terrain import wheel_slip
-
     g = P.geometry
     flat = wheel_slip(0.5, 0.0, preset("flat"), g, P.x_c)
     np.testing.assert_allclose(flat.slip_ratio, 0.0, atol=1e-12)
@@ -416,6 +414,16 @@ def test_heading_wrap_in_state_and_residual():
         out = plant.step([0.2, 1.0])
     assert -math.pi < out.estimate[2] <= math.pi
     assert abs(wrap_angle(out.state[2] - out.estimate[2])) < 0.1
+
+
+def test_plant_reports_every_wheel():
+    plant = Plant(PlantConfig(terrain=Terrain.from_preset("mud")))
+    plant.reset(0, np.zeros(5))
+    out = plant.step([0.5, 0.8])
+    expected = wheel_slip(out.state[3], out.state[4], out.patch, P.geometry, P.x_c)
+    for field, want in zip(out.wheels, expected, strict=True):
+        assert field.shape == (4,)
+        np.testing.assert_allclose(field, want, rtol=0, atol=1e-15)
 
 
 def test_oracle_passes_the_truth():
