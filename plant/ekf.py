@@ -28,7 +28,7 @@ from plant.params import ModelParams
 from plant.sensors import SENSOR_DIMS, Measurement, SensorConfig
 
 #: Implementations of the update (``EKFConfig.backend``).
-EKF_BACKENDS = ("fast", "filterpy")
+EKF_BACKENDS = ("filterpy", "fast")
 #: chi-square 99 % quantiles for 1 and 2 degrees of freedom.
 CHI2_99 = {1: 6.635, 2: 9.210}
 _HEADING_ROWS = {"heading"}
