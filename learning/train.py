@@ -10,7 +10,8 @@ Usage::
 
 Works for every name of :data:`learning.algorithms.AGENTS` through its
 :class:`~learning.algorithms.AgentSpec` (recurrent ones included): the spec builds the
-model on a ``VecEnv`` of ``train.n_envs`` copies of ``SSMRTracking-v0``, then
+model on a ``VecEnv`` of ``train.n_envs`` copies of ``SSMRTracking-v0`` (``--n-envs``; a
+``DummyVecEnv``, or one batched plant with ``train.vec_backend: batched``), then
 ``model.learn(steps, callback, progress_bar=True, reset_num_timesteps)`` runs with a
 :class:`learning.evaluation.TrackingEvalCallback`.
 
