@@ -24,11 +24,19 @@ from typing import NamedTuple
 
 import numpy as np
 
-from plant.dynamics import rk4_step_scalar
+from plant import kernels
+from plant.dynamics import scalar_stepper
 from plant.ekf import SSMREKF, EKFConfig
 from plant.params import ModelParams, require_real
 from plant.sensors import Measurement, SensorConfig, SensorSuite
-from plant.terrain import SlipPatch, Terrain, Unevenness, WheelSlip, wheel_slip
+from plant.terrain import (
+    SlipPatch,
+    Terrain,
+    Unevenness,
+    WheelSlip,
+    wheel_positions,
+    wheel_slip_arrays,
+)
 
 ESTIMATORS = ("ekf", "oracle")
 
@@ -100,18 +108,30 @@ class PlantStep(NamedTuple):
 
 
 class Plant:
-    """Simulated SSMR with terrain, sensors and estimator."""
+    """Simulated SSMR with terrain, sensors and estimator.
 
-    def __init__(self, config: PlantConfig | None = None):
+    ``kernel`` picks the RK4 of the plant and of the EKF's prediction: "numpy" (plain
+    Python floats) or "numba" (:func:`plant.kernels.rk4_scalar`, the optional ``fast``
+    extra); both give the same numbers bit for bit, "auto" takes numba when installed.
+    """
+
+    def __init__(self, config: PlantConfig | None = None, kernel: str = "auto"):
         if config is not None and not isinstance(config, PlantConfig):
             raise TypeError(
                 f"Plant takes a PlantConfig (e.g. PlantConfig(estimator='ekf')), got {config!r}"
             )
         self.config = config or PlantConfig()
         p = self.config
-        self._ekf = SSMREKF(p.params, p.sensors, p.ekf, p.dt) if p.estimator == "ekf" else None
+        self.kernel = kernels.resolve(kernel)
+        self._ekf = (
+            SSMREKF(p.params, p.sensors, p.ekf, p.dt, self.kernel) if p.estimator == "ekf" else None
+        )
+        self._rk4 = scalar_stepper(p.params, self.kernel)
         self._state: tuple | None = None
         self._step_index = 0
+        self._wheel_pos = wheel_positions(
+            p.params.geometry.axle_offset, p.params.geometry.half_track
+        )
 
     @property
     def estimator(self) -> SSMREKF | None:
@@ -146,14 +166,13 @@ class Plant:
         """Apply u = [u_v, u_omega] (saturated at the input limits) for one control period."""
         if self._state is None:
             raise RuntimeError("call reset(seed, initial_state) before step()")
-        u = self.config.params.limits.clip(_checked_vector(u, 2, "control input u"))
+        u = self._saturate(u)
         p = self.config
         patch = self._patch()
         noise = self._unevenness.step(patch.unevenness_bandwidth, p.dt)
-        slip = patch.slip_vector(float(noise[0]), float(noise[1]))
+        slip = patch.slip_vector(noise[0], noise[1])
         t0 = self.t
-        u_float = (float(u[0]), float(u[1]))
-        self._state = rk4_step_scalar(self._state, u_float, p.params, slip, p.dt, p.substeps)
+        self._state = self._rk4(self._state, u, slip, p.dt, p.substeps)
         self._step_index += 1
         if not all(math.isfinite(s) for s in self._state):
             raise FloatingPointError(f"plant state diverged at t={self.t:.1f} s: {self._state}")
@@ -162,7 +181,7 @@ class Plant:
         if self._ekf is not None:
             self._ekf.predict(u)
             self._ekf.update(measurements)
-        return self._output(measurements, patch, u)
+        return self._output(measurements, patch, np.array(u))
 
     def _patch(self) -> SlipPatch:
         x, y = self._state[0], self._state[1]
@@ -172,14 +191,30 @@ class Plant:
         """The chassis' yaw rate over the ground, (1 - i_yaw) omega, what a gyro measures."""
         return (1.0 - patch.yaw_slip) * self._state[4]
 
+    def _saturate(self, u) -> tuple[float, float]:
+        """The checked input clipped to +-v_max, +-omega_max (floats)."""
+        if isinstance(u, (tuple, list)) and len(u) == 2:  # the common case, checked cheaply
+            u_v, u_omega = float(u[0]), float(u[1])
+            if not (math.isfinite(u_v) and math.isfinite(u_omega)):
+                _checked_vector(u, 2, "control input u")
+        else:
+            u_v, u_omega = _checked_vector(u, 2, "control input u").tolist()
+        lim = self.config.params.limits
+        return (
+            min(max(u_v, -lim.v_max), lim.v_max),
+            min(max(u_omega, -lim.omega_max), lim.omega_max),
+        )
+
     def _output(self, measurements, patch: SlipPatch, u: np.ndarray) -> PlantStep:
         state = np.array(self._state)
         if self._ekf is None:
             estimate, cov = state.copy(), np.zeros((5, 5))
         else:
             estimate, cov = self._ekf.estimate, self._ekf.covariance
-        p = self.config.params
-        wheels = wheel_slip(state[3], state[4], patch, p.geometry, p.x_c)
+        ground = (patch.slip_ratio, patch.yaw_slip, patch.lateral_drift)
+        wheels = wheel_slip_arrays(
+            self._state[3], self._state[4], ground, *self._wheel_pos, self.config.params.x_c
+        )
         return PlantStep(self.t, state, estimate, cov, measurements, wheels, patch, u)
 
 
