@@ -27,7 +27,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from plant.dynamics import KERNELS, make_rhs
+from plant.model import KERNELS, make_rhs
 
 try:
     import numba

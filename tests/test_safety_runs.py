@@ -52,7 +52,8 @@ def _wait_for(path_glob, folder: Path, count: int, timeout: float = 120.0) -> No
 
 def test_cli_ctrl_c_keeps_finished_runs_and_the_same_command_completes(tmp_path):
     out = tmp_path / "run"
-    args = ["--controller", "pi", "--seeds", "6", "--duration", "20", "--no-plot"]
+    # runs long enough (about 0.2 s each) that the interrupt lands before the last one
+    args = ["--controller", "pi", "--seeds", "20", "--duration", "200", "--no-plot"]
     proc = _start("scenarios.square", *args, "--output", str(out))
     _wait_for("traces/*.csv", out, 2)
     proc.send_signal(signal.SIGINT)
@@ -60,14 +61,14 @@ def test_cli_ctrl_c_keeps_finished_runs_and_the_same_command_completes(tmp_path)
     assert proc.returncode == 130, err
     assert "run the same command again" in err and "Traceback" not in err
     kept = tables.read_metrics_csv(out / "metrics.csv")
-    assert 2 <= len(kept) < 6
+    assert 2 <= len(kept) < 20
     assert (
         code_fingerprint("pi") == json.loads((out / "run.json").read_text())["fingerprints"]["pi"]
     )
     before = {p.name: p.stat().st_mtime_ns for p in (out / "traces").glob("*.csv")}
     assert square.main([*args, "--output", str(out)]) == 0
     rows = tables.read_metrics_csv(out / "metrics.csv")
-    assert [r["seed"] for r in rows] == list(range(6))
+    assert [r["seed"] for r in rows] == list(range(20))
     for name, mtime in before.items():  # finished runs were not redone
         assert (out / "traces" / name).stat().st_mtime_ns == mtime
     for old in kept:  # and their rows are the same numbers
@@ -136,9 +137,18 @@ def test_long_runs_report_progress(tmp_path, capsys):
 def test_suite_ctrl_c_stops_within_seconds_and_workers_exit(tmp_path):
     out = tmp_path / "suite"
     proc = _start(
-        "scenarios.suite", "--quick", "--tests", "params", "--controllers", "pi,smc",
-        "--seeds", "3", "--workers", "2", "--output", str(out),
-    )  # fmt: skip
+        "scenarios.suite",
+        "--tests",
+        "params",
+        "--controllers",
+        "pi,smc",
+        "--seeds",
+        "10",
+        "--workers",
+        "2",
+        "--output",
+        str(out),
+    )  # fmt: skip: full-length runs (240 of them), so the interrupt lands mid-suite
     _wait_for("cache/*.json", out, 1)
     workers = _children(proc.pid)
     assert workers
@@ -156,9 +166,18 @@ def test_suite_ctrl_c_stops_within_seconds_and_workers_exit(tmp_path):
 def test_suite_workers_exit_when_the_parent_is_killed(tmp_path):
     out = tmp_path / "suite"
     proc = _start(
-        "scenarios.suite", "--quick", "--tests", "params", "--controllers", "pi,smc",
-        "--seeds", "3", "--workers", "2", "--output", str(out),
-    )  # fmt: skip
+        "scenarios.suite",
+        "--tests",
+        "params",
+        "--controllers",
+        "pi,smc",
+        "--seeds",
+        "10",
+        "--workers",
+        "2",
+        "--output",
+        str(out),
+    )  # fmt: skip: full-length runs (240 of them), so the interrupt lands mid-suite
     _wait_for("cache/*.json", out, 1)
     workers = _children(proc.pid)
     proc.kill()
