@@ -198,8 +198,9 @@ def _series_small_multiples(traces, path, series, ylabels, zero_line: bool) -> P
             ax.grid(True, alpha=0.3)
             ax.tick_params(labelsize=7)
             ax.ticklabel_format(axis="y", useOffset=False)
-        grid[row, 0].set_ylabel(name, rotation=0, ha="right", va="center", color=color,
-                                fontsize=9, fontweight="bold")  # fmt: skip
+        grid[row, 0].set_ylabel(
+            name, rotation=0, ha="right", va="center", color=color, fontsize=9, fontweight="bold"
+        )
     for col, ylabel in enumerate(ylabels):
         grid[0, col].set_title(ylabel, fontsize=9)
         grid[-1, col].set_xlabel("time t (s)", fontsize=9)
@@ -388,9 +389,11 @@ def plot_scoreboard(
     nrows, ncols = ratios.shape
     fig, ax = plt.subplots(figsize=(max(5.0, 0.72 * ncols + 2.4), 0.34 * nrows + 1.9))
     image = ax.imshow(
-        np.ma.masked_invalid(log_r), cmap=cmap, aspect="auto",
+        np.ma.masked_invalid(log_r),
+        cmap=cmap,
+        aspect="auto",
         norm=TwoSlopeNorm(vcenter=0.0, vmin=-limit, vmax=limit),
-    )  # fmt: skip
+    )
     for (i, j), r in np.ndenumerate(ratios):
         text, style = _cell(r, base[columns[j]], controllers[i] == baseline, limit)
         ax.text(j, i, text, ha="center", va="center", fontsize=8, **style)
@@ -408,8 +411,10 @@ def plot_scoreboard(
     bar = fig.colorbar(image, ax=ax, ticks=ticks, fraction=0.035, pad=0.015)
     bar.ax.set_yticklabels([f"{2.0**t:g}" for t in ticks], fontsize=8)
     bar.set_label(f"{metric} / {baseline}'s {metric}", fontsize=9)
-    default = (f"{metric} relative to {baseline} (< 1: better); {baseline}'s row: "
-               f"its own {metric}" + (f" ({unit})" if unit else ""))  # fmt: skip
+    default = (
+        f"{metric} relative to {baseline} (< 1: better); {baseline}'s row: "
+        f"its own {metric}" + (f" ({unit})" if unit else "")
+    )
     ax.set_title(title or default, fontsize=10, loc="left")
     return _save(fig, path)
 

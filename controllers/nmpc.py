@@ -428,9 +428,16 @@ def _rti_step(nlp: dict, residuals, qpsol: str) -> ca.Function:
         QP_OPTIONS[qpsol],
     )
     step = qp(
-        h=h, g=grad_f, a=jac_g, lba=a["lbg"] - g, uba=a["ubg"] - g, lbx=a["lbx"] - a["x0"],
-        ubx=a["ubx"] - a["x0"], lam_x0=a["lam_x0"], lam_a0=a["lam_g0"],
-    )  # fmt: skip
+        h=h,
+        g=grad_f,
+        a=jac_g,
+        lba=a["lbg"] - g,
+        uba=a["ubg"] - g,
+        lbx=a["lbx"] - a["x0"],
+        ubx=a["ubx"] - a["x0"],
+        lam_x0=a["lam_x0"],
+        lam_a0=a["lam_g0"],
+    )
     dw, linear = step["x"], g + ca.mtimes(jac_g, step["x"])
     violation = ca.vertcat(
         a["lbg"] - linear, linear - a["ubg"], a["lbx"] - a["x0"] - dw, a["x0"] + dw - a["ubx"]

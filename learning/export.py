@@ -155,10 +155,14 @@ def policy_graph(model, obs_dim: int) -> PolicyGraph:
     if isinstance(policy, RecurrentPolicy):
         shape = [1, policy.window, policy.step_dim]
         inputs = [
-            io("history", shape, "left-aligned window of steps [o_k, a_{k-1}], oldest first, "
-               "zeros after the valid steps (see 'history')"),
+            io(
+                "history",
+                shape,
+                "left-aligned window of steps [o_k, a_{k-1}], oldest first, "
+                "zeros after the valid steps (see 'history')",
+            ),
             io("length", [1], "number of valid steps in the window, 1..L", dtype="int64"),
-        ]  # fmt: skip
+        ]
         example = (th.zeros(shape), th.ones(1, dtype=th.int64))
         return PolicyGraph("history", HistoryActor(policy), example, inputs, [ACTION])
     if isinstance(policy, RecurrentActorCriticPolicy):
@@ -194,8 +198,10 @@ def to_onnx(graph: PolicyGraph, path: Path) -> int:
     require("onnx", "the ONNX export")
     require("onnxscript", "the ONNX export")
     graph.module.eval()
-    names = {"input_names": [i["name"] for i in graph.inputs],
-             "output_names": [o["name"] for o in graph.outputs]}  # fmt: skip
+    names = {
+        "input_names": [i["name"] for i in graph.inputs],
+        "output_names": [o["name"] for o in graph.outputs],
+    }
     try:
         with _quiet_exporter(), th.no_grad():
             program = th.onnx.export(
@@ -223,8 +229,9 @@ def _quiet_exporter():
         logger.setLevel(level)
 
 
-def sidecar(graph: PolicyGraph, controller, sources: tuple[Path, Path], opset: int,
-            onnx_name: str) -> dict:  # fmt: skip
+def sidecar(
+    graph: PolicyGraph, controller, sources: tuple[Path, Path], opset: int, onnx_name: str
+) -> dict:
     """The sidecar JSON content (see the module docstring); ``sources`` are the
     checkpoint's ``model.zip`` and ``config.yaml``."""
     from learning.observations import observation_entries
@@ -232,37 +239,48 @@ def sidecar(graph: PolicyGraph, controller, sources: tuple[Path, Path], opset: i
     observation, limits = controller.observation, InputLimits()
     policy = controller.model.policy
     out = {
-        "format": "ssmr-tracking exported policy", "format_version": FORMAT_VERSION,
-        "agent": controller.name, "kind": graph.kind, "onnx": onnx_name, "opset": opset,
-        "torch_version": th.__version__, "control_period_s": PlantConfig().dt,
+        "format": "ssmr-tracking exported policy",
+        "format_version": FORMAT_VERSION,
+        "agent": controller.name,
+        "kind": graph.kind,
+        "onnx": onnx_name,
+        "opset": opset,
+        "torch_version": th.__version__,
+        "control_period_s": PlantConfig().dt,
         "source_sha256": {file.name: file_sha256(file) for file in sources},
-        "inputs": graph.inputs, "outputs": graph.outputs,
+        "inputs": graph.inputs,
+        "outputs": graph.outputs,
         "observation": {
-            "layout": observation.layout, "size": observation.size, "dtype": "float32",
+            "layout": observation.layout,
+            "size": observation.size,
+            "dtype": "float32",
             "config": asdict(observation),
             "rule": "entry i = clip(q_i / scale_i, -1, 1); errors are reference minus "
-                    "estimate, angles wrapped to (-pi, pi]; built from the EKF estimate",
+            "estimate, angles wrapped to (-pi, pi]; built from the EKF estimate",
             "entries": observation_entries(observation, limits),
         },
         "action": {
-            "names": ["a_v", "a_omega"], "range": [-1.0, 1.0],
-            "scale": [limits.v_max, limits.omega_max], "units": ["m/s", "rad/s"],
-            "rule": "u = clip(a, -1, 1) * scale; a is also the next observation's previous "
-                    "action",
+            "names": ["a_v", "a_omega"],
+            "range": [-1.0, 1.0],
+            "scale": [limits.v_max, limits.omega_max],
+            "units": ["m/s", "rad/s"],
+            "rule": "u = clip(a, -1, 1) * scale; a is also the next observation's previous action",
         },
-    }  # fmt: skip
+    }
     if graph.kind == "history":
         out["history"] = {
-            "window": policy.window, "step_dim": policy.step_dim,
+            "window": policy.window,
+            "step_dim": policy.step_dim,
             "rule": "step k = [o_k, a_{k-1}] (a_{-1} = 0); the n <= L steps of the current "
-                    "episode fill slots 0..n-1 oldest first, later slots are zero; a full "
-                    "window drops its oldest step; length = n",
-        }  # fmt: skip
+            "episode fill slots 0..n-1 oldest first, later slots are zero; a full "
+            "window drops its oldest step; length = n",
+        }
     if graph.kind == "lstm":
         out["lstm"] = {
-            "hidden": policy.lstm_actor.hidden_size, "layers": 1,
+            "hidden": policy.lstm_actor.hidden_size,
+            "layers": 1,
             "rule": "feed h_out, c_out back as h, c; episode_start = 1 resets them",
-        }  # fmt: skip
+        }
     return out
 
 

@@ -165,19 +165,35 @@ def observation_entries(config: ObservationConfig, limits: InputLimits) -> list[
     if config.layout == "paper":
         p = config.position_scale
         rows = [
-            ("x", p, "m"), ("y", p, "m"), ("sin_psi", 1.0, "1"), ("cos_psi", 1.0, "1"),
-            ("v", vm, "m/s"), ("omega", wm, "rad/s"), ("e_x", e, "m"), ("e_y", e, "m"),
-            ("e_psi", math.pi, "rad"), ("e_v", vm, "m/s"), ("e_omega", wm, "rad/s"),
-        ]  # fmt: skip
+            ("x", p, "m"),
+            ("y", p, "m"),
+            ("sin_psi", 1.0, "1"),
+            ("cos_psi", 1.0, "1"),
+            ("v", vm, "m/s"),
+            ("omega", wm, "rad/s"),
+            ("e_x", e, "m"),
+            ("e_y", e, "m"),
+            ("e_psi", math.pi, "rad"),
+            ("e_v", vm, "m/s"),
+            ("e_omega", wm, "rad/s"),
+        ]
     else:
         d = config.preview_scale
         rows = [
-            ("e_s", e, "m"), ("e_n", e, "m"), ("e_psi", math.pi, "rad"), ("v", vm, "m/s"),
-            ("omega", wm, "rad/s"), ("v_r", vm, "m/s"), ("omega_r", wm, "rad/s"),
-        ]  # fmt: skip
+            ("e_s", e, "m"),
+            ("e_n", e, "m"),
+            ("e_psi", math.pi, "rad"),
+            ("v", vm, "m/s"),
+            ("omega", wm, "rad/s"),
+            ("v_r", vm, "m/s"),
+            ("omega_r", wm, "rad/s"),
+        ]
         for tau in config.preview_times:
-            rows += [(f"d_s@{tau:g}s", d, "m"), (f"d_n@{tau:g}s", d, "m"),
-                     (f"d_psi@{tau:g}s", math.pi, "rad")]  # fmt: skip
+            rows += [
+                (f"d_s@{tau:g}s", d, "m"),
+                (f"d_n@{tau:g}s", d, "m"),
+                (f"d_psi@{tau:g}s", math.pi, "rad"),
+            ]
         rows += [("a_v_prev", 1.0, "1"), ("a_omega_prev", 1.0, "1")]
     return [{"name": name, "scale": float(scale), "unit": unit} for name, scale, unit in rows]
 

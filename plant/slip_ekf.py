@@ -173,9 +173,13 @@ class SlipEKF:
         z = self.z.tolist()  # Python floats: scalar arithmetic is much faster
         slip = (z[6], z[7], z[8], 0.0, z[9], z[10])
         nxt = rk4_step_scalar(
-            z[:5], (float(u[0]), float(u[1])), self.params, slip, self.dt,
+            z[:5],
+            (float(u[0]), float(u[1])),
+            self.params,
+            slip,
+            self.dt,
             self.config.predict_substeps,
-        )  # fmt: skip
+        )
         ad = continuous_jacobian(z, self.params) * self.dt
         ad2 = ad @ ad
         f = np.eye(DIM) + ad + ad2 @ (np.eye(DIM) / 2.0 + ad / 6.0 + ad2 / 24.0)

@@ -75,10 +75,12 @@ def test_history_rows_of_an_older_run_are_kept_under_the_new_columns(tmp_path):
     callback = TrackingEvalCallback(
         None, TrainSettings(), tmp_path / "best.zip", tmp_path / "last.zip", history
     )
-    callback._append({"steps": 16000, "episodes": 26, "wall_s": 180.0, "score": 1.4,
-                      "best_score": 1.4})  # fmt: skip
-    callback._append({"steps": 24000, "episodes": 40, "wall_s": 270.0, "score": 1.2,
-                      "best_score": 1.2})  # fmt: skip
+    callback._append(
+        {"steps": 16000, "episodes": 26, "wall_s": 180.0, "score": 1.4, "best_score": 1.4}
+    )
+    callback._append(
+        {"steps": 24000, "episodes": 40, "wall_s": 270.0, "score": 1.2, "best_score": 1.2}
+    )
     with history.open(newline="") as file:
         rows = list(csv.DictReader(file))
     assert list(rows[0]) == ["steps", "wall_s", "score", "best_score", "episodes"]

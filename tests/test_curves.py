@@ -36,28 +36,34 @@ def _write_run(folder, agent, seed, steps=STEPS, columns=None):
     folder.mkdir(parents=True)
     scale = SCALES[seed]
     rows = {
-        "steps": steps, "episodes": steps / 600.0, "wall_s": steps / 100.0,
+        "steps": steps,
+        "episodes": steps / 600.0,
+        "wall_s": steps / 100.0,
         "mean_episode_reward": 100.0 * scale * np.log1p(steps / 1e4),
-        "score": 0.0 * steps, "lemniscate_pos_rmse": _rmse(scale, steps),
-        "square_pos_rmse": 2.0 * _rmse(scale, steps), "best_score": 0.0 * steps,
-    }  # fmt: skip
+        "score": 0.0 * steps,
+        "lemniscate_pos_rmse": _rmse(scale, steps),
+        "square_pos_rmse": 2.0 * _rmse(scale, steps),
+        "best_score": 0.0 * steps,
+    }
     names = columns or list(rows)
     with (folder / "evaluations.csv").open("w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(names)
         writer.writerows(zip(*(rows[n] for n in names)))
     manifest = {
-        "agent": agent, "seed": seed,
+        "agent": agent,
+        "seed": seed,
         "config": {"train": {"target_lemniscate": TARGETS[0], "target_square": TARGETS[1]}},
-    }  # fmt: skip
+    }
     (folder / "manifest.json").write_text(json.dumps(manifest))
     return folder
 
 
 @pytest.fixture
 def runs(tmp_path):
-    folders = [_write_run(tmp_path / f"{a}-seed{s}", a, s) for a in ("td3", "td3_lstm")
-               for s in SCALES]  # fmt: skip
+    folders = [
+        _write_run(tmp_path / f"{a}-seed{s}", a, s) for a in ("td3", "td3_lstm") for s in SCALES
+    ]
     return [load_run(f) for f in folders]
 
 
@@ -105,8 +111,9 @@ def test_time_to_target_is_the_first_row_meeting_both(runs):
 def test_sample_efficiency_table(runs, tmp_path):
     table = sample_efficiency(runs)
     assert [(r["agent"], r["family"], r["seeds"], r["reached"]) for r in table] == [
-        ("td3", "MLP", 3, 3), ("td3_lstm", "LSTM", 3, 3),
-    ]  # fmt: skip
+        ("td3", "MLP", 3, 3),
+        ("td3_lstm", "LSTM", 3, 3),
+    ]
     # first rows meeting 0.15 m: a / (1 + s/1e4) <= 0.15 -> s >= 1e4 (a / 0.15 - 1)
     firsts = [STEPS[STEPS >= 1e4 * (a / 0.15 - 1) - 1e-9][0] for a in SCALES.values()]
     mean, low, high = table[0]["episodes"]
@@ -141,8 +148,15 @@ def test_bad_run_folders_give_one_line_errors(tmp_path, capsys):
     assert main([str(tmp_path / "missing")]) == 2
     assert "no manifest.json" in capsys.readouterr().err
     bad = _write_run(tmp_path / "bad", "td3", 0)
-    (bad / "manifest.json").write_text(json.dumps({"agent": "dqn", "seed": 0, "config": {
-        "train": {"target_lemniscate": 0.1, "target_square": 0.2}}}))  # fmt: skip
+    (bad / "manifest.json").write_text(
+        json.dumps(
+            {
+                "agent": "dqn",
+                "seed": 0,
+                "config": {"train": {"target_lemniscate": 0.1, "target_square": 0.2}},
+            }
+        )
+    )
     assert main([str(bad)]) == 2
     assert "unknown agent 'dqn'" in capsys.readouterr().err
     with pytest.raises(CurveError, match="two runs of td3 seed 0"):

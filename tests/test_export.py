@@ -107,11 +107,24 @@ def test_observation_entries_give_each_entry_its_quantity_and_scale(layout):
         config, limits, 0.0, [0, 0, 0, v, omega], lambda t: (x_r, y_r, psi_r, v_r, omega_r), prev
     )
     quantity = {
-        "x": 0.0, "y": 0.0, "sin_psi": 0.0, "cos_psi": 1.0, "v": v, "omega": omega,
-        "e_x": x_r, "e_y": y_r, "e_psi": psi_r, "e_v": v_r - v, "e_omega": omega_r - omega,
-        "e_s": x_r, "e_n": y_r, "v_r": v_r, "omega_r": omega_r,
-        "a_v_prev": prev[0], "a_omega_prev": prev[1],
-    }  # fmt: skip
+        "x": 0.0,
+        "y": 0.0,
+        "sin_psi": 0.0,
+        "cos_psi": 1.0,
+        "v": v,
+        "omega": omega,
+        "e_x": x_r,
+        "e_y": y_r,
+        "e_psi": psi_r,
+        "e_v": v_r - v,
+        "e_omega": omega_r - omega,
+        "e_s": x_r,
+        "e_n": y_r,
+        "v_r": v_r,
+        "omega_r": omega_r,
+        "a_v_prev": prev[0],
+        "a_omega_prev": prev[1],
+    }
     for tau in config.preview_times:
         quantity.update({f"d_s@{tau:g}s": x_r, f"d_n@{tau:g}s": y_r, f"d_psi@{tau:g}s": psi_r})
     entries = observation_entries(config, limits)
@@ -229,8 +242,17 @@ def test_a_missing_deploy_extra_is_named(monkeypatch, capsys, tmp_path):
         require("onnxruntime", "the onnx runtime")
     from scenarios.square import main
 
-    argv = ["--controller", "td3", "--duration", "12", "--runtime", "onnx", "--no-plot",
-            "--output", str(tmp_path)]  # fmt: skip
+    argv = [
+        "--controller",
+        "td3",
+        "--duration",
+        "12",
+        "--runtime",
+        "onnx",
+        "--no-plot",
+        "--output",
+        str(tmp_path),
+    ]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "[deploy]" in err and err.count("\n") == 1

@@ -37,12 +37,23 @@ def circle_traces(names):
     traces = []
     for k, name in enumerate(names):
         cols = {c: np.zeros_like(t) for c in TRACE_COLUMNS}
-        cols.update(t=t, x_ref=np.cos(0.2 * t), y_ref=np.sin(0.2 * t), psi_ref=0.2 * t + np.pi / 2,
-                    v_ref=np.full_like(t, 0.2), omega_ref=np.full_like(t, 0.2))  # fmt: skip
+        cols.update(
+            t=t,
+            x_ref=np.cos(0.2 * t),
+            y_ref=np.sin(0.2 * t),
+            psi_ref=0.2 * t + np.pi / 2,
+            v_ref=np.full_like(t, 0.2),
+            omega_ref=np.full_like(t, 0.2),
+        )
         radius = 1.0 + 0.02 * (k + 1)
-        cols.update(x=radius * np.cos(0.2 * t), y=radius * np.sin(0.2 * t), psi=cols["psi_ref"],
-                    v=np.full_like(t, 0.2), u_v=np.full_like(t, 0.2 + 0.01 * k),
-                    u_omega=np.full_like(t, 0.2))  # fmt: skip
+        cols.update(
+            x=radius * np.cos(0.2 * t),
+            y=radius * np.sin(0.2 * t),
+            psi=cols["psi_ref"],
+            v=np.full_like(t, 0.2),
+            u_v=np.full_like(t, 0.2 + 0.01 * k),
+            u_omega=np.full_like(t, 0.2),
+        )
         traces.append(Trace(**cols, controller=name, scenario="circle", seed=0))
     return traces
 
@@ -52,11 +63,18 @@ def score_rows():
     factor = {"nmpc": 1.0, "pi": 0.5, "ppo": 2.0, "sac_lstm": 8.0}
     base = {"lemniscate": 0.02, "square": 0.04}
     return [
-        {"controller": c, "test": test, "variant": "nominal", "seed": s,
-         "pos_rmse": base[test] * f * (1 + 0.1 * s)}
-        for test in base for c, f in factor.items() for s in (0, 1)
+        {
+            "controller": c,
+            "test": test,
+            "variant": "nominal",
+            "seed": s,
+            "pos_rmse": base[test] * f * (1 + 0.1 * s),
+        }
+        for test in base
+        for c, f in factor.items()
+        for s in (0, 1)
         if not (c == "ppo" and test == "square")
-    ]  # fmt: skip
+    ]
 
 
 # --- scoreboard ---------------------------------------------------------------------------

@@ -111,10 +111,11 @@ def test_adapter_builds_the_env_observation_bit_for_bit(layout):
     observation = ObservationConfig(layout=layout, ekf_correction=True, privileged_critic=True)
     env = SSMRTrackingEnv(
         EnvConfig(
-            observation=observation, randomization="randomized",
+            observation=observation,
+            randomization="randomized",
             distribution=TrainingDistribution(random_phase=False),
         )
-    )  # fmt: skip
+    )
     model = Recorder()
     controller = LearnedController(model, observation)
     for episode in range(2):

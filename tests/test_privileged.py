@@ -161,22 +161,35 @@ def test_the_privileged_tail_is_filled_in_training_and_zero_at_deployment():
 
 SMOKE = {
     "td3": {"buffer_size": 4000, "batch_size": 32, "learning_starts": 200, "train_freq": 4},
-    "td3_lstm": {"buffer_size": 4000, "batch_size": 32, "learning_starts": 200,
-                 "train_freq": 4, "window": 16},
-}  # fmt: skip
+    "td3_lstm": {
+        "buffer_size": 4000,
+        "batch_size": 32,
+        "learning_starts": 200,
+        "train_freq": 4,
+        "window": 16,
+    },
+}
 
 
 @pytest.mark.parametrize("agent", list(SMOKE))
 def test_two_thousand_steps_with_a_privileged_critic_on_randomized_ground(tmp_path, agent):
     data = {
         "agent": agent,
-        "train": {"total_steps": 2000, "eval_freq": 1000, "lemniscate_duration": 12.0,
-                  "square_duration": 12.0, "final_seeds": [0], "check_duration": 12.0},
-        "env": {"episode_length": 20.0,
-                "randomization": {"name": "randomized", "terrain": {"switch_time": [2, 18]}},
-                "observation": {"ekf_correction": True, "privileged_critic": True}},
+        "train": {
+            "total_steps": 2000,
+            "eval_freq": 1000,
+            "lemniscate_duration": 12.0,
+            "square_duration": 12.0,
+            "final_seeds": [0],
+            "check_duration": 12.0,
+        },
+        "env": {
+            "episode_length": 20.0,
+            "randomization": {"name": "randomized", "terrain": {"switch_time": [2, 18]}},
+            "observation": {"ekf_correction": True, "privileged_critic": True},
+        },
         "algorithm": SMOKE[agent],
-    }  # fmt: skip
+    }
     config = tmp_path / "config.yaml"
     config.write_text(yaml.safe_dump(data))
     out = tmp_path / "out"

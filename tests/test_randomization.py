@@ -71,8 +71,12 @@ def test_the_ground_switches_in_about_half_the_episodes(draws):
 
 def test_model_scales_are_independent_uniforms_and_the_rest_stays_nominal(draws):
     ratios = np.array([np.array(d.params.beta) / np.array(NOMINAL.beta) for d in draws])
-    for index, (low, high) in {0: (0.75, 1.35), 1: (0.75, 1.35), 3: (0.85, 1.15),
-                               5: (0.85, 1.15)}.items():  # fmt: skip
+    for index, (low, high) in {
+        0: (0.75, 1.35),
+        1: (0.75, 1.35),
+        3: (0.85, 1.15),
+        5: (0.85, 1.15),
+    }.items():
         assert ratios[:, index].min() >= low - 1e-12 and ratios[:, index].max() <= high + 1e-12
         sem = (high - low) / math.sqrt(12 * N_DRAWS)
         assert ratios[:, index].mean() == pytest.approx((low + high) / 2, abs=4 * sem)
@@ -159,11 +163,18 @@ def test_scaled_sensors_scale_only_the_noise():
 def test_named_and_explicit_distributions_parse_and_round_trip(tmp_path):
     named = parse_run_config({"agent": "td3", "env": {"randomization": "randomized"}})
     assert named.env.randomization == RANDOMIZED
-    explicit = parse_run_config({
-        "agent": "td3",
-        "env": {"randomization": {"name": "narrow", "b12_scale": [0.9, 1.1],
-                                  "terrain": {"slip_ratio": [0.0, 0.1], "held_out": []}}},
-    })  # fmt: skip
+    explicit = parse_run_config(
+        {
+            "agent": "td3",
+            "env": {
+                "randomization": {
+                    "name": "narrow",
+                    "b12_scale": [0.9, 1.1],
+                    "terrain": {"slip_ratio": [0.0, 0.1], "held_out": []},
+                }
+            },
+        }
+    )
     r = explicit.env.randomization
     assert r.b12_scale == (0.9, 1.1) and r.terrain.slip_ratio == (0.0, 0.1)
     assert r.terrain.yaw_slip == RANDOMIZED.terrain.yaw_slip and r.terrain.held_out == ()
@@ -198,8 +209,9 @@ def test_a_terrain_preset_and_a_drawn_ground_exclude_each_other():
     assert flat_mud.env.randomization == DISTRIBUTIONS["flat"]
 
 
-@pytest.mark.parametrize("agent", ["ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm",
-                                   "td3_lstm", "sac_lstm"])  # fmt: skip
+@pytest.mark.parametrize(
+    "agent", ["ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm"]
+)
 def test_shipped_agent_configs_parse_unchanged_to_the_flat_distribution(agent):
     config = load_run_config(f"learning/agents/{agent}/config.yaml")
     assert config.env.randomization == DISTRIBUTIONS["flat"]
@@ -212,10 +224,11 @@ def test_shipped_agent_configs_parse_unchanged_to_the_flat_distribution(agent):
 def _randomized_env(max_distance: float = 2.0, **observation) -> SSMRTrackingEnv:
     return SSMRTrackingEnv(
         EnvConfig(
-            randomization="randomized", observation=ObservationConfig(**observation),
+            randomization="randomized",
+            observation=ObservationConfig(**observation),
             max_distance=max_distance,
         )
-    )  # fmt: skip
+    )
 
 
 def test_each_episode_runs_on_its_drawn_conditions():
@@ -262,9 +275,12 @@ def test_same_seed_same_randomized_rollout():
 
 @pytest.mark.parametrize(
     "observation",
-    [{}, {"ekf_correction": True, "privileged_critic": True},
-     {"layout": "paper", "ekf_correction": True}],
-)  # fmt: skip
+    [
+        {},
+        {"ekf_correction": True, "privileged_critic": True},
+        {"layout": "paper", "ekf_correction": True},
+    ],
+)
 def test_both_env_checkers_pass_with_randomization_on(observation):
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 

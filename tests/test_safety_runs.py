@@ -47,6 +47,18 @@ def _wait_for(path_glob, folder: Path, count: int, timeout: float = 120.0) -> No
         time.sleep(0.2)
 
 
+def _wait_for_rows(metrics_csv: Path, count: int, timeout: float = 120.0) -> None:
+    """Wait until ``metrics_csv`` holds ``count`` data rows (below its header)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        lines = metrics_csv.read_text().splitlines() if metrics_csv.exists() else []
+        rows = [line for line in lines if line and not line.startswith("#")]
+        if len(rows) - 1 >= count:
+            return
+        assert time.monotonic() < deadline, f"fewer than {count} rows in {metrics_csv}"
+        time.sleep(0.05)
+
+
 # ---- item 3: interrupts and failures keep finished work ------------------------------
 
 
@@ -55,7 +67,7 @@ def test_cli_ctrl_c_keeps_finished_runs_and_the_same_command_completes(tmp_path)
     # runs long enough (about 0.2 s each) that the interrupt lands before the last one
     args = ["--controller", "pi", "--seeds", "20", "--duration", "200", "--no-plot"]
     proc = _start("scenarios.square", *args, "--output", str(out))
-    _wait_for("traces/*.csv", out, 2)
+    _wait_for_rows(out / "metrics.csv", 2)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err
@@ -65,7 +77,9 @@ def test_cli_ctrl_c_keeps_finished_runs_and_the_same_command_completes(tmp_path)
     assert (
         code_fingerprint("pi") == json.loads((out / "run.json").read_text())["fingerprints"]["pi"]
     )
-    before = {p.name: p.stat().st_mtime_ns for p in (out / "traces").glob("*.csv")}
+    # the runs whose metrics row was written (a trace may be written just before its row)
+    finished = [out / "traces" / f"pi_seed{r['seed']}.csv" for r in kept]
+    before = {p.name: p.stat().st_mtime_ns for p in finished}
     assert square.main([*args, "--output", str(out)]) == 0
     rows = tables.read_metrics_csv(out / "metrics.csv")
     assert [r["seed"] for r in rows] == list(range(20))
@@ -148,7 +162,7 @@ def test_suite_ctrl_c_stops_within_seconds_and_workers_exit(tmp_path):
         "2",
         "--output",
         str(out),
-    )  # fmt: skip: full-length runs (240 of them), so the interrupt lands mid-suite
+    )  # full-length runs (240 of them), so the interrupt lands mid-suite
     _wait_for("cache/*.json", out, 1)
     workers = _children(proc.pid)
     assert workers
@@ -177,7 +191,7 @@ def test_suite_workers_exit_when_the_parent_is_killed(tmp_path):
         "2",
         "--output",
         str(out),
-    )  # fmt: skip: full-length runs (240 of them), so the interrupt lands mid-suite
+    )  # full-length runs (240 of them), so the interrupt lands mid-suite
     _wait_for("cache/*.json", out, 1)
     workers = _children(proc.pid)
     proc.kill()
@@ -226,8 +240,22 @@ def test_narrower_selection_keeps_every_cached_run_in_the_tables(small_suite, tm
     (wide / "suite.json").write_text((out / "suite.json").read_text())
     for path in (out / "cache").glob("*.json"):
         (wide / "cache" / path.name).write_text(path.read_text())
-    assert suite.main(["--quick", "--tests", "square", "--controllers", "smc",
-                       "--output", str(wide), "--workers", "1"]) == 0  # fmt: skip
+    assert (
+        suite.main(
+            [
+                "--quick",
+                "--tests",
+                "square",
+                "--controllers",
+                "smc",
+                "--output",
+                str(wide),
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
     rows = tables.read_metrics_csv(wide / "metrics.csv")
     assert sorted(r["controller"] for r in rows) == ["pi", "smc"]
     assert "| pi " in (wide / "tables" / "square.md").read_text()
