@@ -64,12 +64,17 @@ class LocalBackend:
         try:
             yield from pool.imap_unordered(fn, tasks)
             pool.close()
-        except BaseException:
-            signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not stop cleanup
-            pool.terminate()
-            raise
-        finally:
             pool.join()
+        except BaseException:
+            # a second Ctrl-C must not stop the cleanup; the handler is restored after it, so
+            # the process (and every child it starts later) takes Ctrl-C again
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                pool.terminate()
+                pool.join()
+            finally:
+                signal.signal(signal.SIGINT, previous)
+            raise
 
 
 def _worker_init(parent: int) -> None:

@@ -414,3 +414,18 @@ def test_values_inside_the_bounds_still_run():
         out = plant.step([0.5, 0.3])
     assert all(math.isfinite(v) for v in out.state)
     assert 90 <= sum(m.sensor == "position" for m in out.measurements) <= 110
+
+
+def _reciprocal(x: float) -> float:
+    return 1.0 / x
+
+
+def test_a_failed_local_map_restores_the_ctrl_c_handler():
+    """The pool's cleanup ignores a second Ctrl-C; afterwards this process (and every child
+    it starts, which inherits an ignored SIGINT) must take Ctrl-C again."""
+    from sim.backends import LocalBackend
+
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(ZeroDivisionError):
+        list(LocalBackend(1).map_unordered(_reciprocal, [0.0]))
+    assert signal.getsignal(signal.SIGINT) is before
