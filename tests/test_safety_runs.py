@@ -29,6 +29,13 @@ from sim.references import WaypointPath
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _default_ctrl_c() -> None:
+    """In the child before it starts: Ctrl-C at its default, even where pytest itself was
+    started in the background of a non-interactive shell (which starts it, and so every child,
+    with SIGINT ignored, and a Python started so never raises KeyboardInterrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(module: str, *args: str) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.Popen(
@@ -37,6 +44,7 @@ def _start(module: str, *args: str) -> subprocess.Popen:
         stderr=subprocess.PIPE,
         text=True,
         env=env,
+        preexec_fn=_default_ctrl_c,
     )
 
 
