@@ -156,23 +156,17 @@ def test_long_runs_report_progress(tmp_path, capsys):
     assert "pi seed 0: 50 % (t = 350 of 700 s" in err
 
 
-def test_suite_ctrl_c_stops_within_seconds_and_workers_exit(tmp_path):
-    out = tmp_path / "suite"
-    proc = _start(
-        "scenarios.suite",
-        "--tests",
-        "params",
-        "--controllers",
-        "pi,smc",
-        "--seeds",
-        "10",
-        "--workers",
-        "2",
-        "--output",
-        str(out),
-    )  # full-length runs (240 of them), so the interrupt lands mid-suite
+def _start_long_suite(out: Path) -> tuple[subprocess.Popen, list[int]]:
+    """A suite of 240 full-length runs into ``out``, once its first run is cached: the
+    process and its worker pids (long enough that a signal lands mid-suite)."""
+    args = ["--tests", "params", "--controllers", "pi,smc", "--seeds", "10", "--workers", "2"]
+    proc = _start("scenarios.suite", *args, "--output", str(out))
     _wait_for("cache/*.json", out, 1)
-    workers = _children(proc.pid)
+    return proc, _children(proc.pid)
+
+
+def test_suite_ctrl_c_stops_within_seconds_and_workers_exit(tmp_path):
+    proc, workers = _start_long_suite(tmp_path / "suite")
     assert workers
     tic = time.monotonic()
     proc.send_signal(signal.SIGINT)
@@ -186,22 +180,7 @@ def test_suite_ctrl_c_stops_within_seconds_and_workers_exit(tmp_path):
 
 @pytest.mark.slow
 def test_suite_workers_exit_when_the_parent_is_killed(tmp_path):
-    out = tmp_path / "suite"
-    proc = _start(
-        "scenarios.suite",
-        "--tests",
-        "params",
-        "--controllers",
-        "pi,smc",
-        "--seeds",
-        "10",
-        "--workers",
-        "2",
-        "--output",
-        str(out),
-    )  # full-length runs (240 of them), so the interrupt lands mid-suite
-    _wait_for("cache/*.json", out, 1)
-    workers = _children(proc.pid)
+    proc, workers = _start_long_suite(tmp_path / "suite")
     proc.kill()
     proc.communicate(timeout=30)
     deadline = time.monotonic() + 10
