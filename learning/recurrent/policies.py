@@ -103,6 +103,18 @@ class RecurrentPolicy(BasePolicy):
     def make_actor(self) -> nn.Module:
         """The actor network (deterministic or squashed Gaussian), on :meth:`actor_step_mask`."""
 
+    def actor_args(self) -> tuple:
+        """The arguments every recurrent actor takes: ``(step_dim, act_dim, lstm_hidden,
+        actor_net, activation_fn, actor_step_mask())``."""
+        return (
+            self.step_dim,
+            self.act_dim,
+            self.lstm_hidden,
+            self.actor_net,
+            self.activation_fn,
+            self.actor_step_mask(),
+        )
+
     def actor_step_mask(self) -> th.Tensor | None:
         """Mask of one step ``[o, a_prev]`` hiding the privileged entries (None if none)."""
         if not self.privileged_dim:
@@ -202,14 +214,7 @@ class RecurrentTD3Policy(RecurrentPolicy):
         self.actor_target = self._frozen_copy(self.actor)
 
     def make_actor(self) -> nn.Module:
-        return DeterministicActor(
-            self.step_dim,
-            self.act_dim,
-            self.lstm_hidden,
-            self.actor_net,
-            self.activation_fn,
-            self.actor_step_mask(),
-        )
+        return DeterministicActor(*self.actor_args())
 
     def _predict(self, observation: History, deterministic: bool = False) -> th.Tensor:
         return self.actor(observation)
@@ -227,14 +232,7 @@ class RecurrentSACPolicy(RecurrentPolicy):
         super().__init__(*args, **kwargs)
 
     def make_actor(self) -> nn.Module:
-        return SquashedGaussianActor(
-            self.step_dim,
-            self.act_dim,
-            self.lstm_hidden,
-            self.actor_net,
-            self.activation_fn,
-            self.actor_step_mask(),
-        )
+        return SquashedGaussianActor(*self.actor_args())
 
     def _predict(self, observation: History, deterministic: bool = False) -> th.Tensor:
         return self.actor(observation, deterministic)
