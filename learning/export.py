@@ -47,7 +47,8 @@ from torch import nn
 
 from learning.algorithms import AGENTS
 from learning.controller import AGENT_DIR, CheckpointError, LearnedController, checkpoint_files
-from learning.onnx_policy import ONNX_NAME, ExportError, file_sha256, require, sidecar_path
+from learning.integrity import sha256_file
+from learning.onnx_policy import ONNX_NAME, ExportError, require, sidecar_path
 from plant.interface import PlantConfig
 from plant.params import InputLimits
 
@@ -247,7 +248,7 @@ def sidecar(
         "opset": opset,
         "torch_version": th.__version__,
         "control_period_s": PlantConfig().dt,
-        "source_sha256": {file.name: file_sha256(file) for file in sources},
+        "source_sha256": {file.name: sha256_file(file) for file in sources},
         "inputs": graph.inputs,
         "outputs": graph.outputs,
         "observation": {

@@ -22,13 +22,13 @@ networks are tiny and a second thread only costs synchronisation.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
 import numpy as np
 from gymnasium import spaces
 
+from learning.integrity import sha256_file
 from learning.recurrent.history import HistoryState, empty_state, push
 
 ONNX_NAME = "policy.onnx"
@@ -45,11 +45,6 @@ class ExportError(ValueError):
 def sidecar_path(onnx_path: str | Path) -> Path:
     """The sidecar JSON of an ONNX file: the same path with the suffix ``.json``."""
     return Path(onnx_path).with_suffix(".json")
-
-
-def file_sha256(path: str | Path) -> str:
-    """Hex SHA-256 of a file's bytes (ties an export to the checkpoint it came from)."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def require(module: str, purpose: str):
@@ -130,7 +125,7 @@ class OnnxPolicy:
         sources = policy.sidecar.get("source_sha256") or {}
         for name in ("model.zip", "config.yaml"):
             file = folder / name
-            if name not in sources or not file.is_file() or file_sha256(file) != sources[name]:
+            if name not in sources or not file.is_file() or sha256_file(file) != sources[name]:
                 raise ExportError(f"{onnx_path} was exported from another {name}; {remedy}")
         return policy
 
