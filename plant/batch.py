@@ -268,8 +268,13 @@ class BatchPlant:
             name: np.array([c.sensors.specs()[name].noise_std ** 2 for c in configs])
             for name in SENSORS
         }
+        believed = [c.estimator_params for c in configs]
         self._ekf.configure(
-            self._coefficients, self._x_c, self._half_track, [c.ekf for c in configs], noise_var
+            np.array([model_coefficients(p.beta) for p in believed]).T.copy(),
+            np.array([p.x_c for p in believed]),
+            np.array([p.geometry.half_track for p in believed]),
+            [c.ekf for c in configs],
+            noise_var,
         )
 
     def _replace_configs(self, configs, mask) -> None:

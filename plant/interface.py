@@ -48,7 +48,11 @@ class PlantConfig:
     Attributes
     ----------
     params : ModelParams
-        The TRUE model parameters (a controller is built on nominal ones).
+        The TRUE model parameters: the simulated robot moves by these.
+    estimator_params : ModelParams
+        The model the EKF predicts with: nominal by default, since a robot does not know
+        its true parameters (a controller is built on nominal ones too). Set it to
+        ``params`` only for an ablation in which the estimator is told the truth.
     terrain : Terrain
     sensors : SensorConfig
     estimator : {"ekf", "oracle"}
@@ -61,6 +65,7 @@ class PlantConfig:
     """
 
     params: ModelParams = field(default_factory=ModelParams)
+    estimator_params: ModelParams = field(default_factory=ModelParams)
     terrain: Terrain = field(default_factory=Terrain)
     sensors: SensorConfig = field(default_factory=SensorConfig)
     estimator: str = "ekf"
@@ -71,6 +76,7 @@ class PlantConfig:
     def __post_init__(self) -> None:
         for name, kind in (
             ("params", ModelParams),
+            ("estimator_params", ModelParams),
             ("terrain", Terrain),
             ("sensors", SensorConfig),
             ("ekf", EKFConfig),
@@ -124,7 +130,7 @@ class Plant:
         p = self.config
         self.kernel = kernels.resolve(kernel)
         self._ekf = (
-            SSMREKF(p.params, p.sensors, p.ekf, p.dt, self.kernel) if p.estimator == "ekf" else None
+            SSMREKF(p.estimator_params, p.sensors, p.ekf, p.dt, self.kernel) if p.estimator == "ekf" else None
         )
         self._rk4 = scalar_stepper(p.params, self.kernel)
         self._state: tuple | None = None

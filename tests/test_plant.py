@@ -179,6 +179,14 @@ def test_beta_scale_scales_b1_b2_only():
     assert scaled.time_constants == pytest.approx((1.25 * tau_v, 1.25 * tau_w))
 
 
+def test_estimator_predicts_with_the_nominal_model_not_the_true_one():
+    """A hidden model change stays hidden: the EKF predicts with nominal parameters unless
+    an ablation hands it the truth."""
+    true = P.scaled(1.5)
+    assert Plant(PlantConfig(params=true)).estimator.params == P
+    assert Plant(PlantConfig(params=true, estimator_params=true)).estimator.params == true
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [
