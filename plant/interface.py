@@ -130,7 +130,9 @@ class Plant:
         p = self.config
         self.kernel = kernels.resolve(kernel)
         self._ekf = (
-            SSMREKF(p.estimator_params, p.sensors, p.ekf, p.dt, self.kernel) if p.estimator == "ekf" else None
+            SSMREKF(p.estimator_params, p.sensors, p.ekf, p.dt, self.kernel)
+            if p.estimator == "ekf"
+            else None
         )
         self._rk4 = scalar_stepper(p.params, self.kernel)
         self._state: tuple | None = None

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import gymnasium.utils.env_checker
 import numpy as np
@@ -296,6 +296,15 @@ def test_both_env_checkers_pass_with_randomization_on(observation):
 ALL_AGENTS = ["ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm"]
 
 
+#: What a robust config may change in its flat config's algorithm: the update schedule of 16
+#: batched copies, the LSTM's batch and window (the configs' ROBUST comments say why).
+ROBUST_ALGORITHM_KEYS = {"train_freq", "gradient_steps", "batch_size", "window"}
+
+
+def _changed(a, b) -> set[str]:
+    return {k for k, v in asdict(a).items() if asdict(b)[k] != v}
+
+
 @pytest.mark.parametrize("agent", ALL_AGENTS)
 def test_robust_configs_are_the_flat_ones_on_the_randomized_distribution(agent):
     robust = load_run_config(f"learning/configs/robust/{agent}.yaml")
@@ -303,10 +312,41 @@ def test_robust_configs_are_the_flat_ones_on_the_randomized_distribution(agent):
     assert robust.agent == agent and robust.env.randomization == RANDOMIZED
     observation = robust.env.observation
     assert observation.ekf_correction and not observation.privileged_critic
-    assert replace(robust.env, randomization="flat", observation=flat.env.observation) == flat.env
-    assert robust.train == flat.train
-    window = {"window": 16} if agent in ("ddpg_lstm", "td3_lstm", "sac_lstm") else {}
-    assert robust.algorithm == replace(flat.algorithm, **window)
+    assert replace(observation, ekf_correction=False) == flat.env.observation
+    same_env = replace(
+        robust.env,
+        randomization="flat",
+        observation=flat.env.observation,
+        distribution=replace(
+            robust.env.distribution,
+            heading_offset_step=flat.env.distribution.heading_offset_step,
+        ),
+    )
+    assert same_env == flat.env
+    assert robust.train.n_envs == 16 and robust.train.vec_backend == "batched"
+    assert _changed(robust.algorithm, flat.algorithm) <= ROBUST_ALGORITHM_KEYS
+
+
+@pytest.mark.parametrize(
+    "name, base, field",
+    [
+        ("td3_lstm_window8", "td3_lstm", ("algorithm", "window")),
+        ("td3_lstm_window32", "td3_lstm", ("algorithm", "window")),
+        ("td3_privileged", "td3", ("observation", "privileged_critic")),
+        ("td3_paper", "td3", ("observation", "layout")),
+        ("td3_lstm_paper", "td3_lstm", ("observation", "layout")),
+    ],
+)
+def test_each_ablation_config_changes_one_thing_of_its_robust_config(name, base, field):
+    ablation = load_run_config(f"learning/configs/ablation/{name}.yaml")
+    robust = load_run_config(f"learning/configs/robust/{base}.yaml")
+    assert ablation.train == robust.train
+    assert replace(ablation.env, observation=robust.env.observation) == robust.env
+    group, key = field
+    changed_observation = _changed(ablation.env.observation, robust.env.observation)
+    changed_algorithm = _changed(ablation.algorithm, robust.algorithm)
+    assert changed_observation | changed_algorithm == {key}
+    assert (changed_observation if group == "observation" else changed_algorithm) == {key}
 
 
 @pytest.mark.parametrize("agent", ["ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm"])

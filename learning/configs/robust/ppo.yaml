@@ -1,14 +1,12 @@
-# PPO on SSMRTracking-v0 under the randomized training distribution (issue 11);
-# not yet trained. Everything not marked ROBUST is learning/configs/ppo.yaml.
+# PPO on SSMRTracking-v0 under the randomized training distribution (issue 11).
+# Everything not marked ROBUST is learning/configs/ppo.yaml.
 agent: ppo
 seed: 0
 train:
-  # ROBUST: the flat config's budget until the learning curves say more pays (issue 11
-  # allows the LSTM agents up to 3x their MLP versions' steps)
-  # DEVIATION: the paper trains up to 3000 episodes; on-policy PPO needs more steps than the
-  # off-policy agents, but each costs little more than the simulator step.
-  total_steps: 800000
+  # ROBUST: on one batched plant (issue 10); 1M steps, ~4 min on one core
+  total_steps: 1000000
   n_envs: 16                 # 16 copies x horizon 40 = 640 transitions per update
+  vec_backend: batched
   eval_freq: 50000
 env:
   # ROBUST: issue 11's training distribution, drawn per episode (learning/randomization.py):
