@@ -130,6 +130,60 @@ def aggregate(
     return result
 
 
+def interquartile_mean(values) -> float:
+    """Mean of the middle 50 % of ``values`` (25 % trimmed from each end), the aggregate
+    that Agarwal et al. (2021, rliable) recommend over few training runs; NaN if empty."""
+    values = np.asarray(values, dtype=float)
+    return float(st.trim_mean(values, 0.25)) if values.size else math.nan
+
+
+@dataclass(frozen=True)
+class NestedStats:
+    """A metric over units (training seeds) of repeated runs (evaluation seeds).
+
+    key : the group's columns. unit_means : {unit: mean over its runs}. mean : mean of
+    the unit means. half_width : half-width of the ``confidence`` t-interval over the unit
+    means (NaN below 2 units). iqm : interquartile mean over all runs. worst : the largest
+    unit mean. n_runs : runs in all.
+    """
+
+    key: dict
+    unit_means: dict
+    mean: float
+    half_width: float
+    iqm: float
+    worst: float
+    n_runs: int
+
+
+def aggregate_nested(
+    rows: Sequence[dict], by: Sequence[str], unit: str, metric: str, confidence: float = 0.95
+) -> list[NestedStats]:
+    """``metric`` per group of ``by``: each ``unit``'s mean over its rows first (e.g. a
+    training seed's mean over evaluation seeds), then the mean and t-interval of those, so
+    the interval speaks of the spread between units (training runs), not between runs."""
+    result = []
+    for key, members in group_rows(rows, by).items():
+        values = [(row[unit], row[metric]) for row in members if row.get(metric) is not None]
+        per_unit: dict = {}
+        for u, value in values:
+            per_unit.setdefault(u, []).append(value)
+        unit_means = {u: float(np.mean(v)) for u, v in sorted(per_unit.items())}
+        means = np.array(list(unit_means.values()))
+        result.append(
+            NestedStats(
+                key=dict(zip(by, key, strict=True)),
+                unit_means=unit_means,
+                mean=float(means.mean()) if means.size else math.nan,
+                half_width=t_half_width(means, confidence),
+                iqm=interquartile_mean([v for _, v in values]),
+                worst=float(means.max()) if means.size else math.nan,
+                n_runs=len(values),
+            )
+        )
+    return result
+
+
 # --- formatting -----------------------------------------------------------------------
 
 

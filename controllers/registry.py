@@ -6,7 +6,11 @@ returns an object satisfying :class:`controllers.base.Controller`.
 
 Each name has a ``kind``: ``"classical"`` (a model-based law in :mod:`controllers`) or
 ``"learned"`` (a trained agent, loaded by :mod:`learning.controller`); ``names(kind=...)``
-is the one list of either. An entry point is a string, not an import, so this module
+is the one list of either. A learned agent also has *versions* (:data:`VERSIONS`), named
+``<agent>_<version>``: ``td3_flat`` was trained on the paper's flat distribution, and
+``td3_seed1``, ``td3_seed2`` are the randomized training's other seeds (``td3`` itself is
+seed 0). ``names()`` leaves versions out unless ``versions=True``; ``agent_of(name)``
+is the agent a version belongs to. An entry point is a string, not an import, so this module
 depends on nothing above :mod:`plant`.
 
 Add your own controller in two lines::
@@ -25,12 +29,20 @@ from plant.params import ModelParams
 KINDS = ("classical", "learned")
 
 
+#: Versions of every learned agent besides the shipped one (randomized training, seed 0).
+VERSIONS = ("flat", "seed1", "seed2")
+#: The learned agents, in the paper's order (MLP versions first).
+AGENTS = ("ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm")
+
+
 @dataclass(frozen=True)
 class Entry:
-    """A registered controller: its ``"module:attr"`` factory and its kind."""
+    """A registered controller: its ``"module:attr"`` factory, its kind and, for a version
+    of a learned agent, the agent (``of``)."""
 
     entry_point: str
     kind: str
+    of: str = ""
 
 
 _REGISTRY: dict[str, Entry] = {
@@ -38,9 +50,11 @@ _REGISTRY: dict[str, Entry] = {
     "smc": Entry("controllers.smc:SlidingModeController", "classical"),
     "nmpc": Entry("controllers.nmpc:NMPCController", "classical"),
     "nmpc_adaptive": Entry("controllers.nmpc_adaptive:AdaptiveNMPCController", "classical"),
+    **{agent: Entry(f"learning.controller:{agent}", "learned") for agent in AGENTS},
     **{
-        agent: Entry(f"learning.controller:{agent}", "learned")
-        for agent in ("ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm")
+        f"{agent}_{version}": Entry(f"learning.controller:{agent}_{version}", "learned", agent)
+        for version in VERSIONS
+        for agent in AGENTS
     },
 }
 
@@ -63,11 +77,30 @@ def register(name: str, entry_point: str, kind: str = "classical", overwrite: bo
     _REGISTRY[name] = Entry(entry_point, kind)
 
 
-def names(kind: str | None = None) -> list[str]:
-    """Registered controller names of ``kind`` (all kinds if None), in registration order."""
+def names(kind: str | None = None, versions: bool = False) -> list[str]:
+    """Registered controller names of ``kind`` (all kinds if None), in registration order;
+    the versions of learned agents (``td3_flat``, ``td3_seed1``, ...) only if ``versions``."""
     if kind is not None and kind not in KINDS:
         raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
-    return [name for name, entry in _REGISTRY.items() if kind is None or entry.kind == kind]
+    return [
+        name
+        for name, entry in _REGISTRY.items()
+        if (kind is None or entry.kind == kind) and (versions or not entry.of)
+    ]
+
+
+def agent_of(name: str) -> str:
+    """The learned agent that ``name`` is a version of (``td3_seed1`` -> ``td3``), else
+    ``name`` itself."""
+    return _REGISTRY[check(name)].of or name
+
+
+def version(name: str, tag: str) -> str:
+    """The registered name of ``tag`` (one of :data:`VERSIONS`) of the learned ``name``."""
+    if tag not in VERSIONS:
+        raise ValueError(f"version must be one of {', '.join(VERSIONS)}, got {tag!r}")
+    full = f"{agent_of(name)}_{tag}"
+    return check(full)
 
 
 def kind(name: str) -> str:
@@ -79,7 +112,9 @@ def check(name: str) -> str:
     """Return ``name`` if registered, else raise with the list of registered names."""
     if name not in _REGISTRY:
         raise UnknownControllerError(
-            f"unknown controller {name!r}; registered controllers: {', '.join(_REGISTRY)}"
+            f"unknown controller {name!r}; registered controllers: {', '.join(names())} "
+            f"(and the versions {', '.join(f'<agent>_{v}' for v in VERSIONS)} of each learned "
+            "agent)"
         )
     return name
 

@@ -203,10 +203,13 @@ def _check_spaces(model, obs_size: int, path: Path) -> None:
 
 
 class ShippedAgent:
-    """Registry factory for the agent shipped in ``learning/agents/<agent>/``."""
+    """Registry factory for the agent shipped in ``learning/agents/<name>/``: a learned
+    agent or one of its versions (``td3_flat``, ``td3_seed1``: see
+    :data:`controllers.registry.VERSIONS`), which holds a checkpoint of that agent."""
 
-    def __init__(self, agent: str):
-        self.agent = agent
+    def __init__(self, name: str):
+        self.name = name
+        self.agent = registry.agent_of(name)
 
     def __call__(
         self, params=None, checkpoint=None, runtime: str = "torch", trust: bool = False
@@ -217,7 +220,7 @@ class ShippedAgent:
         policy does not use it. ``trust`` silences the notice for an outside checkpoint.
         """
         return LearnedController.from_checkpoint(
-            checkpoint if checkpoint is not None else AGENT_DIR / self.agent,
+            checkpoint if checkpoint is not None else AGENT_DIR / self.name,
             expect_agent=self.agent,
             runtime=runtime,
             trust=trust,
@@ -225,11 +228,12 @@ class ShippedAgent:
 
 
 def __getattr__(name: str) -> ShippedAgent:
-    """``learning.controller.<agent>``: the registry factory of each learned controller.
+    """``learning.controller.<name>``: the registry factory of each learned controller and
+    of each version of one.
 
-    The registry names them (``registry.names(kind="learned")``, entry points
-    ``"learning.controller:<agent>"``); this module keeps no second list.
+    The registry names them (``registry.names(kind="learned", versions=True)``, entry
+    points ``"learning.controller:<name>"``); this module keeps no second list.
     """
-    if name in registry.names(kind="learned"):
+    if name in registry.names(kind="learned", versions=True):
         return ShippedAgent(name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -44,6 +44,8 @@ from learning.config import ConfigError, load_env_config, to_dict
 
 #: Folder of the shipped agents (loaded without the trust notice).
 AGENT_DIR = Path(__file__).resolve().parent / "agents"
+#: The ablation checkpoints (scenarios/ablation.py), shipped and trusted like the agents.
+ABLATION_DIR = Path(__file__).resolve().parent / "ablations"
 #: Environment variable that, set to ``1``, silences the trust notice in every tool.
 TRUST_ENV = "SSMR_TRUST_CHECKPOINTS"
 TRUST_NOTICE = (
@@ -159,8 +161,10 @@ def _same_layout(recorded, current: dict) -> bool:
 
 
 def is_shipped(path) -> bool:
-    """True if ``path`` (symlinks resolved) lies inside the shipped agents' folder."""
-    return Path(path).resolve().is_relative_to(AGENT_DIR.resolve())
+    """True if ``path`` (symlinks resolved) lies inside the shipped agents' or ablations'
+    folder."""
+    resolved = Path(path).resolve()
+    return any(resolved.is_relative_to(d.resolve()) for d in (AGENT_DIR, ABLATION_DIR))
 
 
 def trusted(trust: bool = False) -> bool:

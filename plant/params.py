@@ -159,6 +159,17 @@ class ModelParams:
         b[1] *= beta_scale
         return replace(self, beta=tuple(b), name=f"{self.name}*b12x{beta_scale:g}")
 
+    def scaled_b46(self, scale: float) -> ModelParams:
+        """Return a copy with b4 and b6 multiplied by ``scale``: the speed loops' gains and
+        with them the inverse time constants b4/b1, b6/b2 change by ``scale``."""
+        require_real("b4, b6 scale", scale)
+        if not math.isfinite(scale) or scale <= 0:
+            raise ValueError(f"b4, b6 scale must be a positive number, got {scale}")
+        b = list(self.beta)
+        b[3] *= scale
+        b[5] *= scale
+        return replace(self, beta=tuple(b), name=f"{self.name}*b46x{scale:g}")
+
 
 PARAMETER_SETS: dict[str, tuple[float, ...]] = {
     "pioneer3dx": PIONEER_3DX,

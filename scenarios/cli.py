@@ -76,7 +76,9 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
         "--controller",
         default="nmpc,smc,pi",
         metavar="NAME[,NAME...]",
-        help=f"controllers to run; registered: {', '.join(registry.names())}",
+        help=f"controllers to run; registered: {', '.join(registry.names())}; and of each "
+        "learned agent its versions <agent>_flat (trained on flat ground), <agent>_seed1, "
+        "<agent>_seed2 (its other training seeds)",
     )
     parser.add_argument(
         "--compare",
@@ -179,7 +181,7 @@ def controller_names(args) -> list[str]:
     """The --controller list followed by the --compare baselines, without repeats."""
     names = _split_names(args.controller, "--controller")
     if args.compare is None:
-        learned = [n for n in names if n in registry.names(kind="learned")]
+        learned = [n for n in names if n in registry.names(kind="learned", versions=True)]
         compare = [LEARNED_DEFAULT_BASELINE] if learned else []
     else:
         compare = _split_names(args.compare, "--compare") if args.compare else []
@@ -358,7 +360,7 @@ def _read_rows(out: Path) -> list[dict]:
 
 
 def _still_valid(controller: str, fingerprints: dict) -> bool:
-    if controller not in registry.names():
+    if controller not in registry.names(versions=True):
         return False
     return fingerprints.get(controller) == code_fingerprint(controller)
 
@@ -490,7 +492,7 @@ def run_cli(
         done = {(r["controller"], r["seed"]) for r in kept}
         todo = [(n, s) for n in names for s in seeds if (n, s) not in done]
         pending = list(dict.fromkeys(n for n, _ in todo))
-        learned = [n for n in pending if n in registry.names(kind="learned")]
+        learned = [n for n in pending if n in registry.names(kind="learned", versions=True)]
         if learned and args.runtime == "torch":
             one_torch_thread()
         controllers = build_controllers(

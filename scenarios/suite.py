@@ -27,11 +27,11 @@ from tqdm import tqdm
 from controllers import registry
 from plant.files import load_terrain, read_mapping
 from scenarios.experiment import code_fingerprint
-from scenarios.suite_plan import Variant, build_tests
+from scenarios.suite_plan import Variant, build_tests, controllers_for
 from sim.backends import add_backend_arguments, make_backend
 from sim.commands import UsageError, git_commit, prepare_output
 
-SUITE_VERSION = 1
+SUITE_VERSION = 2
 MAX_SEEDS = 1_000
 MAX_WORKERS = 256
 _CONTROLLERS: dict = {}  # per worker process: controllers built once, reused across runs
@@ -70,7 +70,9 @@ def parse_args(argv=None):
     parser = argparse.ArgumentParser(
         prog="python -m scenarios.suite",
         description="Run the study's comparison: every registered controller over the "
-        "lemniscate, square, mine, terrain-disturbance, parameter and oracle-estimator tests.",
+        "lemniscate, square, mine, terrain-disturbance, parameter (paper and wide), "
+        "oracle-estimator, memory and flat-vs-randomized training tests; learned agents "
+        "over their three training seeds where the study compares them.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument(
@@ -156,7 +158,7 @@ def plan(args) -> tuple[list[Task], dict]:
         Task(variant, name, seed, save_trace=(seed == 0), fingerprint=code_fingerprint(name))
         for test in chosen
         for variant in tests[test]
-        for name in names
+        for name in controllers_for(test, names)
         for seed in range(args.seeds)
     ]
     settings = {
@@ -327,7 +329,7 @@ def cached_rows(out: Path, variants: dict[str, list[dict]]) -> list[dict]:
     test, variant, registered controller and seed."""
     pairs = [(test, v["name"]) for test, vs in variants.items() for v in vs]
     order = {pair: k for k, pair in enumerate(pairs)}
-    names = {n: k for k, n in enumerate(registry.names())}
+    names = {n: k for k, n in enumerate(registry.names(versions=True))}
     rows = []
     for path in sorted((out / "cache").glob("*.json")):
         row, fingerprint = read_cache_entry(path)

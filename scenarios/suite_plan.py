@@ -7,10 +7,19 @@ true parameter scale, estimator and duration. A test is a list of variants:
 - ``terrain``: flat ground turning into low-friction uneven ground and then mud at
   t = 100.6 s and 680.4 s on the lemniscate, 12.6 s and 12.8 s on the square (paper 7.7);
 - ``params``: the true b1 and b2 raised from +0 % to +25 % in 5 % steps (paper 7.8);
+- ``params_wide``: beyond the paper, b1 and b2 at 0.5, 0.75, 1.5 and 2 times, and b4 and
+  b6 at -30 % and +30 % (the speed loops' gains), each change alone;
 - ``oracle``: lemniscate and square with the true state instead of the EKF estimate, to
   measure what partial observability costs each controller;
 - ``memory``: the study's question, MLP against LSTM agents where memory should help:
-  lemniscate and square on slippery uneven ground with b1 and b2 at +25 %.
+  lemniscate and square on slippery uneven ground with b1 and b2 at +25 %;
+- ``randomization``: the memory and terrain variants again with the flat-trained version
+  of each learned agent (``td3_flat``), to set against the randomized agents' runs of the
+  ``memory`` and ``terrain`` tests.
+
+A learned agent in the tests of :data:`TRAINING_SEED_TESTS` runs as each of its training
+seeds (``td3``, ``td3_seed1``, ``td3_seed2``), so their tables can be read over training
+seeds as well as over evaluation seeds (:func:`controllers_for`).
 
 ``--quick`` keeps every test but shortens the runs (and moves the transitions into them)
 so that the whole suite fits in CI.
@@ -21,6 +30,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, replace
 
+from controllers import registry
 from plant.files import terrain_from_mapping
 from plant.interface import PlantConfig
 from plant.params import ModelParams
@@ -31,6 +41,14 @@ from sim.references import Lemniscate, Square
 
 BETA_SCALES = (1.0, 1.05, 1.10, 1.15, 1.20, 1.25)
 QUICK_BETA_SCALES = (1.0, 1.25)
+#: params_wide: b1, b2 factors and b4, b6 factors (each with the other pair nominal).
+WIDE_B12_SCALES = (0.5, 0.75, 1.5, 2.0)
+WIDE_B46_SCALES = (0.7, 1.3)
+QUICK_WIDE = ((0.5, 2.0), (0.7,))
+#: Tests whose learned agents run as every training seed (registry versions seed1, seed2).
+TRAINING_SEED_TESTS = ("lemniscate", "square", "terrain", "memory")
+#: Training-seed versions of a learned agent besides itself (seed 0).
+SEED_VERSIONS = ("seed1", "seed2")
 #: The two ground types the robot meets in the terrain test, in order.
 TRANSITION_PRESETS = ("slippery_uneven", "mud")
 
@@ -43,6 +61,7 @@ class Variant:
     duration : run length, s
     transitions : ((t_s, preset), ...) terrain changes from flat ground
     beta_scale : factor on the true b1 and b2
+    b46_scale : factor on the true b4 and b6
     estimator : "ekf" | "oracle"
     ground : JSON text of a terrain file's content (see :mod:`plant.files`) for the
         ground without transitions, or "" for flat ground
@@ -56,6 +75,7 @@ class Variant:
     beta_scale: float = 1.0
     estimator: str = "ekf"
     ground: str = ""
+    b46_scale: float = 1.0
 
     def labels(self) -> dict:
         """Constant columns for this variant's metric rows."""
@@ -63,6 +83,7 @@ class Variant:
             "test": self.test,
             "variant": self.name,
             "beta_scale": self.beta_scale,
+            "b46_scale": self.b46_scale,
             "estimator": self.estimator,
         }
 
@@ -81,9 +102,10 @@ class Variant:
             terrain = terrain_from_mapping(json.loads(self.ground))
         else:
             terrain = Terrain.from_preset("flat")
-        return PlantConfig(
-            params=ModelParams().scaled(self.beta_scale), terrain=terrain, estimator=self.estimator
-        )
+        params = ModelParams().scaled(self.beta_scale)
+        if self.b46_scale != 1.0:
+            params = params.scaled_b46(self.b46_scale)
+        return PlantConfig(params=params, terrain=terrain, estimator=self.estimator)
 
     def experiment(self, seed: int) -> Experiment:
         """This variant as the :class:`~scenarios.experiment.Experiment` of one seed's run,
@@ -141,37 +163,79 @@ def _tests(quick: bool) -> dict[str, list[Variant]]:
     lem_times = (12.6, 20.0) if quick else (100.6, 680.4)
     sq_times = (12.6, 12.8)
     scales = QUICK_BETA_SCALES if quick else BETA_SCALES
+    terrain = [
+        Variant(
+            "terrain",
+            "lemniscate",
+            "lemniscate",
+            d["terrain_lemniscate"],
+            tuple(zip(lem_times, TRANSITION_PRESETS, strict=True)),
+        ),
+        Variant(
+            "terrain",
+            "square",
+            "square",
+            d["terrain_square"],
+            tuple(zip(sq_times, TRANSITION_PRESETS, strict=True)),
+        ),
+    ]
     return {
         "lemniscate": [Variant("lemniscate", "nominal", "lemniscate", d["lemniscate"])],
         "square": [Variant("square", "nominal", "square", d["square"])],
         "mine": [Variant("mine", "nominal", "mine", d["mine"])],
-        "terrain": [
-            Variant(
-                "terrain",
-                "lemniscate",
-                "lemniscate",
-                d["terrain_lemniscate"],
-                tuple(zip(lem_times, TRANSITION_PRESETS, strict=True)),
-            ),
-            Variant(
-                "terrain",
-                "square",
-                "square",
-                d["terrain_square"],
-                tuple(zip(sq_times, TRANSITION_PRESETS, strict=True)),
-            ),
-        ],
+        "terrain": terrain,
         "params": [
             Variant("params", f"{ref}_b{scale:.2f}", ref, d[ref], beta_scale=scale)
             for ref in ("lemniscate", "square")
             for scale in scales
         ],
+        "params_wide": _wide_params(d, quick),
         "oracle": [
             Variant("oracle", ref, ref, d[ref], estimator="oracle")
             for ref in ("lemniscate", "square")
         ],
-        "memory": [
-            Variant("memory", ref, ref, d[ref], ((0.0, TRANSITION_PRESETS[0]),), 1.25)
-            for ref in ("lemniscate", "square")
+        "memory": _memory(d),
+        "randomization": [
+            replace(v, test="randomization", name=f"{v.test}_{v.name}")
+            for v in (*_memory(d), *terrain)
         ],
     }
+
+
+def _memory(d: dict) -> list[Variant]:
+    return [
+        Variant("memory", ref, ref, d[ref], ((0.0, TRANSITION_PRESETS[0]),), 1.25)
+        for ref in ("lemniscate", "square")
+    ]
+
+
+def _wide_params(d: dict, quick: bool) -> list[Variant]:
+    b12, b46 = QUICK_WIDE if quick else (WIDE_B12_SCALES, WIDE_B46_SCALES)
+    return [
+        *(
+            Variant("params_wide", f"{ref}_b12x{s:g}", ref, d[ref], beta_scale=s)
+            for ref in ("lemniscate", "square")
+            for s in b12
+        ),
+        *(
+            Variant("params_wide", f"{ref}_b46x{s:g}", ref, d[ref], b46_scale=s)
+            for ref in ("lemniscate", "square")
+            for s in b46
+        ),
+    ]
+
+
+def controllers_for(test: str, names: list[str]) -> list[str]:
+    """The controllers that run ``test`` for the suite's ``names``: in
+    :data:`TRAINING_SEED_TESTS` each of the study's learned agents with its other training
+    seeds after it; in ``randomization`` only their flat-trained versions; else ``names``."""
+    out = []
+    for name in names:
+        study_agent = name in registry.AGENTS
+        if test == "randomization":
+            out += [registry.version(name, "flat")] if study_agent else []
+        elif test in TRAINING_SEED_TESTS and study_agent:
+            out += [name, *(registry.version(name, v) for v in SEED_VERSIONS)]
+        else:
+            out.append(name)
+    return list(dict.fromkeys(out))

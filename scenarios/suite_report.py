@@ -16,6 +16,7 @@ from analysis import plots, tables
 from analysis.metrics import TRACKING_METRICS
 from analysis.trace import Trace
 from controllers import registry
+from scenarios.suite_plan import SEED_VERSIONS, TRAINING_SEED_TESTS
 
 SHORT_METRICS = ("pos_rmse", "pos_max", "pos_iae", "psi_iae", "v_iae", "tvu")
 TEST_TITLES = {
@@ -25,12 +26,110 @@ TEST_TITLES = {
     "terrain": "Terrain disturbances: flat -> slippery uneven -> mud (paper 7.7)",
     "params": "True b1, b2 raised +0 % to +25 % (paper 7.8)",
     "oracle": "Oracle estimator (true state): the cost of partial observability",
+    "params_wide": "True b1, b2 at 0.5 to 2 times, b4, b6 at -30 % and +30 % (beyond the paper)",
     "memory": "MLP vs LSTM on slippery uneven ground with b1, b2 at +25 %",
+    "randomization": "Flat-trained agents (the paper's distribution) under the memory and "
+    "terrain conditions",
 }
 #: The report's first line: a file that starts otherwise was not written by the suite.
 REPORT_TITLE = "# Results: classical and learned SSMR tracking controllers side by side"
 #: The learned agents without memory (each has an ``<name>_lstm`` version).
-MLP = tuple(n for n in registry.names(kind="learned") if not n.endswith("_lstm"))
+MLP = tuple(n for n in registry.AGENTS if not n.endswith("_lstm"))
+CONFIDENCE = 0.95
+
+
+def training_seed(name: str) -> int | None:
+    """The training seed of a study agent's registered name (``td3`` 0, ``td3_seed2`` 2),
+    None for anything else (classical controllers, flat-trained versions)."""
+    if name in registry.AGENTS:
+        return 0
+    for tag in SEED_VERSIONS:
+        if name.endswith(f"_{tag}") and registry.agent_of(name) != name:
+            return int(tag.removeprefix("seed"))
+    return None
+
+
+def shipped(rows: list[dict]) -> list[dict]:
+    """Rows of everything but the extra training seeds: what the per-test tables show."""
+    return [r for r in rows if not (training_seed(r["controller"]) or 0)]
+
+
+def with_training_seeds(rows: list[dict]) -> list[dict]:
+    """The study agents' rows, each with its ``agent`` and ``training_seed``."""
+    out = []
+    for row in rows:
+        seed = training_seed(row["controller"])
+        if seed is not None:
+            out.append(
+                {**row, "agent": registry.agent_of(row["controller"]), "training_seed": seed}
+            )
+    return out
+
+
+def seed_stats(rows: list[dict], metric: str) -> dict[tuple, tables.NestedStats]:
+    """(test, variant, agent) -> ``metric`` over training seeds
+    (:func:`analysis.tables.aggregate_nested`)."""
+    by = ("test", "variant", "agent")
+    stats = tables.aggregate_nested(
+        with_training_seeds(rows), by, "training_seed", metric, CONFIDENCE
+    )
+    return {tuple(g.key[k] for k in by): g for g in stats}
+
+
+def _ci(g: tables.NestedStats) -> str:
+    half = "" if np.isnan(g.half_width) else f" ± {g.half_width:.4f}"
+    return f"{g.mean:.4f}{half}"
+
+
+def training_seed_table(rows: list[dict]) -> str:
+    """Per variant and agent: pos_rmse and pos_iae over training seeds (mean of the seeds'
+    means with a 95 % t-interval over seeds, the interquartile mean of all runs, the worst
+    seed's mean)."""
+    rows = [r for r in rows if r["test"] in TRAINING_SEED_TESTS]
+    rmse, iae = seed_stats(rows, "pos_rmse"), seed_stats(rows, "pos_iae")
+    if not rmse:
+        return ""
+    lines = [
+        "| test | variant | agent | training seeds | runs | pos_rmse (m): mean ± 95 % CI | IQM | "
+        "worst seed | pos_iae (m s): mean ± 95 % CI | IQM |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for key, g in rmse.items():
+        h = iae[key]
+        lines.append(
+            f"| {key[0]} | {key[1]} | {key[2]} | {len(g.unit_means)} | {g.n_runs} | {_ci(g)} | "
+            f"{g.iqm:.4f} | {g.worst:.4f} | {_ci(h)} | {h.iqm:.4f} |"
+        )
+    return "\n".join(lines)
+
+
+def randomization_table(rows_by_test: dict) -> str:
+    """Flat-trained (seed 0) against randomized agents (seed 0, and the mean over training
+    seeds) on the memory and terrain variants, pos_rmse in m."""
+    flat = _means(rows_by_test.get("randomization", []), "pos_rmse", by_variant=True)
+    if not flat:
+        return ""
+    lines = [
+        "| variant | agent | flat-trained | randomized, seed 0 | randomized, mean ± 95 % CI "
+        "over training seeds | flat / randomized |",
+        "|---|---|---|---|---|---|",
+    ]
+    for test in ("memory", "terrain"):
+        test_rows = rows_by_test.get(test, [])
+        seeds, first = seed_stats(test_rows, "pos_rmse"), _means(test_rows, "pos_rmse", True)
+        for (variant, name), value in flat.items():
+            agent = registry.agent_of(name)
+            if not variant.startswith(f"{test}_"):
+                continue
+            own = variant.removeprefix(f"{test}_")
+            g, shipped_value = seeds.get((test, own, agent)), first.get((own, agent))
+            if g is None or shipped_value is None:
+                continue
+            lines.append(
+                f"| {variant} | {agent} | {value:.4f} | {shipped_value:.4f} | {_ci(g)} | "
+                f"{value / g.mean:.2f} |"
+            )
+    return "\n".join(lines)
 
 
 def by_test(rows: list[dict]) -> dict[str, list[dict]]:
@@ -88,10 +187,12 @@ def oracle_ablation(rows_by_test: dict) -> str:
     return "\n".join(lines)
 
 
-def _means(rows: list[dict], metric: str) -> dict[str, float]:
-    out: dict[str, list[float]] = {}
+def _means(rows: list[dict], metric: str, by_variant: bool = False) -> dict:
+    """Mean of ``metric`` per controller, or per (variant, controller) if ``by_variant``."""
+    out: dict = {}
     for row in rows:
-        out.setdefault(row["controller"], []).append(row[metric])
+        key = (row["variant"], row["controller"]) if by_variant else row["controller"]
+        out.setdefault(key, []).append(row[metric])
     return {k: float(np.mean(v)) for k, v in out.items()}
 
 
@@ -112,6 +213,7 @@ def write_figures(rows_by_test: dict, out: Path) -> list[Path]:
     order = {name: i for i, name in enumerate(dict.fromkeys(r["controller"] for r in rows))}
     for folder in sorted((out / "traces").iterdir()):
         traces = [Trace.from_csv(p) for p in folder.glob("*_seed0.csv")]
+        traces = [t for t in traces if not (training_seed(t.controller) or 0)]
         traces.sort(key=lambda trace: (order.get(trace.controller, len(order)), trace.controller))
         if not traces:
             continue
@@ -127,23 +229,28 @@ def write_figures(rows_by_test: dict, out: Path) -> list[Path]:
         made.append(plots.plot_errors(traces, figures / f"{folder.name}_errors.png"))
         made.append(plots.plot_controls(traces, figures / f"{folder.name}_controls.png"))
     for ref in ("lemniscate", "square"):
-        rows = [r for r in rows_by_test.get("params", []) if r["variant"].startswith(ref)]
-        for metric, label in (
-            ("pos_rmse", "position RMSE after 10 s (m)"),
-            ("psi_iae", "orientation IAE (rad s)"),
-            ("tvu", "TVu"),
-        ):
-            if rows:
-                made.append(
-                    plots.plot_metric_curve(
-                        rows,
-                        "beta_scale",
-                        metric,
-                        figures / f"params_{ref}_{metric}.png",
-                        xlabel="scale of the true b1 and b2",
-                        ylabel=label,
+        for test, keep in (("params", ""), ("params_wide", "_b12x")):
+            rows = [
+                r
+                for r in rows_by_test.get(test, [])
+                if r["variant"].startswith(ref) and keep in r["variant"]
+            ]
+            for metric, label in (
+                ("pos_rmse", "position RMSE after 10 s (m)"),
+                ("psi_iae", "orientation IAE (rad s)"),
+                ("tvu", "TVu"),
+            ):
+                if rows:
+                    made.append(
+                        plots.plot_metric_curve(
+                            rows,
+                            "beta_scale",
+                            metric,
+                            figures / f"{test}_{ref}_{metric}.png",
+                            xlabel="scale of the true b1 and b2",
+                            ylabel=label,
+                        )
                     )
-                )
     return made
 
 
@@ -156,7 +263,7 @@ def findings(means: dict[str, dict[str, dict[str, float]]]) -> list[str]:
         results = []
         for test in tests:
             m = means[test]
-            for a, b in pairs:
+            for a, b in pairs(test) if callable(pairs) else pairs:
                 if a in m and b in m:
                     ok = better(m[a][metric], m[b][metric])
                     results.append(
@@ -200,14 +307,30 @@ def findings(means: dict[str, dict[str, dict[str, float]]]) -> list[str]:
         "pos_rmse",
         lower,
     )
+    memory_tests = tuple(t for t in means if t.startswith("memory/"))
     compare(
         "the study's question: with slip hidden behind the EKF (slippery uneven ground, b1 and "
-        "b2 at +25 %), each LSTM agent tracks better (pos_iae) than its MLP version",
+        "b2 at +25 %), each LSTM agent tracks better (pos_iae, mean over training seeds) than "
+        "its MLP version",
         [(f"{a}_lstm", a) for a in MLP],
         "pos_iae",
         lower,
-        tuple(t for t in means if t.startswith("memory/")),
+        memory_tests,
     )
+
+    def best_learned(test: str) -> str | None:
+        learned = {a: m["pos_rmse"] for a, m in means[test].items() if a in registry.AGENTS}
+        return min(learned, key=learned.get) if learned else None
+
+    for baseline in ("nmpc", "nmpc_adaptive"):
+        compare(
+            f"under hidden slip the best learned agent (mean over training seeds) tracks at "
+            f"least as precisely (pos_rmse) as {baseline}",
+            lambda test, baseline=baseline: [(best_learned(test), baseline)],
+            "pos_rmse",
+            lambda a, b: a <= b,
+            memory_tests,
+        )
     return out
 
 
@@ -215,21 +338,36 @@ def group_means(groups) -> dict[str, dict[str, float]]:
     return {g.key["controller"]: g.mean for g in groups if "variant" not in g.key}
 
 
-def finding_means(groups: dict) -> dict[str, dict[str, dict[str, float]]]:
-    """Means per test (nominal tests) and per ``memory/<variant>`` for :func:`findings`."""
+def finding_means(groups: dict, rows_by_test: dict) -> dict[str, dict[str, dict[str, float]]]:
+    """Means per test (nominal tests) and per ``memory/<variant>`` for :func:`findings`; a
+    study agent's memory means are over its training seeds (each seed's mean over runs)."""
     means = {t: group_means(g) for t, g in groups.items() if t != "memory"}
     for g in groups.get("memory", []):
-        means.setdefault(f"memory/{g.key['variant']}", {})[g.key["controller"]] = g.mean
+        means.setdefault(f"memory/{g.key['variant']}", {})[g.key["controller"]] = dict(g.mean)
+    memory = rows_by_test.get("memory", [])
+    for metric in ("pos_rmse", "pos_iae"):
+        for (_, variant, agent), g in seed_stats(memory, metric).items():
+            means[f"memory/{variant}"][agent][metric] = g.mean
     return means
 
 
+def _curve_of(name: str) -> str | None:
+    """The parameter test whose robustness curve ``name`` is (``params_<ref>_<metric>.png``,
+    ``params_wide_<ref>_<metric>.png``), else None."""
+    if "__" in name or not name.startswith("params_"):
+        return None
+    return "params_wide" if name.startswith("params_wide_") else "params"
+
+
 def _in_report(name: str) -> bool:
-    """The scoreboard, paths and errors of every variant (of the parameter test only at
-    +25 %), the curves."""
-    if name == "scoreboard.png" or (name.startswith("params_") and not name.startswith("params__")):
+    """The scoreboard, the curves, and the paths and errors of every variant (of the
+    parameter tests only at b1, b2 x 1.25 and x 2)."""
+    if name == "scoreboard.png" or _curve_of(name):
         return True
     if not name.endswith(("_paths.png", "_errors.png")):
         return False
+    if name.startswith("params_wide__"):
+        return "_b12x2_" in name
     return not name.startswith("params__") or "_b1.25_" in name
 
 
@@ -253,7 +391,7 @@ def write_report(path: Path, rows_by_test, groups, figures, wall, commit, comman
         "",
         "## What our measurements say about the paper's findings",
         "",
-        *findings(finding_means(groups)),
+        *findings(finding_means(groups, rows_by_test)),
         "",
         "## Scoreboard",
         "",
@@ -278,10 +416,28 @@ def write_report(path: Path, rows_by_test, groups, figures, wall, commit, comman
                 ("_paths.png", "_errors.png")
             ):
                 lines.append(f"![{fig.stem}](figures/{fig.name})")
-            if test == "params" and fig.name.startswith("params_"):
+            if _curve_of(fig.name) == test:
                 lines.append(f"![{fig.stem}](figures/{fig.name})")
         lines.append("")
     lines += [
+        "## Over training seeds",
+        "",
+        "Each learned agent was trained with three seeds under the randomized distribution "
+        "(`td3` is seed 0, `td3_seed1` and `td3_seed2` the others). A seed's value is its "
+        "mean over the evaluation seeds; the interval is the 95 % t-interval over the "
+        "training seeds' values, so it speaks of how much training varies; IQM is the "
+        "interquartile mean of all runs (Agarwal et al. 2021).",
+        "",
+        training_seed_table(rows),
+        "",
+        "## Flat-trained against randomized agents",
+        "",
+        "The shipped agents before this round were trained on flat ground with the nominal "
+        "model (now `td3_flat` and so on); the randomized agents met slip, terrain changes, "
+        "model changes and sensor-noise changes in training.",
+        "",
+        randomization_table(rows_by_test),
+        "",
         "## Compute time per control step",
         "",
         compute_time_table(rows),
@@ -303,9 +459,14 @@ def write_outputs(
 ) -> None:
     tables.write_metrics_csv(rows, out / "metrics.csv")
     rows_by_test = by_test(rows)
-    groups = write_tables(rows_by_test, out / "tables")
+    shown = by_test(shipped(rows))
+    groups = write_tables(shown, out / "tables")
     (out / "tables" / "compute_time.md").write_text(compute_time_table(rows) + "\n")
     (out / "tables" / "oracle_ablation.md").write_text(oracle_ablation(rows_by_test) + "\n")
-    figures = write_figures(rows_by_test, out)
+    (out / "tables" / "training_seeds.md").write_text(training_seed_table(rows) + "\n")
+    (out / "tables" / "randomization_vs_flat.md").write_text(
+        randomization_table(rows_by_test) + "\n"
+    )
+    figures = write_figures(shown, out)
     if report is not None:
         write_report(report, rows_by_test, groups, figures, wall, commit, command, rows)

@@ -33,7 +33,7 @@ from learning.integrity import (
     write_atomic,
 )
 
-SHIPPED = registry.names(kind="learned")
+SHIPPED = registry.names(kind="learned", versions=True)
 
 
 @pytest.fixture

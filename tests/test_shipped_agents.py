@@ -14,10 +14,13 @@ import json
 import pytest
 
 from controllers import registry
+from learning.config import load_run_config
 from learning.controller import AGENT_DIR
 from learning.evaluation import evaluate
 
-SHIPPED = registry.names(kind="learned")
+SHIPPED = registry.names(kind="learned", versions=True)
+#: The agents the targets bind: the shipped (randomized, seed 0) ones and the flat-trained.
+TARGETED = [n for n in SHIPPED if not n.endswith(("_seed1", "_seed2"))]
 TOLERANCE = {"rel": 0.02, "abs": 2e-3}  # m: 2 % or 2 mm, whichever is larger
 MAX_ZIP_BYTES = 400_000
 TARGETS = {"lemniscate": 0.15, "square": 0.30}
@@ -32,7 +35,8 @@ def _manifest(name: str) -> dict:
 
 def test_the_shipped_folders_are_the_registered_learned_controllers():
     assert sorted(p.name for p in AGENT_DIR.iterdir() if p.is_dir()) == sorted(SHIPPED)
-    assert len(SHIPPED) == 8 and not set(SHIPPED) & set(registry.names(kind="classical"))
+    assert len(SHIPPED) == 8 * (1 + len(registry.VERSIONS))
+    assert not set(SHIPPED) & set(registry.names(kind="classical"))
 
 
 @pytest.fixture(params=SHIPPED)
@@ -45,14 +49,16 @@ def test_shipped_files_are_small_and_complete(name):
     assert {"model.zip", "config.yaml", "manifest.json"} <= {p.name for p in folder.iterdir()}
     assert (folder / "model.zip").stat().st_size < MAX_ZIP_BYTES
     manifest = _manifest(name)
-    assert manifest["status"] == "complete" and manifest["agent"] == name
-    assert manifest["commands"][0].startswith(f"python -m learning.train --agent {name}")
+    agent = registry.agent_of(name)
+    assert manifest["status"] == "complete" and manifest["agent"] == agent
+    assert manifest["commands"][0].startswith(f"python -m learning.train --agent {agent}")
     for key in ("seed", "steps", "wall_time_s", "git_commit", "config", "evaluation"):
         assert key in manifest
 
 
-def test_manifest_meets_the_tracking_targets_in_every_seed(name):
-    evaluation = _manifest(name)["evaluation"]
+@pytest.mark.parametrize("targeted", TARGETED)
+def test_manifest_meets_the_tracking_targets_in_every_seed(targeted):
+    evaluation = _manifest(targeted)["evaluation"]
     assert len(evaluation["seeds"]) == 5
     for scenario, target in TARGETS.items():
         assert max(evaluation[scenario]) <= target, (scenario, evaluation[scenario])
@@ -72,3 +78,16 @@ def test_shipped_agent_reproduces_its_full_evaluation(name):
     results = evaluate(registry.make(name), evaluation["seeds"], evaluation["durations_s"])
     for scenario in ("lemniscate", "square"):
         assert results[scenario] == pytest.approx(evaluation[scenario], **TOLERANCE), scenario
+
+
+def test_each_version_was_trained_as_its_name_says(name):
+    """``<agent>`` and ``<agent>_seed<N>``: the randomized distribution, seed 0 or N, from a
+    clean tree; ``<agent>_flat``: the paper's flat distribution."""
+    manifest = _manifest(name)
+    randomization = load_run_config(AGENT_DIR / name / "config.yaml").env.randomization
+    if name.endswith("_flat"):
+        assert randomization == "flat"
+        return
+    assert randomization == "randomized"
+    assert manifest["seed"] == (int(name.rsplit("_seed", 1)[1]) if "_seed" in name else 0)
+    assert not manifest["git_commit"].endswith("-dirty")

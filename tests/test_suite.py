@@ -11,7 +11,7 @@ import pytest
 
 from controllers import registry
 from scenarios import suite
-from scenarios.suite_plan import build_tests
+from scenarios.suite_plan import TRAINING_SEED_TESTS, build_tests, controllers_for
 from tests.golden.cases import CHECKED
 
 GOLDEN = Path(__file__).parent / "golden" / "suite_quick.json"
@@ -39,8 +39,26 @@ def test_quick_suite_writes_tables_figures_and_report(quick_suite):
     assert "(figures/scoreboard.png)" in text
     assert (report.parent / "figures" / "scoreboard.png").exists()
     rows = (out / "metrics.csv").read_text().splitlines()
-    runs = sum(len(v) for v in build_tests(quick=True).values()) * len(registry.names())
+    runs = sum(
+        len(variants) * len(controllers_for(test, registry.names()))
+        for test, variants in build_tests(quick=True).items()
+    )
     assert len(rows) == 1 + runs
+    assert (out / "figures" / "params_wide_square_pos_rmse.png").exists()
+
+
+def test_quick_suite_reports_learned_agents_over_their_training_seeds(quick_suite):
+    out, report = quick_suite
+    table = (out / "tables" / "training_seeds.md").read_text().splitlines()[2:]
+    agents = registry.names(kind="learned")
+    variants = sum(len(build_tests(quick=True)[t]) for t in TRAINING_SEED_TESTS)
+    assert len(table) == variants * len(agents)
+    assert all(line.split("|")[4].strip() == "3" for line in table)  # seeds 0, 1, 2
+    flat = (out / "tables" / "randomization_vs_flat.md").read_text().splitlines()[2:]
+    assert len(flat) == len(build_tests(quick=True)["randomization"]) * len(agents)
+    text = report.read_text()
+    assert "## Over training seeds" in text and "## Flat-trained against randomized" in text
+    assert "td3_seed1" not in (out / "tables" / "memory.md").read_text()  # seed 0 there
 
 
 def _cached_rows(out: Path) -> dict:
