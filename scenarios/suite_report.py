@@ -7,6 +7,7 @@ measurements reproduce it.
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -196,6 +197,56 @@ def _means(rows: list[dict], metric: str, by_variant: bool = False) -> dict:
     return {k: float(np.mean(v)) for k, v in out.items()}
 
 
+def study_checkpoints() -> list[Path]:
+    """The shipped folders of every training seed of the study's agents (flat-trained
+    versions left out)."""
+    from learning.integrity import AGENT_DIR
+
+    names = [n for a in registry.AGENTS for n in (a, *(f"{a}_{v}" for v in SEED_VERSIONS))]
+    return [AGENT_DIR / n for n in names if (AGENT_DIR / n / "manifest.json").is_file()]
+
+
+def learning_curves(figures: Path) -> tuple[str, list[Path]]:
+    """The sample-efficiency table and the learning-curve figures (one per family) of the
+    shipped training seeds (:mod:`learning.curves`)."""
+    from learning.curves import format_table, load_run, plot_families, sample_efficiency
+
+    runs = [load_run(folder) for folder in study_checkpoints()]
+    if not runs:
+        return "", []
+    return format_table(sample_efficiency(runs)), plot_families(runs, figures)
+
+
+def action_modes_table() -> str:
+    """The stochastic agents' final evaluations (from their manifests) with the mean action
+    and with sampled actions: pos_rmse (m) and TVu, means over evaluation and training
+    seeds."""
+    per_agent: dict[str, list[dict]] = {}
+    for folder in study_checkpoints():
+        manifest = json.loads((folder / "manifest.json").read_text())
+        if "sampled" in manifest.get("evaluation", {}):
+            per_agent.setdefault(manifest["agent"], []).append(manifest["evaluation"])
+    if not per_agent:
+        return ""
+    lines = [
+        "| agent | training seeds | reference | pos_rmse, mean action | pos_rmse, sampled | "
+        "TVu, mean action | TVu, sampled |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for agent, evaluations in per_agent.items():
+        for ref in ("lemniscate", "square"):
+
+            def mean_of(pick, evaluations=evaluations, ref=ref) -> float:
+                return float(np.mean([np.mean(pick(e)[ref]) for e in evaluations]))
+
+            lines.append(
+                f"| {agent} | {len(evaluations)} | {ref} | {mean_of(lambda e: e):.4f} | "
+                f"{mean_of(lambda e: e['sampled']):.4f} | {mean_of(lambda e: e['tvu']):.0f} | "
+                f"{mean_of(lambda e: e['sampled']['tvu']):.0f} |"
+            )
+    return "\n".join(lines)
+
+
 def column_label(row: dict) -> str:
     """The scoreboard column of a metric row: the test, with its variant unless nominal."""
     return row["test"] if row["variant"] == "nominal" else f"{row['test']}/{row['variant']}"
@@ -362,7 +413,7 @@ def _curve_of(name: str) -> str | None:
 def _in_report(name: str) -> bool:
     """The scoreboard, the curves, and the paths and errors of every variant (of the
     parameter tests only at b1, b2 x 1.25 and x 2)."""
-    if name == "scoreboard.png" or _curve_of(name):
+    if name == "scoreboard.png" or name.startswith("curves_") or _curve_of(name):
         return True
     if not name.endswith(("_paths.png", "_errors.png")):
         return False
@@ -371,7 +422,27 @@ def _in_report(name: str) -> bool:
     return not name.startswith("params__") or "_b1.25_" in name
 
 
-def write_report(path: Path, rows_by_test, groups, figures, wall, commit, command, rows) -> None:
+def ablations_section(path: Path) -> list[str]:
+    """The tables of ``python -m scenarios.ablation --out <report folder>/ablations.md``,
+    with its provenance line, if that file is there."""
+    from scenarios.ablation import TITLE
+
+    if not path.is_file():
+        return []
+    body = path.read_text().split("\n")
+    if body[0] != TITLE:
+        return []
+    return [
+        f"## Ablations (from [{path.name}]({path.name}))",
+        "",
+        *(line.replace("## ", "### ", 1) if line.startswith("## ") else line for line in body[1:]),
+        "",
+    ]
+
+
+def write_report(
+    path: Path, rows_by_test, groups, figures, wall, commit, command, rows, curves_table=""
+) -> None:
     figures = [f for f in figures if _in_report(f.name)]
     fig_dir = path.parent / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -438,6 +509,27 @@ def write_report(path: Path, rows_by_test, groups, figures, wall, commit, comman
         "",
         randomization_table(rows_by_test),
         "",
+        "## Learning curves and sample efficiency",
+        "",
+        "Mean episode reward and the periodic evaluation's worst-seed pos_rmse (nominal "
+        "lemniscate and square) against environment steps, mean and 95 % band over the "
+        "training seeds; the table gives the steps, episodes and wall time each agent took to "
+        "first meet both nominal targets (dashed), over the seeds that did (`python -m "
+        "learning.curves` draws the same from any run folders).",
+        "",
+        curves_table,
+        "",
+        *(f"![{f.stem}](figures/{f.name})" for f in figures if f.name.startswith("curves_")),
+        "",
+        "## Mean against sampled actions",
+        "",
+        "The stochastic agents' final evaluations (5 seeds, nominal, from each manifest) "
+        "with the mean action, as every table above runs them, and with actions sampled "
+        "from the policy, as the paper may have run them.",
+        "",
+        action_modes_table(),
+        "",
+        *ablations_section(path.parent / "ablations.md"),
         "## Compute time per control step",
         "",
         compute_time_table(rows),
@@ -468,5 +560,17 @@ def write_outputs(
         randomization_table(rows_by_test) + "\n"
     )
     figures = write_figures(shown, out)
+    curves_table, curves = learning_curves(out / "figures")
+    (out / "tables" / "sample_efficiency.md").write_text(curves_table + "\n")
     if report is not None:
-        write_report(report, rows_by_test, groups, figures, wall, commit, command, rows)
+        write_report(
+            report,
+            rows_by_test,
+            groups,
+            figures + curves,
+            wall,
+            commit,
+            command,
+            rows,
+            curves_table,
+        )

@@ -92,6 +92,21 @@ def test_names_by_kind_split_the_registry():
         registry.register("probe", "controllers.pi:PIController", kind="neural")
 
 
+def test_versions_of_learned_agents_are_registered_apart_from_the_agents():
+    versions = [n for n in registry.names(versions=True) if n not in registry.names()]
+    assert len(versions) == 8 * len(registry.VERSIONS)
+    assert registry.agent_of("td3_seed2") == "td3" and registry.agent_of("ppo_lstm_flat") == (
+        "ppo_lstm"
+    )
+    assert registry.agent_of("nmpc") == "nmpc" and registry.agent_of("td3") == "td3"
+    assert registry.version("td3_seed1", "flat") == "td3_flat"
+    assert {registry.kind(n) for n in versions} == {"learned"}
+    with pytest.raises(ValueError, match="version must be one of"):
+        registry.version("td3", "seed9")
+    with pytest.raises(registry.UnknownControllerError, match="<agent>_seed1"):
+        registry.check("td3_seed9")
+
+
 def test_classical_controllers_import_neither_torch_nor_casadi_for_pi():
     code = (
         "import sys; from controllers import registry; registry.make('pi'); registry.make('smc');"

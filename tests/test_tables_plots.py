@@ -17,7 +17,9 @@ from analysis.plots import (
 )
 from analysis.tables import (
     aggregate,
+    aggregate_nested,
     format_number,
+    interquartile_mean,
     latex_escape,
     print_table,
     read_metrics_csv,
@@ -261,3 +263,20 @@ def test_controller_colors_fixed_and_distinct():
     assert controller_color("my_new_ctrl") == controller_color("my_new_ctrl")
     names = ["nmpc", "smc", "pi", "ppo", "ddpg", "td3", "sac", "ppo_lstm", "sac_lstm"]
     assert len({controller_color(n) for n in names}) == len(names)
+
+
+def test_nested_aggregate_is_over_unit_means_and_iqm_is_the_middle_half():
+    # three training seeds with two evaluation runs each: unit means 1, 2, 6
+    values = {0: (0.5, 1.5), 1: (2.0, 2.0), 2: (5.0, 7.0)}
+    rows = [
+        {"agent": "a", "seed_of_training": u, "m": v} for u, pair in values.items() for v in pair
+    ]
+    (g,) = aggregate_nested(rows, ("agent",), "seed_of_training", "m", confidence=0.95)
+    means = np.array([1.0, 2.0, 6.0])
+    assert g.unit_means == {0: 1.0, 1: 2.0, 2: 6.0} and g.mean == pytest.approx(3.0)
+    assert g.half_width == pytest.approx(stats.t.ppf(0.975, 2) * means.std(ddof=1) / np.sqrt(3))
+    assert g.worst == 6.0 and g.n_runs == 6
+    # IQM of (0.5, 1.5, 2, 2, 5, 7): 25 % of 6 is 1.5 runs trimmed per side; scipy trims
+    # whole runs (one each side), so the mean of the middle four
+    assert g.iqm == pytest.approx(np.mean([1.5, 2.0, 2.0, 5.0]))
+    assert interquartile_mean(np.arange(8.0)) == pytest.approx(np.mean([2.0, 3.0, 4.0, 5.0]))
