@@ -178,7 +178,25 @@ def _load_torch(model_path: Path, config_path: Path, path):
             f"cannot load the {config.agent} checkpoint {model_path}: "
             f"{type(error).__name__}: {error}"
         ) from None
+    freeze_for_inference(model.policy)
     return model, config.env.observation, config.agent
+
+
+def freeze_for_inference(policy) -> None:
+    """Put ``policy`` in eval mode once, for good.
+
+    SB3's ``predict`` calls ``set_training_mode(False)`` on every call, which walks every
+    submodule (about 0.2 ms of a 0.5-ms control step on one core). A loaded controller never
+    trains, so its policy is switched to eval mode here and the per-call switch becomes a
+    no-op: the actions are the same bit for bit. Asking it to train raises.
+    """
+    policy.set_training_mode(False)
+
+    def stay_in_eval_mode(mode: bool) -> None:
+        if mode:
+            raise RuntimeError("a policy loaded as a controller is for inference only")
+
+    policy.set_training_mode = stay_in_eval_mode
 
 
 def _load_onnx(folder: Path, expect_agent: str | None):

@@ -6,9 +6,10 @@ true parameter scale, estimator and duration. A test is a list of variants:
 - ``lemniscate``, ``square``, ``mine``: nominal tracking (paper 7.4-7.6, Tables 4-6);
 - ``terrain``: flat ground turning into low-friction uneven ground and then mud at
   t = 100.6 s and 680.4 s on the lemniscate, 12.6 s and 12.8 s on the square (paper 7.7);
-- ``params``: the true b1 and b2 raised from +0 % to +25 % in 5 % steps (paper 7.8);
-- ``params_wide``: beyond the paper, b1 and b2 at 0.5, 0.75, 1.5 and 2 times, and b4 and
-  b6 at -30 % and +30 % (the speed loops' gains), each change alone;
+- ``params``: the true b1 and b2 at 0.5, 1, 1.25 and 2 times nominal, and b4
+  and b6 (the speed loops' gains) at -30 % and +30 %, each change alone. The paper (7.8)
+  raises b1, b2 from +0 % to +25 % in 5 % steps, which barely moves any controller; its
+  end points are kept, its steps between are not;
 - ``oracle``: lemniscate and square with the true state instead of the EKF estimate, to
   measure what partial observability costs each controller;
 - ``memory``: the study's question, MLP against LSTM agents where memory should help:
@@ -39,12 +40,11 @@ from scenarios.experiment import Experiment
 from scenarios.mine_map import clearance_scorer, shipped_map
 from sim.references import Lemniscate, Square
 
-BETA_SCALES = (1.0, 1.05, 1.10, 1.15, 1.20, 1.25)
-QUICK_BETA_SCALES = (1.0, 1.25)
-#: params_wide: b1, b2 factors and b4, b6 factors (each with the other pair nominal).
-WIDE_B12_SCALES = (0.5, 0.75, 1.5, 2.0)
-WIDE_B46_SCALES = (0.7, 1.3)
-QUICK_WIDE = ((0.5, 2.0), (0.7,))
+#: The params test's factors on the true b1, b2 and (with b1, b2 nominal) on b4, b6.
+BETA_SCALES = (0.5, 1.0, 1.25, 2.0)
+B46_SCALES = (0.7, 1.3)
+QUICK_BETA_SCALES = (1.0, 1.25, 2.0)
+QUICK_B46_SCALES = (0.7,)
 #: Tests whose learned agents run as every training seed (registry versions seed1, seed2).
 TRAINING_SEED_TESTS = ("lemniscate", "square", "terrain", "memory")
 #: Training-seed versions of a learned agent besides itself (seed 0).
@@ -162,7 +162,6 @@ def _tests(quick: bool) -> dict[str, list[Variant]]:
     d = _durations(quick)
     lem_times = (12.6, 20.0) if quick else (100.6, 680.4)
     sq_times = (12.6, 12.8)
-    scales = QUICK_BETA_SCALES if quick else BETA_SCALES
     terrain = [
         Variant(
             "terrain",
@@ -184,12 +183,7 @@ def _tests(quick: bool) -> dict[str, list[Variant]]:
         "square": [Variant("square", "nominal", "square", d["square"])],
         "mine": [Variant("mine", "nominal", "mine", d["mine"])],
         "terrain": terrain,
-        "params": [
-            Variant("params", f"{ref}_b{scale:.2f}", ref, d[ref], beta_scale=scale)
-            for ref in ("lemniscate", "square")
-            for scale in scales
-        ],
-        "params_wide": _wide_params(d, quick),
+        "params": _params(d, quick),
         "oracle": [
             Variant("oracle", ref, ref, d[ref], estimator="oracle")
             for ref in ("lemniscate", "square")
@@ -209,19 +203,12 @@ def _memory(d: dict) -> list[Variant]:
     ]
 
 
-def _wide_params(d: dict, quick: bool) -> list[Variant]:
-    b12, b46 = QUICK_WIDE if quick else (WIDE_B12_SCALES, WIDE_B46_SCALES)
+def _params(d: dict, quick: bool) -> list[Variant]:
+    b12, b46 = (QUICK_BETA_SCALES, QUICK_B46_SCALES) if quick else (BETA_SCALES, B46_SCALES)
+    refs = ("lemniscate", "square")
     return [
-        *(
-            Variant("params_wide", f"{ref}_b12x{s:g}", ref, d[ref], beta_scale=s)
-            for ref in ("lemniscate", "square")
-            for s in b12
-        ),
-        *(
-            Variant("params_wide", f"{ref}_b46x{s:g}", ref, d[ref], b46_scale=s)
-            for ref in ("lemniscate", "square")
-            for s in b46
-        ),
+        *(Variant("params", f"{r}_b{s:.2f}", r, d[r], beta_scale=s) for r in refs for s in b12),
+        *(Variant("params", f"{r}_b46x{s:.2f}", r, d[r], b46_scale=s) for r in refs for s in b46),
     ]
 
 

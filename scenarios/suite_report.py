@@ -25,9 +25,9 @@ TEST_TITLES = {
     "square": "Square, nominal (paper Table 5)",
     "mine": "Mine path A-B-C (paper Table 6), with tunnel clearance",
     "terrain": "Terrain disturbances: flat -> slippery uneven -> mud (paper 7.7)",
-    "params": "True b1, b2 raised +0 % to +25 % (paper 7.8)",
+    "params": "True b1, b2 at 0.5 to 2 times (the paper's 7.8 goes to 1.25), b4, b6 at -30 % "
+    "and +30 %",
     "oracle": "Oracle estimator (true state): the cost of partial observability",
-    "params_wide": "True b1, b2 at 0.5 to 2 times, b4, b6 at -30 % and +30 % (beyond the paper)",
     "memory": "MLP vs LSTM on slippery uneven ground with b1, b2 at +25 %",
     "randomization": "Flat-trained agents (the paper's distribution) under the memory and "
     "terrain conditions",
@@ -280,28 +280,27 @@ def write_figures(rows_by_test: dict, out: Path) -> list[Path]:
         made.append(plots.plot_errors(traces, figures / f"{folder.name}_errors.png"))
         made.append(plots.plot_controls(traces, figures / f"{folder.name}_controls.png"))
     for ref in ("lemniscate", "square"):
-        for test, keep in (("params", ""), ("params_wide", "_b12x")):
-            rows = [
-                r
-                for r in rows_by_test.get(test, [])
-                if r["variant"].startswith(ref) and keep in r["variant"]
-            ]
-            for metric, label in (
-                ("pos_rmse", "position RMSE after 10 s (m)"),
-                ("psi_iae", "orientation IAE (rad s)"),
-                ("tvu", "TVu"),
-            ):
-                if rows:
-                    made.append(
-                        plots.plot_metric_curve(
-                            rows,
-                            "beta_scale",
-                            metric,
-                            figures / f"{test}_{ref}_{metric}.png",
-                            xlabel="scale of the true b1 and b2",
-                            ylabel=label,
-                        )
+        rows = [
+            r
+            for r in rows_by_test.get("params", [])
+            if r["variant"].startswith(ref) and r["b46_scale"] == 1.0
+        ]
+        for metric, label in (
+            ("pos_rmse", "position RMSE after 10 s (m)"),
+            ("psi_iae", "orientation IAE (rad s)"),
+            ("tvu", "TVu"),
+        ):
+            if rows:
+                made.append(
+                    plots.plot_metric_curve(
+                        rows,
+                        "beta_scale",
+                        metric,
+                        figures / f"params_{ref}_{metric}.png",
+                        xlabel="scale of the true b1 and b2",
+                        ylabel=label,
                     )
+                )
     return made
 
 
@@ -402,24 +401,19 @@ def finding_means(groups: dict, rows_by_test: dict) -> dict[str, dict[str, dict[
     return means
 
 
-def _curve_of(name: str) -> str | None:
-    """The parameter test whose robustness curve ``name`` is (``params_<ref>_<metric>.png``,
-    ``params_wide_<ref>_<metric>.png``), else None."""
-    if "__" in name or not name.startswith("params_"):
-        return None
-    return "params_wide" if name.startswith("params_wide_") else "params"
+def _is_curve(name: str) -> bool:
+    """A robustness curve of the params test (``params_<ref>_<metric>.png``)."""
+    return name.startswith("params_") and "__" not in name
 
 
 def _in_report(name: str) -> bool:
     """The scoreboard, the curves, and the paths and errors of every variant (of the
-    parameter tests only at b1, b2 x 1.25 and x 2)."""
-    if name == "scoreboard.png" or name.startswith("curves_") or _curve_of(name):
+    parameter test only at b1, b2 x 2)."""
+    if name == "scoreboard.png" or name.startswith("curves_") or _is_curve(name):
         return True
     if not name.endswith(("_paths.png", "_errors.png")):
         return False
-    if name.startswith("params_wide__"):
-        return "_b12x2_" in name
-    return not name.startswith("params__") or "_b1.25_" in name
+    return not name.startswith("params__") or "_b2.00_" in name
 
 
 def ablations_section(path: Path) -> list[str]:
@@ -487,7 +481,7 @@ def write_report(
                 ("_paths.png", "_errors.png")
             ):
                 lines.append(f"![{fig.stem}](figures/{fig.name})")
-            if _curve_of(fig.name) == test:
+            if test == "params" and _is_curve(fig.name):
                 lines.append(f"![{fig.stem}](figures/{fig.name})")
         lines.append("")
     lines += [

@@ -44,7 +44,7 @@ def test_quick_suite_writes_tables_figures_and_report(quick_suite):
         for test, variants in build_tests(quick=True).items()
     )
     assert len(rows) == 1 + runs
-    assert (out / "figures" / "params_wide_square_pos_rmse.png").exists()
+    assert (out / "figures" / "params__square_b46x0.70_paths.png").exists()
 
 
 def test_quick_suite_reports_learned_agents_over_their_training_seeds(quick_suite):
