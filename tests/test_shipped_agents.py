@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from controllers import registry
@@ -91,3 +92,17 @@ def test_each_version_was_trained_as_its_name_says(name):
     assert randomization == "randomized"
     assert manifest["seed"] == (int(name.rsplit("_seed", 1)[1]) if "_seed" in name else 0)
     assert not manifest["git_commit"].endswith("-dirty")
+
+
+def test_a_loaded_policy_stays_in_eval_mode_and_acts_as_plain_sb3_does():
+    from stable_baselines3 import TD3
+
+    frozen = registry.make("td3_flat").model
+    plain = TD3.load(str(AGENT_DIR / "td3_flat" / "model.zip"))
+    obs = np.random.default_rng(0).uniform(-1, 1, (16, *plain.observation_space.shape))
+    np.testing.assert_array_equal(
+        frozen.predict(obs, deterministic=True)[0], plain.predict(obs, deterministic=True)[0]
+    )
+    assert not any(module.training for module in frozen.policy.modules())
+    with pytest.raises(RuntimeError, match="inference only"):
+        frozen.policy.set_training_mode(True)
