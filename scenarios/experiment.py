@@ -116,7 +116,8 @@ def code_fingerprint(controller: str) -> str:
     Hashed: the relative path and bytes of each ``*.py``, ``*.json``, ``*.yaml`` and
     ``*.zip`` file under :data:`RUN_SOURCES`, plus, for a learned controller, the learning
     package's sources and configs and its shipped agent files (``learning/agents/<name>/``;
-    other agents' folders are left out, so retraining one agent keeps the others' results).
+    other agents' folders and the ablation checkpoints are left out, so retraining one
+    agent keeps the others' results).
     """
     folders = list(RUN_SOURCES)
     if registry.kind(controller) == "learned":
@@ -130,6 +131,7 @@ def code_fingerprint(controller: str) -> str:
 
 def _source_files(folders, controller: str) -> list[Path]:
     agents = ROOT / "learning" / "agents"
+    ablations = ROOT / "learning" / "ablations"
     files = []
     for name in folders:
         path = ROOT / name
@@ -140,5 +142,6 @@ def _source_files(folders, controller: str) -> list[Path]:
             if f.suffix in (".py", ".json", ".yaml", ".zip")
             and "__pycache__" not in f.parts
             and (agents not in f.parents or f.relative_to(agents).parts[0] == controller)
+            and ablations not in f.parents
         ]
     return files
