@@ -6,15 +6,15 @@ Each ablation sets checkpoints that differ in one thing against each other, on t
 lemniscate and square and on the memory test (slippery uneven ground from t = 0, true b1
 and b2 at +25 %), the suite's own variants (:mod:`scenarios.suite_plan`):
 
-- ``window``: the off-policy LSTM's history window, 8, 16 (shipped) and 32 steps (TD3-LSTM);
 - ``privileged critic``: TD3 with a critic that reads the true state, the ground's slip and
   the true model, against the shipped TD3 (same actor inputs);
-- ``layout``: the paper's 11-entry observation against our reference preview (a TD3 pair);
 - ``distribution``: each agent trained on the paper's flat distribution (``<agent>_flat``)
   against the same agent trained on the randomized one (``<agent>``, seed 0).
 
 The ablation checkpoints live in ``learning/ablations/<name>/`` (trained by the commands in
-their manifests, one training seed each); the others are the shipped agents. Cells are the
+their manifests, one training seed each); the others are the shipped agents.
+``learning/configs/ablation/`` also holds the window (8 and 32 steps) and observation-layout
+ablations' configs, not trained yet: an arm is added here once its checkpoint ships. Cells are the
 mean over evaluation seeds; ``wall`` is the training wall time from the manifest. Runs go
 through :func:`scenarios.experiment.run_one` on ``--workers`` processes, so they are the
 suite's runs exactly.
@@ -64,20 +64,9 @@ def _ablation(name: str) -> str:
 
 
 ABLATIONS: dict[str, tuple[Arm, ...]] = {
-    "window": (
-        Arm("td3_lstm, window 8", _ablation("td3_lstm_window8")),
-        Arm("td3_lstm, window 16 (shipped)", _shipped("td3_lstm")),
-        Arm("td3_lstm, window 32", _ablation("td3_lstm_window32")),
-    ),
     "privileged critic": (
         Arm("td3, critic sees what the actor sees (shipped)", _shipped("td3")),
         Arm("td3, privileged critic", _ablation("td3_privileged")),
-    ),
-    "layout": (
-        Arm("td3, reference preview (shipped)", _shipped("td3")),
-        Arm("td3, paper's 11-entry layout", _ablation("td3_paper")),
-        Arm("td3_lstm, reference preview (shipped)", _shipped("td3_lstm")),
-        Arm("td3_lstm, paper's 11-entry layout", _ablation("td3_lstm_paper")),
     ),
     "distribution": tuple(
         arm
@@ -93,8 +82,8 @@ ABLATIONS: dict[str, tuple[Arm, ...]] = {
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(
         prog="python -m scenarios.ablation",
-        description="Run issue 11's ablations (window, privileged critic, layout, training "
-        "distribution) on the nominal and memory conditions and write their tables.",
+        description="Run issue 11's ablations (privileged critic, training distribution) on "
+        "the nominal and memory conditions and write their tables.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("--seeds", type=int, default=5, help="evaluation seeds 0..N-1")

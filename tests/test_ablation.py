@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from learning.config import load_run_config
@@ -19,9 +21,11 @@ def test_every_arm_is_a_shipped_checkpoint_of_the_agent_its_label_names():
             assert _config(arm.folder).agent == arm.label.split(",")[0]
 
 
-def test_window_arms_differ_in_the_window_only():
-    windows = [_config(arm.folder).algorithm.window for arm in ablation.ABLATIONS["window"]]
-    assert windows == [8, 16, 32]
+def test_the_privileged_arm_differs_from_the_shipped_td3_in_its_critic_only():
+    shipped, privileged = (_config(a.folder) for a in ablation.ABLATIONS["privileged critic"])
+    assert not shipped.env.observation.privileged_critic
+    assert privileged.env.observation.privileged_critic
+    assert replace(privileged.env.observation, privileged_critic=False) == shipped.env.observation
 
 
 @pytest.mark.parametrize(
