@@ -25,6 +25,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from controllers import registry
+from learning.integrity import AGENT_DIR
 from plant.files import load_terrain, read_mapping
 from scenarios.experiment import code_fingerprint
 from scenarios.suite_plan import Variant, build_tests, controllers_for
@@ -154,19 +155,39 @@ def plan(args) -> tuple[list[Task], dict]:
         raise UsageError(
             f"--workers must be at least 1 and at most {MAX_WORKERS}, got {args.workers}"
         )
-    tasks = [
-        Task(variant, name, seed, save_trace=(seed == 0), fingerprint=code_fingerprint(name))
-        for test in chosen
-        for variant in tests[test]
-        for name in controllers_for(test, names)
-        for seed in range(args.seeds)
-    ]
+    unshipped = set()
+    tasks = []
+    for test in chosen:
+        for name in controllers_for(test, names):
+            if not shipped_version(name):
+                unshipped.add(name)
+                continue
+            tasks += [
+                Task(v, name, seed, save_trace=(seed == 0), fingerprint=code_fingerprint(name))
+                for v in tests[test]
+                for seed in range(args.seeds)
+            ]
+    if unshipped:
+        print(
+            f"note: left out the agent versions not shipped in learning/agents/: "
+            f"{', '.join(sorted(unshipped))}",
+            file=sys.stderr,
+        )
     settings = {
         "suite_version": SUITE_VERSION,
         "quick": args.quick,
         "variants": {t: [v.as_dict() for v in tests[t]] for t in tests},
     }
     return tasks, settings
+
+
+def shipped_version(name: str) -> bool:
+    """False only for a version of a learned agent (``td3_seed2``) whose checkpoint is not
+    in ``learning/agents/``: the suite leaves those out (and says so), while a missing
+    agent itself is an error when it is built."""
+    if registry.agent_of(name) == name:
+        return True
+    return (AGENT_DIR / name / "model.zip").is_file()
 
 
 def prepare_suite_output(out: Path, settings: dict, force: bool = False) -> None:

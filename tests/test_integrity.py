@@ -33,7 +33,7 @@ from learning.integrity import (
     write_atomic,
 )
 
-SHIPPED = registry.names(kind="learned", versions=True)
+SHIPPED = [n for n in registry.names(kind="learned", versions=True) if (AGENT_DIR / n).is_dir()]
 
 
 @pytest.fixture

@@ -19,7 +19,11 @@ from learning.config import load_run_config
 from learning.controller import AGENT_DIR
 from learning.evaluation import evaluate
 
-SHIPPED = registry.names(kind="learned", versions=True)
+REGISTERED = registry.names(kind="learned", versions=True)
+#: Every agent, its flat-trained version and its seed-1 version ship; a seed-2 version may not
+#: (the suite leaves an unshipped version out and says so).
+REQUIRED = [n for n in REGISTERED if not n.endswith("_seed2")]
+SHIPPED = [n for n in REGISTERED if (AGENT_DIR / n).is_dir()]
 #: The agents the targets bind: the shipped (randomized, seed 0) ones and the flat-trained.
 TARGETED = [n for n in SHIPPED if not n.endswith(("_seed1", "_seed2"))]
 TOLERANCE = {"rel": 0.02, "abs": 2e-3}  # m: 2 % or 2 mm, whichever is larger
@@ -35,9 +39,9 @@ def _manifest(name: str) -> dict:
 
 
 def test_the_shipped_folders_are_the_registered_learned_controllers():
-    assert sorted(p.name for p in AGENT_DIR.iterdir() if p.is_dir()) == sorted(SHIPPED)
-    assert len(SHIPPED) == 8 * (1 + len(registry.VERSIONS))
-    assert not set(SHIPPED) & set(registry.names(kind="classical"))
+    folders = {p.name for p in AGENT_DIR.iterdir() if p.is_dir()}
+    assert set(REQUIRED) <= folders <= set(REGISTERED)
+    assert len(REQUIRED) == 8 * len(registry.VERSIONS)
 
 
 @pytest.fixture(params=SHIPPED)

@@ -11,6 +11,7 @@ import pytest
 
 from controllers import registry
 from scenarios import suite
+from scenarios.suite import shipped_version as shipped
 from scenarios.suite_plan import TRAINING_SEED_TESTS, build_tests, controllers_for
 from tests.golden.cases import CHECKED
 
@@ -40,7 +41,7 @@ def test_quick_suite_writes_tables_figures_and_report(quick_suite):
     assert (report.parent / "figures" / "scoreboard.png").exists()
     rows = (out / "metrics.csv").read_text().splitlines()
     runs = sum(
-        len(variants) * len(controllers_for(test, registry.names()))
+        len(variants) * len([n for n in controllers_for(test, registry.names()) if shipped(n)])
         for test, variants in build_tests(quick=True).items()
     )
     assert len(rows) == 1 + runs
@@ -53,7 +54,10 @@ def test_quick_suite_reports_learned_agents_over_their_training_seeds(quick_suit
     agents = registry.names(kind="learned")
     variants = sum(len(build_tests(quick=True)[t]) for t in TRAINING_SEED_TESTS)
     assert len(table) == variants * len(agents)
-    assert all(line.split("|")[4].strip() == "3" for line in table)  # seeds 0, 1, 2
+    for line in table:  # seed 0 and every shipped seed version
+        agent = line.split("|")[3].strip()
+        versions = [v for v in ("seed1", "seed2") if shipped(f"{agent}_{v}")]
+        assert line.split("|")[4].strip() == str(1 + len(versions)), line
     flat = (out / "tables" / "randomization_vs_flat.md").read_text().splitlines()[2:]
     assert len(flat) == len(build_tests(quick=True)["randomization"]) * len(agents)
     text = report.read_text()
