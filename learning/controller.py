@@ -71,6 +71,9 @@ class LearnedController:
     observation : learning.observations.ObservationConfig
         The layout the agent was trained on.
     name : str
+        The agent (``td3``, ``sac_lstm``: :data:`learning.algorithms.AGENTS`), kept as
+        ``agent``; ``name`` is what traces and tables call the controller, and a registry
+        version (``td3_seed1``) renames it so.
     deterministic : bool
         Act on the policy's mean action (True, the default) or on a sample of it (False), as
         the stochastic agents (PPO, SAC and their LSTM versions, ``AgentSpec.stochastic``) do
@@ -87,6 +90,7 @@ class LearnedController:
 
     def __init__(self, model, observation, name: str = "learned", deterministic: bool = True):
         self.model, self.observation, self.name = model, observation, name
+        self.agent = name
         self.deterministic = deterministic
         self._builder = ObservationBuilder(observation)
         limits = self._builder.limits
@@ -237,12 +241,14 @@ class ShippedAgent:
         ``params`` (the nominal model) is accepted for the registry contract; a learned
         policy does not use it. ``trust`` silences the notice for an outside checkpoint.
         """
-        return LearnedController.from_checkpoint(
+        controller = LearnedController.from_checkpoint(
             checkpoint if checkpoint is not None else AGENT_DIR / self.name,
             expect_agent=self.agent,
             runtime=runtime,
             trust=trust,
         )
+        controller.name = self.name  # td3_seed1's runs are labelled td3_seed1, not td3
+        return controller
 
 
 def __getattr__(name: str) -> ShippedAgent:

@@ -110,7 +110,7 @@ def evaluate_action_modes(
     :meth:`LearnedController.from_checkpoint`."""
     controller = LearnedController.from_checkpoint(checkpoint, trust=trust)
     results = {}
-    for mode, deterministic in action_modes(controller.name).items():
+    for mode, deterministic in action_modes(controller.agent).items():
         controller.deterministic = deterministic
         results[mode] = evaluate_metrics(controller, seeds, durations, metrics=metrics)
     return results

@@ -242,7 +242,7 @@ def sidecar(
     out = {
         "format": "ssmr-tracking exported policy",
         "format_version": FORMAT_VERSION,
-        "agent": controller.name,
+        "agent": controller.agent,
         "kind": graph.kind,
         "onnx": onnx_name,
         "opset": opset,

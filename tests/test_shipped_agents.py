@@ -110,3 +110,8 @@ def test_a_loaded_policy_stays_in_eval_mode_and_acts_as_plain_sb3_does():
     assert not any(module.training for module in frozen.policy.modules())
     with pytest.raises(RuntimeError, match="inference only"):
         frozen.policy.set_training_mode(True)
+
+
+def test_a_version_is_labelled_by_its_registered_name_and_knows_its_agent():
+    controller = registry.make("td3_flat")
+    assert controller.name == "td3_flat" and controller.agent == "td3"
