@@ -487,8 +487,9 @@ def write_report(
     lines += [
         "## Over training seeds",
         "",
-        "Each learned agent was trained with three seeds under the randomized distribution "
-        "(`td3` is seed 0, `td3_seed1` and `td3_seed2` the others). A seed's value is its "
+        "Each learned agent was trained under the randomized distribution with every seed "
+        "that is shipped (`td3` is seed 0, `td3_seed1` seed 1; the column says how many). "
+        "A seed's value is its "
         "mean over the evaluation seeds; the interval is the 95 % t-interval over the "
         "training seeds' values, so it speaks of how much training varies; IQM is the "
         "interquartile mean of all runs (Agarwal et al. 2021).",
