@@ -130,3 +130,17 @@ def test_refuses_a_non_suite_folder(tmp_path, capsys):
     (tmp_path / "notes.txt").write_text("mine")
     assert suite.main(["--quick", "--output", str(tmp_path)]) == 2
     assert "holds no suite results" in capsys.readouterr().err
+
+
+def test_plan_runs_learned_agents_over_their_shipped_seeds_and_flat_versions(capsys):
+    args = suite.parse_args(
+        ["--controllers", "nmpc,td3", "--tests", "memory,randomization,mine", "--seeds", "2"]
+    )
+    tasks, _ = suite.plan(args)
+    by_test = {}
+    for task in tasks:
+        by_test.setdefault(task.variant.test, set()).add(task.controller)
+    expanded = {"nmpc", "td3", *(v for v in ("td3_seed1", "td3_seed2") if shipped(v))}
+    assert by_test == {"memory": expanded, "randomization": {"td3_flat"}, "mine": {"nmpc", "td3"}}
+    if not shipped("td3_seed2"):
+        assert "left out the agent versions not shipped" in capsys.readouterr().err
