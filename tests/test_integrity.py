@@ -109,7 +109,7 @@ def test_a_missing_manifest_is_refused_with_the_command_that_records_one(td3_cop
         LearnedController.from_checkpoint(td3_copy)
     assert main(["record", str(td3_copy)]) == 0
     controller = LearnedController.from_checkpoint(td3_copy)
-    assert controller.name == "td3" and controller.observation.size == 18
+    assert controller.name == "td3" and controller.observation.size == 23  # with the EKF correction
     assert set(json.loads((td3_copy / "manifest.json").read_text())) == {"integrity"}
 
 

@@ -27,7 +27,9 @@ SHIPPED = [n for n in REGISTERED if (AGENT_DIR / n).is_dir()]
 #: The agents the targets bind: the shipped (randomized, seed 0) ones and the flat-trained.
 TARGETED = [n for n in SHIPPED if not n.endswith(("_seed1", "_seed2"))]
 TOLERANCE = {"rel": 0.02, "abs": 2e-3}  # m: 2 % or 2 mm, whichever is larger
-MAX_ZIP_BYTES = 400_000
+MAX_ZIP_BYTES = (
+    450_000  # weights, targets and Adam state; no replay buffer (the robust td3_lstm: 412 kB)
+)
 TARGETS = {"lemniscate": 0.15, "square": 0.30}
 
 
@@ -89,7 +91,7 @@ def test_each_version_was_trained_as_its_name_says(name):
     """``<agent>`` and ``<agent>_seed<N>``: the randomized distribution, seed 0 or N, from a
     clean tree; ``<agent>_flat``: the paper's flat distribution."""
     manifest = _manifest(name)
-    randomization = load_run_config(AGENT_DIR / name / "config.yaml").env.randomization
+    randomization = load_run_config(AGENT_DIR / name / "config.yaml").env.randomization.name
     if name.endswith("_flat"):
         assert randomization == "flat"
         return
