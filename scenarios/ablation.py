@@ -6,7 +6,7 @@ Each ablation sets checkpoints that differ in one thing against each other, on t
 lemniscate and square and on the memory test (slippery uneven ground from t = 0, true b1
 and b2 at +25 %), the suite's own variants (:mod:`scenarios.suite_plan`):
 
-- ``privileged critic``: TD3 with a critic that reads the true state, the ground's slip and
+- ``privileged_critic``: TD3 with a critic that reads the true state, the ground's slip and
   the true model, against the shipped TD3 (same actor inputs);
 - ``distribution``: each agent trained on the paper's flat distribution (``<agent>_flat``)
   against the same agent trained on the randomized one (``<agent>``, seed 0).
@@ -64,7 +64,7 @@ def _ablation(name: str) -> str:
 
 
 ABLATIONS: dict[str, tuple[Arm, ...]] = {
-    "privileged critic": (
+    "privileged_critic": (
         Arm("td3, critic sees what the actor sees (shipped)", _shipped("td3")),
         Arm("td3, privileged critic", _ablation("td3_privileged")),
     ),

@@ -22,7 +22,7 @@ def test_every_arm_is_a_shipped_checkpoint_of_the_agent_its_label_names():
 
 
 def test_the_privileged_arm_differs_from_the_shipped_td3_in_its_critic_only():
-    shipped, privileged = (_config(a.folder) for a in ablation.ABLATIONS["privileged critic"])
+    shipped, privileged = (_config(a.folder) for a in ablation.ABLATIONS["privileged_critic"])
     assert not shipped.env.observation.privileged_critic
     assert privileged.env.observation.privileged_critic
     assert replace(privileged.env.observation, privileged_critic=False) == shipped.env.observation
