@@ -159,7 +159,9 @@ def observation_entries(config: ObservationConfig, limits: InputLimits) -> list[
     Returns
     -------
     list of dict
-        ``{"name": str, "scale": float, "unit": str}``, ``config.size`` of them.
+        ``{"name": str, "scale": float, "unit": str}``, ``config.size`` of them: the
+        EKF-correction terms (``c_s`` ... ``c_omega``) and the critic-only slots (zero in a
+        deployed agent's input) included where the config has them.
     """
     e, vm, wm = config.error_scale, limits.v_max, limits.omega_max
     if config.layout == "paper":
@@ -195,6 +197,11 @@ def observation_entries(config: ObservationConfig, limits: InputLimits) -> list[
                 (f"d_psi@{tau:g}s", math.pi, "rad"),
             ]
         rows += [("a_v_prev", 1.0, "1"), ("a_omega_prev", 1.0, "1")]
+    if config.ekf_correction:
+        names = ("c_s", "c_n", "c_psi", "c_v", "c_omega")
+        units = ("m", "m", "rad", "m/s", "rad/s")
+        rows += list(zip(names, config.correction_scale, units, strict=True))
+    rows += [(f"privileged_{k}", 1.0, "1") for k in range(config.privileged_size)]
     return [{"name": name, "scale": float(scale), "unit": unit} for name, scale, unit in rows]
 
 

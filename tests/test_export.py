@@ -275,7 +275,8 @@ def test_the_onnx_runtime_needs_no_torch():
         "from learning.controller import AGENT_DIR, LearnedController\n"
         "for name in ('td3_lstm', 'ppo_lstm', 'sac'):\n"
         "    c = LearnedController.from_checkpoint(AGENT_DIR / name, runtime='onnx')\n"
-        "    a, s = c.model.predict(np.zeros((1, 18), np.float32), None, np.ones(1, bool))\n"
+        "    obs = np.zeros((1, c.observation.size), np.float32)\n"
+        "    a, s = c.model.predict(obs, None, np.ones(1, bool))\n"
         "    assert a.shape == (1, 2)\n"
         "print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))\n"
     )
