@@ -212,10 +212,13 @@ def test_a_terrain_preset_and_a_drawn_ground_exclude_each_other():
 @pytest.mark.parametrize(
     "agent", ["ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm"]
 )
-def test_shipped_agent_configs_parse_unchanged_to_the_flat_distribution(agent):
-    config = load_run_config(f"learning/agents/{agent}/config.yaml")
-    assert config.env.randomization == DISTRIBUTIONS["flat"]
-    assert config.env.observation.size == config.env.observation.actor_size
+def test_shipped_agent_configs_parse_to_their_distributions(agent):
+    flat = load_run_config(f"learning/agents/{agent}_flat/config.yaml")
+    assert flat.env.randomization == DISTRIBUTIONS["flat"]
+    assert flat.env.observation.size == flat.env.observation.actor_size
+    robust = load_run_config(f"learning/agents/{agent}/config.yaml")
+    assert robust.env.randomization == DISTRIBUTIONS["randomized"]
+    assert robust.env.observation.ekf_correction
 
 
 # --- the environment -----------------------------------------------------------------------
