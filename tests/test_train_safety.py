@@ -197,5 +197,7 @@ def test_resume_refuses_an_edited_config_and_a_manifest_without_run_id(trained, 
         assert "config.yaml was changed after training" in capsys.readouterr().err
     finally:
         config.write_text(text)
-    assert main(["--resume", str(AGENT_DIR / "td3")]) == 2
+    assert main(["--resume", str(AGENT_DIR / "td3_flat")]) == 2  # trained before run ids
     assert "records no run id" in capsys.readouterr().err
+    assert main(["--resume", str(AGENT_DIR / "td3")]) == 2  # its working folder is not here
+    assert "is not a working folder of this tool" in capsys.readouterr().err
