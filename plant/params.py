@@ -151,24 +151,23 @@ class ModelParams:
 
     def scaled(self, beta_scale: float) -> ModelParams:
         """Return a copy with b1 and b2 multiplied by ``beta_scale`` (paper 7.8: 1.0 to 1.25)."""
-        require_real("beta scale", beta_scale)
-        if not math.isfinite(beta_scale) or beta_scale <= 0:
-            raise ValueError(f"beta scale must be a positive number, got {beta_scale}")
-        b = list(self.beta)
-        b[0] *= beta_scale
-        b[1] *= beta_scale
-        return replace(self, beta=tuple(b), name=f"{self.name}*b12x{beta_scale:g}")
+        return self._scale_pair((0, 1), beta_scale, "beta scale", "b12")
 
     def scaled_b46(self, scale: float) -> ModelParams:
         """Return a copy with b4 and b6 multiplied by ``scale``: the speed loops' gains and
         with them the inverse time constants b4/b1, b6/b2 change by ``scale``."""
-        require_real("b4, b6 scale", scale)
+        return self._scale_pair((3, 5), scale, "b4, b6 scale", "b46")
+
+    def _scale_pair(self, indices, scale: float, what: str, tag: str) -> ModelParams:
+        """A copy with the two coefficients at ``indices`` times ``scale`` (> 0), named
+        ``<name>*<tag>x<scale>``."""
+        require_real(what, scale)
         if not math.isfinite(scale) or scale <= 0:
-            raise ValueError(f"b4, b6 scale must be a positive number, got {scale}")
+            raise ValueError(f"{what} must be a positive number, got {scale}")
         b = list(self.beta)
-        b[3] *= scale
-        b[5] *= scale
-        return replace(self, beta=tuple(b), name=f"{self.name}*b46x{scale:g}")
+        for k in indices:
+            b[k] *= scale
+        return replace(self, beta=tuple(b), name=f"{self.name}*{tag}x{scale:g}")
 
 
 PARAMETER_SETS: dict[str, tuple[float, ...]] = {
