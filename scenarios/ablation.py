@@ -1,6 +1,7 @@
 """``python -m scenarios.ablation``: why the robust agents track as they do (issue 11).
 
     python -m scenarios.ablation --seeds 5 --out docs/ablations.md
+    python -m scenarios.ablation --seeds 3 --reuse-suite runs/suite --out docs/ablations.md
 
 Each ablation sets checkpoints that differ in one thing against each other, on the nominal
 lemniscate and square and on the memory test (slippery uneven ground from t = 0, true b1
@@ -9,15 +10,19 @@ and b2 at +25 %), the suite's own variants (:mod:`scenarios.suite_plan`):
 - ``privileged_critic``: TD3 with a critic that reads the true state, the ground's slip and
   the true model, against the shipped TD3 (same actor inputs);
 - ``distribution``: each agent trained on the paper's flat distribution (``<agent>_flat``)
-  against the same agent trained on the randomized one (``<agent>``, seed 0).
+  against the same agent trained on the randomized one (``<agent>``, seed 0);
+- ``window``: TD3-LSTM with an 8-, 16- (shipped) and 32-step history window (0.8, 1.6 and
+  3.2 s at 10 Hz): how much history the off-policy LSTM needs to infer slip;
+- ``layout``: TD3 and TD3-LSTM with the paper's 11-entry observation (its eq. 22) against
+  the shipped reference-preview layout (both keep the EKF-correction terms).
 
-The ablation checkpoints live in ``learning/ablations/<name>/`` (trained by the commands in
-their manifests, one training seed each); the others are the shipped agents.
-``learning/configs/ablation/`` also holds the window (8 and 32 steps) and observation-layout
-ablations' configs, not trained yet: an arm is added here once its checkpoint ships. Cells are the
+The ablation checkpoints live in ``learning/ablations/<name>/``, trained from
+``learning/configs/ablation/<name>.yaml`` (the commands are in their manifests, one
+training seed each); the others are the shipped agents. Cells are the
 mean over evaluation seeds; ``wall`` is the training wall time from the manifest. Runs go
 through :func:`scenarios.experiment.run_one` on ``--workers`` processes, so they are the
-suite's runs exactly.
+suite's runs exactly; ``--reuse-suite`` reads the shipped agents' runs from a suite
+folder's cache instead of repeating them (:func:`from_suite`).
 """
 
 from __future__ import annotations
@@ -32,6 +37,9 @@ import numpy as np
 
 from controllers import registry
 from learning.integrity import ABLATION_DIR, AGENT_DIR
+from scenarios.experiment import code_fingerprint
+from scenarios.suite import Task, read_cache_entry
+from scenarios.suite_plan import build_tests
 from sim.backends import LocalBackend
 from sim.commands import UsageError, git_commit
 
@@ -76,13 +84,25 @@ ABLATIONS: dict[str, tuple[Arm, ...]] = {
             Arm(f"{agent}, randomized", _shipped(agent)),
         )
     ),
+    "window": (
+        Arm("td3_lstm, 8-step window", _ablation("td3_lstm_window8")),
+        Arm("td3_lstm, 16-step window (shipped)", _shipped("td3_lstm")),
+        Arm("td3_lstm, 32-step window", _ablation("td3_lstm_window32")),
+    ),
+    "layout": (
+        Arm("td3, preview layout (shipped)", _shipped("td3")),
+        Arm("td3, paper's 11-entry layout", _ablation("td3_paper")),
+        Arm("td3_lstm, preview layout (shipped)", _shipped("td3_lstm")),
+        Arm("td3_lstm, paper's 11-entry layout", _ablation("td3_lstm_paper")),
+    ),
 }
 
 
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(
         prog="python -m scenarios.ablation",
-        description="Run issue 11's ablations (privileged critic, training distribution) on "
+        description="Run issue 11's ablations (privileged critic, training distribution, "
+        "LSTM window, observation layout) on "
         "the nominal and memory conditions and write their tables.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -92,6 +112,14 @@ def parse_args(argv=None):
     )
     parser.add_argument("--workers", type=int, default=2, help="parallel worker processes")
     parser.add_argument("--out", type=Path, default=None, help="Markdown file to write")
+    parser.add_argument(
+        "--reuse-suite",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="read the shipped agents' runs from this suite folder's cache where it holds "
+        "them under the current code (e.g. runs/suite); the others are run",
+    )
     parser.add_argument(
         "--force", action="store_true", help="replace an --out file this tool did not write"
     )
@@ -103,11 +131,21 @@ def parse_args(argv=None):
     if unknown or not chosen:
         raise UsageError(f"unknown ablation(s) {unknown}; ablations: {', '.join(ABLATIONS)}")
     args.ablations = chosen
+    if args.reuse_suite is not None and not (args.reuse_suite / "suite.json").is_file():
+        raise UsageError(f"--reuse-suite {args.reuse_suite} holds no suite results (suite.json)")
     if args.out is not None and args.out.exists() and not args.force:
         first = args.out.read_text(errors="replace").split("\n", 1)[0]
         if first != TITLE:
             raise UsageError(f"{args.out} exists and was not written by this tool (--force)")
     return args
+
+
+def _condition_variants(tests: dict) -> dict:
+    """Condition label -> the suite variant it runs."""
+    return {
+        label: next(v for v in tests[test] if v.name == variant)
+        for label, test, variant in CONDITIONS
+    }
 
 
 def run_arm(task: tuple[str, int]) -> tuple[str, dict]:
@@ -116,29 +154,65 @@ def run_arm(task: tuple[str, int]) -> tuple[str, dict]:
 
     from learning.controller import LearnedController
     from scenarios.experiment import run_one
-    from scenarios.suite_plan import build_tests
 
     torch.set_num_threads(1)
     folder, seed = task
     controller = LearnedController.from_checkpoint(AGENT_DIR.parent.parent / folder)
-    tests = build_tests(quick=False)
-    rows = {}
-    for label, test, variant in CONDITIONS:
-        (chosen,) = [v for v in tests[test] if v.name == variant]
-        rows[label] = run_one(controller, chosen.experiment(seed), seed)[0]
+    variants = _condition_variants(build_tests(quick=False))
+    rows = {
+        label: run_one(controller, v.experiment(seed), seed)[0] for label, v in variants.items()
+    }
     return folder, rows
 
 
-def collect(folders: list[str], seeds: int, workers: int) -> dict[str, dict[str, list[dict]]]:
-    """folder -> condition -> metric rows over the seeds."""
+def from_suite(folder: str, seed: int, suite: Path) -> dict | None:
+    """A shipped agent's rows for one seed read from a suite folder's cache (``--reuse-suite``),
+    or None unless every condition is cached there under the agent's current code
+    fingerprint and the suite ran the same variants (not ``--quick``, no ``--terrain``).
+    Those rows are the runs :func:`run_arm` would make: same checkpoint, same
+    :func:`scenarios.experiment.run_one`, same seed."""
+    path = AGENT_DIR.parent.parent / folder
+    if path.parent != AGENT_DIR:
+        return None
+    settings = json.loads((suite / "suite.json").read_text())["variants"]
+    rows = {}
+    for label, variant in _condition_variants(build_tests(quick=False)).items():
+        if json.loads(json.dumps(variant.as_dict())) not in settings.get(variant.test, []):
+            return None
+        key = Task(variant, path.name, seed, save_trace=False).key
+        row, fingerprint = read_cache_entry(suite / "cache" / f"{key}.json")
+        if row is None or fingerprint != code_fingerprint(path.name):
+            return None
+        rows[label] = row
+    return rows
+
+
+def collect(
+    folders: list[str], seeds: int, workers: int, suite: Path | None = None
+) -> dict[str, dict[str, list[dict]]]:
+    """folder -> condition -> metric rows over the seeds (from ``suite``'s cache where it
+    holds them, see :func:`from_suite`; the others run on ``workers`` processes)."""
     results: dict[str, dict[str, list[dict]]] = {f: {} for f in folders}
-    tasks = [(f, s) for f in folders for s in range(seeds)]
+    tasks = []
+    for task in ((f, s) for f in folders for s in range(seeds)):
+        rows = from_suite(*task, suite) if suite is not None else None
+        if rows is None:
+            tasks.append(task)
+        else:
+            _add(results, task[0], rows)
+    if suite is not None:
+        reused = len(folders) * seeds - len(tasks)
+        print(f"{reused} runs read from {suite}, {len(tasks)} to run", file=sys.stderr)
     for done, (folder, rows) in enumerate(LocalBackend(workers).map_unordered(run_arm, tasks)):
-        for label, row in rows.items():
-            results[folder].setdefault(label, []).append(row)
+        _add(results, folder, rows)
         print(f"\r{done + 1}/{len(tasks)} runs", end="", file=sys.stderr, flush=True)
     print(file=sys.stderr)
     return results
+
+
+def _add(results: dict, folder: str, rows: dict) -> None:
+    for label, row in rows.items():
+        results[folder].setdefault(label, []).append(row)
 
 
 def _wall_min(folder: str) -> str:
@@ -193,7 +267,7 @@ def main(argv=None) -> int:
     except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    results = collect(folders, args.seeds, args.workers)
+    results = collect(folders, args.seeds, args.workers, args.reuse_suite)
     command = "python -m scenarios.ablation " + " ".join(argv if argv is not None else sys.argv[1:])
     text = report(args.ablations, results, args.seeds, command.strip())
     if args.out is not None:

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import pytest
 
 from learning.config import load_run_config
 from learning.integrity import AGENT_DIR
-from scenarios import ablation
+from scenarios import ablation, suite
+from scenarios.experiment import code_fingerprint
+from scenarios.suite_plan import build_tests
 
 
 def _config(folder: str):
@@ -28,11 +31,31 @@ def test_the_privileged_arm_differs_from_the_shipped_td3_in_its_critic_only():
     assert replace(privileged.env.observation, privileged_critic=False) == shipped.env.observation
 
 
+def test_the_window_arms_are_8_16_and_32_steps_and_differ_in_nothing_else():
+    configs = [_config(a.folder) for a in ablation.ABLATIONS["window"]]
+    assert [c.algorithm.window for c in configs] == [8, 16, 32]
+    shipped = configs[1]
+    for config in configs:
+        assert replace(config.algorithm, window=16) == shipped.algorithm
+        assert (config.env, config.train) == (shipped.env, shipped.train)
+
+
+def test_the_layout_arms_pair_the_preview_and_paper_layouts_of_one_agent():
+    arms = ablation.ABLATIONS["layout"]
+    for ours, paper in zip(arms[::2], arms[1::2]):
+        shipped, changed = _config(ours.folder), _config(paper.folder)
+        assert (shipped.agent, shipped.env.observation.layout) == (changed.agent, "robot_preview")
+        assert changed.env.observation.layout == "paper"
+        assert replace(changed.env.observation, layout="robot_preview") == shipped.env.observation
+        assert changed.algorithm == shipped.algorithm
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
         (["--ablations", "nonsense"], "unknown ablation"),
         (["--seeds", "0"], "--seeds must be in 1..100"),
+        (["--reuse-suite", "no/such/folder"], "holds no suite results"),
     ],
 )
 def test_bad_input_is_refused_with_a_clear_error(args, message, capsys):
@@ -46,3 +69,51 @@ def test_a_file_it_did_not_write_is_kept(tmp_path, capsys):
     assert ablation.main(["--out", str(mine)]) == 2
     assert "was not written by this tool" in capsys.readouterr().err
     assert mine.read_text() == "my own notes\n"
+
+
+def _suite_folder(tmp_path, agent: str, seed: int, ground: str = "", fingerprint=None):
+    """A suite folder whose cache holds ``agent``'s runs of every ablation condition, each
+    with pos_rmse = 0.01 * (condition index + 1)."""
+    tests = build_tests(quick=False, ground=ground)
+    settings = {"variants": {t: [v.as_dict() for v in vs] for t, vs in tests.items()}}
+    (tmp_path / "cache").mkdir()
+    (tmp_path / "suite.json").write_text(json.dumps(settings))
+    for k, (_, test, name) in enumerate(ablation.CONDITIONS):
+        variant = next(v for v in tests[test] if v.name == name)
+        key = suite.Task(variant, agent, seed, save_trace=False).key
+        row = {
+            "controller": agent,
+            "seed": seed,
+            "test": test,
+            "variant": name,
+            "pos_rmse": 0.01 * (k + 1),
+            "fingerprint": fingerprint or code_fingerprint(agent),
+        }
+        (tmp_path / "cache" / f"{key}.json").write_text(json.dumps(row))
+    return tmp_path
+
+
+def test_a_shipped_agent_s_runs_are_read_from_the_suite_cache(tmp_path):
+    folder = _suite_folder(tmp_path, "td3", seed=1)
+    rows = ablation.from_suite("learning/agents/td3", 1, folder)
+    assert [rows[label]["pos_rmse"] for label, _, _ in ablation.CONDITIONS] == pytest.approx(
+        [0.01, 0.02, 0.03, 0.04]
+    )
+    assert ablation.from_suite("learning/agents/td3", 0, folder) is None  # seed 0 not cached
+
+
+@pytest.mark.parametrize("case", ["stale code", "other ground", "ablation checkpoint"])
+def test_the_suite_cache_is_not_read_where_its_runs_are_not_this_code_s(tmp_path, case):
+    if case == "stale code":
+        folder = _suite_folder(tmp_path, "td3", 0, fingerprint="0123456789abcdef")
+    elif case == "other ground":
+        folder = _suite_folder(tmp_path, "td3", 0, ground=json.dumps({"slip_ratio": 0.2}))
+    else:
+        # cached under its folder's name: read, it would be taken for a registered agent
+        folder = _suite_folder(tmp_path, "td3_privileged", 0, fingerprint=code_fingerprint("td3"))
+    arm = (
+        "learning/ablations/td3_privileged"
+        if case == "ablation checkpoint"
+        else ("learning/agents/td3")
+    )
+    assert ablation.from_suite(arm, 0, folder) is None
