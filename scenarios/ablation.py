@@ -12,13 +12,13 @@ and b2 at +25 %), the suite's own variants (:mod:`scenarios.suite_plan`):
 - ``distribution``: each agent trained on the paper's flat distribution (``<agent>_flat``)
   against the same agent trained on the randomized one (``<agent>``, seed 0);
 - ``window``: TD3-LSTM with an 8-, 16- (shipped) and 32-step history window (0.8, 1.6 and
-  3.2 s at 10 Hz): how much history the off-policy LSTM needs to infer slip;
-- ``layout``: TD3 and TD3-LSTM with the paper's 11-entry observation (its eq. 22) against
-  the shipped reference-preview layout (both keep the EKF-correction terms).
+  3.2 s at 10 Hz): how much history the off-policy LSTM needs to infer slip.
 
 The ablation checkpoints live in ``learning/ablations/<name>/``, trained from
 ``learning/configs/ablation/<name>.yaml`` (the commands are in their manifests, one
-training seed each); the others are the shipped agents. Cells are the
+training seed each); the others are the shipped agents. The observation-layout ablation
+(``td3_paper``, ``td3_lstm_paper``: the paper's 11-entry observation) has its configs there
+but no checkpoints yet: its arms join :data:`ABLATIONS` once they are trained. Cells are the
 mean over evaluation seeds; ``wall`` is the training wall time from the manifest. Runs go
 through :func:`scenarios.experiment.run_one` on ``--workers`` processes, so they are the
 suite's runs exactly; ``--reuse-suite`` reads the shipped agents' runs from a suite
@@ -89,12 +89,6 @@ ABLATIONS: dict[str, tuple[Arm, ...]] = {
         Arm("td3_lstm, 16-step window (shipped)", _shipped("td3_lstm")),
         Arm("td3_lstm, 32-step window", _ablation("td3_lstm_window32")),
     ),
-    "layout": (
-        Arm("td3, preview layout (shipped)", _shipped("td3")),
-        Arm("td3, paper's 11-entry layout", _ablation("td3_paper")),
-        Arm("td3_lstm, preview layout (shipped)", _shipped("td3_lstm")),
-        Arm("td3_lstm, paper's 11-entry layout", _ablation("td3_lstm_paper")),
-    ),
 }
 
 
@@ -102,7 +96,7 @@ def parse_args(argv=None):
     parser = argparse.ArgumentParser(
         prog="python -m scenarios.ablation",
         description="Run issue 11's ablations (privileged critic, training distribution, "
-        "LSTM window, observation layout) on "
+        "LSTM window) on "
         "the nominal and memory conditions and write their tables.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )

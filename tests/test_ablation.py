@@ -40,16 +40,6 @@ def test_the_window_arms_are_8_16_and_32_steps_and_differ_in_nothing_else():
         assert (config.env, config.train) == (shipped.env, shipped.train)
 
 
-def test_the_layout_arms_pair_the_preview_and_paper_layouts_of_one_agent():
-    arms = ablation.ABLATIONS["layout"]
-    for ours, paper in zip(arms[::2], arms[1::2]):
-        shipped, changed = _config(ours.folder), _config(paper.folder)
-        assert (shipped.agent, shipped.env.observation.layout) == (changed.agent, "robot_preview")
-        assert changed.env.observation.layout == "paper"
-        assert replace(changed.env.observation, layout="robot_preview") == shipped.env.observation
-        assert changed.algorithm == shipped.algorithm
-
-
 @pytest.mark.parametrize(
     "args, message",
     [
