@@ -236,19 +236,43 @@ def table(arms: tuple[Arm, ...], results: dict) -> str:
     return "\n".join(lines)
 
 
-def report(chosen: list[str], results: dict, seeds: int, command: str) -> str:
-    lines = [
-        TITLE,
-        "",
-        f"Written by `{command}` at git commit `{git_commit()}`. Cells: mean over "
-        f"evaluation seeds 0..{seeds - 1}; pos_rmse over t >= 10 s, in m; pos_iae in m s. "
-        "One training seed per checkpoint: differences within the spread of "
-        "`docs/results.md`'s training-seed table are not evidence either way.",
-        "",
-    ]
-    for name in chosen:
-        lines += [f"## {name}", "", table(ABLATIONS[name], results), ""]
-    return "\n".join(lines)
+INTRO = (
+    "Cells: mean over the evaluation seeds; pos_rmse over t >= 10 s, in m; pos_iae in m s. "
+    "One training seed per checkpoint: differences within the spread of `docs/results.md`'s "
+    "training-seed table are not evidence either way. Each section names the command and "
+    "commit that wrote it: rerunning some ablations into this file keeps the others."
+)
+
+
+def section(name: str, results: dict, seeds: int, command: str) -> str:
+    """One ablation's section: its heading, provenance line and table."""
+    return (
+        f"## {name}\n\nWritten by `{command}` at git commit `{git_commit()}`; evaluation "
+        f"seeds 0..{seeds - 1}.\n\n{table(ABLATIONS[name], results)}\n"
+    )
+
+
+def read_sections(text: str) -> dict[str, str]:
+    """The sections of a file this tool wrote, by ablation name. A section without its own
+    provenance line (from before sections had one) is given the file's."""
+    head, *parts = text.split("\n## ")
+    provenance = next((line for line in head.splitlines() if line.startswith("Written by")), "")
+    sections = {}
+    for part in parts:
+        name, _, body = part.partition("\n")
+        body = body.strip()
+        if provenance and "Written by" not in body.split("|", 1)[0]:
+            body = f"{provenance}\n\n{body}"
+        sections[name.strip()] = f"## {name.strip()}\n\n{body}\n"
+    return sections
+
+
+def report(new: dict[str, str], old: dict[str, str] | None = None) -> str:
+    """The file: the new sections, and the old ones not rerun, in :data:`ABLATIONS` order
+    (sections of ablations no longer defined last)."""
+    sections = {**(old or {}), **new}
+    order = [n for n in ABLATIONS if n in sections] + [n for n in sections if n not in ABLATIONS]
+    return "\n".join([TITLE, "", INTRO, "", *(sections[n] for n in order)])
 
 
 def main(argv=None) -> int:
@@ -263,13 +287,15 @@ def main(argv=None) -> int:
         return 2
     results = collect(folders, args.seeds, args.workers, args.reuse_suite)
     command = "python -m scenarios.ablation " + " ".join(argv if argv is not None else sys.argv[1:])
-    text = report(args.ablations, results, args.seeds, command.strip())
+    new = {n: section(n, results, args.seeds, command.strip()) for n in args.ablations}
     if args.out is not None:
+        old = args.out.read_text() if args.out.exists() else ""
+        kept = read_sections(old) if old.startswith(TITLE + "\n") else {}
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+        args.out.write_text(report(new, kept))
         print(f"wrote {args.out}", file=sys.stderr)
     else:
-        print(text)
+        print(report(new))
     return 0
 
 

@@ -107,3 +107,35 @@ def test_the_suite_cache_is_not_read_where_its_runs_are_not_this_code_s(tmp_path
         else ("learning/agents/td3")
     )
     assert ablation.from_suite(arm, 0, folder) is None
+
+
+def _section(name: str, value: float) -> str:
+    rows = {
+        label: [{"pos_rmse": value, "pos_iae": 10 * value}] for label, _, _ in ablation.CONDITIONS
+    }
+    results = {arm.folder: rows for arm in ablation.ABLATIONS[name]}
+    return ablation.section(name, results, seeds=1, command=f"cmd {value}")
+
+
+def test_rerunning_one_ablation_replaces_its_section_and_keeps_the_others():
+    first = ablation.report({"distribution": _section("distribution", 0.5)})
+    first = ablation.report(
+        {"privileged_critic": _section("privileged_critic", 0.1)}, ablation.read_sections(first)
+    )
+    again = ablation.report(
+        {"privileged_critic": _section("privileged_critic", 0.2)}, ablation.read_sections(first)
+    )
+    kept = ablation.read_sections(again)
+    assert list(kept) == ["privileged_critic", "distribution"]  # the ABLATIONS order
+    assert kept["distribution"] == ablation.read_sections(first)["distribution"]
+    assert "| 0.2000 |" in kept["privileged_critic"] and "| 0.1000 |" not in again
+    assert "`cmd 0.2`" in kept["privileged_critic"] and "`cmd 0.5`" in kept["distribution"]
+
+
+def test_a_section_from_before_sections_had_provenance_keeps_the_file_s():
+    old = f"{ablation.TITLE}\n\nWritten by `old cmd` at git commit `abc`. Cells: ...\n\n"
+    old += "## distribution\n\n| checkpoint |\n|---|\n| td3 |\n"
+    ((name, text),) = ablation.read_sections(old).items()
+    assert name == "distribution"
+    assert text.startswith("## distribution\n\nWritten by `old cmd` at git commit `abc`.")
+    assert text.endswith("| td3 |\n")
