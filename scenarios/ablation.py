@@ -11,14 +11,15 @@ and b2 at +25 %), the suite's own variants (:mod:`scenarios.suite_plan`):
   the true model, against the shipped TD3 (same actor inputs);
 - ``distribution``: each agent trained on the paper's flat distribution (``<agent>_flat``)
   against the same agent trained on the randomized one (``<agent>``, seed 0);
-- ``window``: TD3-LSTM with an 8-, 16- (shipped) and 32-step history window (0.8, 1.6 and
-  3.2 s at 10 Hz): how much history the off-policy LSTM needs to infer slip.
+- ``window``: TD3-LSTM with a 16- (shipped) and a 32-step history window (1.6 and 3.2 s at
+  10 Hz): how much history the off-policy LSTM needs to infer slip.
 
 The ablation checkpoints live in ``learning/ablations/<name>/``, trained from
 ``learning/configs/ablation/<name>.yaml`` (the commands are in their manifests, one
-training seed each); the others are the shipped agents. The observation-layout ablation
-(``td3_paper``, ``td3_lstm_paper``: the paper's 11-entry observation) has its configs there
-but no checkpoints yet: its arms join :data:`ABLATIONS` once they are trained. Cells are the
+training seed each); the others are the shipped agents. The 8-step window
+(``td3_lstm_window8``) and the observation-layout ablation (``td3_paper``,
+``td3_lstm_paper``: the paper's 11-entry observation) have their configs there but no
+checkpoints yet: their arms join :data:`ABLATIONS` once they are trained. Cells are the
 mean over evaluation seeds; ``wall`` is the training wall time from the manifest. Runs go
 through :func:`scenarios.experiment.run_one` on ``--workers`` processes, so they are the
 suite's runs exactly; ``--reuse-suite`` reads the shipped agents' runs from a suite
@@ -85,7 +86,6 @@ ABLATIONS: dict[str, tuple[Arm, ...]] = {
         )
     ),
     "window": (
-        Arm("td3_lstm, 8-step window", _ablation("td3_lstm_window8")),
         Arm("td3_lstm, 16-step window (shipped)", _shipped("td3_lstm")),
         Arm("td3_lstm, 32-step window", _ablation("td3_lstm_window32")),
     ),

@@ -31,10 +31,10 @@ def test_the_privileged_arm_differs_from_the_shipped_td3_in_its_critic_only():
     assert replace(privileged.env.observation, privileged_critic=False) == shipped.env.observation
 
 
-def test_the_window_arms_are_8_16_and_32_steps_and_differ_in_nothing_else():
+def test_the_window_arms_are_16_and_32_steps_and_differ_in_nothing_else():
     configs = [_config(a.folder) for a in ablation.ABLATIONS["window"]]
-    assert [c.algorithm.window for c in configs] == [8, 16, 32]
-    shipped = configs[1]
+    assert [c.algorithm.window for c in configs] == [16, 32]
+    shipped = configs[0]
     for config in configs:
         assert replace(config.algorithm, window=16) == shipped.algorithm
         assert (config.env, config.train) == (shipped.env, shipped.train)
