@@ -19,13 +19,10 @@ from learning.config import load_run_config
 from learning.controller import AGENT_DIR
 from learning.evaluation import evaluate
 
+#: Every agent, each shipped in its three training seeds and its flat-trained version.
 REGISTERED = registry.names(kind="learned", versions=True)
-#: Every agent, its flat-trained version and its seed-1 version ship; a seed-2 version may not
-#: (the suite leaves an unshipped version out and says so).
-REQUIRED = [n for n in REGISTERED if not n.endswith("_seed2")]
-SHIPPED = [n for n in REGISTERED if (AGENT_DIR / n).is_dir()]
 #: The agents the targets bind: the shipped (randomized, seed 0) ones and the flat-trained.
-TARGETED = [n for n in SHIPPED if not n.endswith(("_seed1", "_seed2"))]
+TARGETED = [n for n in REGISTERED if not n.endswith(("_seed1", "_seed2"))]
 TOLERANCE = {"rel": 0.02, "abs": 2e-3}  # m: 2 % or 2 mm, whichever is larger
 MAX_ZIP_BYTES = (
     450_000  # weights, targets and Adam state; no replay buffer (the robust td3_lstm: 412 kB)
@@ -42,11 +39,11 @@ def _manifest(name: str) -> dict:
 
 def test_the_shipped_folders_are_the_registered_learned_controllers():
     folders = {p.name for p in AGENT_DIR.iterdir() if p.is_dir()}
-    assert set(REQUIRED) <= folders <= set(REGISTERED)
-    assert len(REQUIRED) == 8 * len(registry.VERSIONS)
+    assert folders == set(REGISTERED)
+    assert len(REGISTERED) == 8 * (1 + len(registry.VERSIONS))
 
 
-@pytest.fixture(params=SHIPPED)
+@pytest.fixture(params=REGISTERED)
 def name(request):
     return request.param
 

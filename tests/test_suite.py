@@ -11,12 +11,16 @@ import pytest
 
 from controllers import registry
 from scenarios import suite
-from scenarios.suite import shipped_version as shipped
 from scenarios.suite_plan import TRAINING_SEED_TESTS, build_tests, controllers_for
 from tests.golden.cases import CHECKED
 
 GOLDEN = Path(__file__).parent / "golden" / "suite_quick.json"
 RTOL = 2e-3
+#: The slip-estimating NMPC's closed loop carries IPOPT's iterates through 11 estimated
+#: states: the same code and seed gave runs up to 0.42 % apart on two machines (the quick
+#: suite regenerated on 2026-12-18 against the golden of 2026-12-14), every other controller
+#: at most 0.013 %.
+CONTROLLER_RTOL = {"nmpc_adaptive": 1e-2}
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +45,7 @@ def test_quick_suite_writes_tables_figures_and_report(quick_suite):
     assert (report.parent / "figures" / "scoreboard.png").exists()
     rows = (out / "metrics.csv").read_text().splitlines()
     runs = sum(
-        len(variants) * len([n for n in controllers_for(test, registry.names()) if shipped(n)])
+        len(variants) * len(controllers_for(test, registry.names()))
         for test, variants in build_tests(quick=True).items()
     )
     assert len(rows) == 1 + runs
@@ -54,10 +58,8 @@ def test_quick_suite_reports_learned_agents_over_their_training_seeds(quick_suit
     agents = registry.names(kind="learned")
     variants = sum(len(build_tests(quick=True)[t]) for t in TRAINING_SEED_TESTS)
     assert len(table) == variants * len(agents)
-    for line in table:  # seed 0 and every shipped seed version
-        agent = line.split("|")[3].strip()
-        versions = [v for v in ("seed1", "seed2") if shipped(f"{agent}_{v}")]
-        assert line.split("|")[4].strip() == str(1 + len(versions)), line
+    for line in table:
+        assert line.split("|")[4].strip() == "3", line  # seeds 0, 1 and 2
     flat = (out / "tables" / "randomization_vs_flat.md").read_text().splitlines()[2:]
     assert len(flat) == len(build_tests(quick=True)["randomization"]) * len(agents)
     text = report.read_text()
@@ -81,10 +83,14 @@ def test_quick_suite_metrics_match_golden(quick_suite):
             if metric == "solver_failures":
                 assert got == want[metric], f"{key}: solver_failures {got} != {want[metric]}"
                 continue
-            ratio = abs(got - want[metric]) / max(abs(want[metric]), 1e-9) / RTOL
+            rtol = CONTROLLER_RTOL.get(key.split("__")[2], RTOL)  # test__variant__name__seed
+            ratio = abs(got - want[metric]) / max(abs(want[metric]), 1e-9) / rtol
             if ratio > worst[1]:
-                worst = (f"{key} {metric}: got {got!r}, golden {want[metric]!r}", ratio)
-    assert worst[1] <= 1.0, f"largest difference: {worst[0]} ({worst[1]:.1f}x rtol={RTOL})"
+                worst = (
+                    f"{key} {metric}: got {got!r}, golden {want[metric]!r}, rtol {rtol}",
+                    ratio,
+                )
+    assert worst[1] <= 1.0, f"largest difference: {worst[0]} ({worst[1]:.1f}x its rtol)"
 
 
 def test_resume_recomputes_nothing(quick_suite, capsys):
@@ -132,15 +138,27 @@ def test_refuses_a_non_suite_folder(tmp_path, capsys):
     assert "holds no suite results" in capsys.readouterr().err
 
 
-def test_plan_runs_learned_agents_over_their_shipped_seeds_and_flat_versions(capsys):
-    args = suite.parse_args(
-        ["--controllers", "nmpc,td3", "--tests", "memory,randomization,mine", "--seeds", "2"]
-    )
-    tasks, _ = suite.plan(args)
+def _plan_by_test(argv: list[str]) -> dict[str, set[str]]:
+    tasks, _ = suite.plan(suite.parse_args(argv))
     by_test = {}
     for task in tasks:
         by_test.setdefault(task.variant.test, set()).add(task.controller)
-    expanded = {"nmpc", "td3", *(v for v in ("td3_seed1", "td3_seed2") if shipped(v))}
-    assert by_test == {"memory": expanded, "randomization": {"td3_flat"}, "mine": {"nmpc", "td3"}}
-    if not shipped("td3_seed2"):
-        assert "left out the agent versions not shipped" in capsys.readouterr().err
+    return by_test
+
+
+def test_plan_runs_learned_agents_over_their_training_seeds_and_flat_versions(capsys):
+    argv = ["--controllers", "nmpc,td3", "--tests", "memory,randomization,mine", "--seeds", "2"]
+    assert _plan_by_test(argv) == {
+        "memory": {"nmpc", "td3", "td3_seed1", "td3_seed2"},
+        "randomization": {"td3_flat"},
+        "mine": {"nmpc", "td3"},
+    }
+    assert "left out" not in capsys.readouterr().err
+
+
+def test_plan_leaves_out_an_unshipped_training_seed_and_says_so(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(suite, "AGENT_DIR", tmp_path)  # no version of any agent shipped
+    argv = ["--controllers", "td3", "--tests", "memory", "--seeds", "1"]
+    assert _plan_by_test(argv) == {"memory": {"td3"}}
+    err = capsys.readouterr().err
+    assert "left out the agent versions not shipped" in err and "td3_seed1, td3_seed2" in err
