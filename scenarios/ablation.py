@@ -41,6 +41,7 @@ from learning.integrity import ABLATION_DIR, AGENT_DIR
 from scenarios.experiment import code_fingerprint
 from scenarios.suite import Task, read_cache_entry
 from scenarios.suite_plan import build_tests
+from scenarios.suite_report import ABLATIONS_TITLE
 from sim.backends import LocalBackend
 from sim.commands import UsageError, git_commit
 
@@ -53,7 +54,7 @@ CONDITIONS = (
 )
 
 
-TITLE = "# Ablations of the robust agents (issue 11)"
+TITLE = ABLATIONS_TITLE
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,8 @@ TEST_TITLES = {
 }
 #: The report's first line: a file that starts otherwise was not written by the suite.
 REPORT_TITLE = "# Results: classical and learned SSMR tracking controllers side by side"
+#: First line of the file ``python -m scenarios.ablation`` writes (embedded in the report).
+ABLATIONS_TITLE = "# Ablations of the robust agents (issue 11)"
 #: The learned agents without memory (each has an ``<name>_lstm`` version).
 MLP = tuple(n for n in registry.AGENTS if not n.endswith("_lstm"))
 CONFIDENCE = 0.95
@@ -419,12 +421,10 @@ def _in_report(name: str) -> bool:
 def ablations_section(path: Path) -> list[str]:
     """The tables of ``python -m scenarios.ablation --out <report folder>/ablations.md``,
     with its provenance line, if that file is there."""
-    from scenarios.ablation import TITLE
-
     if not path.is_file():
         return []
     body = path.read_text().split("\n")
-    if body[0] != TITLE:
+    if body[0] != ABLATIONS_TITLE:
         return []
     return [
         f"## Ablations (from [{path.name}]({path.name}))",
