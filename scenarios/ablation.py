@@ -11,16 +11,15 @@ and b2 at +25 %), the suite's own variants (:mod:`scenarios.suite_plan`):
   the true model, against the shipped TD3 (same actor inputs);
 - ``distribution``: each agent trained on the paper's flat distribution (``<agent>_flat``)
   against the same agent trained on the randomized one (``<agent>``, seed 0);
-- ``window``: TD3-LSTM with a 16- (shipped) and a 32-step history window (1.6 and 3.2 s at
-  10 Hz): how much history the off-policy LSTM needs to infer slip.
+- ``window``: TD3-LSTM with an 8-, 16- (shipped) and 32-step history window (0.8, 1.6 and
+  3.2 s at 10 Hz): how much history the off-policy LSTM needs to infer slip;
+- ``layout``: TD3 and TD3-LSTM with the paper's 11-entry observation (its eq. 22) against
+  the shipped reference-preview layout (both keep the EKF-correction terms).
 
 The ablation checkpoints live in ``learning/ablations/<name>/``, trained from
 ``learning/configs/ablation/<name>.yaml`` (the commands are in their manifests, one
-training seed each); the others are the shipped agents. The 8-step window
-(``td3_lstm_window8``) and the observation-layout ablation (``td3_paper``,
-``td3_lstm_paper``: the paper's 11-entry observation) have their configs there but no
-checkpoints yet: their arms join :data:`ABLATIONS` once they are trained. Cells are the
-mean over evaluation seeds; ``wall`` is the training wall time from the manifest. Runs go
+training seed each); the others are the shipped agents. Cells are the
+mean over evaluation seeds; the training's wall and CPU time come from its manifest. Runs go
 through :func:`scenarios.experiment.run_one` on ``--workers`` processes, so they are the
 suite's runs exactly; ``--reuse-suite`` reads the shipped agents' runs from a suite
 folder's cache instead of repeating them (:func:`from_suite`).
@@ -87,8 +86,15 @@ ABLATIONS: dict[str, tuple[Arm, ...]] = {
         )
     ),
     "window": (
+        Arm("td3_lstm, 8-step window", _ablation("td3_lstm_window8")),
         Arm("td3_lstm, 16-step window (shipped)", _shipped("td3_lstm")),
         Arm("td3_lstm, 32-step window", _ablation("td3_lstm_window32")),
+    ),
+    "layout": (
+        Arm("td3, preview layout (shipped)", _shipped("td3")),
+        Arm("td3, paper's 11-entry layout", _ablation("td3_paper")),
+        Arm("td3_lstm, preview layout (shipped)", _shipped("td3_lstm")),
+        Arm("td3_lstm, paper's 11-entry layout", _ablation("td3_lstm_paper")),
     ),
 }
 
@@ -97,7 +103,7 @@ def parse_args(argv=None):
     parser = argparse.ArgumentParser(
         prog="python -m scenarios.ablation",
         description="Run issue 11's ablations (privileged critic, training distribution, "
-        "LSTM window) on "
+        "LSTM window, observation layout) on "
         "the nominal and memory conditions and write their tables.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -210,19 +216,21 @@ def _add(results: dict, folder: str, rows: dict) -> None:
         results[folder].setdefault(label, []).append(row)
 
 
-def _wall_min(folder: str) -> str:
+def _training_minutes(folder: str) -> str:
+    """The training's wall and CPU time from its manifest, in min, as two table cells."""
     manifest = json.loads((AGENT_DIR.parent.parent / folder / "manifest.json").read_text())
-    return f"{manifest['wall_time_s'] / 60:.1f}"
+    return f"{manifest['wall_time_s'] / 60:.1f} | {manifest['cpu_time_s'] / 60:.1f}"
 
 
 def table(arms: tuple[Arm, ...], results: dict) -> str:
     """One ablation as Markdown: pos_rmse (m) per condition, pos_iae (m s) on the memory
-    test, and the training wall time."""
+    test, and the training's wall and CPU time (CPU: the cost on one idle core, comparable
+    where the wall time was shared with other processes)."""
     header = [f"{label} pos_rmse" for label, _, _ in CONDITIONS]
     header += [f"{label} pos_iae" for label, test, _ in CONDITIONS if test == "memory"]
     lines = [
-        f"| checkpoint | {' | '.join(header)} | training wall (min) |",
-        "|---" * (len(header) + 2) + "|",
+        f"| checkpoint | {' | '.join(header)} | training wall (min) | training CPU (min) |",
+        "|---" * (len(header) + 3) + "|",
     ]
     for arm in arms:
         runs = results[arm.folder]
@@ -233,7 +241,7 @@ def table(arms: tuple[Arm, ...], results: dict) -> str:
             if test == "memory"
         ]
         formatted = " | ".join(f"{c:.4f}" for c in cells)
-        lines.append(f"| {arm.label} | {formatted} | {_wall_min(arm.folder)} |")
+        lines.append(f"| {arm.label} | {formatted} | {_training_minutes(arm.folder)} |")
     return "\n".join(lines)
 
 

@@ -31,13 +31,23 @@ def test_the_privileged_arm_differs_from_the_shipped_td3_in_its_critic_only():
     assert replace(privileged.env.observation, privileged_critic=False) == shipped.env.observation
 
 
-def test_the_window_arms_are_16_and_32_steps_and_differ_in_nothing_else():
+def test_the_window_arms_are_8_16_and_32_steps_and_differ_in_nothing_else():
     configs = [_config(a.folder) for a in ablation.ABLATIONS["window"]]
-    assert [c.algorithm.window for c in configs] == [16, 32]
-    shipped = configs[0]
+    assert [c.algorithm.window for c in configs] == [8, 16, 32]
+    shipped = configs[1]
     for config in configs:
         assert replace(config.algorithm, window=16) == shipped.algorithm
         assert (config.env, config.train) == (shipped.env, shipped.train)
+
+
+def test_the_layout_arms_pair_the_preview_and_paper_layouts_of_one_agent():
+    arms = ablation.ABLATIONS["layout"]
+    for ours, paper in zip(arms[::2], arms[1::2]):
+        shipped, changed = _config(ours.folder), _config(paper.folder)
+        assert (shipped.agent, shipped.env.observation.layout) == (changed.agent, "robot_preview")
+        assert changed.env.observation.layout == "paper"
+        assert replace(changed.env.observation, layout="robot_preview") == shipped.env.observation
+        assert changed.algorithm == shipped.algorithm
 
 
 @pytest.mark.parametrize(
@@ -115,6 +125,15 @@ def _section(name: str, value: float) -> str:
     }
     results = {arm.folder: rows for arm in ablation.ABLATIONS[name]}
     return ablation.section(name, results, seeds=1, command=f"cmd {value}")
+
+
+def test_each_row_ends_with_its_manifest_s_training_wall_and_cpu_minutes():
+    text = _section("window", 0.1)
+    for arm in ablation.ABLATIONS["window"]:
+        manifest = json.loads((AGENT_DIR.parent.parent / arm.folder / "manifest.json").read_text())
+        wall, cpu = manifest["wall_time_s"] / 60, manifest["cpu_time_s"] / 60
+        row = next(line for line in text.splitlines() if line.startswith(f"| {arm.label} |"))
+        assert row.endswith(f"| 0.1000 | 1.0000 | 1.0000 | {wall:.1f} | {cpu:.1f} |"), row
 
 
 def test_rerunning_one_ablation_replaces_its_section_and_keeps_the_others():
