@@ -18,10 +18,10 @@ and b2 at +25 %), the suite's own variants (:mod:`scenarios.suite_plan`):
 
 The ablation checkpoints live in ``learning/ablations/<name>/``, trained from
 ``learning/configs/ablation/<name>.yaml`` (the commands are in their manifests, one
-training seed each); the others are the shipped agents. Cells are the
-mean over evaluation seeds; the training's wall and CPU time come from its manifest. Runs go
-through :func:`scenarios.experiment.run_one` on ``--workers`` processes, so they are the
-suite's runs exactly; ``--reuse-suite`` reads the shipped agents' runs from a suite
+training seed each); the others are the shipped agents. Cells are the mean over evaluation
+seeds; the training's wall and CPU time come from its manifest. Runs go through
+:func:`scenarios.experiment.run_one` on ``--workers`` processes, so they are the suite's
+runs exactly; ``--reuse-suite`` reads the shipped agents' runs from a suite
 folder's cache instead of repeating them (:func:`from_suite`).
 """
 
@@ -51,9 +51,6 @@ CONDITIONS = (
     ("memory lemniscate", "memory", "lemniscate"),
     ("memory square", "memory", "square"),
 )
-
-
-TITLE = ABLATIONS_TITLE
 
 
 @dataclass(frozen=True)
@@ -136,7 +133,7 @@ def parse_args(argv=None):
         raise UsageError(f"--reuse-suite {args.reuse_suite} holds no suite results (suite.json)")
     if args.out is not None and args.out.exists() and not args.force:
         first = args.out.read_text(errors="replace").split("\n", 1)[0]
-        if first != TITLE:
+        if first != ABLATIONS_TITLE:
             raise UsageError(f"{args.out} exists and was not written by this tool (--force)")
     return args
 
@@ -281,7 +278,7 @@ def report(new: dict[str, str], old: dict[str, str] | None = None) -> str:
     (sections of ablations no longer defined last)."""
     sections = {**(old or {}), **new}
     order = [n for n in ABLATIONS if n in sections] + [n for n in sections if n not in ABLATIONS]
-    return "\n".join([TITLE, "", INTRO, "", *(sections[n] for n in order)])
+    return "\n".join([ABLATIONS_TITLE, "", INTRO, "", *(sections[n] for n in order)])
 
 
 def main(argv=None) -> int:
@@ -299,7 +296,7 @@ def main(argv=None) -> int:
     new = {n: section(n, results, args.seeds, command.strip()) for n in args.ablations}
     if args.out is not None:
         old = args.out.read_text() if args.out.exists() else ""
-        kept = read_sections(old) if old.startswith(TITLE + "\n") else {}
+        kept = read_sections(old) if old.startswith(ABLATIONS_TITLE + "\n") else {}
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(report(new, kept))
         print(f"wrote {args.out}", file=sys.stderr)

@@ -12,6 +12,7 @@ from learning.integrity import AGENT_DIR
 from scenarios import ablation, suite
 from scenarios.experiment import code_fingerprint
 from scenarios.suite_plan import build_tests
+from scenarios.suite_report import ABLATIONS_TITLE
 
 
 def _config(folder: str):
@@ -152,7 +153,7 @@ def test_rerunning_one_ablation_replaces_its_section_and_keeps_the_others():
 
 
 def test_a_section_from_before_sections_had_provenance_keeps_the_file_s():
-    old = f"{ablation.TITLE}\n\nWritten by `old cmd` at git commit `abc`. Cells: ...\n\n"
+    old = f"{ABLATIONS_TITLE}\n\nWritten by `old cmd` at git commit `abc`. Cells: ...\n\n"
     old += "## distribution\n\n| checkpoint |\n|---|\n| td3 |\n"
     ((name, text),) = ablation.read_sections(old).items()
     assert name == "distribution"
