@@ -7,7 +7,7 @@ Usage::
 For each agent, the shipped checkpoint runs the closed loop on the nominal square (EKF in
 the loop) once per runtime per round, the runtimes alternating (torch, onnx, torch, onnx,
 ...) so that both see the same machine load. A control step is one ``act()`` of
-:class:`learning.controller.LearnedController` as the runner times it (``step_ms`` of the
+:class:`learning.deploy.controller.LearnedController` as the runner times it (``step_ms`` of the
 trace): building the observation, the policy (``predict``, carrying the recurrent memory)
 and scaling the action. The ``predict`` share is timed on its own as well. torch runs with
 one thread, onnxruntime with one intra-op and one inter-op thread (what the CLIs use).
@@ -27,8 +27,8 @@ import time
 import numpy as np
 import torch
 
-from learning.algorithms import AGENTS
-from learning.controller import AGENT_DIR, LearnedController
+from learning.algos.table import AGENTS
+from learning.deploy.controller import AGENT_DIR, LearnedController
 from plant.interface import PlantConfig
 from sim.references import Square
 from sim.runner import run_episode

@@ -36,9 +36,9 @@ import numpy as np
 import torch
 
 from controllers import registry
-from learning.algorithms import get_spec
+from learning.algos.table import get_spec
 from learning.config import load_run_config
-from learning.env import SSMRTrackingEnv
+from learning.env.single import SSMRTrackingEnv
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -81,7 +81,7 @@ def gradient_steps_per_s(config, updates: int) -> float:
 
 def _training_env(config, n_envs: int, backend: str):
     if backend == "batched":
-        from learning.vec_env import BatchedVecEnv
+        from learning.env.sb3_vec import BatchedVecEnv
 
         return BatchedVecEnv(n_envs, config.env, seed=0)
     from stable_baselines3.common.env_util import make_vec_env

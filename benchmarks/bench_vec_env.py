@@ -24,8 +24,8 @@ import time
 import numpy as np
 import torch
 
-from learning.env import SSMRTrackingEnv
-from learning.vector_env import SSMRTrackingVectorEnv
+from learning.env.single import SSMRTrackingEnv
+from learning.env.vector import SSMRTrackingVectorEnv
 
 
 def _best_rate(run, work: int, repeats: int = 3) -> float:

@@ -5,7 +5,7 @@ nor CasADi. A factory takes the *nominal* model parameters (what the designer kn
 returns an object satisfying :class:`controllers.base.Controller`.
 
 Each name has a ``kind``: ``"classical"`` (a model-based law in :mod:`controllers`) or
-``"learned"`` (a trained agent, loaded by :mod:`learning.controller`); ``names(kind=...)``
+``"learned"`` (a trained agent, loaded by :mod:`learning.deploy.controller`); ``names(kind=...)``
 is the one list of either. A learned agent also has *versions* (:data:`VERSIONS`), named
 ``<agent>_<version>``: ``td3_flat`` was trained on the paper's flat distribution, and
 ``td3_seed1``, ``td3_seed2`` are the randomized training's other seeds (``td3`` itself is
@@ -50,9 +50,11 @@ _REGISTRY: dict[str, Entry] = {
     "smc": Entry("controllers.smc:SlidingModeController", "classical"),
     "nmpc": Entry("controllers.nmpc:NMPCController", "classical"),
     "nmpc_adaptive": Entry("controllers.nmpc_adaptive:AdaptiveNMPCController", "classical"),
-    **{agent: Entry(f"learning.controller:{agent}", "learned") for agent in AGENTS},
+    **{agent: Entry(f"learning.deploy.controller:{agent}", "learned") for agent in AGENTS},
     **{
-        f"{agent}_{version}": Entry(f"learning.controller:{agent}_{version}", "learned", agent)
+        f"{agent}_{version}": Entry(
+            f"learning.deploy.controller:{agent}_{version}", "learned", agent
+        )
         for version in VERSIONS
         for agent in AGENTS
     },

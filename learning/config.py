@@ -2,10 +2,10 @@
 
 A run config file (one per agent in ``learning/configs/``) has five top-level keys::
 
-    agent: td3                  # a name of learning.algorithms.AGENTS
+    agent: td3                  # a name of learning.algos.table.AGENTS
     seed: 0
     train: {...}                # TrainSettings
-    env: {...}                  # learning.env.EnvConfig (observation, reward, distribution)
+    env: {...}                  # learning.env.single.EnvConfig (observation, reward, distribution)
     algorithm: {...}            # the agent's own config dataclass, AgentSpec.config
 
 Every section may set only the fields its dataclass declares (anything else is a
@@ -15,7 +15,7 @@ defaults. Values are checked against the field's annotation (``float`` accepts i
 takes a name or a mapping of ``Config`` fields, ``Config | None`` a mapping or null) and
 then by the dataclass' own ``__post_init__``. :func:`to_dict` writes a config back in the
 same form, so ``load_run_config(save_run_config(cfg))`` round-trips. The agent's section is
-parsed with the dataclass its :class:`learning.algorithms.AgentSpec` names, so a recurrent
+parsed with the dataclass its :class:`learning.algos.table.AgentSpec` names, so a recurrent
 agent's config works here unchanged.
 """
 
@@ -30,8 +30,15 @@ from typing import Any
 
 import yaml
 
-from learning.env import EnvConfig
+from learning.env.single import EnvConfig
 from sim.references import Lemniscate, Square
+
+#: The ``learning/`` package folder, and the folders it ships: the run configs, the trained
+#: agents (loaded without the trust notice) and the ablation checkpoints.
+PACKAGE_DIR = Path(__file__).resolve().parent
+CONFIG_DIR = PACKAGE_DIR / "configs"
+AGENT_DIR = PACKAGE_DIR / "agents"
+ABLATION_DIR = PACKAGE_DIR / "ablations"
 
 
 class ConfigError(ValueError):
@@ -56,7 +63,7 @@ class TrainSettings:
         How they are stepped: "dummy", SB3's ``DummyVecEnv`` of ``Monitor``-wrapped single
         envs (the default: the shipped agents were trained on it, and their runs reproduce
         bit for bit only there), or "batched", one batched plant
-        (:class:`learning.vec_env.BatchedVecEnv`; the same episodes to rounding, faster at
+        (:class:`learning.env.sb3_vec.BatchedVecEnv`; the same episodes to rounding, faster at
         many copies).
     eval_freq : int
         Environment steps between tracking evaluations.
@@ -196,7 +203,7 @@ def _plain(value):
 
 def parse_run_config(data, where: str = "config") -> RunConfig:
     """A :class:`RunConfig` from parsed YAML; the agent's section uses its spec's dataclass."""
-    from learning.algorithms import UnknownAgentError, get_spec
+    from learning.algos.table import UnknownAgentError, get_spec
 
     if not isinstance(data, dict) or "agent" not in data:
         raise ConfigError(f"{where}: needs a top-level 'agent' key")

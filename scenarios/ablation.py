@@ -36,13 +36,13 @@ from pathlib import Path
 import numpy as np
 
 from controllers import registry
-from learning.integrity import ABLATION_DIR, AGENT_DIR
+from harness.commands import UsageError, git_commit
+from harness.executors import LocalBackend
+from learning.deploy.integrity import ABLATION_DIR, AGENT_DIR
 from scenarios.experiment import code_fingerprint
 from scenarios.suite import Task, read_cache_entry
 from scenarios.suite_plan import build_tests
 from scenarios.suite_report import ABLATIONS_TITLE
-from sim.backends import LocalBackend
-from sim.commands import UsageError, git_commit
 
 #: (condition label, suite test, variant name) of every column pair of the tables.
 CONDITIONS = (
@@ -150,7 +150,7 @@ def run_arm(task: tuple[str, int]) -> tuple[str, dict]:
     """Worker: one checkpoint over every condition for one seed; (folder, {condition: row})."""
     import torch
 
-    from learning.controller import LearnedController
+    from learning.deploy.controller import LearnedController
     from scenarios.experiment import run_one
 
     torch.set_num_threads(1)

@@ -28,13 +28,13 @@ from analysis import plots, tables
 from analysis.metrics import METRIC_COLUMNS
 from analysis.trace import Trace
 from controllers import registry
-from learning.controller import RUNTIMES
+from harness.commands import UsageError, git_commit, prepare_output
+from learning.deploy.controller import RUNTIMES
 from plant.files import BETA_SCALE_RANGE, load_params, load_terrain
 from plant.interface import ESTIMATORS, PlantConfig
 from plant.params import ModelParams
 from plant.terrain import PRESETS, Terrain
 from scenarios.experiment import Experiment, build_controllers, code_fingerprint, run_one
-from sim.commands import UsageError, git_commit, prepare_output
 
 #: Columns shown in the terminal table (all columns go to metrics.csv and summary.md).
 TERMINAL_METRICS = (

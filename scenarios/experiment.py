@@ -16,9 +16,9 @@ from pathlib import Path
 from analysis.metrics import compute_metrics
 from analysis.trace import Trace
 from controllers import registry
+from harness.commands import ROOT
 from plant.interface import PlantConfig
 from plant.params import ModelParams
-from sim.commands import ROOT
 from sim.runner import run_episode
 
 

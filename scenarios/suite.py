@@ -7,7 +7,7 @@ results (other settings) is refused. Outputs: ``metrics.csv`` (every run), ``tab
 (Markdown, CSV and LaTeX per test), ``figures/`` and, with ``--report``, a results report.
 
 ``--backend local`` (default) runs on ``--workers`` processes of this machine; ``--backend
-ray [--address ADDR]`` runs each as a Ray task (:mod:`sim.backends`). Both write the same
+ray [--address ADDR]`` runs each as a Ray task (:mod:`harness.executors`). Both write the same
 cache files, so a suite started on one resumes on the other.
 """
 
@@ -25,12 +25,12 @@ from pathlib import Path
 from tqdm import tqdm
 
 from controllers import registry
-from learning.integrity import AGENT_DIR
+from harness.commands import UsageError, git_commit, prepare_output
+from harness.executors import add_backend_arguments, make_backend
+from learning.deploy.integrity import AGENT_DIR
 from plant.files import load_terrain, read_mapping
 from scenarios.experiment import code_fingerprint
 from scenarios.suite_plan import Variant, build_tests, controllers_for
-from sim.backends import add_backend_arguments, make_backend
-from sim.commands import UsageError, git_commit, prepare_output
 
 SUITE_VERSION = 2
 MAX_SEEDS = 1_000
@@ -322,7 +322,7 @@ def load_cached(tasks: list[Task], out: Path) -> tuple[dict[str, dict], list[Tas
 
 
 def execute(tasks: list[Task], out: Path, backend) -> dict[str, dict]:
-    """Run the tasks not yet cached on ``backend`` (:mod:`sim.backends`), with a progress
+    """Run the tasks not yet cached on ``backend`` (:mod:`harness.executors`), with a progress
     bar; returns all rows.
 
     Ctrl-C (KeyboardInterrupt) or a failed run stops the workers at once (queued runs are

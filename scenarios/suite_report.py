@@ -202,7 +202,7 @@ def _means(rows: list[dict], metric: str, by_variant: bool = False) -> dict:
 def study_checkpoints() -> list[Path]:
     """The shipped folders of every training seed of the study's agents (flat-trained
     versions left out)."""
-    from learning.integrity import AGENT_DIR
+    from learning.deploy.integrity import AGENT_DIR
 
     names = [n for a in registry.AGENTS for n in (a, *(f"{a}_{v}" for v in SEED_VERSIONS))]
     return [AGENT_DIR / n for n in names if (AGENT_DIR / n / "manifest.json").is_file()]
@@ -211,7 +211,7 @@ def study_checkpoints() -> list[Path]:
 def learning_curves(figures: Path) -> tuple[str, list[Path]]:
     """The sample-efficiency table and the learning-curve figures (one per family) of the
     shipped training seeds (:mod:`learning.curves`)."""
-    from learning.curves import format_table, load_run, plot_families, sample_efficiency
+    from learning.training.curves import format_table, load_run, plot_families, sample_efficiency
 
     runs = [load_run(folder) for folder in study_checkpoints()]
     if not runs:

@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from learning.config import load_run_config
-from learning.integrity import AGENT_DIR
+from learning.deploy.integrity import AGENT_DIR
 from scenarios import ablation, suite
 from scenarios.experiment import code_fingerprint
 from scenarios.suite_plan import build_tests

@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from controllers import registry
-from learning.algorithms import AGENTS, get_spec
+from learning.algos.table import AGENTS, get_spec
 from learning.config import TrainSettings
-from learning.controller import AGENT_DIR, LearnedController
-from learning.evaluation import (
+from learning.deploy.controller import AGENT_DIR, LearnedController
+from learning.training.evaluation import (
     TrackingEvalCallback,
     action_modes,
     evaluate,

@@ -17,11 +17,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from learning import sweep, tune
+from harness.commands import UsageError
+from harness.executors import RAY_MISSING, make_backend
 from learning.config import load_run_config
+from learning.training import sweep, tune
 from scenarios import suite
-from sim.backends import RAY_MISSING, make_backend
-from sim.commands import UsageError
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = {

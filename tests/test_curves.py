@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from learning.curves import (
+from learning.training.curves import (
     CurveError,
     aggregate,
     band,

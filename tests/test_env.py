@@ -13,10 +13,10 @@ import pytest
 
 import learning
 from controllers.base import ControllerInput
-from learning.controller import LearnedController
-from learning.env import EnvConfig, SSMRTrackingEnv, TrainingDistribution
-from learning.observations import ObservationConfig, build_observation
-from learning.reward import TERMS, RewardConfig, reward_terms
+from learning.deploy.controller import LearnedController
+from learning.env.observations import ObservationConfig, build_observation
+from learning.env.reward import TERMS, RewardConfig, reward_terms
+from learning.env.single import EnvConfig, SSMRTrackingEnv, TrainingDistribution
 from plant.angles import wrap_angle
 from plant.params import Geometry, InputLimits
 from plant.terrain import SlipPatch, wheel_slip

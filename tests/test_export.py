@@ -1,7 +1,7 @@
 """ONNX exports of the shipped agents: onnxruntime acts as torch does, and the files say how.
 
 The check that matters: for every shipped agent, the exported ``policy.onnx`` run by
-:class:`learning.onnx_policy.OnnxPolicy` gives torch's deterministic action within 1e-5 on
+:class:`learning.deploy.onnx_runtime.OnnxPolicy` gives torch's deterministic action within 1e-5 on
 1,000 observations recorded in the training environment with the agent itself acting (two
 episodes, so a recurrent agent's memory is also cleared once in the middle), each runtime
 carrying its own memory. Then: the scenario CLI's ``--runtime onnx`` reproduces the torch
@@ -22,13 +22,13 @@ import sys
 import numpy as np
 import pytest
 
-from learning.algorithms import AGENTS
+from learning.algos.table import AGENTS
 from learning.config import load_run_config
-from learning.controller import AGENT_DIR, CheckpointError, LearnedController
-from learning.env import SSMRTrackingEnv
-from learning.integrity import record as record_integrity
-from learning.observations import ObservationConfig, build_observation, observation_entries
-from learning.onnx_policy import ONNX_NAME, ExportError, OnnxPolicy, require, sidecar_path
+from learning.deploy.controller import AGENT_DIR, CheckpointError, LearnedController
+from learning.deploy.integrity import record as record_integrity
+from learning.deploy.onnx_runtime import ONNX_NAME, ExportError, OnnxPolicy, require, sidecar_path
+from learning.env.observations import ObservationConfig, build_observation, observation_entries
+from learning.env.single import SSMRTrackingEnv
 from plant.params import InputLimits
 
 SHIPPED = list(AGENTS)
@@ -140,7 +140,7 @@ def test_observation_entries_give_each_entry_its_quantity_and_scale(layout):
 @deploy
 def test_export_command_rebuilds_the_shipped_recurrent_ppo_graph(tmp_path, capsys):
     """A fresh export of ppo_lstm (the graph with the most inputs) acts as the shipped file."""
-    from learning.export import main
+    from learning.deploy.export import main
 
     out = tmp_path / "ppo_lstm.onnx"
     assert main(["--agent", "ppo_lstm", "--out", str(out)]) == 0
@@ -164,7 +164,7 @@ def test_export_command_rebuilds_the_shipped_recurrent_ppo_graph(tmp_path, capsy
 @deploy
 @pytest.mark.parametrize("name", SHIPPED)
 def test_every_shipped_export_is_what_the_exporter_makes_now(name, tmp_path):
-    from learning.export import export_checkpoint
+    from learning.deploy.export import export_checkpoint
 
     onnx_path, _ = export_checkpoint(AGENT_DIR / name, tmp_path / "p.onnx", expect_agent=name)
     observations, starts, torch_actions = record(name, steps=300)
@@ -186,7 +186,7 @@ def test_every_shipped_export_is_what_the_exporter_makes_now(name, tmp_path):
     ],
 )
 def test_export_command_bad_input_is_one_line_and_exit_2(argv, message, capsys):
-    from learning.export import main
+    from learning.deploy.export import main
 
     assert main(argv) == 2
     err = capsys.readouterr().err
@@ -272,7 +272,7 @@ def test_the_exported_policy_rejects_what_it_cannot_do():
 def test_the_onnx_runtime_needs_no_torch():
     code = (
         "import sys, numpy as np\n"
-        "from learning.controller import AGENT_DIR, LearnedController\n"
+        "from learning.deploy.controller import AGENT_DIR, LearnedController\n"
         "for name in ('td3_lstm', 'ppo_lstm', 'sac'):\n"
         "    c = LearnedController.from_checkpoint(AGENT_DIR / name, runtime='onnx')\n"
         "    obs = np.zeros((1, c.observation.size), np.float32)\n"

@@ -20,10 +20,10 @@ import pytest
 import yaml
 
 from controllers import registry
-from learning.algorithms import get_spec
+from learning.algos.table import get_spec
 from learning.config import load_run_config
-from learning.controller import AGENT_DIR, CheckpointError, LearnedController
-from learning.integrity import (
+from learning.deploy.controller import AGENT_DIR, CheckpointError, LearnedController
+from learning.deploy.integrity import (
     TRUST_ENV,
     integrity_record,
     main,
@@ -164,7 +164,7 @@ def test_an_interrupted_atomic_write_leaves_the_old_file_whole(tmp_path, monkeyp
     def interrupted(source, destination):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("learning.integrity.os.replace", interrupted)
+    monkeypatch.setattr("learning.deploy.integrity.os.replace", interrupted)
     with pytest.raises(KeyboardInterrupt):
         write_atomic(target, "new")
     assert target.read_text() == "old"

@@ -15,7 +15,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Lowest first: a package may import only packages before it in this tuple.
-LAYERS = ("plant", "analysis", "controllers", "sim", "learning", "scenarios")
+LAYERS = ("harness", "plant", "analysis", "controllers", "sim", "learning", "scenarios")
 
 
 def _modules(package: str) -> list[Path]:
@@ -140,7 +140,7 @@ def test_the_walk_finds_lazy_and_relative_imports_but_not_registry_strings():
     counts, a ``"module:attr"`` string does not."""
     source = (
         "import plant.params\n"
-        "ENTRY = 'learning.controller:td3'\n"
+        "ENTRY = 'learning.deploy.controller:td3'\n"
         "def f():\n"
         "    from scenarios.cli import run_cli\n"
         "    from ..analysis import trace\n"
@@ -152,3 +152,48 @@ def test_the_walk_finds_lazy_and_relative_imports_but_not_registry_strings():
         "controllers.analysis",
         "controllers.sub",
     }
+
+
+#: The rooms of ``learning/``, lowest first; the command modules at its top sit above all.
+LEARNING_ROOMS = ("env", "algos", "config", "deploy", "training")
+LEARNING_COMMANDS = ("train", "export", "tune", "sweep", "curves", "evaluation", "integrity")
+
+
+def _learning_room(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "__init__"
+
+
+def test_learning_is_laid_out_in_rooms_and_commands():
+    """``learning/`` holds its rooms, the shared config and one thin module per command."""
+    top = {p.stem for p in (ROOT / "learning").glob("*.py")}
+    assert top == {"__init__", "config", *LEARNING_COMMANDS}
+    for room in LEARNING_ROOMS[:2] + LEARNING_ROOMS[3:]:
+        assert (ROOT / "learning" / room / "__init__.py").is_file(), room
+    for command in LEARNING_COMMANDS:
+        assert len((ROOT / "learning" / f"{command}.py").read_text().splitlines()) <= 10, command
+
+
+@pytest.mark.parametrize("room", LEARNING_ROOMS)
+def test_no_learning_room_imports_one_above_it(room):
+    below = set(LEARNING_ROOMS[: LEARNING_ROOMS.index(room)])
+    upward = {
+        f"{_module_name(path)} imports {name}"
+        for path in _modules("learning")
+        if _learning_room(_module_name(path)) == room
+        for name in _imported(path)
+        if name.startswith("learning.") and _learning_room(name) not in below | {room}
+    }
+    assert not upward, f"learning.{room} may import only {sorted(below)}: " + "; ".join(
+        sorted(upward)
+    )
+
+
+def test_harness_imports_no_other_package():
+    used = {
+        name
+        for path in _modules("harness")
+        for name in _imported(path)
+        if name.split(".")[0] in LAYERS and name.split(".")[0] != "harness"
+    }
+    assert not used, sorted(used)

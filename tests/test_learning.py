@@ -13,11 +13,11 @@ import yaml
 
 from controllers import registry
 from controllers.base import ControllerInput
-from learning.algorithms import AGENTS, UnknownAgentError, get_spec
+from learning.algos.table import AGENTS, UnknownAgentError, get_spec
 from learning.config import ConfigError, load_run_config, parse_run_config
-from learning.controller import CheckpointError, LearnedController
-from learning.integrity import record
-from learning.train import main
+from learning.deploy.controller import CheckpointError, LearnedController
+from learning.deploy.integrity import record
+from learning.training.train import main
 from sim.references import Lemniscate, initial_state
 
 MLP_AGENTS = ["ppo", "ddpg", "td3", "sac"]

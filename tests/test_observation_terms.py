@@ -9,9 +9,8 @@ import pytest
 
 from controllers import registry
 from controllers.base import ControllerInput
-from learning.controller import LearnedController
-from learning.env import EnvConfig, SSMRTrackingEnv, TrainingDistribution
-from learning.observations import (
+from learning.deploy.controller import LearnedController
+from learning.env.observations import (
     CORRECTION_SIZE,
     ObservationBuilder,
     ObservationConfig,
@@ -19,6 +18,7 @@ from learning.observations import (
     ekf_correction,
     reference_sampler,
 )
+from learning.env.single import EnvConfig, SSMRTrackingEnv, TrainingDistribution
 from plant.interface import Plant, PlantConfig
 from plant.params import InputLimits, ModelParams
 from plant.terrain import Terrain

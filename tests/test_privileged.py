@@ -13,12 +13,12 @@ import yaml
 from stable_baselines3.common.env_util import make_vec_env
 
 from controllers.base import ControllerInput
-from learning.algorithms import AGENTS, get_spec
-from learning.controller import LearnedController
-from learning.env import EnvConfig, SSMRTrackingEnv
-from learning.observations import PRIVILEGED_SIZE, ObservationConfig
-from learning.recurrent.history import to_torch
-from learning.train import main
+from learning.algos.recurrent.history import to_torch
+from learning.algos.table import AGENTS, get_spec
+from learning.deploy.controller import LearnedController
+from learning.env.observations import PRIVILEGED_SIZE, ObservationConfig
+from learning.env.single import EnvConfig, SSMRTrackingEnv
+from learning.training.train import main
 from sim.references import Lemniscate, initial_state
 
 OBSERVATION = ObservationConfig(ekf_correction=True, privileged_critic=True)

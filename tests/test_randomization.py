@@ -11,9 +11,8 @@ import numpy as np
 import pytest
 
 from learning.config import ConfigError, load_run_config, parse_run_config, save_run_config
-from learning.env import EnvConfig, SSMRTrackingEnv
-from learning.observations import ObservationConfig
-from learning.randomization import (
+from learning.env.observations import ObservationConfig
+from learning.env.randomization import (
     DISTRIBUTIONS,
     PATCH_FIELDS,
     RandomizationConfig,
@@ -21,6 +20,7 @@ from learning.randomization import (
     draw_episode_conditions,
     scaled_sensors,
 )
+from learning.env.single import EnvConfig, SSMRTrackingEnv
 from plant.params import ModelParams
 from plant.sensors import SensorConfig
 from plant.terrain import PRESETS, Terrain

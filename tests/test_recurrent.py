@@ -20,12 +20,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import set_random_seed
 
-from learning.algorithms import get_spec
+from learning.algos.recurrent.history import History, HistoryState, empty_state, push
+from learning.algos.recurrent.networks import DeterministicActor, QCritics
+from learning.algos.recurrent.replay import HistoryReplayBuffer
+from learning.algos.table import get_spec
 from learning.config import load_run_config, parse_run_config
-from learning.env import EnvConfig, SSMRTrackingEnv
-from learning.recurrent.history import History, HistoryState, empty_state, push
-from learning.recurrent.networks import DeterministicActor, QCritics
-from learning.recurrent.replay import HistoryReplayBuffer
+from learning.env.single import EnvConfig, SSMRTrackingEnv
 
 th.set_num_threads(1)  # one core per process (two threads on a shared core spin and crawl)
 
@@ -398,7 +398,7 @@ class _MaskVelocity(gym.ObservationWrapper):
 def _pendulum_return(window: int, steps: int = 12_000) -> float:
     from stable_baselines3.common.noise import NormalActionNoise
 
-    from learning.recurrent.offpolicy import RecurrentTD3
+    from learning.algos.recurrent.offpolicy import RecurrentTD3
 
     env = _MaskVelocity(gym.make("Pendulum-v1"))
     model = RecurrentTD3(

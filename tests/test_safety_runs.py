@@ -410,7 +410,7 @@ def _reciprocal(x: float) -> float:
 def test_a_failed_local_map_restores_the_ctrl_c_handler():
     """The pool's cleanup ignores a second Ctrl-C; afterwards this process (and every child
     it starts, which inherits an ignored SIGINT) must take Ctrl-C again."""
-    from sim.backends import LocalBackend
+    from harness.executors import LocalBackend
 
     before = signal.getsignal(signal.SIGINT)
     with pytest.raises(ZeroDivisionError):

@@ -16,8 +16,8 @@ import pytest
 
 from controllers import registry
 from learning.config import load_run_config
-from learning.controller import AGENT_DIR
-from learning.evaluation import evaluate
+from learning.deploy.controller import AGENT_DIR
+from learning.training.evaluation import evaluate
 
 #: Every agent, each shipped in its three training seeds and its flat-trained version.
 REGISTERED = registry.names(kind="learned", versions=True)

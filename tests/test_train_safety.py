@@ -14,12 +14,18 @@ from pathlib import Path
 
 import pytest
 
-from learning.controller import AGENT_DIR, LearnedController
-from learning.integrity import verify
-from learning.run_folder import MARKER, STAGED_MODEL, claim_workdir, default_workdir, read_marker
-from learning.train import main
-from learning.trainer import Trainer
-from sim.commands import UsageError
+from harness.commands import UsageError
+from learning.deploy.controller import AGENT_DIR, LearnedController
+from learning.deploy.integrity import verify
+from learning.training.run_folder import (
+    MARKER,
+    STAGED_MODEL,
+    claim_workdir,
+    default_workdir,
+    read_marker,
+)
+from learning.training.train import main
+from learning.training.trainer import Trainer
 from tests.test_learning import _tiny_config
 
 

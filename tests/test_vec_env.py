@@ -13,12 +13,12 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 
 import learning  # noqa: F401  (registers SSMRTracking-v0)
-from learning.env import EnvConfig, SSMRTrackingEnv
-from learning.observations import ObservationConfig
-from learning.randomization import resolve
-from learning.train import main
-from learning.vec_env import BatchedVecEnv
-from learning.vector_env import SSMRTrackingVectorEnv
+from learning.env.observations import ObservationConfig
+from learning.env.randomization import resolve
+from learning.env.sb3_vec import BatchedVecEnv
+from learning.env.single import EnvConfig, SSMRTrackingEnv
+from learning.env.vector import SSMRTrackingVectorEnv
+from learning.training.train import main
 
 #: 10-s episodes (100 steps), randomized conditions (the ground switching within the
 #: episode), both observation options.

@@ -9,7 +9,7 @@ train:
   vec_backend: batched
   eval_freq: 50000
 env:
-  # ROBUST: issue 11's training distribution, drawn per episode (learning/randomization.py):
+  # ROBUST: issue 11's training distribution, drawn per episode (learning/env/randomization.py):
   # ground with slip and yaw slip U[0, 0.35], drift U[-0.05, 0.05] m/s, rolling resistance
   # U[0, 0.2] m/s^2, unevenness U[0, 0.4] m/s^2, in half the episodes a switch to a second
   # draw at U[5, 55] s; true b1, b2 each x U[0.75, 1.35], b4, b6 each x U[0.85, 1.15];

@@ -13,7 +13,7 @@ train:
   vec_backend: batched
   eval_freq: 16000
 env:
-  # ROBUST: issue 11's training distribution, drawn per episode (learning/randomization.py):
+  # ROBUST: issue 11's training distribution, drawn per episode (learning/env/randomization.py):
   # ground with slip and yaw slip U[0, 0.35], drift U[-0.05, 0.05] m/s, rolling resistance
   # U[0, 0.2] m/s^2, unevenness U[0, 0.4] m/s^2, in half the episodes a switch to a second
   # draw at U[5, 55] s; true b1, b2 each x U[0.75, 1.35], b4, b6 each x U[0.85, 1.15];
@@ -47,7 +47,7 @@ algorithm:
   # agent's dense layers kept, the shipped zip (weights, targets, Adam state) stays under
   # 400 kB; a 32-unit LSTM with a [32] critic learned slower
   # ROBUST: a 1.6-s window. The EKF correction's slip bias is about half its per-step
-  # noise (learning/observations.py), so averaging L steps gives 0.5 sqrt(L) noise stds:
+  # noise (learning/env/observations.py), so averaging L steps gives 0.5 sqrt(L) noise stds:
   # 1.4 at 8, 2 at 16, 2.8 at 32 steps (ablation: docs/results.md).
   window: 16
   lstm_hidden: 16

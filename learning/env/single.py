@@ -2,14 +2,14 @@
 
 One step is one 0.1-s control period of :class:`plant.interface.Plant` with the EKF in the
 loop. Each reset draws the episode's ground, true model parameters and sensor noise from
-``EnvConfig.randomization`` (:func:`learning.randomization.draw_episode_conditions`; the
+``EnvConfig.randomization`` (:func:`learning.env.randomization.draw_episode_conditions`; the
 default ``"flat"``, paper 7.3, is the ``terrain`` preset with the nominal model and sensors
 every episode, ``"randomized"`` is issue 11's distribution) and rebuilds the plant when they
 changed. The action ``a`` in [-1, 1]^2 becomes the input ``u = (a_0 v_max, a_1 omega_max)``
 (m/s, rad/s) of the nominal input limits. The observation is built from the EKF estimate by
-:class:`learning.observations.ObservationBuilder` (the privileged critic's slots, if any,
-filled by :func:`learning.observations.privileged_terms`); the reward is
-:func:`learning.reward.reward_terms` of the true state, every term in ``info``.
+:class:`learning.env.observations.ObservationBuilder` (the privileged critic's slots, if any,
+filled by :func:`learning.env.observations.privileged_terms`); the reward is
+:func:`learning.env.reward.reward_terms` of the true state, every term in ``info``.
 
 Episodes (paper 7.3, :class:`TrainingDistribution`): a lemniscate scaled by U[0.75, 1.25]
 and shifted by up to 25 % of its amplitude per axis, entered at a random phase; the robot
@@ -34,20 +34,20 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 
-from learning.observations import (
+from learning.env.observations import (
     ObservationBuilder,
     ObservationConfig,
     privileged_terms,
     reference_sampler,
 )
-from learning.randomization import (
+from learning.env.randomization import (
     EpisodeConditions,
     RandomizationConfig,
     draw_episode_conditions,
     plant_config,
     resolve,
 )
-from learning.reward import RewardConfig, potential, reward_terms
+from learning.env.reward import RewardConfig, potential, reward_terms
 from plant.interface import Plant, PlantConfig
 from plant.params import ModelParams
 from plant.terrain import Terrain
@@ -126,7 +126,7 @@ class EnvConfig:
     estimator : {"ekf", "oracle"}
         What the observation is built from ("oracle" only as an ablation).
     randomization : str or RandomizationConfig
-        Per-episode conditions: a name of :data:`learning.randomization.DISTRIBUTIONS`
+        Per-episode conditions: a name of :data:`learning.env.randomization.DISTRIBUTIONS`
         ("flat", the default and the paper's, or "randomized") or the ranges themselves
         (a mapping in YAML); stored resolved, so a saved config holds the ranges.
     """

@@ -1,12 +1,12 @@
 """The training loop behind ``python -m learning.train``: build or resume, learn, evaluate.
 
-:class:`Trainer` drives any :class:`learning.algorithms.AgentSpec` through the SB3 model
+:class:`Trainer` drives any :class:`learning.algos.table.AgentSpec` through the SB3 model
 protocol only (``learn``, ``save``, ``num_timesteps``, ``predict`` via the evaluation, and
 ``save_replay_buffer``/``load_replay_buffer`` where the model has them), so the eight
 agents share it unchanged. See :mod:`learning.train` for the files it writes.
 
 Publication. The evaluation callback saves a new best model to
-:data:`learning.run_folder.STAGED_MODEL`; once that file is complete the trainer renames it
+:data:`learning.training.run_folder.STAGED_MODEL`; once that file is complete the trainer renames it
 to ``model.zip`` (``os.replace``, so the previous agent is never missing), writes the config
 beside it the same way, then ``manifest.json`` with the sha256 of both and of the working
 folder's pickles (:meth:`Trainer._publish`, :meth:`Trainer._write_manifest`). Until the first
@@ -25,13 +25,13 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from learning.algorithms import get_spec
+from harness.commands import git_commit
+from learning.algos.table import get_spec
 from learning.config import RunConfig, save_run_config, to_dict
-from learning.env import SSMRTrackingEnv
-from learning.evaluation import TrackingEvalCallback, durations, evaluate_action_modes
-from learning.integrity import integrity_record, write_atomic
-from learning.run_folder import STAGED_MODEL, relative_workdir, resume_hashes
-from sim.commands import git_commit
+from learning.deploy.integrity import integrity_record, write_atomic
+from learning.env.single import SSMRTrackingEnv
+from learning.training.evaluation import TrackingEvalCallback, durations, evaluate_action_modes
+from learning.training.run_folder import STAGED_MODEL, relative_workdir, resume_hashes
 
 
 class Trainer:
@@ -134,7 +134,7 @@ class Trainer:
             ),
         )
         if self.config.train.vec_backend == "batched":
-            from learning.vec_env import BatchedVecEnv
+            from learning.env.sb3_vec import BatchedVecEnv
 
             return BatchedVecEnv(self.config.train.n_envs, cfg, seed=seed)
         return make_vec_env(

@@ -18,14 +18,14 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from learning.recurrent.history import DEFAULT_WINDOW, History
+from learning.algos.recurrent.history import DEFAULT_WINDOW, History
 
 
 class HistoryReplayBuffer(ReplayBuffer):
     """SB3 replay buffer whose samples carry history windows of length ``window``.
 
     ``sample`` returns a :class:`ReplayBufferSamples` whose ``observations`` and
-    ``next_observations`` are :class:`~learning.recurrent.history.History` batches
+    ``next_observations`` are :class:`~learning.algos.recurrent.history.History` batches
     (``steps`` of shape (B, L, obs_dim + act_dim), ``lengths`` of shape (B,)); actions,
     rewards and dones are SB3's (B, act_dim), (B, 1), (B, 1). Time-limit truncations do
     not count as terminal, as in SB3.

@@ -2,7 +2,7 @@
 
 With ``env.observation.privileged_critic`` the observation is ``[o_actor, o_priv]``: the
 last ``privileged_dim`` entries are what only the simulator knows
-(:func:`learning.observations.privileged_terms`). Every policy here gives its actor an
+(:func:`learning.env.observations.privileged_terms`). Every policy here gives its actor an
 :class:`ActorView`, which multiplies the observation by the mask ``m = [1, ..., 1, 0, ...,
 0]`` (``privileged_dim`` zeros), and its critic the whole vector. The actor's output is then
 a function of ``o_actor`` alone (its first layer's weights on the masked entries get zero

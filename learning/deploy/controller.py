@@ -1,7 +1,7 @@
 """Learned controllers: a trained agent behind the controller contract.
 
 :class:`LearnedController` turns each :class:`controllers.base.ControllerInput` into the
-observation the agent was trained on (:func:`learning.observations.build_observation`, the
+observation the agent was trained on (:func:`learning.env.observations.build_observation`, the
 same function the environment calls, with the previous action it applied), asks
 ``model.predict(obs, state, episode_start, deterministic=True)`` for a normalised action
 ``a`` in [-1, 1]^2 and returns ``u = (a_0 v_max, a_1 omega_max)``. A recurrent agent's
@@ -12,11 +12,11 @@ True on the first call after ``reset`` (exactly as during training), and cleared
 A checkpoint is a folder holding ``model.zip`` and the run's ``config.yaml`` (which names
 the agent and the observation layout), or the path of a zip with ``config.yaml`` beside it.
 The shipped agents live in ``learning/agents/<name>/``; the registry's factories
-(``learning.controller:ppo``, ``:td3``, ..., one per learned name of the registry) load
+(``learning.deploy.controller:ppo``, ``:td3``, ..., one per learned name of the registry) load
 them, or ``checkpoint=`` instead. torch is imported only when a checkpoint is loaded.
 ``runtime="onnx"`` runs the checkpoint's exported ``policy.onnx`` (:mod:`learning.export`)
 through onnxruntime instead, with the same ``predict`` protocol
-(:class:`learning.onnx_policy.OnnxPolicy`) and without torch; the observation layout
+(:class:`learning.deploy.onnx_runtime.OnnxPolicy`) and without torch; the observation layout
 then comes from the export's sidecar, whose checksums tie it to the folder's
 ``model.zip`` and ``config.yaml``.
 
@@ -35,10 +35,10 @@ import numpy as np
 
 from controllers import registry
 from controllers.base import ControllerInput
-from learning.algorithms import UnknownAgentError, get_spec
+from learning.algos.table import UnknownAgentError, get_spec
 from learning.config import ConfigError, load_run_config
-from learning.integrity import AGENT_DIR, CheckpointError, notify_untrusted, verify
-from learning.observations import ObservationBuilder, reference_sampler
+from learning.deploy.integrity import AGENT_DIR, CheckpointError, notify_untrusted, verify
+from learning.env.observations import ObservationBuilder, reference_sampler
 
 RUNTIMES = ("torch", "onnx")
 
@@ -67,11 +67,11 @@ class LearnedController:
     ----------
     model : object
         Anything with ``predict(obs, state, episode_start, deterministic)`` (see
-        :mod:`learning.algorithms`).
-    observation : learning.observations.ObservationConfig
+        :mod:`learning.algos.table`).
+    observation : learning.env.observations.ObservationConfig
         The layout the agent was trained on.
     name : str
-        The agent (``td3``, ``sac_lstm``: :data:`learning.algorithms.AGENTS`), kept as
+        The agent (``td3``, ``sac_lstm``: :data:`learning.algos.table.AGENTS`), kept as
         ``agent``; ``name`` is what traces and tables call the controller, and a registry
         version (``td3_seed1``) renames it so.
     deterministic : bool
@@ -81,7 +81,7 @@ class LearnedController:
         seeded by ``reset(seed)`` and swapped in only around ``predict``, so a run is
         reproducible for its seed and leaves the global torch stream as it was.
 
-    The observation is built by :class:`learning.observations.ObservationBuilder`, reset with
+    The observation is built by :class:`learning.env.observations.ObservationBuilder`, reset with
     the controller, so layouts with ``ekf_correction`` terms (which need the previous
     estimate) are built exactly as the environment builds them.
     """
@@ -205,7 +205,7 @@ def freeze_for_inference(policy) -> None:
 
 def _load_onnx(folder: Path, expect_agent: str | None):
     """(OnnxPolicy, observation config, agent name) of a checkpoint's fresh export."""
-    from learning.onnx_policy import ExportError, OnnxPolicy
+    from learning.deploy.onnx_runtime import ExportError, OnnxPolicy
 
     try:
         policy = OnnxPolicy.from_checkpoint(folder, expect_agent)
@@ -252,11 +252,11 @@ class ShippedAgent:
 
 
 def __getattr__(name: str) -> ShippedAgent:
-    """``learning.controller.<name>``: the registry factory of each learned controller and
+    """``learning.deploy.controller.<name>``: the registry factory of each learned controller and
     of each version of one.
 
     The registry names them (``registry.names(kind="learned", versions=True)``, entry
-    points ``"learning.controller:<name>"``); this module keeps no second list.
+    points ``"learning.deploy.controller:<name>"``); this module keeps no second list.
     """
     if name in registry.names(kind="learned", versions=True):
         return ShippedAgent(name)

@@ -12,7 +12,7 @@ ran them, and a run interrupted on one can be resumed on the other.
 - :class:`RayBackend`: one Ray task per run (``num_cpus=1``) on the cluster at
   ``address`` (or ``RAY_ADDRESS``; neither: a head started in this process on this
   machine). Ray is the optional extra ``[cluster]``; without it :func:`make_backend`
-  raises a :class:`~sim.commands.UsageError` that names the extra.
+  raises a :class:`~harness.commands.UsageError` that names the extra.
 
 Each worker should call ``torch.set_num_threads(1)`` itself (the task functions of the
 suite and the sweep do), so that ``N`` tasks use ``N`` cores.
@@ -27,7 +27,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 
-from sim.commands import UsageError
+from harness.commands import UsageError
 
 BACKENDS = ("local", "ray")
 RAY_MISSING = 'Ray is not installed: install the cluster extra, pip install -e ".[cluster]"'

@@ -4,7 +4,7 @@ A policy holds an actor, ``n_critics`` critics and their targets with the attrib
 SB3's TD3/DDPG/SAC expect (``actor``, ``actor_target``, ``critic``, ``critic_target``, each
 with an ``optimizer``), so those algorithms train it unchanged. What differs from SB3's
 MLP policies is the observation the networks take (a
-:class:`~learning.recurrent.history.History` window, not one observation) and ``predict``,
+:class:`~learning.algos.recurrent.history.History` window, not one observation) and ``predict``,
 which carries that window in its ``state`` between calls.
 """
 
@@ -22,8 +22,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from learning.privileged import actor_mask
-from learning.recurrent.history import (
+from learning.algos.privileged import actor_mask
+from learning.algos.recurrent.history import (
     DEFAULT_WINDOW,
     History,
     HistoryState,
@@ -31,7 +31,7 @@ from learning.recurrent.history import (
     push,
     to_torch,
 )
-from learning.recurrent.networks import DeterministicActor, QCritics, SquashedGaussianActor
+from learning.algos.recurrent.networks import DeterministicActor, QCritics, SquashedGaussianActor
 
 
 class RecurrentPolicy(BasePolicy):
@@ -53,7 +53,7 @@ class RecurrentPolicy(BasePolicy):
         Number of Q networks (2 for TD3/SAC, 1 for DDPG).
     privileged_dim : int
         Trailing observation entries only the critics read (0: none); the actor's encoder
-        masks them out of every step (:mod:`learning.privileged`).
+        masks them out of every step (:mod:`learning.algos.privileged`).
     activation_fn : nn.Module class
         Activation of the dense layers.
     optimizer_class, optimizer_kwargs

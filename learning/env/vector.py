@@ -9,12 +9,13 @@
     obs, info = envs.reset(seed=0)                  # env k: the single env's reset(seed=0 + k)
     obs, reward, terminated, truncated, info = envs.step(actions)   # actions (64, 2)
 
-Env k is :class:`learning.env.SSMRTrackingEnv` with its own random stream (seed ``s + k``
+Env k is :class:`learning.env.single.SSMRTrackingEnv` with its own random stream (seed ``s + k``
 for ``reset(seed=s)``), its own heading curriculum, episode conditions
-(:func:`learning.randomization.draw_episode_conditions`), reference and start state
-(:func:`learning.env.draw_reference`, :func:`learning.env.start_state`), drawn in the single
-env's order; the N robots are one :class:`plant.batch.BatchPlant` (robot k reproduces
-``Plant`` to rounding, about 1e-12 per step: NumPy's vectorised cos/sin are not libm's).
+(:func:`learning.env.randomization.draw_episode_conditions`), reference and start state
+(:func:`learning.env.single.draw_reference`, :func:`learning.env.single.start_state`),
+drawn in the single env's order; the N robots are one :class:`plant.batch.BatchPlant`
+(robot k reproduces ``Plant`` to rounding, about 1e-12 per step: NumPy's vectorised
+cos/sin are not libm's).
 Observations and rewards are the single env's functions (:class:`ObservationBuilder`,
 :func:`privileged_terms`, :func:`reward_terms`) applied per robot in a Python loop: each
 robot has its own reference object, so the loop is what remains of the per-robot cost
@@ -39,10 +40,10 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from learning.env import EnvConfig, draw_reference, start_state
-from learning.observations import ObservationBuilder, privileged_terms, reference_sampler
-from learning.randomization import EpisodeConditions, draw_episode_conditions, plant_config
-from learning.reward import TERMS, potential, reward_terms
+from learning.env.observations import ObservationBuilder, privileged_terms, reference_sampler
+from learning.env.randomization import EpisodeConditions, draw_episode_conditions, plant_config
+from learning.env.reward import TERMS, potential, reward_terms
+from learning.env.single import EnvConfig, draw_reference, start_state
 from plant.batch import BatchPlant
 from plant.params import ModelParams
 from plant.terrain import WheelSlip

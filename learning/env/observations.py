@@ -1,8 +1,9 @@
 """Observation builders shared by the training environment and the learned-controller adapter.
 
-Both :class:`learning.env.SSMRTrackingEnv` and :class:`learning.controller.LearnedController`
-call :func:`build_observation`, so a policy sees exactly the same vector in training and in
-the closed-loop runs of ``sim.runner``. Every entry is built from the EKF *estimate*
+Both :class:`learning.env.single.SSMRTrackingEnv` and
+:class:`learning.deploy.controller.LearnedController` call :func:`build_observation`, so a
+policy sees exactly the same vector in training and in the closed-loop runs of
+``sim.runner``. Every entry is built from the EKF *estimate*
 ``[x, y, psi, v, omega]`` (never the true state), scaled by a stated maximum and clipped to
 [-1, 1]. Errors are reference minus actual; heading errors are wrapped to (-pi, pi].
 
@@ -247,7 +248,7 @@ def build_observation(
         if correction is None:
             raise ValueError(
                 "this observation has ekf_correction terms, which need the previous estimate: "
-                "build it with learning.observations.ObservationBuilder"
+                "build it with learning.env.observations.ObservationBuilder"
             )
         values += [float(c) / scale for c, scale in zip(correction, config.correction_scale)]
     values += [0.0] * config.privileged_size

@@ -11,7 +11,7 @@ so with a window of one step every network is a feed-forward function of
 
 An actor may be given a ``step_mask`` (float (step_dim,), ones and zeros): its encoder
 multiplies every step of the window by it before anything else, so the entries it zeroes
-(the privileged critic's, :mod:`learning.privileged`) cannot reach the action.
+(the privileged critic's, :mod:`learning.algos.privileged`) cannot reach the action.
 
 None of these modules knows about the losses: SB3's TD3/DDPG/SAC train them unchanged.
 """
@@ -24,7 +24,7 @@ import torch as th
 from stable_baselines3.common.distributions import SquashedDiagGaussianDistribution
 from torch import nn
 
-from learning.recurrent.history import History
+from learning.algos.recurrent.history import History
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
 """Clamp of the Gaussian head's log standard deviation (SB3's SAC values)."""

@@ -2,14 +2,14 @@
 
 :class:`OnnxPolicy` reads ``policy.onnx`` and its sidecar ``policy.json`` and answers
 ``predict(obs, state, episode_start, deterministic=True) -> (action, state)`` exactly as the
-torch agent does, so :class:`learning.controller.LearnedController` drives either. The
+torch agent does, so :class:`learning.deploy.controller.LearnedController` drives either. The
 memory of a recurrent agent is carried in ``state`` as torch carries it:
 
 ``feedforward`` (ppo, ddpg, td3, sac)
     ``action = f(obs)``; ``state`` stays None.
 ``history`` (ddpg_lstm, td3_lstm, sac_lstm)
-    ``state`` is the :class:`learning.recurrent.history.HistoryState` window; each call
-    pushes ``[o_t, a_{t-1}]`` into it with the same :func:`~learning.recurrent.history.push`
+    ``state`` is the :class:`learning.algos.recurrent.history.HistoryState` window; each call
+    pushes ``[o_t, a_{t-1}]`` into it with the same :func:`~learning.algos.recurrent.history.push`
     that torch uses, then ``action = f(window, length)``.
 ``lstm`` (ppo_lstm)
     ``state = (h, c)``, each (1, 1, H); ``(action, h', c') = f(obs, h, c, episode_start)``,
@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 from gymnasium import spaces
 
-from learning.integrity import sha256_file
-from learning.recurrent.history import HistoryState, empty_state, push
+from learning.algos.recurrent.history import HistoryState, empty_state, push
+from learning.deploy.integrity import sha256_file
 
 ONNX_NAME = "policy.onnx"
 """File name of a checkpoint's exported policy (beside ``model.zip``)."""
@@ -61,7 +61,7 @@ def require(module: str, purpose: str):
 
 
 class OnnxPolicy:
-    """An exported policy with the ``predict`` protocol of :mod:`learning.algorithms`.
+    """An exported policy with the ``predict`` protocol of :mod:`learning.algos.table`.
 
     Parameters
     ----------
@@ -136,8 +136,8 @@ class OnnxPolicy:
 
     @property
     def observation_config(self):
-        """The :class:`learning.observations.ObservationConfig` the policy was trained on."""
-        from learning.observations import ObservationConfig
+        """The :class:`learning.env.observations.ObservationConfig` the policy was trained on."""
+        from learning.env.observations import ObservationConfig
 
         config = dict(self.sidecar["observation"]["config"])
         return ObservationConfig(**{**config, "preview_times": tuple(config["preview_times"])})

@@ -3,11 +3,11 @@
 An algorithm x backbone split: the losses, target updates, entropy tuning, logging,
 callbacks, progress bar, ``save``/``load`` and ``predict`` are stable-baselines3's own
 TD3/DDPG/SAC; :class:`HistoryMixin` only swaps the replay buffer for
-:class:`~learning.recurrent.replay.HistoryReplayBuffer` and keeps the window of each
-training env, so the networks of :mod:`learning.recurrent.policies` get windows both when
+:class:`~learning.algos.recurrent.replay.HistoryReplayBuffer` and keeps the window of each
+training env, so the networks of :mod:`learning.algos.recurrent.policies` get windows both when
 acting and when learning. DDPG is TD3 without target smoothing, twin critics or delay, as
 SB3 does it. The hyperparameters are the MLP agents' dataclasses
-(:mod:`learning.sb3_agents`) plus the window and the LSTM size, and the critic keeps its
+(:mod:`learning.algos.sb3_agents`) plus the window and the LSTM size, and the critic keeps its
 own learning rate the same way, so an MLP agent and its LSTM variant differ only in the
 network and the data it is fed.
 """
@@ -22,11 +22,10 @@ from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 
-from learning.algorithms import AgentSpec
-from learning.recurrent.history import DEFAULT_WINDOW, HistoryState
-from learning.recurrent.policies import RecurrentSACPolicy, RecurrentTD3Policy
-from learning.recurrent.replay import HistoryReplayBuffer
-from learning.sb3_agents import (
+from learning.algos.recurrent.history import DEFAULT_WINDOW, HistoryState
+from learning.algos.recurrent.policies import RecurrentSACPolicy, RecurrentTD3Policy
+from learning.algos.recurrent.replay import HistoryReplayBuffer
+from learning.algos.sb3_agents import (
     ACTIVATIONS,
     DDPGConfig,
     OffPolicyConfig,
@@ -35,13 +34,14 @@ from learning.sb3_agents import (
     _CriticLearningRate,
     off_policy_kwargs,
 )
+from learning.algos.table import AgentSpec
 
 
 class HistoryMixin:
     """Give an SB3 off-policy algorithm a history-window replay and per-env rollout windows.
 
     The window length is ``policy_kwargs["window"]`` (default
-    :data:`~learning.recurrent.history.DEFAULT_WINDOW`), shared by policy and buffer.
+    :data:`~learning.algos.recurrent.history.DEFAULT_WINDOW`), shared by policy and buffer.
     During collection ``_rollout_state`` holds each env's window and the action actually
     applied (noise and warm-up included); it is cleared at every episode start, exactly as
     ``predict`` clears it at test time.
@@ -140,17 +140,17 @@ class MemoryConfig:
 
 @dataclass(frozen=True)
 class RecurrentDDPGConfig(MemoryConfig, DDPGConfig):
-    """:class:`~learning.sb3_agents.DDPGConfig` plus :class:`MemoryConfig`."""
+    """:class:`~learning.algos.sb3_agents.DDPGConfig` plus :class:`MemoryConfig`."""
 
 
 @dataclass(frozen=True)
 class RecurrentTD3Config(MemoryConfig, TD3Config):
-    """:class:`~learning.sb3_agents.TD3Config` plus :class:`MemoryConfig`."""
+    """:class:`~learning.algos.sb3_agents.TD3Config` plus :class:`MemoryConfig`."""
 
 
 @dataclass(frozen=True)
 class RecurrentSACConfig(MemoryConfig, SACConfig):
-    """:class:`~learning.sb3_agents.SACConfig` plus :class:`MemoryConfig`."""
+    """:class:`~learning.algos.sb3_agents.SACConfig` plus :class:`MemoryConfig`."""
 
 
 def _common_kwargs(

@@ -26,8 +26,8 @@ import shutil
 import uuid
 from pathlib import Path
 
-from learning.integrity import sha256_file, write_atomic
-from sim.commands import UsageError, prepare_output
+from harness.commands import UsageError, prepare_output
+from learning.deploy.integrity import sha256_file, write_atomic
 
 #: What the run writes to ``--out``.
 RUN_FILES = ("model.zip", "config.yaml", "manifest.json", "evaluations.csv")

@@ -1,6 +1,6 @@
 """The four LSTM agents: PPO-LSTM, DDPG-LSTM, TD3-LSTM, SAC-LSTM (paper 6.3).
 
-Modules (none is imported by ``learning``; :mod:`learning.algorithms` loads them lazily):
+Modules (none is imported by ``learning``; :mod:`learning.algos.table` loads them lazily):
 
 ``history``   the history window ``[o_k, a_{k-1}]`` and the ``push`` that builds it
 ``replay``    SB3 replay that samples transitions with episode-aware windows

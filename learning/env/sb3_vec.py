@@ -1,4 +1,4 @@
-"""Stable-Baselines3 ``VecEnv`` over :class:`learning.vector_env.SSMRTrackingVectorEnv`.
+"""Stable-Baselines3 ``VecEnv`` over :class:`learning.env.vector.SSMRTrackingVectorEnv`.
 
 ``train.vec_backend: batched`` (or ``--vec-backend batched``) trains on it: the N copies
 are one batched plant instead of SB3's ``DummyVecEnv`` of N ``Monitor``-wrapped single
@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from learning.env import EnvConfig
-from learning.vector_env import SSMRTrackingVectorEnv
+from learning.env.single import EnvConfig
+from learning.env.vector import SSMRTrackingVectorEnv
 
 #: Attributes the vector env holds one of per env (lists or arrays indexed by env).
 PER_ENV_ATTRIBUTES = ("episode_index", "conditions", "references")

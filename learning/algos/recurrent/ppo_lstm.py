@@ -6,7 +6,7 @@ state-value critic: here the actor and the critic each own an LSTM (``shared_lst
 produce the Gaussian's mean and V. Unlike the off-policy agents' windows, the hidden state
 runs over the whole episode, carried by ``predict`` and reset at each episode start; the
 rollouts are trained on as sequences cut at episode starts (sb3-contrib's recurrent buffer).
-Hyperparameters are the MLP PPO's (:class:`learning.sb3_agents.PPOConfig`). With
+Hyperparameters are the MLP PPO's (:class:`learning.algos.sb3_agents.PPOConfig`). With
 ``privileged_dim > 0`` the actor's LSTM reads the observation with the critic-only entries
 masked (:class:`AsymmetricRecurrentPolicy`), the critic's LSTM the whole of it.
 """
@@ -18,14 +18,14 @@ from dataclasses import dataclass
 from sb3_contrib import RecurrentPPO
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
-from learning.algorithms import AgentSpec
-from learning.privileged import AsymmetricActorCriticMixin
-from learning.sb3_agents import PPOConfig, ppo_kwargs
+from learning.algos.privileged import AsymmetricActorCriticMixin
+from learning.algos.sb3_agents import PPOConfig, ppo_kwargs
+from learning.algos.table import AgentSpec
 
 
 @dataclass(frozen=True)
 class RecurrentPPOConfig(PPOConfig):
-    """:class:`~learning.sb3_agents.PPOConfig` plus ``lstm_hidden``, the LSTM size (ours)."""
+    """:class:`~learning.algos.sb3_agents.PPOConfig` plus ``lstm_hidden``, the LSTM size (ours)."""
 
     lstm_hidden: int = 32
 
@@ -36,7 +36,7 @@ class RecurrentPPOConfig(PPOConfig):
 
 
 class AsymmetricRecurrentPolicy(AsymmetricActorCriticMixin, RecurrentActorCriticPolicy):
-    """sb3-contrib's LSTM policy with a privileged critic (:mod:`learning.privileged`)."""
+    """sb3-contrib's LSTM policy with a privileged critic (:mod:`learning.algos.privileged`)."""
 
 
 def build(

@@ -7,7 +7,7 @@ one learning rate; :class:`_CriticLearningRate` gives the off-policy critics the
 (Table 3). PPO trains both networks with one Adam, so it takes one rate.
 
 Every builder takes ``privileged_dim``: with it > 0 the last ``privileged_dim`` observation
-entries are the critic's alone (:mod:`learning.privileged`); with 0 the model is SB3's
+entries are the critic's alone (:mod:`learning.algos.privileged`); with 0 the model is SB3's
 ``MlpPolicy`` exactly as before.
 """
 
@@ -20,12 +20,12 @@ import torch
 from stable_baselines3 import DDPG, PPO, SAC, TD3
 from stable_baselines3.common.noise import NormalActionNoise
 
-from learning.algorithms import AgentSpec
-from learning.privileged import (
+from learning.algos.privileged import (
     AsymmetricActorCriticPolicy,
     AsymmetricSACPolicy,
     AsymmetricTD3Policy,
 )
+from learning.algos.table import AgentSpec
 
 ACTIVATIONS = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}
 

@@ -1,7 +1,7 @@
 """The table from agent name to a lazily imported :class:`AgentSpec`.
 
 An agent is anything with the stable-baselines3 model protocol that the training command,
-the evaluation callback and :class:`learning.controller.LearnedController` rely on:
+the evaluation callback and :class:`learning.deploy.controller.LearnedController` rely on:
 
 * ``learn(total_timesteps, callback=None, progress_bar=False, reset_num_timesteps=True)``
   with ``callback`` an SB3 ``BaseCallback`` (called as SB3 calls it: ``init_callback``,
@@ -15,10 +15,10 @@ the evaluation callback and :class:`learning.controller.LearnedController` rely 
 
 :class:`AgentSpec` builds and loads one: ``build(env, config, seed, tensorboard_log,
 privileged_dim=0)`` gets an SB3 ``VecEnv`` (``TrainSettings.n_envs`` Monitor-wrapped copies
-of :class:`learning.env.SSMRTrackingEnv`), the agent's frozen config dataclass instance
+of :class:`learning.env.single.SSMRTrackingEnv`), the agent's frozen config dataclass instance
 (read from the ``algorithm:`` section of the YAML, unknown keys rejected), the integer seed,
 a TensorBoard folder (or None) and how many trailing observation entries only the critic
-may read (``env.observation.privileged_size``, :mod:`learning.privileged`; 0: none);
+may read (``env.observation.privileged_size``, :mod:`learning.algos.privileged`; 0: none);
 ``load(path, env=None)`` reads a checkpoint zip written by
 ``save``. Entries are ``"module:attr"`` strings, imported only when asked for, so listing
 the agents imports no torch.
@@ -32,14 +32,14 @@ from dataclasses import dataclass
 from typing import Any
 
 AGENTS: dict[str, str] = {
-    "ppo": "learning.sb3_agents:PPO_SPEC",
-    "ddpg": "learning.sb3_agents:DDPG_SPEC",
-    "td3": "learning.sb3_agents:TD3_SPEC",
-    "sac": "learning.sb3_agents:SAC_SPEC",
-    "ppo_lstm": "learning.recurrent.ppo_lstm:SPEC",
-    "ddpg_lstm": "learning.recurrent.offpolicy:DDPG_SPEC",
-    "td3_lstm": "learning.recurrent.offpolicy:TD3_SPEC",
-    "sac_lstm": "learning.recurrent.offpolicy:SAC_SPEC",
+    "ppo": "learning.algos.sb3_agents:PPO_SPEC",
+    "ddpg": "learning.algos.sb3_agents:DDPG_SPEC",
+    "td3": "learning.algos.sb3_agents:TD3_SPEC",
+    "sac": "learning.algos.sb3_agents:SAC_SPEC",
+    "ppo_lstm": "learning.algos.recurrent.ppo_lstm:SPEC",
+    "ddpg_lstm": "learning.algos.recurrent.offpolicy:DDPG_SPEC",
+    "td3_lstm": "learning.algos.recurrent.offpolicy:TD3_SPEC",
+    "sac_lstm": "learning.algos.recurrent.offpolicy:SAC_SPEC",
 }
 
 

@@ -1,0 +1,9 @@
+"""The training environment ``SSMRTracking-v0``: what an agent sees, does and is paid.
+
+- :mod:`learning.env.single`: one robot, a Gymnasium ``Env``;
+- :mod:`learning.env.vector`: N robots on the batched plant, a Gymnasium ``VectorEnv``;
+- :mod:`learning.env.sb3_vec`: the vector env behind Stable-Baselines3's ``VecEnv``;
+- :mod:`learning.env.observations`: the observation layout, shared with the deployed controller;
+- :mod:`learning.env.reward`: the tracking reward;
+- :mod:`learning.env.randomization`: the per-episode ground, model and sensor draws.
+"""

@@ -1,0 +1,286 @@
+"""Learning curves and sample efficiency over training seeds (the paper's Fig. 7 and its
+episodes-to-convergence row).
+
+Usage::
+
+    python -m learning.curves runs/td3-seed0 runs/td3-seed1 runs/td3_lstm-seed0 ... \\
+        --out docs/figures/curves
+
+A run folder is what ``python -m learning.train --out DIR`` writes: ``manifest.json`` (the
+agent, its seed and its config, whose ``train`` section holds the tracking targets) and
+``evaluations.csv``, one row per periodic evaluation (``steps``: environment steps;
+``episodes``: training episodes completed; ``wall_s``: training wall time, s, the periodic
+evaluations included; ``mean_episode_reward`` over the episodes since the previous row;
+``lemniscate_pos_rmse``, ``square_pos_rmse``: worst evaluation seed, m). Columns that an
+older run lacks read as nan.
+
+Curves (:func:`aggregate`): each run's column is interpolated linearly onto the union of the
+runs' step counts, inside that run's own range only (never extrapolated); at each step the
+curve is the mean over the runs that cover it and the band its 95 % confidence interval,
+``mean +- t_{0.975, n-1} s / sqrt(n)`` (Student t, s the sample standard deviation over the
+n training seeds; no band where n < 2). :func:`plot_families` draws one figure per family
+(MLP, LSTM: ``AgentSpec.recurrent``), one line and band per agent.
+
+Sample efficiency (:func:`time_to_target`, :func:`sample_efficiency`): a run reaches the
+nominal targets at its first row with ``lemniscate_pos_rmse <= target_lemniscate`` and
+``square_pos_rmse <= target_square``; the table gives, per agent, how many seeds reached
+them and the mean and 95 % interval (as above) of the steps, episodes and wall time that
+took, over the seeds that did.
+
+Bad input (a folder without those files, a malformed file) prints ``error: ...`` and exits
+with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from learning.algos.table import AGENTS, get_spec
+
+CURVES = {
+    "mean_episode_reward": "mean episode reward",
+    "lemniscate_pos_rmse": "lemniscate pos_rmse (m)",
+    "square_pos_rmse": "square pos_rmse (m)",
+}
+"""The plotted columns of ``evaluations.csv`` and their axis labels."""
+
+COLUMNS = ("steps", "episodes", "wall_s", *CURVES)
+
+
+class CurveError(ValueError):
+    """A run folder that cannot be read; the message says which and why."""
+
+
+@dataclass(frozen=True)
+class Run:
+    """One training run's history.
+
+    Attributes
+    ----------
+    folder : Path
+    agent : str
+    seed : int
+    targets : (float, float)
+        Position-RMSE targets on the lemniscate and the square, m.
+    history : dict of str to ndarray
+        Each column of :data:`COLUMNS` over the rows (nan where missing).
+    """
+
+    folder: Path
+    agent: str
+    seed: int
+    targets: tuple[float, float]
+    history: dict[str, np.ndarray]
+
+
+def load_run(folder) -> Run:
+    """Read a run folder (module docstring); CurveError says what is missing."""
+    folder = Path(folder)
+    manifest_path, history_path = folder / "manifest.json", folder / "evaluations.csv"
+    for path in (manifest_path, history_path):
+        if not path.is_file():
+            raise CurveError(f"{folder} is not a training run folder: no {path.name}")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+        train = manifest["config"]["train"]
+        targets = (float(train["target_lemniscate"]), float(train["target_square"]))
+        agent, seed = str(manifest["agent"]), int(manifest["seed"])
+    except (ValueError, KeyError, TypeError) as error:
+        raise CurveError(f"{manifest_path}: not a training manifest ({error!r})") from None
+    if agent not in AGENTS:
+        raise CurveError(f"{manifest_path}: unknown agent {agent!r}; agents: {', '.join(AGENTS)}")
+    with history_path.open(newline="") as file:
+        rows = list(csv.DictReader(file))
+    if not rows or "steps" not in rows[0]:
+        raise CurveError(f"{history_path}: no evaluation rows with a 'steps' column")
+    try:
+        history = {c: np.array([_number(row.get(c)) for row in rows]) for c in COLUMNS}
+    except ValueError as error:
+        raise CurveError(f"{history_path}: {error}") from None
+    return Run(folder, agent, seed, targets, history)
+
+
+def _number(text) -> float:
+    return math.nan if text in (None, "") else float(text)
+
+
+def family(agent: str) -> str:
+    """ "LSTM" for a recurrent agent, else "MLP"."""
+    return "LSTM" if get_spec(agent).recurrent else "MLP"
+
+
+def band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and 95 % confidence interval over axis 0, ignoring nan (module docstring).
+
+    Parameters
+    ----------
+    values : ndarray (n_runs, n_points)
+
+    Returns
+    -------
+    mean, low, high : ndarray (n_points,)
+        nan where no run has a value; ``low = high = mean`` where only one has.
+    """
+    values = np.asarray(values, dtype=float)
+    n = np.sum(~np.isnan(values), axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.nansum(values, axis=0) / n
+        deviation = np.sqrt(np.nansum((values - mean) ** 2, axis=0) / (n - 1))
+        half = stats.t.ppf(0.975, np.maximum(n - 1, 1)) * deviation / np.sqrt(n)
+    half = np.where(n >= 2, half, 0.0)
+    mean = np.where(n >= 1, mean, np.nan)
+    return mean, mean - half, mean + half
+
+
+def aggregate(runs: list[Run], column: str) -> tuple[np.ndarray, ...]:
+    """``(steps, mean, low, high)`` of ``column`` over ``runs`` (module docstring)."""
+    grid = np.unique(np.concatenate([run.history["steps"] for run in runs]))
+    curves = np.full((len(runs), len(grid)), np.nan)
+    for i, run in enumerate(runs):
+        steps, values = run.history["steps"], run.history[column]
+        ok = ~np.isnan(values)
+        if ok.sum() == 0:
+            continue
+        inside = (grid >= steps[ok].min()) & (grid <= steps[ok].max())
+        curves[i, inside] = np.interp(grid[inside], steps[ok], values[ok])
+    return (grid, *band(curves))
+
+
+def time_to_target(run: Run) -> dict[str, float] | None:
+    """``{"steps", "episodes", "wall_s"}`` at the first row meeting both targets, or None."""
+    h = run.history
+    met = (h["lemniscate_pos_rmse"] <= run.targets[0]) & (h["square_pos_rmse"] <= run.targets[1])
+    if not met.any():
+        return None
+    row = int(np.argmax(met))
+    return {key: float(h[key][row]) for key in ("steps", "episodes", "wall_s")}
+
+
+def by_agent(runs: list[Run]) -> dict[str, list[Run]]:
+    """Runs grouped by agent, seeds ascending; CurveError on a repeated (agent, seed)."""
+    groups: dict[str, list[Run]] = {}
+    for run in sorted(runs, key=lambda r: (r.agent, r.seed)):
+        group = groups.setdefault(run.agent, [])
+        if group and group[-1].seed == run.seed:
+            raise CurveError(
+                f"two runs of {run.agent} seed {run.seed}: {group[-1].folder}, {run.folder}"
+            )
+        group.append(run)
+    return groups
+
+
+def sample_efficiency(runs: list[Run]) -> list[dict]:
+    """One row per agent: family, seeds, seeds that reached the targets and the mean and
+    95 % interval ``(mean, low, high)`` of their steps, episodes and wall time (s)."""
+    table = []
+    for agent, group in by_agent(runs).items():
+        reached = [t for t in map(time_to_target, group) if t is not None]
+        row = {
+            "agent": agent,
+            "family": family(agent),
+            "seeds": len(group),
+            "reached": len(reached),
+        }
+        for key in ("steps", "episodes", "wall_s"):
+            values = np.array([[t[key] for t in reached]]).T if reached else np.full((1, 1), np.nan)
+            mean, low, high = band(values)
+            row[key] = (float(mean[0]), float(low[0]), float(high[0]))
+        table.append(row)
+    return table
+
+
+def format_table(table: list[dict]) -> str:
+    """:func:`sample_efficiency` as a markdown table (wall time in minutes)."""
+    lines = [
+        "| agent | family | reached | steps | episodes | wall time (min) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in table:
+        steps, episodes, wall = row["steps"], row["episodes"], row["wall_s"]
+        lines.append(
+            f"| {row['agent']} | {row['family']} | {row['reached']}/{row['seeds']} "
+            f"| {_interval(steps, '.0f')} | {_interval(episodes, '.0f')} "
+            f"| {_interval(tuple(v / 60 for v in wall), '.1f')} |"
+        )
+    return "\n".join(lines)
+
+
+def _interval(value: tuple[float, float, float], spec: str) -> str:
+    mean, low, high = value
+    if math.isnan(mean):
+        return "-"
+    if high == low:
+        return format(mean, spec)
+    return f"{mean:{spec}} [{low:{spec}}, {high:{spec}}]"
+
+
+def plot_families(runs: list[Run], out_dir) -> list[Path]:
+    """One figure per family (``curves_mlp.png``, ``curves_lstm.png``) in ``out_dir``: a panel
+    per column of :data:`CURVES` against environment steps, each agent's mean and 95 % band,
+    the targets dashed; returns the paths written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    groups = by_agent(runs)
+    paths = []
+    for name in ("MLP", "LSTM"):
+        agents = {a: g for a, g in groups.items() if family(a) == name}
+        if not agents:
+            continue
+        fig, axes = plt.subplots(len(CURVES), 1, figsize=(7, 8), sharex=True)
+        for agent, group in agents.items():
+            for ax, column in zip(axes, CURVES):
+                steps, mean, low, high = aggregate(group, column)
+                ok = ~np.isnan(mean)
+                (line,) = ax.plot(steps[ok], mean[ok], label=f"{agent} (n={len(group)})")
+                ax.fill_between(steps[ok], low[ok], high[ok], color=line.get_color(), alpha=0.2)
+        targets = next(iter(agents.values()))[0].targets
+        for ax, column in zip(axes, CURVES):
+            ax.set_ylabel(CURVES[column])
+            if column.endswith("pos_rmse"):
+                ax.set_yscale("log")
+                ax.axhline(targets[0 if "lemniscate" in column else 1], ls="--", c="k", lw=0.8)
+        axes[0].legend(fontsize="small")
+        axes[0].set_title(f"{name} agents: mean and 95 % interval over training seeds")
+        axes[-1].set_xlabel("environment steps")
+        fig.tight_layout()
+        path = out_dir / f"curves_{name.lower()}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def main(argv=None) -> int:
+    """Entry point: plot the families and print the sample-efficiency table."""
+    parser = argparse.ArgumentParser(
+        prog="python -m learning.curves",
+        description="Learning curves and episodes-to-target over training seeds.",
+    )
+    parser.add_argument("runs", nargs="+", help="run folders written by python -m learning.train")
+    parser.add_argument("--out", default="docs/figures/curves", help="folder for the figures")
+    args = parser.parse_args(argv)
+    try:
+        runs = [load_run(folder) for folder in args.runs]
+        table = sample_efficiency(runs)
+        paths = plot_families(runs, args.out)
+    except CurveError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(format_table(table))
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
