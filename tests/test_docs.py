@@ -1,0 +1,198 @@
+"""The documentation works as written: its Python runs, its commands exist, its links resolve.
+
+Pages: README.md, benchmarks/README.md and docs/*.md except the generated reports (those are
+written by ``python -m scenarios.suite --report`` and ``python -m scenarios.ablation --out``
+and checked by their own tests).
+
+Every fenced ``python`` block of a page runs, in page order and sharing one namespace, in a
+fresh interpreter whose working directory is an empty temporary folder, as a reader who
+copies them into ``python`` there would. A fenced block of any language whose first line is
+``# file: NAME`` is not run but written to ``NAME`` in that folder when the page reaches it
+(a controller module, a terrain file), and the folder is on ``sys.path``, as a script's
+folder is. A block opts out only by a first line ``# doctest: skip (why)``, reason given.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+#: Written by the suite and the ablation command, not by hand.
+GENERATED = {ROOT / "docs" / "results.md", ROOT / "docs" / "ablations.md"}
+PAGES = [README, ROOT / "benchmarks" / "README.md"] + sorted(
+    page for page in (ROOT / "docs").glob("*.md") if page not in GENERATED
+)
+README_MAX_LINES = 250
+
+FENCE = re.compile(r"^```([\w+-]*)[^\n]*\n(.*?)^```[ \t]*$", re.MULTILINE | re.DOTALL)
+FILE_MARKER = re.compile(r"^#\s*file:\s*(\S+)\s*$")
+SKIP_MARKER = re.compile(r"^#\s*doctest:\s*skip\b(.*)$")
+LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
+PYTHON_M = re.compile(r"\bpython3?\s+-m\s+([A-Za-z_][\w.]*)")
+
+#: Runs the steps of one page (JSON on stdin) in the current directory; on the first failing
+#: block prints the page line it starts on and its traceback, and exits 1.
+RUNNER = """
+import json, os, sys, traceback
+sys.path.insert(0, os.getcwd())
+page, steps = json.load(sys.stdin)
+namespace = {"__name__": "__main__"}
+for step in steps:
+    if step["kind"] == "file":
+        with open(step["name"], "w", encoding="utf-8") as handle:
+            handle.write(step["text"])
+        continue
+    try:
+        exec(compile(step["text"], f"{page}:{step['line']}", "exec"), namespace)
+    except BaseException:
+        print(f"{page}, the python block at line {step['line']} failed:", file=sys.stderr)
+        traceback.print_exc()
+        sys.exit(1)
+"""
+
+
+def code_blocks(page: Path) -> list[tuple[str, int, str]]:
+    """``(language, line of the opening fence, text)`` of every fenced block of ``page``."""
+    text = page.read_text(encoding="utf-8")
+    return [
+        (match.group(1).lower(), text.count("\n", 0, match.start()) + 1, match.group(2))
+        for match in FENCE.finditer(text)
+    ]
+
+
+def first_line(text: str) -> str:
+    return text.split("\n", 1)[0].strip()
+
+
+def page_steps(page: Path) -> list[dict]:
+    """What running ``page`` does, in order: files to write and python blocks to run."""
+    steps = []
+    for language, line, text in code_blocks(page):
+        file_name = FILE_MARKER.match(first_line(text))
+        if file_name:
+            steps.append({"kind": "file", "name": file_name.group(1), "text": text, "line": line})
+        elif language == "python" and not SKIP_MARKER.match(first_line(text)):
+            steps.append({"kind": "python", "text": text, "line": line})
+    return steps
+
+
+def name(page: Path) -> str:
+    return page.relative_to(ROOT).as_posix()
+
+
+RUNNABLE = [page for page in PAGES if any(s["kind"] == "python" for s in page_steps(page))]
+
+
+def test_pages_exist_and_readme_has_runnable_code():
+    missing = [name(page) for page in PAGES if not page.is_file()]
+    assert not missing, f"documentation pages missing: {missing}"
+    assert README in RUNNABLE, "README.md has no python block to run"
+
+
+@pytest.mark.parametrize("page", RUNNABLE, ids=name)
+def test_python_blocks_run(page, tmp_path):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    env["MPLBACKEND"] = "Agg"
+    result = subprocess.run(
+        [sys.executable, "-c", RUNNER],
+        input=json.dumps([name(page), page_steps(page)]),
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+    )
+    assert result.returncode == 0, result.stderr[-4000:]
+
+
+@pytest.mark.parametrize("page", PAGES, ids=name)
+def test_skip_markers_give_a_reason(page):
+    for _, line, text in code_blocks(page):
+        skip = SKIP_MARKER.match(first_line(text))
+        if skip:
+            assert skip.group(1).strip(" ():-"), f"{name(page)}:{line}: skip marker without a reason"
+
+
+def test_readme_length_and_quickstart():
+    lines = README.read_text(encoding="utf-8").splitlines()
+    assert len(lines) <= README_MAX_LINES, f"README.md has {len(lines)} lines"
+    start = lines.index("## Quickstart")
+    section = "\n".join(lines[start:])
+    _, block = FENCE.search(section).groups()
+    assert block.split() == ["make", "demo", "make", "test"], block
+
+
+def python_m_modules(page: Path) -> set[str]:
+    """The X of every ``python -m X`` in the code blocks of ``page``."""
+    return {
+        module for _, _, text in code_blocks(page) for module in PYTHON_M.findall(text)
+    }
+
+
+def test_readme_names_commands():
+    assert {"scenarios.suite", "learning.train", "learning.export"} <= python_m_modules(README)
+
+
+@pytest.mark.parametrize("page", PAGES, ids=name)
+def test_python_m_commands_have_main(page):
+    for module_name in sorted(python_m_modules(page)):
+        module = importlib.import_module(module_name)
+        if hasattr(module, "__path__"):  # a package runs its __main__
+            module = importlib.import_module(f"{module_name}.__main__")
+        assert callable(getattr(module, "main", None)), f"{name(page)}: {module_name} has no main"
+
+
+def relative_links(text: str) -> list[str]:
+    """Link targets in Markdown ``text`` (outside code blocks) that are neither web addresses
+    nor anchors on the same page."""
+    return [
+        target
+        for target in LINK.findall(FENCE.sub("", text))
+        if not re.match(r"^[a-z][a-z0-9+.-]*:", target) and not target.startswith("#")
+    ]
+
+
+@pytest.mark.parametrize("page", PAGES + sorted(GENERATED), ids=name)
+def test_relative_links_resolve(page):
+    broken = [
+        target
+        for target in relative_links(page.read_text(encoding="utf-8"))
+        if not (page.parent / target.split("#", 1)[0]).exists()
+    ]
+    assert not broken, f"{name(page)}: links to missing files: {broken}"
+
+
+def test_link_finder_sees_links_and_skips_addresses():
+    """The link check is only as good as its link finder: a cross-check on known text."""
+    text = (
+        "See [a](docs/a.md#x), ![f](fig.png), [web](https://x.org) and [top](#top).\n"
+        "```bash\necho [not](a-link.md)\n```\n"
+    )
+    assert relative_links(text) == ["docs/a.md#x", "fig.png"]
+
+
+def test_runner_reports_the_failing_block(tmp_path):
+    """A block that raises fails the page, naming its line; a file block is written first."""
+    steps = [
+        {"kind": "file", "name": "helper.py", "text": "VALUE = 3\n", "line": 1},
+        {"kind": "python", "text": "from helper import VALUE\nx = VALUE\n", "line": 5},
+        {"kind": "python", "text": "assert x == 4, 'x is 3'\n", "line": 9},
+    ]
+    result = subprocess.run(
+        [sys.executable, "-c", RUNNER],
+        input=json.dumps(["page.md", steps]),
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert result.returncode == 1
+    assert "page.md, the python block at line 9 failed" in result.stderr
+    assert "x is 3" in result.stderr
