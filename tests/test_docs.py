@@ -196,3 +196,24 @@ def test_runner_reports_the_failing_block(tmp_path):
     assert result.returncode == 1
     assert "page.md, the python block at line 9 failed" in result.stderr
     assert "x is 3" in result.stderr
+
+
+def test_citation_file_is_valid_and_agrees_with_the_project():
+    """CITATION.cff has the keys CFF 1.2.0 requires, the package's version and license, and
+    the paper's DOI that the README cites."""
+    import yaml
+
+    citation = yaml.safe_load((ROOT / "CITATION.cff").read_text(encoding="utf-8"))
+    pyproject = (ROOT / "pyproject.toml").read_text(encoding="utf-8")  # tomllib needs 3.11
+    assert citation["cff-version"] == "1.2.0"
+    assert {"message", "title", "authors"} <= set(citation)
+    assert f'version = "{citation["version"]}"' in pyproject
+    assert citation["license"] == "MIT" and 'license = { text = "MIT" }' in pyproject
+    paper = citation["preferred-citation"]
+    assert paper["type"] == "article" and paper["journal"] == "Robotics"
+    assert (paper["year"], paper["volume"], paper["issue"], paper["start"]) == (2025, 14, 6, 74)
+    assert all({"given-names", "family-names"} <= set(a) for a in paper["authors"])
+    assert f"doi:{paper['doi']}" in README.read_text(encoding="utf-8")
+    license_text = (ROOT / "LICENSE").read_text(encoding="utf-8")
+    assert license_text.startswith("MIT License")
+    assert "Copyright (c) 2026 The ssmr-tracking authors" in license_text
