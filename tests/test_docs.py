@@ -100,8 +100,8 @@ def test_pages_exist_and_readme_has_runnable_code():
 
 @pytest.mark.parametrize("page", RUNNABLE, ids=name)
 def test_python_blocks_run(page, tmp_path):
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    env["MPLBACKEND"] = "Agg"
+    path = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    env = {**os.environ, "PYTHONPATH": path, "MPLBACKEND": "Agg"}
     result = subprocess.run(
         [sys.executable, "-c", RUNNER],
         input=json.dumps([name(page), page_steps(page)]),
@@ -118,7 +118,8 @@ def test_skip_markers_give_a_reason(page):
     for _, line, text in code_blocks(page):
         skip = SKIP_MARKER.match(first_line(text))
         if skip:
-            assert skip.group(1).strip(" ():-"), f"{name(page)}:{line}: skip marker without a reason"
+            reason = skip.group(1).strip(" ():-")
+            assert reason, f"{name(page)}:{line}: skip marker without a reason"
 
 
 def test_readme_length_and_quickstart():
@@ -132,9 +133,7 @@ def test_readme_length_and_quickstart():
 
 def python_m_modules(page: Path) -> set[str]:
     """The X of every ``python -m X`` in the code blocks of ``page``."""
-    return {
-        module for _, _, text in code_blocks(page) for module in PYTHON_M.findall(text)
-    }
+    return {module for _, _, text in code_blocks(page) for module in PYTHON_M.findall(text)}
 
 
 def test_readme_names_commands():
