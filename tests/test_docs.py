@@ -159,14 +159,24 @@ def relative_links(text: str) -> list[str]:
     ]
 
 
+def anchors(page: Path) -> set[str]:
+    """The anchors GitHub gives the headings of ``page``: lower case, punctuation dropped,
+    spaces as hyphens."""
+    headings = re.findall(r"^#+\s+(.*?)\s*$", FENCE.sub("", page.read_text(encoding="utf-8")), re.M)
+    return {re.sub(r"[^\w\- ]", "", h.lower()).replace(" ", "-") for h in headings}
+
+
 @pytest.mark.parametrize("page", PAGES + sorted(GENERATED), ids=name)
 def test_relative_links_resolve(page):
-    broken = [
-        target
-        for target in relative_links(page.read_text(encoding="utf-8"))
-        if not (page.parent / target.split("#", 1)[0]).exists()
-    ]
-    assert not broken, f"{name(page)}: links to missing files: {broken}"
+    broken = []
+    for target in relative_links(page.read_text(encoding="utf-8")):
+        path, _, anchor = target.partition("#")
+        linked = page.parent / path
+        if not linked.exists() or (
+            anchor and linked.suffix == ".md" and anchor not in anchors(linked)
+        ):
+            broken.append(target)
+    assert not broken, f"{name(page)}: links to missing files or headings: {broken}"
 
 
 def test_link_finder_sees_links_and_skips_addresses():
@@ -176,6 +186,7 @@ def test_link_finder_sees_links_and_skips_addresses():
         "```bash\necho [not](a-link.md)\n```\n"
     )
     assert relative_links(text) == ["docs/a.md#x", "fig.png"]
+    assert {"quickstart", "what-is-where", "how-to-cite"} <= anchors(README)
 
 
 def test_runner_reports_the_failing_block(tmp_path):
