@@ -15,6 +15,7 @@ folder is. A block opts out only by a first line ``# doctest: skip (why)``, reas
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import json
 import os
 import re
@@ -38,6 +39,7 @@ FILE_MARKER = re.compile(r"^#\s*file:\s*(\S+)\s*$")
 SKIP_MARKER = re.compile(r"^#\s*doctest:\s*skip\b(.*)$")
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 PYTHON_M = re.compile(r"\bpython3?\s+-m\s+([A-Za-z_][\w.]*)")
+PYTHON_SCRIPT = re.compile(r"\bpython3?\s+([\w/.-]+\.py)\b")
 
 #: Runs the steps of one page (JSON on stdin) in the current directory; on the first failing
 #: block prints the page line it starts on and its traceback, and exits 1.
@@ -142,11 +144,21 @@ def test_readme_names_commands():
 
 @pytest.mark.parametrize("page", PAGES, ids=name)
 def test_python_m_commands_have_main(page):
+    """``python -m X`` runs X's ``main``; for a package (pytest, venv) its ``__main__``."""
     for module_name in sorted(python_m_modules(page)):
         module = importlib.import_module(module_name)
-        if hasattr(module, "__path__"):  # a package runs its __main__
-            module = importlib.import_module(f"{module_name}.__main__")
-        assert callable(getattr(module, "main", None)), f"{name(page)}: {module_name} has no main"
+        if hasattr(module, "__path__"):
+            runnable = importlib.util.find_spec(f"{module_name}.__main__") is not None
+        else:
+            runnable = callable(getattr(module, "main", None))
+        assert runnable, f"{name(page)}: python -m {module_name} has nothing to run"
+
+
+@pytest.mark.parametrize("page", PAGES, ids=name)
+def test_python_scripts_exist(page):
+    scripts = {s for _, _, text in code_blocks(page) for s in PYTHON_SCRIPT.findall(text)}
+    missing = [script for script in sorted(scripts) if not (ROOT / script).is_file()]
+    assert not missing, f"{name(page)}: scripts not in the repository: {missing}"
 
 
 def relative_links(text: str) -> list[str]:
