@@ -1,6 +1,6 @@
 """The command line shared by ``python -m scenarios.square``, ``.lemniscate`` and ``.mine``.
 
-Every option is explained by ``--help``. Output (see the README): a folder with
+Every option is explained by ``--help``. Output (see docs/cli.md): a folder with
 ``metrics.csv`` (one row per controller and seed), ``summary.md`` (mean ± std over seeds),
 ``traces/<controller>_seed<k>.csv``, PNG plots of paths, errors and controls, and
 ``run.json``: the conditions, the code fingerprint of each controller and the text of any
@@ -104,8 +104,8 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
         "--terrain",
         default="flat",
         metavar="PRESET|FILE.yaml",
-        help=f"terrain preset ({', '.join(PRESETS)}) or a terrain file (README: 'Your own "
-        "terrain and robot')",
+        help=f"terrain preset ({', '.join(PRESETS)}) or a terrain file (format: docs/plant.md, "
+        "'Terrain and robot files')",
     )
     parser.add_argument(
         "--params",
