@@ -239,3 +239,42 @@ def test_citation_file_is_valid_and_agrees_with_the_project():
     license_text = (ROOT / "LICENSE").read_text(encoding="utf-8")
     assert license_text.startswith("MIT License")
     assert "Copyright (c) 2026 The ssmr-tracking authors" in license_text
+
+
+#: The commands docs/cli.md documents, each with every option its ``--help`` lists.
+COMMANDS = [
+    *(f"scenarios.{name}" for name in ("lemniscate", "square", "mine", "suite", "ablation")),
+    *(f"learning.{name}" for name in ("train", "export", "tune", "sweep", "curves")),
+    *(f"learning.{name}" for name in ("evaluation", "integrity")),
+]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_cli_page_documents_every_option(command, capsys):
+    """Each option and each choice ({ekf,oracle}) that a command's ``--help`` prints is named
+    on docs/cli.md, so an option added to a command fails here until it is documented."""
+    module = importlib.import_module(command)
+    with pytest.raises(SystemExit) as exit_info:
+        module.main(["--help"])
+    assert exit_info.value.code == 0
+    help_text = capsys.readouterr().out
+    options = set(re.findall(r"(?<![\w-])(--[a-z][a-z-]*)", help_text)) - {"--help"}
+    choices = {c for group in re.findall(r"\{([\w,]+)\}", help_text) for c in group.split(",")}
+    assert options | choices, f"python -m {command} --help lists no options"
+    page = (ROOT / "docs" / "cli.md").read_text(encoding="utf-8")
+    assert f"`{command}`" in page or f"python -m {command}" in page, f"{command} not on cli.md"
+    undocumented = sorted(
+        word for word in options | choices if not re.search(rf"(?<![\w-]){word}(?![\w-])", page)
+    )
+    assert not undocumented, f"docs/cli.md does not name {command}'s {undocumented}"
+
+
+def test_readme_folder_map_names_every_package():
+    """The folder map has a row for every top-level folder of Python code and every room of
+    learning/, so a new package shows up here until it is on the map."""
+    text = README.read_text(encoding="utf-8")
+    section = text[text.index("## What is where") : text.index("## Four example commands")]
+    mapped = set(re.findall(r"^\| `([\w/]+)/` \|", section, re.M))
+    packages = {p.name for p in ROOT.iterdir() if p.is_dir() and any(p.glob("*.py"))}
+    rooms = {f"learning/{p.parent.name}" for p in (ROOT / "learning").glob("*/__init__.py")}
+    assert packages | rooms | {"docs"} <= mapped, sorted(packages | rooms | {"docs"} - mapped)
