@@ -5,7 +5,7 @@ Usage::
     python benchmarks/bench_training.py [--agents ppo td3 ...] [--steps 2000] [--updates 300]
     python benchmarks/bench_training.py --training [--agents ppo ppo_lstm] [--train-steps 4000]
 
-For each agent (default config from ``learning/configs/<agent>.yaml``, one thread):
+For each agent (the flat config ``learning/configs/flat/<agent>.yaml``, one thread):
 
 * env steps/s: ``SSMRTrackingEnv.step`` with random actions (plant + EKF + observation +
   reward), no learning;
@@ -114,7 +114,7 @@ def training_table(agents, steps: int) -> None:
     """Print :func:`training_rates` per agent at n_envs 1 (dummy) and 16 (dummy, batched)."""
     print(f"{'agent':9} {'n_envs':>6} {'backend':>8} {'env st/s':>9} {'grad st/s':>10}")
     for agent in agents:
-        config = load_run_config(ROOT / "learning" / "configs" / f"{agent}.yaml")
+        config = load_run_config(ROOT / "learning" / "configs" / "flat" / f"{agent}.yaml")
         for n_envs, backend in ((1, "dummy"), (16, "dummy"), (16, "batched")):
             env_rate, grad_rate = training_rates(config, n_envs, backend, steps)
             print(f"{agent:9} {n_envs:6d} {backend:>8} {env_rate:9.0f} {grad_rate:10.0f}")
@@ -156,7 +156,7 @@ def main(argv=None) -> None:
         f"{'run wall s':>10} {'run cpu s':>9}"
     )
     for agent in args.agents:
-        config = load_run_config(ROOT / "learning" / "configs" / f"{agent}.yaml")
+        config = load_run_config(ROOT / "learning" / "configs" / "flat" / f"{agent}.yaml")
         env_rate = env_steps_per_s(config, args.steps)
         grad_rate = gradient_steps_per_s(config, args.updates)
         t = time_to_target(agent)

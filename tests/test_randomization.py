@@ -310,8 +310,8 @@ def _changed(a, b) -> set[str]:
 
 @pytest.mark.parametrize("agent", ALL_AGENTS)
 def test_robust_configs_are_the_flat_ones_on_the_randomized_distribution(agent):
-    robust = load_run_config(f"learning/configs/robust/{agent}.yaml")
-    flat = load_run_config(f"learning/configs/{agent}.yaml")
+    robust = load_run_config(f"learning/configs/{agent}.yaml")
+    flat = load_run_config(f"learning/configs/flat/{agent}.yaml")
     assert robust.agent == agent and robust.env.randomization == RANDOMIZED
     observation = robust.env.observation
     assert observation.ekf_correction and not observation.privileged_critic
@@ -342,7 +342,7 @@ def test_robust_configs_are_the_flat_ones_on_the_randomized_distribution(agent):
 )
 def test_each_ablation_config_changes_one_thing_of_its_robust_config(name, base, field):
     ablation = load_run_config(f"learning/configs/ablation/{name}.yaml")
-    robust = load_run_config(f"learning/configs/robust/{base}.yaml")
+    robust = load_run_config(f"learning/configs/{base}.yaml")
     assert ablation.train == robust.train
     assert replace(ablation.env, observation=robust.env.observation) == robust.env
     group, key = field
@@ -354,6 +354,6 @@ def test_each_ablation_config_changes_one_thing_of_its_robust_config(name, base,
 
 @pytest.mark.parametrize("agent", ["ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm"])
 def test_robust_lstm_agents_see_what_their_mlp_versions_see(agent):
-    lstm = load_run_config(f"learning/configs/robust/{agent}.yaml")
-    mlp = load_run_config(f"learning/configs/robust/{agent.removesuffix('_lstm')}.yaml")
+    lstm = load_run_config(f"learning/configs/{agent}.yaml")
+    mlp = load_run_config(f"learning/configs/{agent.removesuffix('_lstm')}.yaml")
     assert lstm.env == mlp.env

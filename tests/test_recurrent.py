@@ -347,26 +347,18 @@ def test_predict_accepts_a_tuple_state_and_one_observation():
 
 @pytest.mark.parametrize("name", LSTM_AGENTS)
 def test_shipped_configs_load_and_keep_the_mlp_agents_settings(name):
-    config = load_run_config(f"learning/configs/{name}.yaml")
+    config = load_run_config(f"learning/configs/flat/{name}.yaml")
     assert config.agent == name and config.algorithm.lstm_hidden <= 64
-    mlp = load_run_config(f"learning/configs/{name.removesuffix('_lstm')}.yaml")
+    mlp = load_run_config(f"learning/configs/flat/{name.removesuffix('_lstm')}.yaml")
     assert config.env == mlp.env
     shared = {f.name for f in dataclasses.fields(mlp.algorithm)}
     assert shared < {f.name for f in dataclasses.fields(config.algorithm)}
 
 
 @pytest.mark.parametrize("name", LSTM_AGENTS)
-def test_the_shipped_agents_were_trained_with_the_repository_configs(name):
-    shipped = load_run_config(f"learning/agents/{name}/config.yaml")
-    assert shipped == load_run_config(f"learning/configs/robust/{name}.yaml")
-    flat = load_run_config(f"learning/agents/{name}_flat/config.yaml")
-    assert flat == load_run_config(f"learning/configs/{name}.yaml")
-
-
-@pytest.mark.parametrize("name", LSTM_AGENTS)
 def test_a_trained_model_from_the_shipped_config_fits_the_zip_limit(tmp_path, name):
     """tests/test_shipped_agents.py allows 450 kB; Adam's state counts once it is filled."""
-    config = load_run_config(f"learning/configs/{name}.yaml")
+    config = load_run_config(f"learning/configs/flat/{name}.yaml")
     fast = {"n_steps": 16, "batch_size": 16} if name == "ppo_lstm" else {"learning_starts": 10}
     algorithm = dataclasses.replace(config.algorithm, **fast)
     model = get_spec(name).build(_vec_env(), algorithm, 0, None)

@@ -9,13 +9,14 @@ closed loop amplifies them a little. The slow check replays the full 5-seed eval
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from controllers import registry
-from learning.config import load_run_config
+from learning.config import ABLATION_DIR, CONFIG_DIR, load_run_config
 from learning.deploy.controller import AGENT_DIR
 from learning.training.evaluation import evaluate
 
@@ -95,6 +96,30 @@ def test_each_version_was_trained_as_its_name_says(name):
     assert randomization == "randomized"
     assert manifest["seed"] == (int(name.rsplit("_seed", 1)[1]) if "_seed" in name else 0)
     assert not manifest["git_commit"].endswith("-dirty")
+
+
+def _config_it_trains_from(folder) -> object:
+    """The repository config a shipped folder would be trained from today: the ablation's
+    own, ``flat/<agent>.yaml`` for a flat version, else the agent's default config."""
+    if folder.parent == ABLATION_DIR:
+        return CONFIG_DIR / "ablation" / f"{folder.name}.yaml"
+    agent = registry.agent_of(folder.name)
+    if folder.name.endswith("_flat"):
+        return CONFIG_DIR / "flat" / f"{agent}.yaml"
+    return CONFIG_DIR / f"{agent}.yaml"
+
+
+@pytest.mark.parametrize(
+    "folder",
+    [AGENT_DIR / n for n in REGISTERED] + sorted(p for p in ABLATION_DIR.iterdir() if p.is_dir()),
+    ids=lambda folder: folder.name,
+)
+def test_each_shipped_config_is_the_config_it_would_train_from_today(folder):
+    """The manifests record the command of the day (``configs/robust/...`` for the shipped
+    agents); the settings it read are the ones in today's config file, seed aside."""
+    shipped = load_run_config(folder / "config.yaml")
+    today = load_run_config(_config_it_trains_from(folder))
+    assert shipped == dataclasses.replace(today, seed=shipped.seed)
 
 
 def test_a_loaded_policy_stays_in_eval_mode_and_acts_as_plain_sb3_does():

@@ -1,18 +1,30 @@
-# DDPG on SSMRTracking-v0. Reference settings: paper Table 3; deviations are marked DEVIATION.
+# DDPG on SSMRTracking-v0 under the randomized training distribution.
+# Everything not marked ROBUST is learning/configs/flat/ddpg.yaml.
 agent: ddpg
 seed: 0
 train:
-  # DEVIATION: the paper trains up to 3000 episodes (~1e6 steps at 60 s each); our budget is
-  # ~15 min on one core. A TD3 trial met both targets from ~40k steps.
-  total_steps: 80000
-  n_envs: 1
-  eval_freq: 8000
+  # ROBUST: 16 copies on one batched plant, 8 gradient steps per 16
+  # transitions (a 0.5 update ratio), 160k steps: ~7 min on one core. The flat agents took
+  # one step and one update at a time (80-120k updates, 9-17 min).
+  total_steps: 160000
+  n_envs: 16
+  vec_backend: batched
+  eval_freq: 16000
 env:
+  # ROBUST: the randomized training distribution, drawn per episode (learning/env/randomization.py):
+  # ground with slip and yaw slip U[0, 0.35], drift U[-0.05, 0.05] m/s, rolling resistance
+  # U[0, 0.2] m/s^2, unevenness U[0, 0.4] m/s^2, in half the episodes a switch to a second
+  # draw at U[5, 55] s; true b1, b2 each x U[0.75, 1.35], b4, b6 each x U[0.85, 1.15];
+  # sensor noise x [0.5, 2] (log-uniform). The mud preset's neighbourhood is held out.
+  randomization: randomized
+  observation:
+    ekf_correction: true       # slip-revealing terms, for the MLP and LSTM agents alike
+    privileged_critic: false   # asymmetric critic: off until its ablation shows it helps
   episode_length: 60.0
   distribution:
-    # DEVIATION: pi/3600 rad per episode would reach only ~0.1 rad in our ~150 episodes;
-    # the curriculum is compressed to reach 2 pi/3 after ~120 episodes.
-    heading_offset_step: 0.0175
+    # DEVIATION: pi/3600 rad per episode would reach only ~0.05 rad in the ~17 episodes
+    # each of the 16 copies runs; the curriculum reaches 2 pi/3 after ~14 of them.
+    heading_offset_step: 0.15
     # lemniscates only, as in the paper: a trial with 30 % random squares tracked both the
     # lemniscate and the square worse (TD3, 60k steps: 0.134/0.169 m vs 0.053/0.115 m)
     rectangle_fraction: 0.0
@@ -26,6 +38,6 @@ algorithm:
   action_noise_std: 0.1
   learning_starts: 2000
   train_freq: 1
-  gradient_steps: 1
+  gradient_steps: 8
   actor_net: [32, 32]
   critic_net: [64, 64]

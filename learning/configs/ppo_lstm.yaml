@@ -1,13 +1,24 @@
-# PPO-LSTM on SSMRTracking-v0. Reference settings: paper Table 3; deviations are marked DEVIATION.
+# PPO-LSTM on SSMRTracking-v0 under the randomized training distribution.
+# Everything not marked ROBUST is learning/configs/flat/ppo_lstm.yaml.
 agent: ppo_lstm
 seed: 0
 train:
-  # DEVIATION: the paper trains up to 3000 episodes; on-policy PPO needs more steps than the
-  # off-policy agents, but each costs little more than the simulator step.
-  total_steps: 800000
+  # ROBUST: on one batched plant; 600k steps, ~11 min on one core: its
+  # updates, not the simulation, take the time (1.7x faster batched than on DummyVecEnv)
+  total_steps: 600000
   n_envs: 16                 # 16 copies x horizon 40 = 640 transitions per update
+  vec_backend: batched
   eval_freq: 50000
 env:
+  # ROBUST: the randomized training distribution, drawn per episode (learning/env/randomization.py):
+  # ground with slip and yaw slip U[0, 0.35], drift U[-0.05, 0.05] m/s, rolling resistance
+  # U[0, 0.2] m/s^2, unevenness U[0, 0.4] m/s^2, in half the episodes a switch to a second
+  # draw at U[5, 55] s; true b1, b2 each x U[0.75, 1.35], b4, b6 each x U[0.85, 1.15];
+  # sensor noise x [0.5, 2] (log-uniform). The mud preset's neighbourhood is held out.
+  randomization: randomized
+  observation:
+    ekf_correction: true       # slip-revealing terms, for the MLP and LSTM agents alike
+    privileged_critic: false   # asymmetric critic: off until its ablation shows it helps
   episode_length: 60.0
   distribution:
     # DEVIATION: the curriculum counts episodes per environment copy (~80 each here);

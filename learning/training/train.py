@@ -4,7 +4,7 @@ Usage::
 
     python -m learning.train --agent td3                      # learning/configs/td3.yaml
     python -m learning.train --agent sac --config my.yaml --seed 3 --steps 200000
-    python -m learning.train --agent td3 --config learning/configs/robust/td3.yaml \
+    python -m learning.train --agent td3 --config learning/configs/td3.yaml \
         --seed 0 --out runs/robust/td3-seed0    # as the shipped td3 was made
     python -m learning.train --agent ppo --n-envs 16 --vec-backend batched   # one batched plant
     python -m learning.train --resume runs/robust/td3-seed0 --steps 300000

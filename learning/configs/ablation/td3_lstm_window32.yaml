@@ -1,8 +1,8 @@
-# Window ablation (issue 11): learning/configs/robust/td3_lstm.yaml with a 32-step window.
+# Window ablation: learning/configs/td3_lstm.yaml with a 32-step window.
 agent: td3_lstm
 seed: 0
 train:
-  # ROBUST: 16 copies on one batched plant (issue 10), 4 gradient steps per 16
+  # ROBUST: 16 copies on one batched plant, 4 gradient steps per 16
   # transitions (a 0.25 update ratio, and 256 windows a batch: an LSTM update costs
   # 3-4 MLP ones, so the LSTM agents get about the MLP agents' wall time), 160k steps:
   # ~10 min on one core. The flat agents took
@@ -12,7 +12,7 @@ train:
   vec_backend: batched
   eval_freq: 16000
 env:
-  # ROBUST: issue 11's training distribution, drawn per episode (learning/env/randomization.py):
+  # ROBUST: the randomized training distribution, drawn per episode (learning/env/randomization.py):
   # ground with slip and yaw slip U[0, 0.35], drift U[-0.05, 0.05] m/s, rolling resistance
   # U[0, 0.2] m/s^2, unevenness U[0, 0.4] m/s^2, in half the episodes a switch to a second
   # draw at U[5, 55] s; true b1, b2 each x U[0.75, 1.35], b4, b6 each x U[0.85, 1.15];

@@ -1,9 +1,9 @@
-# Layout ablation (issue 11): learning/configs/robust/td3.yaml with the paper's 11-entry
+# Layout ablation: learning/configs/td3.yaml with the paper's 11-entry
 # observation (its eq. 22) instead of our reference preview; the EKF correction is kept.
 agent: td3
 seed: 0
 train:
-  # ROBUST: 16 copies on one batched plant (issue 10), 8 gradient steps per 16
+  # ROBUST: 16 copies on one batched plant, 8 gradient steps per 16
   # transitions (a 0.5 update ratio), 160k steps: ~7 min on one core. The flat agents took
   # one step and one update at a time (80-120k updates, 9-17 min).
   total_steps: 160000
@@ -11,7 +11,7 @@ train:
   vec_backend: batched
   eval_freq: 16000
 env:
-  # ROBUST: issue 11's training distribution, drawn per episode (learning/env/randomization.py):
+  # ROBUST: the randomized training distribution, drawn per episode (learning/env/randomization.py):
   # ground with slip and yaw slip U[0, 0.35], drift U[-0.05, 0.05] m/s, rolling resistance
   # U[0, 0.2] m/s^2, unevenness U[0, 0.4] m/s^2, in half the episodes a switch to a second
   # draw at U[5, 55] s; true b1, b2 each x U[0.75, 1.35], b4, b6 each x U[0.85, 1.15];
