@@ -8,6 +8,7 @@ never the true state.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -69,3 +70,20 @@ class Controller(Protocol):
     def reset(self, seed: int | None = None) -> None: ...
 
     def act(self, obs: ControllerInput) -> np.ndarray: ...
+
+
+def configured(config_class: type, config, settings: dict):
+    """``config`` (an instance of the dataclass ``config_class``, default its defaults) with
+    the fields in ``settings`` replaced: how a controller takes either a config or keyword
+    settings (an experiment's per-controller options). An unknown key is a ValueError
+    naming the known ones; the dataclass' ``__post_init__`` checks the values."""
+    if config is not None and not isinstance(config, config_class):
+        raise ValueError(f"config must be a {config_class.__name__}, got {config!r}")
+    known = [f.name for f in dataclasses.fields(config_class)]
+    unknown = sorted(set(settings) - set(known))
+    if unknown:
+        raise ValueError(
+            f"unknown {config_class.__name__} setting(s) {', '.join(unknown)}; "
+            f"settings: {', '.join(known)}"
+        )
+    return dataclasses.replace(config or config_class(), **settings)

@@ -17,7 +17,7 @@ which gives ``e' = -L tanh(k e / L)`` once the speed loops follow. The heading i
 output of this law: it is the stable zero dynamics of the forward-moving point, so steps in
 the reference heading (square corners) need no wrapping and no special case.
 
-Inner (dynamic) loops: inverse dynamics of the speed equations of paper Eq. 10 on the
+Inner (dynamic) loops: inverse dynamics of the speed equations (Alcayaga et al. 2025, Eq. 10) on the
 nominal beta, applied to the desired speeds, plus a PI on the speed error:
 
     u_v     = b1 v_d'     + b4 v_d     - b3 omega_d^2     + PI_v(v_d - v)
@@ -38,7 +38,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from controllers.base import ControllerInput
+from controllers.base import ControllerInput, configured
 from controllers.kinematics import inverse_point_jacobian, point_velocity, reference_point_motion
 from plant.dynamics import speed_input
 from plant.params import ModelParams, require_positive
@@ -88,7 +88,8 @@ def design_speed_loop(
     Parameters
     ----------
     inertia, damping : float
-        b1 and b4 (or b2 and b6) of paper Eq. 10; ``inertia`` in s, ``damping`` dimensionless.
+        b1 and b4 (or b2 and b6) of the speed equations (Alcayaga et al. 2025, Eq. 10);
+        ``inertia`` in s, ``damping`` dimensionless.
     dt : float
         Control period, s.
     bandwidth : float
@@ -125,6 +126,41 @@ def design_speed_loop(
     )
 
 
+@dataclass(frozen=True)
+class PIConfig:
+    """Settings of :class:`PIController`; every one a positive finite number.
+
+    Attributes
+    ----------
+    gain : float
+        Small-error gain ``k`` of the kinematic law, 1/s.
+    max_correction : float
+        Saturation ``L`` of the kinematic correction velocity, m/s.
+    bandwidth_v, bandwidth_omega : float
+        Closed-loop natural frequencies of the speed loops, rad/s (critically damped);
+        below the Nyquist frequency ``pi / dt``, the fastest a loop sampled at ``dt`` can be.
+    dt : float
+        Control period the loops are designed for, s.
+    """
+
+    gain: float = 1.0
+    max_correction: float = 0.4
+    bandwidth_v: float = 4.0
+    bandwidth_omega: float = 4.0
+    dt: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("gain", "max_correction", "bandwidth_v", "bandwidth_omega", "dt"):
+            require_positive(f"PI {name}", getattr(self, name))
+        nyquist = math.pi / self.dt
+        for name in ("bandwidth_v", "bandwidth_omega"):
+            if getattr(self, name) >= nyquist:
+                raise ValueError(
+                    f"PI {name} must be below the Nyquist frequency pi / dt = {nyquist:.3g} "
+                    f"rad/s, got {getattr(self, name)!r}"
+                )
+
+
 class PIController:
     """Kinematic point tracker feeding two PI speed loops with dynamic compensation.
 
@@ -132,43 +168,24 @@ class PIController:
     ----------
     params : ModelParams
         Nominal model: beta for the inverse dynamics and the loop design, x_c, limits.
-    gain : float
-        Small-error gain ``k`` of the kinematic law, 1/s.
-    max_correction : float
-        Saturation ``L`` of the kinematic correction velocity, m/s.
-    bandwidth_v, bandwidth_omega : float
-        Closed-loop natural frequencies of the speed loops, rad/s (critically damped).
-    dt : float
-        Control period the loops are designed for, s.
+    config : PIConfig, optional
+        Gains, saturation, bandwidths and period (default :class:`PIConfig`'s).
+    **settings
+        Fields of :class:`PIConfig` to change (``gain=2.0``), as an experiment passes them.
     """
 
-    def __init__(
-        self,
-        params: ModelParams,
-        gain: float = 1.0,
-        max_correction: float = 0.4,
-        bandwidth_v: float = 4.0,
-        bandwidth_omega: float = 4.0,
-        dt: float = 0.1,
-    ) -> None:
+    def __init__(self, params: ModelParams, config: PIConfig | None = None, **settings) -> None:
         if not isinstance(params, ModelParams):
             raise ValueError(f"params must be a ModelParams, got {params!r}")
-        for name, value in (
-            ("gain", gain),
-            ("max_correction", max_correction),
-            ("bandwidth_v", bandwidth_v),
-            ("bandwidth_omega", bandwidth_omega),
-            ("dt", dt),
-        ):
-            require_positive(f"PI {name}", value)
+        self.config = configured(PIConfig, config, settings)
         b1, b2, _, b4, _, b6 = params.beta
         self.name = "pi"
         self.solver_failures = 0
         self.params = params
-        self.gain = gain
-        self.max_correction = max_correction
-        self.loop_v = design_speed_loop(b1, b4, dt, bandwidth_v)
-        self.loop_omega = design_speed_loop(b2, b6, dt, bandwidth_omega)
+        self.gain = self.config.gain
+        self.max_correction = self.config.max_correction
+        self.loop_v = design_speed_loop(b1, b4, self.config.dt, self.config.bandwidth_v)
+        self.loop_omega = design_speed_loop(b2, b6, self.config.dt, self.config.bandwidth_omega)
         self.margins = {"v": self.loop_v, "omega": self.loop_omega}
         self._integral = np.zeros(2)
 

@@ -9,9 +9,10 @@ Each name has a ``kind``: ``"classical"`` (a model-based law in :mod:`controller
 is the one list of either. A learned agent also has *versions* (:data:`VERSIONS`), named
 ``<agent>_<version>``: ``td3_flat`` was trained on the paper's flat distribution, and
 ``td3_seed1``, ``td3_seed2`` are the randomized training's other seeds (``td3`` itself is
-seed 0). ``names()`` leaves versions out unless ``versions=True``; ``agent_of(name)``
-is the agent a version belongs to. An entry point is a string, not an import, so this module
-depends on nothing above :mod:`plant`.
+seed 0). The agents and versions are :mod:`controllers.agents`' (:data:`AGENTS`,
+:data:`VERSIONS`), the table the agent builders read too. ``names()`` leaves versions out
+unless ``versions=True``; ``agent_of(name)`` is the agent a version belongs to. An entry
+point is a string, not an import, so this module depends on nothing above :mod:`plant`.
 
 Add your own controller in two lines::
 
@@ -24,15 +25,10 @@ from __future__ import annotations
 import importlib
 from dataclasses import dataclass
 
+from controllers.agents import AGENTS, VERSIONS
 from plant.params import ModelParams
 
 KINDS = ("classical", "learned")
-
-
-#: Versions of every learned agent besides the shipped one (randomized training, seed 0).
-VERSIONS = ("flat", "seed1", "seed2")
-#: The learned agents, in the paper's order (MLP versions first).
-AGENTS = ("ppo", "ddpg", "td3", "sac", "ppo_lstm", "ddpg_lstm", "td3_lstm", "sac_lstm")
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
 """Sliding-mode tracking controller on the full (kinematic + speed) nominal model.
 
 The tracked output is the point ``p = (x, y)`` of the state, with ``p' = A(psi) eta``,
-``eta = (v, omega)`` and ``A`` as in :mod:`controllers.kinematics`. The speeds obey paper Eq. 10,
-``eta' = f(eta) + B u`` with
+``eta = (v, omega)`` and ``A`` as in :mod:`controllers.kinematics`. The speeds obey
+``eta' = f(eta) + B u`` (Alcayaga et al. 2025, Eq. 10) with
 
     f(eta) = ((b3/b1) omega^2 - (b4/b1) v,  -(b5/b2) v omega - (b6/b2) omega),
     B      = diag(1/b1, 1/b2),
@@ -35,23 +35,24 @@ error: steps in the reference heading need no wrapping.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.base import ControllerInput
+from controllers.base import ControllerInput, configured
 from controllers.kinematics import inverse_point_jacobian, point_velocity, reference_point_motion
 from plant.dynamics import speed_input
 from plant.params import ModelParams, require_positive
 
 
-class SlidingModeController:
-    """Boundary-layer sliding-mode controller for the reference point.
+@dataclass(frozen=True)
+class SMCConfig:
+    """Settings of :class:`SlidingModeController`; every one a positive finite number.
 
-    Parameters
+    Attributes
     ----------
-    params : ModelParams
-        Nominal model: beta, x_c and the input limits.
     surface_slope : float
         ``lambda``, the error decay rate on the sliding surface, 1/s.
     reaching_rate : float
@@ -62,30 +63,41 @@ class SlidingModeController:
         ``phi``, the half-width of the boundary layer, m/s.
     """
 
-    def __init__(
-        self,
-        params: ModelParams,
-        surface_slope: float = 1.5,
-        reaching_rate: float = 2.5,
-        switching_gain: float = 0.15,
-        boundary_layer: float = 0.1,
-    ) -> None:
+    surface_slope: float = 1.5
+    reaching_rate: float = 2.5
+    switching_gain: float = 0.15
+    boundary_layer: float = 0.1
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            require_positive(f"SMC {field.name}", getattr(self, field.name))
+
+
+class SlidingModeController:
+    """Boundary-layer sliding-mode controller for the reference point.
+
+    Parameters
+    ----------
+    params : ModelParams
+        Nominal model: beta, x_c and the input limits.
+    config : SMCConfig, optional
+        Surface slope, reaching law and boundary layer (default :class:`SMCConfig`'s).
+    **settings
+        Fields of :class:`SMCConfig` to change (``surface_slope=2.0``), as an experiment
+        passes them.
+    """
+
+    def __init__(self, params: ModelParams, config: SMCConfig | None = None, **settings) -> None:
         if not isinstance(params, ModelParams):
             raise ValueError(f"params must be a ModelParams, got {params!r}")
-        for name, value in (
-            ("surface_slope", surface_slope),
-            ("reaching_rate", reaching_rate),
-            ("switching_gain", switching_gain),
-            ("boundary_layer", boundary_layer),
-        ):
-            require_positive(f"SMC {name}", value)
+        self.config = configured(SMCConfig, config, settings)
         self.name = "smc"
         self.solver_failures = 0
         self.params = params
-        self.surface_slope = surface_slope
-        self.reaching_rate = reaching_rate
-        self.switching_gain = switching_gain
-        self.boundary_layer = boundary_layer
+        self.surface_slope = self.config.surface_slope
+        self.reaching_rate = self.config.reaching_rate
+        self.switching_gain = self.config.switching_gain
+        self.boundary_layer = self.config.boundary_layer
 
     def reset(self, seed: int | None = None) -> None:
         """Nothing to clear: the law is static (``seed`` is unused, it is deterministic)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,8 +13,9 @@ import pytest
 
 from controllers import registry
 from controllers.base import Controller, ControllerInput
-from controllers.pi import design_report, design_speed_loop
+from controllers.pi import PIConfig, design_report, design_speed_loop
 from controllers.registry import make
+from controllers.smc import SMCConfig
 from plant.dynamics import rk4_step_scalar
 from plant.interface import Plant, PlantConfig
 from plant.params import ModelParams
@@ -155,6 +157,58 @@ def test_pi_pole_placement_matches_the_closed_form():
     # s^2 + (b4 + kp)/b1 s + ki/b1 = s^2 + 2 zeta w s + w^2
     assert design.kp == pytest.approx(2.0 * zeta * bandwidth * b1 - b4, rel=1e-9)
     assert design.ki == pytest.approx(bandwidth**2 * b1, rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("config_class", "settings", "message"),
+    [
+        (PIConfig, {"gain": 0.0}, "PI gain must be a positive finite number, got 0.0"),
+        (PIConfig, {"max_correction": -0.4}, "PI max_correction must be a positive"),
+        (PIConfig, {"bandwidth_v": float("nan")}, "PI bandwidth_v"),
+        (PIConfig, {"dt": 0.0}, "PI dt must be a positive"),
+        (PIConfig, {"bandwidth_omega": 40.0}, r"below the Nyquist frequency pi / dt = 31.4"),
+        (SMCConfig, {"surface_slope": 0.0}, "SMC surface_slope must be a positive"),
+        (SMCConfig, {"reaching_rate": -1.0}, "SMC reaching_rate must be a positive"),
+        (SMCConfig, {"switching_gain": float("inf")}, "SMC switching_gain"),
+        (SMCConfig, {"boundary_layer": 0.0}, "SMC boundary_layer must be a positive"),
+    ],
+)
+def test_pi_and_smc_configs_reject_bad_settings(config_class, settings, message):
+    with pytest.raises(ValueError, match=message):
+        config_class(**settings)
+
+
+def test_pi_nyquist_bound_is_pi_over_dt():
+    """A bandwidth just below pi / dt is accepted, pi / dt itself not (dt = 0.05 s: 62.8)."""
+    assert PIConfig(dt=0.05, bandwidth_v=0.999 * math.pi / 0.05).bandwidth_v < 62.84
+    with pytest.raises(ValueError, match="Nyquist"):
+        PIConfig(dt=0.05, bandwidth_v=math.pi / 0.05)
+
+
+@pytest.mark.parametrize(
+    ("name", "config_class", "settings"),
+    [
+        ("pi", PIConfig, {"gain": 2.0, "bandwidth_v": 6.0}),
+        ("smc", SMCConfig, {"surface_slope": 2.0}),
+    ],
+)
+def test_keyword_settings_and_a_config_build_the_same_controller(name, config_class, settings):
+    from_keywords = make(name, NOMINAL, **settings)
+    from_config = make(name, NOMINAL, config=config_class(**settings))
+    assert from_keywords.config == from_config.config == replace(config_class(), **settings)
+    reference = Lemniscate()
+    obs = ControllerInput(
+        3.0, np.array([0.1, -0.2, 0.3, 0.2, 0.0]), np.zeros((5, 5)), reference, DT
+    )
+    np.testing.assert_array_equal(from_keywords.act(obs), from_config.act(obs))
+    assert not np.array_equal(from_keywords.act(obs), make(name, NOMINAL).act(obs))
+
+
+def test_unknown_or_misplaced_controller_settings_are_named():
+    with pytest.raises(ValueError, match=r"unknown PIConfig setting\(s\) gian; settings: gain"):
+        make("pi", NOMINAL, gian=2.0)
+    with pytest.raises(ValueError, match="config must be a SMCConfig"):
+        make("smc", NOMINAL, config=PIConfig())
 
 
 def test_pi_and_smc_import_neither_casadi_nor_torch():

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
+from controllers import agents as agent_names
 from controllers import registry
 from controllers.base import ControllerInput
 from learning.algos.table import AGENTS, UnknownAgentError, get_spec
@@ -101,6 +102,52 @@ def test_the_table_names_all_eight_agents():
         get_spec("a2c")
     for agent in MLP_AGENTS:
         assert get_spec(agent).name == agent and not get_spec(agent).recurrent
+
+
+def test_agent_names_are_the_algorithm_by_backbone_grid():
+    grid = [(a, b) for b in agent_names.BACKBONES for a in agent_names.ALGORITHMS]
+    assert [agent_names.agent_name(a, b) for a, b in grid] == list(agent_names.AGENTS)
+    assert [agent_names.algorithm_and_backbone(n) for n in agent_names.AGENTS] == grid
+    assert registry.AGENTS is agent_names.AGENTS and AGENTS is agent_names.AGENTS
+    for bad in (
+        lambda: agent_names.agent_name("a2c", "mlp"),
+        lambda: agent_names.agent_name("td3", "gru"),
+    ):
+        with pytest.raises(ValueError, match="backbones: mlp, lstm"):
+            bad()
+    with pytest.raises(ValueError, match="unknown agent 'td3_gru'"):
+        agent_names.algorithm_and_backbone("td3_gru")
+
+
+@pytest.mark.parametrize("agent", ["ddpg", "td3", "sac", "ddpg_lstm", "td3_lstm", "sac_lstm"])
+def test_one_off_policy_builder_makes_each_cell_of_the_grid(agent):
+    """Same algorithm, same SB3 loss class whatever the backbone; the LSTM backbone adds the
+    history hooks and its window replay; the critic keeps its own learning rate."""
+    from stable_baselines3 import DDPG, SAC, TD3
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from learning.algos.recurrent.offpolicy import HistoryMixin
+    from learning.algos.recurrent.replay import HistoryReplayBuffer
+    from learning.env.single import EnvConfig, SSMRTrackingEnv
+
+    algorithm, backbone = agent_names.algorithm_and_backbone(agent)
+    spec = get_spec(agent)
+    config = spec.config(buffer_size=100, batch_size=8, learning_starts=10)
+    env = make_vec_env(
+        SSMRTrackingEnv, n_envs=1, env_kwargs={"config": EnvConfig(episode_length=2.0)}
+    )
+    model = spec.build(env, config, 0, None)
+    sb3_class = {"ddpg": DDPG, "td3": TD3, "sac": SAC}[algorithm]
+    assert isinstance(model, sb3_class) and spec.recurrent == (backbone == "lstm")
+    assert isinstance(model, HistoryMixin) == spec.recurrent
+    assert isinstance(model.replay_buffer, HistoryReplayBuffer) == spec.recurrent
+    assert spec.stochastic == (algorithm == "sac")
+    model.learn(total_timesteps=20)
+    assert [g["lr"] for g in model.critic.optimizer.param_groups] == [3.3e-4]
+    assert [g["lr"] for g in model.actor.optimizer.param_groups] == [5.1e-4]
+    batch = model.replay_buffer.sample(4)
+    q_values = model.critic(batch.observations, batch.actions)
+    assert len(q_values) == (1 if algorithm == "ddpg" else 2)  # DDPG: SB3's one critic
 
 
 @pytest.mark.parametrize(

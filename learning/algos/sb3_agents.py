@@ -1,30 +1,50 @@
-"""The four MLP agents on stable-baselines3: PPO, DDPG, TD3, SAC as :class:`AgentSpec`.
+"""The agents on stable-baselines3: PPO, and DDPG, TD3 and SAC on an MLP or an LSTM.
 
-Hyperparameters default to paper Table 3 (actor lr 5.1e-4, critic lr 3.3e-4, gamma 0.95,
-replay 1e6, mini-batch 500, tau 0.0095, exploration noise std 0.1, TD3 target noise 0.1,
-PPO clip 0.2, GAE 0.95, horizon 40, SAC target entropy -5). SB3 runs actor and critic at
-one learning rate; :class:`_CriticLearningRate` gives the off-policy critics their own
-(Table 3). PPO trains both networks with one Adam, so it takes one rate.
+The off-policy agents are one grid, algorithm x backbone (:mod:`controllers.agents`)::
+
+              mlp                            lstm
+    ddpg      DDPG,  SB3's MlpPolicy          DDPG + HistoryMixin, RecurrentTD3Policy
+    td3       TD3,   SB3's MlpPolicy          TD3  + HistoryMixin, RecurrentTD3Policy
+    sac       SAC,   SB3's MlpPolicy          SAC  + HistoryMixin, RecurrentSACPolicy
+
+built by the one :func:`build_off_policy`: the algorithm gives the SB3 class and its own
+arguments (exploration noise, TD3's target smoothing and delay, SAC's entropy target), the
+backbone the policy and its network arguments; the LSTM backbone adds
+:class:`~learning.algos.recurrent.offpolicy.HistoryMixin`, SB3's hooks for history windows.
+An MLP agent and its LSTM version differ only in the network and the data it is fed. PPO-LSTM
+is sb3-contrib's RecurrentPPO (:mod:`learning.algos.recurrent.ppo_lstm`).
+
+Hyperparameters default to Table 3 of Alcayaga et al. 2025 (actor lr 5.1e-4, critic lr
+3.3e-4, gamma 0.95, replay 1e6, mini-batch 500, tau 0.0095, exploration noise std 0.1, TD3
+target noise 0.1, PPO clip 0.2, GAE 0.95, horizon 40, SAC target entropy -5). SB3 runs
+actor and critic at one learning rate; :class:`CriticLearningRate` gives the off-policy
+critics their own (Table 3). PPO trains both networks with one Adam, so it takes one rate.
 
 Every builder takes ``privileged_dim``: with it > 0 the last ``privileged_dim`` observation
-entries are the critic's alone (:mod:`learning.algos.privileged`); with 0 the model is SB3's
-``MlpPolicy`` exactly as before.
+entries are the critic's alone (:mod:`learning.algos.privileged`); with 0 the MLP agents'
+model is SB3's ``MlpPolicy`` exactly.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
+from typing import ClassVar
 
 import numpy as np
 import torch
 from stable_baselines3 import DDPG, PPO, SAC, TD3
 from stable_baselines3.common.noise import NormalActionNoise
 
+from controllers.agents import agent_name, algorithm_and_backbone
 from learning.algos.privileged import (
     AsymmetricActorCriticPolicy,
     AsymmetricSACPolicy,
     AsymmetricTD3Policy,
 )
+from learning.algos.recurrent.history import DEFAULT_WINDOW
+from learning.algos.recurrent.offpolicy import HistoryMixin
+from learning.algos.recurrent.policies import RecurrentSACPolicy, RecurrentTD3Policy
 from learning.algos.table import AgentSpec
 
 ACTIVATIONS = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}
@@ -32,7 +52,7 @@ ACTIVATIONS = {"relu": torch.nn.ReLU, "tanh": torch.nn.Tanh}
 
 @dataclass(frozen=True)
 class OffPolicyConfig:
-    """Shared off-policy hyperparameters (paper Table 3 where it gives them).
+    """Shared off-policy hyperparameters (Table 3 of Alcayaga et al. 2025 where it gives them).
 
     Attributes
     ----------
@@ -105,6 +125,46 @@ class SACConfig(OffPolicyConfig):
 
 
 @dataclass(frozen=True)
+class MemoryConfig:
+    """The LSTM backbone's part of an agent's config (ours: short and tiny, for one CPU core).
+
+    A mixin placed before an MLP agent's config dataclass, whose checks it extends.
+
+    Attributes
+    ----------
+    window : int
+        History length L, in control steps of 0.1 s (>= 1; 1 = feed-forward on
+        [o_t, a_{t-1}]): the actor and the critics see the last L * 0.1 s of the episode.
+        Set it in the YAML's ``algorithm:`` section; the shipped agents use 5 (0.5 s).
+    lstm_hidden : int
+        LSTM hidden size of the actor and of the critic.
+    """
+
+    window: int = DEFAULT_WINDOW
+    lstm_hidden: int = 32
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.window < 1 or self.lstm_hidden < 1:
+            raise ValueError("window and lstm_hidden must be >= 1")
+
+
+@dataclass(frozen=True)
+class RecurrentDDPGConfig(MemoryConfig, DDPGConfig):
+    """:class:`DDPGConfig` plus :class:`MemoryConfig`."""
+
+
+@dataclass(frozen=True)
+class RecurrentTD3Config(MemoryConfig, TD3Config):
+    """:class:`TD3Config` plus :class:`MemoryConfig`."""
+
+
+@dataclass(frozen=True)
+class RecurrentSACConfig(MemoryConfig, SACConfig):
+    """:class:`SACConfig` plus :class:`MemoryConfig`."""
+
+
+@dataclass(frozen=True)
 class PPOConfig:
     """PPO hyperparameters.
 
@@ -147,7 +207,7 @@ class PPOConfig:
             raise ValueError("n_steps, batch_size and n_epochs must be >= 1")
 
 
-class _CriticLearningRate:
+class CriticLearningRate:
     """Mixin: after SB3 sets every optimiser to the actor's rate, the critic gets its own."""
 
     critic_learning_rate: float
@@ -158,37 +218,115 @@ class _CriticLearningRate:
             group["lr"] = self.critic_learning_rate
 
 
-class DDPGTracking(_CriticLearningRate, DDPG):
-    """DDPG with separate actor and critic learning rates."""
+class DDPGTracking(CriticLearningRate, DDPG):
+    """DDPG (Lillicrap et al., 2016; SB3's TD3 with one critic, no delay, no target
+    smoothing) with separate actor and critic learning rates."""
 
 
-class TD3Tracking(_CriticLearningRate, TD3):
-    """TD3 with separate actor and critic learning rates."""
+class TD3Tracking(CriticLearningRate, TD3):
+    """TD3 (Fujimoto et al., 2018) with separate actor and critic learning rates."""
 
 
-class SACTracking(_CriticLearningRate, SAC):
-    """SAC with separate actor and critic learning rates."""
+class SACTracking(CriticLearningRate, SAC):
+    """SAC (Haarnoja et al., 2018) with separate actor and critic learning rates."""
 
 
-def off_policy_kwargs(
-    config: OffPolicyConfig,
-    env,
-    seed,
-    tensorboard_log,
-    policy_kwargs: dict | None = None,
-    privileged_dim: int = 0,
-) -> dict:
-    """Constructor arguments of SB3's DDPG, TD3 and SAC for ``config``. ``policy_kwargs``
-    replaces the MLP's (``net_arch`` from actor_net / critic_net) for another backbone;
-    ``privileged_dim > 0`` is passed on to the policy."""
-    if policy_kwargs is None:
-        policy_kwargs = dict(
-            net_arch=dict(pi=list(config.actor_net), qf=list(config.critic_net)),
-            activation_fn=ACTIVATIONS[config.activation],
+class RecurrentDDPG(HistoryMixin, DDPGTracking):
+    """:class:`DDPGTracking` on history windows."""
+
+    policy_aliases: ClassVar[dict[str, type]] = {"LstmPolicy": RecurrentTD3Policy}
+
+
+class RecurrentTD3(HistoryMixin, TD3Tracking):
+    """:class:`TD3Tracking` on history windows."""
+
+    policy_aliases: ClassVar[dict[str, type]] = {"LstmPolicy": RecurrentTD3Policy}
+
+
+class RecurrentSAC(HistoryMixin, SACTracking):
+    """:class:`SACTracking` with a squashed-Gaussian actor on history windows."""
+
+    policy_aliases: ClassVar[dict[str, type]] = {"LstmPolicy": RecurrentSACPolicy}
+
+
+@dataclass(frozen=True)
+class OffPolicyAgent:
+    """One cell of the algorithm x backbone grid: its SB3 class, config and policy.
+
+    ``policy`` is what the class is built with; ``privileged_policy`` replaces it when the
+    critic reads privileged entries (None: ``policy`` takes ``privileged_dim`` itself).
+    """
+
+    model_class: type
+    config: type
+    policy: str
+    privileged_policy: type | None
+
+
+#: The grid, by agent name.
+OFF_POLICY_AGENTS = {
+    "ddpg": OffPolicyAgent(DDPGTracking, DDPGConfig, "MlpPolicy", AsymmetricTD3Policy),
+    "td3": OffPolicyAgent(TD3Tracking, TD3Config, "MlpPolicy", AsymmetricTD3Policy),
+    "sac": OffPolicyAgent(SACTracking, SACConfig, "MlpPolicy", AsymmetricSACPolicy),
+    "ddpg_lstm": OffPolicyAgent(RecurrentDDPG, RecurrentDDPGConfig, "LstmPolicy", None),
+    "td3_lstm": OffPolicyAgent(RecurrentTD3, RecurrentTD3Config, "LstmPolicy", None),
+    "sac_lstm": OffPolicyAgent(RecurrentSAC, RecurrentSACConfig, "LstmPolicy", None),
+}
+
+
+def _algorithm_kwargs(algorithm: str, config: OffPolicyConfig, env) -> dict:
+    """What one algorithm adds to SB3's off-policy arguments: DDPG and TD3 explore with
+    Gaussian noise of std ``action_noise_std`` on the normalised action, TD3 smooths its
+    target and delays its actor, SAC tunes its entropy towards ``target_entropy``."""
+    if algorithm == "sac":
+        return dict(
+            ent_coef=f"auto_{config.initial_ent_coef}", target_entropy=config.target_entropy
         )
-    if privileged_dim:
-        policy_kwargs = {**policy_kwargs, "privileged_dim": privileged_dim}
+    act_dim = env.action_space.shape[0]
+    noise = NormalActionNoise(np.zeros(act_dim), np.full(act_dim, config.action_noise_std))
+    if algorithm == "ddpg":
+        return dict(action_noise=noise)
     return dict(
+        action_noise=noise,
+        policy_delay=config.policy_delay,
+        target_policy_noise=config.target_noise_std,
+        target_noise_clip=config.target_noise_clip,
+    )
+
+
+def _policy_kwargs(backbone: str, config: OffPolicyConfig) -> dict:
+    """The networks: SB3's ``net_arch`` for the MLP, the window and sizes for the LSTM."""
+    activation_fn = ACTIVATIONS[config.activation]
+    if backbone == "mlp":
+        net_arch = dict(pi=list(config.actor_net), qf=list(config.critic_net))
+        return dict(net_arch=net_arch, activation_fn=activation_fn)
+    return dict(
+        window=config.window,
+        lstm_hidden=config.lstm_hidden,
+        actor_net=list(config.actor_net),
+        critic_net=list(config.critic_net),
+        activation_fn=activation_fn,
+    )
+
+
+def build_off_policy(
+    algorithm: str,
+    backbone: str,
+    env,
+    config: OffPolicyConfig,
+    seed: int,
+    tensorboard_log=None,
+    privileged_dim: int = 0,
+):
+    """The off-policy agent ``algorithm`` (ddpg, td3, sac) on ``backbone`` (mlp, lstm)."""
+    agent = OFF_POLICY_AGENTS[agent_name(algorithm, backbone)]
+    policy_kwargs = _policy_kwargs(backbone, config)
+    policy = agent.policy
+    if privileged_dim:
+        policy_kwargs["privileged_dim"] = privileged_dim
+        policy = agent.privileged_policy or policy
+    model = agent.model_class(
+        policy,
         env=env,
         learning_rate=config.actor_learning_rate,
         buffer_size=config.buffer_size,
@@ -203,54 +341,10 @@ def off_policy_kwargs(
         seed=seed,
         device="cpu",
         verbose=0,
+        **_algorithm_kwargs(algorithm, config, env),
     )
-
-
-def _noise(config: DDPGConfig) -> NormalActionNoise:
-    return NormalActionNoise(np.zeros(2), np.full(2, config.action_noise_std))
-
-
-def _with_critic_rate(model, config: OffPolicyConfig):
     model.critic_learning_rate = config.critic_learning_rate
     return model
-
-
-def build_ddpg(
-    env, config: DDPGConfig, seed: int, tensorboard_log=None, privileged_dim: int = 0
-) -> DDPGTracking:
-    """DDPG (SB3: TD3 with one critic, no delay, no target smoothing)."""
-    kwargs = off_policy_kwargs(config, env, seed, tensorboard_log, privileged_dim=privileged_dim)
-    policy = AsymmetricTD3Policy if privileged_dim else "MlpPolicy"
-    model = DDPGTracking(policy, action_noise=_noise(config), **kwargs)
-    return _with_critic_rate(model, config)
-
-
-def build_td3(
-    env, config: TD3Config, seed: int, tensorboard_log=None, privileged_dim: int = 0
-) -> TD3Tracking:
-    """TD3 with twin critics, delayed actor updates and target policy smoothing."""
-    model = TD3Tracking(
-        AsymmetricTD3Policy if privileged_dim else "MlpPolicy",
-        action_noise=_noise(config),
-        policy_delay=config.policy_delay,
-        target_policy_noise=config.target_noise_std,
-        target_noise_clip=config.target_noise_clip,
-        **off_policy_kwargs(config, env, seed, tensorboard_log, privileged_dim=privileged_dim),
-    )
-    return _with_critic_rate(model, config)
-
-
-def build_sac(
-    env, config: SACConfig, seed: int, tensorboard_log=None, privileged_dim: int = 0
-) -> SACTracking:
-    """SAC with automatic entropy tuning towards ``target_entropy``."""
-    model = SACTracking(
-        AsymmetricSACPolicy if privileged_dim else "MlpPolicy",
-        ent_coef=f"auto_{config.initial_ent_coef}",
-        target_entropy=config.target_entropy,
-        **off_policy_kwargs(config, env, seed, tensorboard_log, privileged_dim=privileged_dim),
-    )
-    return _with_critic_rate(model, config)
 
 
 def ppo_kwargs(config: PPOConfig, seed: int, tensorboard_log=None, **policy_kwargs) -> dict:
@@ -290,7 +384,9 @@ def build_ppo(
     return PPO(AsymmetricActorCriticPolicy, env, **kwargs)
 
 
-def _loader(cls):
+def loader(cls):
+    """``load(path, env=None)`` of an :class:`AgentSpec` for the SB3 class ``cls`` (CPU)."""
+
     def load(path, env=None):
         return cls.load(path, env=env, device="cpu")
 
@@ -298,7 +394,21 @@ def _loader(cls):
     return load
 
 
-PPO_SPEC = AgentSpec("ppo", False, PPOConfig, build_ppo, _loader(PPO), stochastic=True)
-DDPG_SPEC = AgentSpec("ddpg", False, DDPGConfig, build_ddpg, _loader(DDPGTracking))
-TD3_SPEC = AgentSpec("td3", False, TD3Config, build_td3, _loader(TD3Tracking))
-SAC_SPEC = AgentSpec("sac", False, SACConfig, build_sac, _loader(SACTracking), stochastic=True)
+def _off_policy_spec(name: str) -> AgentSpec:
+    algorithm, backbone = algorithm_and_backbone(name)
+    agent = OFF_POLICY_AGENTS[name]
+    return AgentSpec(
+        name,
+        recurrent=backbone != "mlp",
+        config=agent.config,
+        build=partial(build_off_policy, algorithm, backbone),
+        load=loader(agent.model_class),
+        stochastic=algorithm == "sac",
+    )
+
+
+#: The agent specs of this module, by name (:mod:`learning.algos.table`).
+SPECS = {
+    "ppo": AgentSpec("ppo", False, PPOConfig, build_ppo, loader(PPO), stochastic=True),
+    **{name: _off_policy_spec(name) for name in OFF_POLICY_AGENTS},
+}

@@ -1,4 +1,4 @@
-"""The table from agent name to a lazily imported :class:`AgentSpec`.
+"""From agent name to a lazily imported :class:`AgentSpec`.
 
 An agent is anything with the stable-baselines3 model protocol that the training command,
 the evaluation callback and :class:`learning.deploy.controller.LearnedController` rely on:
@@ -19,9 +19,12 @@ of :class:`learning.env.single.SSMRTrackingEnv`), the agent's frozen config data
 (read from the ``algorithm:`` section of the YAML, unknown keys rejected), the integer seed,
 a TensorBoard folder (or None) and how many trailing observation entries only the critic
 may read (``env.observation.privileged_size``, :mod:`learning.algos.privileged`; 0: none);
-``load(path, env=None)`` reads a checkpoint zip written by
-``save``. Entries are ``"module:attr"`` strings, imported only when asked for, so listing
-the agents imports no torch.
+``load(path, env=None)`` reads a checkpoint zip written by ``save``.
+
+The agents' names are :data:`controllers.agents.AGENTS`, the registry's too. Their specs
+live in two modules, each with a ``SPECS`` dict by name, imported only when asked for, so
+listing the agents imports no torch: :mod:`learning.algos.recurrent.ppo_lstm` for PPO-LSTM
+(sb3-contrib's), :mod:`learning.algos.sb3_agents` for the others.
 """
 
 from __future__ import annotations
@@ -31,16 +34,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-AGENTS: dict[str, str] = {
-    "ppo": "learning.algos.sb3_agents:PPO_SPEC",
-    "ddpg": "learning.algos.sb3_agents:DDPG_SPEC",
-    "td3": "learning.algos.sb3_agents:TD3_SPEC",
-    "sac": "learning.algos.sb3_agents:SAC_SPEC",
-    "ppo_lstm": "learning.algos.recurrent.ppo_lstm:SPEC",
-    "ddpg_lstm": "learning.algos.recurrent.offpolicy:DDPG_SPEC",
-    "td3_lstm": "learning.algos.recurrent.offpolicy:TD3_SPEC",
-    "sac_lstm": "learning.algos.recurrent.offpolicy:SAC_SPEC",
-}
+from controllers.agents import AGENTS
+
+__all__ = ["AGENTS", "AgentSpec", "UnknownAgentError", "get_spec", "spec_module"]
+
+
+def spec_module(name: str) -> str:
+    """The module whose ``SPECS`` holds the :class:`AgentSpec` of agent ``name``."""
+    if name == "ppo_lstm":
+        return "learning.algos.recurrent.ppo_lstm"
+    return "learning.algos.sb3_agents"
 
 
 class UnknownAgentError(ValueError):
@@ -54,7 +57,7 @@ class AgentSpec:
     Attributes
     ----------
     name : str
-        The key in :data:`AGENTS`.
+        A name of :data:`AGENTS`.
     recurrent : bool
         True if ``predict`` carries a memory state between calls.
     config : type
@@ -77,17 +80,16 @@ class AgentSpec:
 
 
 def get_spec(name: str) -> AgentSpec:
-    """Import and return the :class:`AgentSpec` registered as ``name``."""
+    """Import and return the :class:`AgentSpec` of agent ``name``."""
     if name not in AGENTS:
         raise UnknownAgentError(f"unknown agent {name!r}; agents: {', '.join(AGENTS)}")
-    module_name, attr = AGENTS[name].split(":")
     try:
-        module = importlib.import_module(module_name)
+        module = importlib.import_module(spec_module(name))
     except ModuleNotFoundError as error:
         raise UnknownAgentError(
-            f"agent {name!r} is registered but its module is not available ({error})"
+            f"agent {name!r} is known but its module is not available ({error})"
         ) from None
-    spec = getattr(module, attr)
+    spec = module.SPECS.get(name)
     if not isinstance(spec, AgentSpec) or spec.name != name:
-        raise UnknownAgentError(f"{AGENTS[name]} is not the AgentSpec of {name!r}")
+        raise UnknownAgentError(f"{spec_module(name)} has no AgentSpec of {name!r}")
     return spec

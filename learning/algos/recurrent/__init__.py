@@ -1,4 +1,4 @@
-"""The four LSTM agents: PPO-LSTM, DDPG-LSTM, TD3-LSTM, SAC-LSTM (paper 6.3).
+"""The LSTM backbone: its history windows, networks, policies and SB3 hooks, and PPO-LSTM.
 
 Modules (none is imported by ``learning``; :mod:`learning.algos.table` loads them lazily):
 
@@ -6,6 +6,7 @@ Modules (none is imported by ``learning``; :mod:`learning.algos.table` loads the
 ``replay``    SB3 replay that samples transitions with episode-aware windows
 ``networks``  the LSTM encoder and the actor/critic networks on it (plain torch)
 ``policies``  SB3 policies holding those networks; ``predict`` carries the window
-``offpolicy`` SB3's DDPG/TD3/SAC on the recurrent policies; their configs and AgentSpecs
+``offpolicy`` the SB3 hooks that let DDPG/TD3/SAC learn on windows (the agents themselves
+              are built in :mod:`learning.algos.sb3_agents`, on either backbone)
 ``ppo_lstm``  sb3-contrib's RecurrentPPO; its config and AgentSpec
 """

@@ -1,8 +1,8 @@
 """The recurrent backbone and the three network types built on it (plain torch).
 
-Where the LSTM sits follows paper section 6.3: it reads the history window first and the
-dense layers that produce the action (deterministic actor), the distribution parameters
-(stochastic actor) or the value (critics) come after it. Every actor and critic owns its
+Where the LSTM sits follows Alcayaga et al. 2025, Sec. 6.3: it reads the history window
+first and the dense layers that produce the action (deterministic actor), the distribution
+parameters (stochastic actor) or the value (critics) come after it. Every actor and critic owns its
 LSTM (LSTM-TD3; pomdp-baselines found an actor-critic shared one "performed poorly"); the
 twin critics share the critic's LSTM (see :class:`QCritics`). As in LSTM-TD3's
 "current feature extraction", the dense layers also get the current step ``x_t`` directly,

@@ -1,14 +1,15 @@
 """PPO-LSTM: sb3-contrib's RecurrentPPO, the standard recurrent PPO, with a small LSTM.
 
-Paper 6.3 puts the LSTM of a stochastic agent before the distribution head and into the
-state-value critic: here the actor and the critic each own an LSTM (``shared_lstm=False``,
-``enable_critic_lstm=True``) read by the dense layers ``actor_net`` / ``critic_net`` that
-produce the Gaussian's mean and V. Unlike the off-policy agents' windows, the hidden state
-runs over the whole episode, carried by ``predict`` and reset at each episode start; the
-rollouts are trained on as sequences cut at episode starts (sb3-contrib's recurrent buffer).
-Hyperparameters are the MLP PPO's (:class:`learning.algos.sb3_agents.PPOConfig`). With
-``privileged_dim > 0`` the actor's LSTM reads the observation with the critic-only entries
-masked (:class:`AsymmetricRecurrentPolicy`), the critic's LSTM the whole of it.
+Alcayaga et al. 2025 (Sec. 6.3) put the LSTM of a stochastic agent before the distribution
+head and into the state-value critic: here the actor and the critic each own an LSTM
+(``shared_lstm=False``, ``enable_critic_lstm=True``) read by the dense layers ``actor_net`` /
+``critic_net`` that produce the Gaussian's mean and V. Unlike the off-policy agents'
+windows, the hidden state runs over the whole episode, carried by ``predict`` and reset at
+each episode start; the rollouts are trained on as sequences cut at episode starts
+(sb3-contrib's recurrent buffer). Hyperparameters are the MLP PPO's
+(:class:`learning.algos.sb3_agents.PPOConfig`). With ``privileged_dim > 0`` the actor's
+LSTM reads the observation with the critic-only entries masked
+(:class:`AsymmetricRecurrentPolicy`), the critic's LSTM the whole of it.
 """
 
 from __future__ import annotations
@@ -61,4 +62,5 @@ def load(path, env=None) -> RecurrentPPO:
     return RecurrentPPO.load(path, env=env, device="cpu")
 
 
-SPEC = AgentSpec("ppo_lstm", True, RecurrentPPOConfig, build, load, stochastic=True)
+#: The agent spec of this module, by name (:mod:`learning.algos.table`).
+SPECS = {"ppo_lstm": AgentSpec("ppo_lstm", True, RecurrentPPOConfig, build, load, stochastic=True)}
