@@ -13,7 +13,7 @@ Every variant runs in the same process, one after the other, on the same problem
 
 Variants: ``nmpc`` interpreted (CasADi's virtual machine), compiled (generated C, the
 default), and compiled real-time iteration (one SQP step per period); ``nmpc_adaptive``
-compiled. Targets (issue 12): nmpc ``step_ms`` median <= 0.5 ms and p99 <= 2 ms in the loop
+compiled. Targets: nmpc ``step_ms`` median <= 0.5 ms and p99 <= 2 ms in the loop
 with the EKF; nmpc_adaptive <= 1 ms median. The first run compiles each problem (about a
 minute each); later runs load the cached libraries. Timings on a shared machine are noisy:
 compare variants of the same run only.

@@ -22,7 +22,7 @@ slip comes from the filter. The controller never sees the true slip.
 
 Why an augmented EKF with slip states rather than a robust (scenario-tree) NMPC: under the
 memory test the NMPC given the terrain's true mean slip tracks about 40 % better, and a
-3-scenario tree over beta cost 6 times the solve time for no gain (docs/spec.md). The
+3-scenario tree over beta cost 6 times the solve time for no gain. The
 estimator's disturbance model, one random walk per measured channel, is the offset-free
 design of Pannocchia and Rawlings (2003); see :mod:`plant.slip_ekf`.
 """
@@ -54,7 +54,7 @@ class AdaptiveNMPCController(NMPCController):
     estimator : SlipEKFConfig, optional
         Noise model of the slip EKF.
     sensors : SensorConfig, optional
-        The sensors' noise (the designer's datasheet values; default: the spec's).
+        The sensors' noise (the designer's datasheet values; default: SensorConfig's).
     scheme : {"rti", "sqp"}
         One real-time iteration per period (default), or the converged SQP of ``nmpc``.
         Measured over 5 seeds on the memory test and on nominal ground (lemniscate and

@@ -28,7 +28,7 @@ X_C_MIN, X_C_MAX = 0.01, 1.0
 class Geometry:
     """Chassis geometry used for per-wheel quantities (4 wheels).
 
-    Pioneer 3-AT-like values from a public skid-steer model (spec section 1).
+    Pioneer 3-AT-like values from a public skid-steer model.
 
     Attributes
     ----------
@@ -150,7 +150,8 @@ class ModelParams:
         return b1 / b4, b2 / b6
 
     def scaled(self, beta_scale: float) -> ModelParams:
-        """Return a copy with b1 and b2 multiplied by ``beta_scale`` (paper 7.8: 1.0 to 1.25)."""
+        """Return a copy with b1 and b2 multiplied by ``beta_scale`` (Alcayaga et al. 2025,
+        Sec. 7.8, tests 1.0 to 1.25)."""
         return self._scale_pair((0, 1), beta_scale, "beta scale", "b12")
 
     def scaled_b46(self, scale: float) -> ModelParams:

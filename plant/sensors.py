@@ -1,7 +1,7 @@
 """Sensors: a position fix, a gyro, a heading source and wheel encoders, all seeded.
 
 Each sensor samples at its own rate; the samples that fall inside a control period are
-delivered at its end. Defaults are the spec's (section 2): position fix 10 Hz, 0.05 m per
+delivered at its end. Defaults (ours, datasheet-like): position fix 10 Hz, 0.05 m per
 axis, 1 % outliers of about 1 m; gyro 10 Hz, 0.02 rad/s noise, 0.01 rad/s bias; heading
 10 Hz, 0.03 rad; encoders 10 Hz, 0.02 m/s per track. Encoders see the wheels, not the
 ground, so on slippery ground they over-report motion by the slip ratio.
@@ -89,7 +89,7 @@ class SensorSpec:
 
 @dataclass(frozen=True)
 class SensorConfig:
-    """The four sensors with the spec's defaults."""
+    """The four sensors, with the defaults of the module docstring."""
 
     position: SensorSpec = field(
         default_factory=lambda: SensorSpec(10.0, 0.05, outlier_prob=0.01, outlier_std=1.0)

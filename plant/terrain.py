@@ -99,7 +99,7 @@ class SlipPatch:
 
 #: Terrain presets (ours; slip ratios of this order are reported for tracked and skid-steer
 #: vehicles on gravel, loose soil and mud). ``slippery_uneven`` is the robustness tests'
-#: "low-friction uneven" ground (paper 7.7).
+#: "low-friction uneven" ground (Alcayaga et al. 2025, Sec. 7.7).
 PRESETS: dict[str, SlipPatch] = {
     p.name: p
     for p in (
@@ -169,7 +169,8 @@ class Terrain:
 
     @classmethod
     def transitions(cls, times, names, base: str = "flat") -> Terrain:
-        """Ground that changes at the given times (s) to the given presets (paper 7.7)."""
+        """Ground that changes at the given times (s) to the given presets
+        (Alcayaga et al. 2025, Sec. 7.7)."""
         times, names = list(times), list(names)
         if len(times) != len(names):
             raise ValueError(f"{len(times)} transition times but {len(names)} presets")

@@ -1,4 +1,4 @@
-"""``python -m scenarios.ablation``: why the robust agents track as they do (issue 11).
+"""``python -m scenarios.ablation``: why the robust agents track as they do.
 
     python -m scenarios.ablation --seeds 5 --out docs/ablations.md
     python -m scenarios.ablation --seeds 3 --reuse-suite runs/suite --out docs/ablations.md
@@ -42,7 +42,7 @@ from learning.deploy.integrity import ABLATION_DIR, AGENT_DIR
 from scenarios.experiment import code_fingerprint
 from scenarios.suite import Task, read_cache_entry
 from scenarios.suite_plan import build_tests
-from scenarios.suite_report import ABLATIONS_TITLE
+from scenarios.suite_report import ABLATIONS_TITLE, ABLATIONS_TITLES
 
 #: (condition label, suite test, variant name) of every column pair of the tables.
 CONDITIONS = (
@@ -99,8 +99,8 @@ ABLATIONS: dict[str, tuple[Arm, ...]] = {
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(
         prog="python -m scenarios.ablation",
-        description="Run issue 11's ablations (privileged critic, training distribution, "
-        "LSTM window, observation layout) on "
+        description="Run the ablations of the robust agents (privileged critic, training "
+        "distribution, LSTM window, observation layout) on "
         "the nominal and memory conditions and write their tables.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -133,7 +133,7 @@ def parse_args(argv=None):
         raise UsageError(f"--reuse-suite {args.reuse_suite} holds no suite results (suite.json)")
     if args.out is not None and args.out.exists() and not args.force:
         first = args.out.read_text(errors="replace").split("\n", 1)[0]
-        if first != ABLATIONS_TITLE:
+        if first not in ABLATIONS_TITLES:
             raise UsageError(f"{args.out} exists and was not written by this tool (--force)")
     return args
 
@@ -296,7 +296,7 @@ def main(argv=None) -> int:
     new = {n: section(n, results, args.seeds, command.strip()) for n in args.ablations}
     if args.out is not None:
         old = args.out.read_text() if args.out.exists() else ""
-        kept = read_sections(old) if old.startswith(ABLATIONS_TITLE + "\n") else {}
+        kept = read_sections(old) if old.split("\n", 1)[0] in ABLATIONS_TITLES else {}
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(report(new, kept))
         print(f"wrote {args.out}", file=sys.stderr)

@@ -3,9 +3,11 @@
 A :class:`Variant` fixes everything but the controller and the seed: reference, terrain,
 true parameter scale, estimator and duration. A test is a list of variants:
 
-- ``lemniscate``, ``square``, ``mine``: nominal tracking (paper 7.4-7.6, Tables 4-6);
+- ``lemniscate``, ``square``, ``mine``: nominal tracking (Alcayaga et al. 2025, Sec. 7.4-7.6,
+  Tables 4-6);
 - ``terrain``: flat ground turning into low-friction uneven ground and then mud at
-  t = 100.6 s and 680.4 s on the lemniscate, 12.6 s and 12.8 s on the square (paper 7.7);
+  t = 100.6 s and 680.4 s on the lemniscate, 12.6 s and 12.8 s on the square
+  (Alcayaga et al. 2025, Sec. 7.7);
 - ``params``: the true b1 and b2 at 0.5, 1, 1.25 and 2 times nominal, and b4
   and b6 (the speed loops' gains) at -30 % and +30 %, each change alone. The paper (7.8)
   raises b1, b2 from +0 % to +25 % in 5 % steps, which barely moves any controller; its

@@ -21,11 +21,13 @@ from scenarios.suite_plan import SEED_VERSIONS, TRAINING_SEED_TESTS
 
 SHORT_METRICS = ("pos_rmse", "pos_max", "pos_iae", "psi_iae", "v_iae", "tvu")
 TEST_TITLES = {
-    "lemniscate": "Lemniscate, nominal (paper Table 4)",
-    "square": "Square, nominal (paper Table 5)",
-    "mine": "Mine path A-B-C (paper Table 6), with tunnel clearance",
-    "terrain": "Terrain disturbances: flat -> slippery uneven -> mud (paper 7.7)",
-    "params": "True b1, b2 at 0.5 to 2 times (the paper's 7.8 goes to 1.25), b4, b6 at -30 % "
+    "lemniscate": "Lemniscate, nominal (Alcayaga et al. 2025, Table 4)",
+    "square": "Square, nominal (Alcayaga et al. 2025, Table 5)",
+    "mine": "Mine path A-B-C (Alcayaga et al. 2025, Table 6), with tunnel clearance",
+    "terrain": "Terrain disturbances: flat -> slippery uneven -> mud (Alcayaga et al. 2025, "
+    "Sec. 7.7)",
+    "params": "True b1, b2 at 0.5 to 2 times (Alcayaga et al. 2025, Sec. 7.8, go to 1.25), "
+    "b4, b6 at -30 % "
     "and +30 %",
     "oracle": "Oracle estimator (true state): the cost of partial observability",
     "memory": "MLP vs LSTM on slippery uneven ground with b1, b2 at +25 %",
@@ -35,7 +37,10 @@ TEST_TITLES = {
 #: The report's first line: a file that starts otherwise was not written by the suite.
 REPORT_TITLE = "# Results: classical and learned SSMR tracking controllers side by side"
 #: First line of the file ``python -m scenarios.ablation`` writes (embedded in the report).
-ABLATIONS_TITLE = "# Ablations of the robust agents (issue 11)"
+ABLATIONS_TITLE = "# Ablations of the robust agents"
+#: The first lines that mark a file as that tool's: today's title and the one it wrote
+#: before 2026-12-18, so an older report is still updated in place and still embedded.
+ABLATIONS_TITLES = (ABLATIONS_TITLE, "# Ablations of the robust agents (issue 11)")
 #: The learned agents without memory (each has an ``<name>_lstm`` version).
 MLP = tuple(n for n in registry.AGENTS if not n.endswith("_lstm"))
 CONFIDENCE = 0.95
@@ -424,7 +429,7 @@ def ablations_section(path: Path) -> list[str]:
     if not path.is_file():
         return []
     body = path.read_text().split("\n")
-    if body[0] != ABLATIONS_TITLE:
+    if body[0] not in ABLATIONS_TITLES:
         return []
     return [
         f"## Ablations (from [{path.name}]({path.name}))",

@@ -1,4 +1,4 @@
-"""Reference trajectories: lemniscate, square and waypoint paths (spec section 3, paper 7.1).
+"""Reference trajectories: lemniscate, square and waypoint paths (Alcayaga et al. 2025, Sec. 7.1).
 
 Every reference satisfies :class:`controllers.base.ReferenceLike` and more:
 
@@ -113,7 +113,8 @@ class Lemniscate(_Reference):
     @classmethod
     def randomised(cls, rng: np.random.Generator, spread: float = 0.25, **kwargs) -> Lemniscate:
         """A lemniscate with ``scale`` drawn from U[1 - spread, 1 + spread] and each centre
-        coordinate from U[-spread, spread] * amplitude (m): the training draw (paper 7.3)."""
+        coordinate from U[-spread, spread] * amplitude (m): the training draw (Alcayaga et al.
+        2025, Sec. 7.3)."""
         amplitude = kwargs.pop("amplitude", 4.0)
         scale = rng.uniform(1.0 - spread, 1.0 + spread)
         center = tuple(rng.uniform(-spread, spread, size=2) * amplitude)
@@ -153,7 +154,7 @@ class Lemniscate(_Reference):
 
 
 class Square(_Reference):
-    r"""Counter-clockwise square at constant speed with sharp corners (paper 7.1).
+    r"""Counter-clockwise square at constant speed, sharp corners (Alcayaga et al. 2025, 7.1).
 
     Starts at ``start`` heading :math:`+x`; edge :math:`k` (0-based, ``side / speed`` s each)
     has heading :math:`\psi_r = k\pi/2`, so the continuous heading rises by a *step* of

@@ -1,4 +1,4 @@
-"""Tuning, sweeps and backends (issue 13): a 3-trial tune writes a loadable best config, two
+"""Tuning, sweeps and backends: a 3-trial tune writes a loadable best config, two
 tuners on one journal share a study without losing a trial, the suite on a local Ray head
 gives the local backend's metrics and caches, and a killed sweep resumes without retraining
 what finished."""

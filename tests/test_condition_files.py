@@ -1,4 +1,4 @@
-"""Issue 14 item 2: terrain and true-robot parameters from YAML files, each problem named
+"""Terrain and true-robot parameters from YAML files, each problem named
 by key and value, the file recorded in the run's output folder."""
 
 from __future__ import annotations

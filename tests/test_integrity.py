@@ -1,6 +1,6 @@
-"""Checkpoint integrity and trust (issue 15, item 1): hashes, refusals and the trust notice.
+"""Checkpoint integrity and trust: hashes, refusals and the trust notice.
 
-Each reproduction of the issue is a test: a crafted model.zip that runs code when SB3 loads
+Each way a checkpoint can attack is a test: a crafted model.zip that runs code when SB3 loads
 it is refused before anything is unpickled; an edited, deleted or hash-less manifest is
 refused with the command that records one; a config edit that keeps the observation size
 (``preview_times`` 2 s -> 4 s) is caught by the hash; outside checkpoints print the notice.

@@ -201,7 +201,7 @@ def test_on_flat_ground_slip_stays_near_zero_and_tracking_matches_nmpc(adaptive,
 )
 def test_memory_test_targets(adaptive, reference, target):
     """The suite's memory test (slippery uneven ground from t = 0, true b1, b2 +25 %, EKF,
-    full runs, 5 seeds): mean pos_rmse under the issue's target and below nmpc's."""
+    full runs, 5 seeds): mean pos_rmse under the target and below nmpc's."""
     config = PlantConfig(
         params=NOMINAL.scaled(1.25), terrain=Terrain.from_preset("slippery_uneven")
     )

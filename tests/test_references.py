@@ -87,7 +87,7 @@ def test_lemniscate_heading_is_continuous():
 
 def test_lemniscate_default_speed_range():
     v = Lemniscate().state(np.linspace(0, 2 * np.pi / 0.075, 100001))[:, 3]
-    # exact bounds a f sqrt(7)/4 and a f sqrt(2) with a f = 0.3 m/s: the spec's 0.20-0.42
+    # exact bounds a f sqrt(7)/4 and a f sqrt(2) with a f = 0.3 m/s: the quoted 0.20-0.42
     assert v.min() == pytest.approx(0.3 * math.sqrt(7) / 4, abs=1e-6)  # 0.198
     assert v.max() == pytest.approx(0.3 * math.sqrt(2), abs=1e-6)  # 0.424
 

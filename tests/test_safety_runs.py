@@ -1,4 +1,4 @@
-"""Issue 15 items 3-5: interrupted and failed runs keep their work, suite tables aggregate
+"""Interrupted and failed runs keep their work, suite tables aggregate
 every cached run, stale and corrupt cache entries are recomputed, and every bound is
 checked before any work with a message naming the value and the range."""
 

@@ -1,4 +1,4 @@
-"""What ``python -m learning.train`` may delete, replace and resume (issue 15, items 1 and 2).
+"""What ``python -m learning.train`` may delete, replace and resume.
 
 Reproductions as tests: ``--force`` removed the user's files in ``--out`` and the working
 folder; an interrupt during a forced run over a shipped agent left it deleted; ``a/run``

@@ -1,4 +1,4 @@
-"""The paper's tracking reward (paper 6.2, minus signs restored; spec section 4).
+"""The paper's tracking reward (Alcayaga et al. 2025, Sec. 6.2, minus signs restored).
 
 With errors reference minus actual, ``e_x = x_r - x``, ``e_y = y_r - y`` (m, world frame),
 ``e_psi = wrap(psi_r - psi)`` (rad), ``e_v = v_r - v`` (m/s), the applied input

@@ -3,22 +3,23 @@
 One step is one 0.1-s control period of :class:`plant.interface.Plant` with the EKF in the
 loop. Each reset draws the episode's ground, true model parameters and sensor noise from
 ``EnvConfig.randomization`` (:func:`learning.env.randomization.draw_episode_conditions`; the
-default ``"flat"``, paper 7.3, is the ``terrain`` preset with the nominal model and sensors
-every episode, ``"randomized"`` is issue 11's distribution) and rebuilds the plant when they
-changed. The action ``a`` in [-1, 1]^2 becomes the input ``u = (a_0 v_max, a_1 omega_max)``
-(m/s, rad/s) of the nominal input limits. The observation is built from the EKF estimate by
+default ``"flat"``, Alcayaga et al. 2025, Sec. 7.3, is the ``terrain`` preset with the
+nominal model and sensors every episode, ``"randomized"`` is ours,
+:data:`learning.env.randomization.DISTRIBUTIONS`) and rebuilds the plant when they changed.
+The action ``a`` in [-1, 1]^2 becomes the input ``u = (a_0 v_max, a_1 omega_max)`` (m/s,
+rad/s) of the nominal input limits. The observation is built from the EKF estimate by
 :class:`learning.env.observations.ObservationBuilder` (the privileged critic's slots, if any,
 filled by :func:`learning.env.observations.privileged_terms`); the reward is
 :func:`learning.env.reward.reward_terms` of the true state, every term in ``info``.
 
-Episodes (paper 7.3, :class:`TrainingDistribution`): a lemniscate scaled by U[0.75, 1.25]
-and shifted by up to 25 % of its amplitude per axis, entered at a random phase; the robot
-starts at rest at the reference pose, shifted sideways by U[-0.3, 0.3] m and turned by
-``+-h_n``, a random-sign heading offset ``h_n = min(n * heading_offset_step,
-heading_offset_max)`` growing with the episode index ``n`` of this environment copy
-(paper: pi/3600 rad per episode up to 2 pi/3). With ``rectangle_fraction > 0`` that share of
-episodes runs a random square instead (side and speed drawn from the given ranges; ours,
-for the corners the paper's square test has and its lemniscates lack).
+Episodes (Alcayaga et al. 2025, Sec. 7.3, :class:`TrainingDistribution`): a lemniscate
+scaled by U[0.75, 1.25] and shifted by up to 25 % of its amplitude per axis, entered at a
+random phase; the robot starts at rest at the reference pose, shifted sideways by
+U[-0.3, 0.3] m and turned by ``+-h_n``, a random-sign heading offset ``h_n = min(n *
+heading_offset_step, heading_offset_max)`` growing with the episode index ``n`` of this
+environment copy (paper: pi/3600 rad per episode up to 2 pi/3). With ``rectangle_fraction >
+0`` that share of episodes runs a random square instead (side and speed drawn from the
+given ranges; ours, for the corners the paper's square test has and its lemniscates lack).
 
 An episode is truncated after ``episode_length`` s and terminated when the true position is
 farther than ``max_distance`` (2 m) from the reference point, with the reward's
@@ -56,7 +57,7 @@ from sim.references import Lemniscate, Square
 
 @dataclass(frozen=True)
 class TrainingDistribution:
-    """How training episodes are drawn (paper 7.3 unless stated).
+    """How training episodes are drawn (Alcayaga et al. 2025, Sec. 7.3, unless stated).
 
     Attributes
     ----------
