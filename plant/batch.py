@@ -2,15 +2,16 @@
 
 Usage::
 
+    import numpy as np
+
     from plant.batch import BatchPlant
-    from plant import kernels
-from plant.interface import PlantConfig
+    from plant.interface import PlantConfig
     from plant.terrain import Terrain
 
     plants = BatchPlant([PlantConfig(terrain=Terrain.from_preset("mud"))] * 256)
     out = plants.reset(seeds=0, initial_states=np.zeros(5))    # robot k: seed 0 + k
     while out.t[0] < 10.0:
-        out = plants.step(u)                                    # u: (256, 2)
+        out = plants.step(np.tile([0.3, 0.1], (256, 1)))        # u: (256, 2), m/s and rad/s
         out.state, out.estimate, out.covariance, out.wheels, out.innovation
 
 Robot k behaves exactly as ``Plant(configs[k])`` reset with ``seeds[k]``: the same random
