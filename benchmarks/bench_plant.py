@@ -1,5 +1,5 @@
 """Plant throughput, all in one run so that the ratios are fair: one robot with sensors and
-EKF (both EKF backends, both RK4 kernels), the batched plant with sensors and EKF at 1, 64,
+EKF (both EKF algebras, both RK4 kernels), the batched plant with sensors and EKF at 1, 64,
 256 and 1024 robots, and the batched dynamics alone at 1024 robots.
 
     python benchmarks/bench_plant.py [--quick]
@@ -7,7 +7,7 @@ EKF (both EKF backends, both RK4 kernels), the batched plant with sensors and EK
 Each figure is the best of a few repeats, as wall-clock rate and as rate per CPU second of
 this process (the second is steadier when other processes share the cores). Targets on the
 2-core reference machine: >= 15,000 control steps/s for one robot with the EKF (the fast
-backend; filterpy, the default, is the reference), >= 300,000 robot-steps/s batched with
+algebra; filterpy, the default, is the reference), >= 300,000 robot-steps/s batched with
 the EKF at 256 robots, >= 3,000,000 robot-steps/s for the dynamics alone at 1024 robots.
 """
 
@@ -24,7 +24,7 @@ import numpy as np
 from plant import kernels
 from plant.batch import BatchPlant
 from plant.dynamics import model_coefficients, rk4_step_rows
-from plant.ekf import EKF_BACKENDS, EKFConfig
+from plant.ekf import EKF_ALGEBRAS, EKFConfig
 from plant.interface import Plant, PlantConfig
 from plant.params import ModelParams
 
@@ -103,10 +103,10 @@ def main(argv: list[str] | None = None) -> int:
     if not kernels.AVAILABLE:
         print("numba is not installed: only the NumPy kernel is measured")
 
-    backends = {name: PlantConfig(ekf=EKFConfig(backend=name)) for name in EKF_BACKENDS}
+    algebras = {name: PlantConfig(ekf=EKFConfig(algebra=name)) for name in EKF_ALGEBRAS}
     print(f"one robot, {steps} control steps (a 333-s square run is 3330):")
     for kernel in kernel_names:
-        for name, config in backends.items():
+        for name, config in algebras.items():
             rates = single_robot(config, kernel, steps, repeats)
             print(_line(f"  EKF {name:8s}, RK4 {kernel}", rates, "steps/s"))
         oracle = replace(PlantConfig(), estimator="oracle")

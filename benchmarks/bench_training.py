@@ -19,7 +19,7 @@ For each agent (the flat config ``learning/configs/flat/<agent>.yaml``, one thre
 With ``--training``: env steps/s and gradient steps/s IN training (``model.learn`` of
 ``--train-steps`` steps, collection and updates together, as the manifests'
 ``env_steps_per_s``), at n_envs = 1 (DummyVecEnv) and 16 (DummyVecEnv and the batched
-vector env, ``train.vec_backend: batched``), after a warm-up that fills ``learning_starts``
+vector env, ``train.vec_env: batched``), after a warm-up that fills ``learning_starts``
 (off-policy) or runs one rollout (PPO), so every timed step trains.
 """
 

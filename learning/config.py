@@ -45,8 +45,12 @@ class ConfigError(ValueError):
     """A config file or value that cannot be used; the message says where and why."""
 
 
-#: How the training copies are stepped (TrainSettings.vec_backend).
-VEC_BACKENDS = ("dummy", "batched")
+#: How the training copies are stepped (TrainSettings.vec_env).
+VEC_ENVS = ("dummy", "batched")
+#: Keys renamed since run configs were first written, by section: old name -> new name. A
+#: file may use either (the shipped agents' ``config.yaml`` files and older runs have the
+#: old one), not both.
+RENAMED_KEYS = {"train": {"vec_backend": "vec_env"}}
 
 
 @dataclass(frozen=True)
@@ -59,10 +63,11 @@ class TrainSettings:
         Environment steps (0.1 s each, summed over environment copies).
     n_envs : int
         Environment copies stepped together.
-    vec_backend : {"dummy", "batched"}
+    vec_env : {"dummy", "batched"}
         How they are stepped: "dummy", SB3's ``DummyVecEnv`` of ``Monitor``-wrapped single
-        envs (the default: the shipped agents were trained on it, and their runs reproduce
-        bit for bit only there), or "batched", one batched plant
+        envs (the default: the ``_flat`` versions were trained on it, and their runs
+        reproduce bit for bit only there), or "batched", one batched plant (the shipped
+        agents')
         (:class:`learning.env.sb3_vec.BatchedVecEnv`; the same episodes to rounding, faster at
         many copies).
     eval_freq : int
@@ -85,7 +90,7 @@ class TrainSettings:
 
     total_steps: int = 150_000
     n_envs: int = 1
-    vec_backend: str = "dummy"
+    vec_env: str = "dummy"
     eval_freq: int = 10_000
     eval_seeds: tuple[int, ...] = (0,)
     final_seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -100,8 +105,8 @@ class TrainSettings:
         for name in ("total_steps", "n_envs", "eval_freq"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.vec_backend not in VEC_BACKENDS:
-            raise ValueError(f"vec_backend must be one of {VEC_BACKENDS}, got {self.vec_backend!r}")
+        if self.vec_env not in VEC_ENVS:
+            raise ValueError(f"vec_env must be one of {VEC_ENVS}, got {self.vec_env!r}")
         if not self.eval_seeds or not self.final_seeds or not self.check_seeds:
             raise ValueError("eval_seeds, final_seeds and check_seeds must not be empty")
 
@@ -201,6 +206,22 @@ def _plain(value):
     return value
 
 
+def _with_new_keys(data: dict, where: str) -> dict:
+    """``data`` with the old names of :data:`RENAMED_KEYS` replaced by the new ones."""
+    data = dict(data)
+    for section, renames in RENAMED_KEYS.items():
+        values = data.get(section)
+        if not isinstance(values, dict):
+            continue
+        for old, new in renames.items():
+            if old in values and new in values:
+                raise ConfigError(
+                    f"{where}.{section}: {old!r} is the old name of {new!r}; give one"
+                )
+        data[section] = {renames.get(key, key): value for key, value in values.items()}
+    return data
+
+
 def parse_run_config(data, where: str = "config") -> RunConfig:
     """A :class:`RunConfig` from parsed YAML; the agent's section uses its spec's dataclass."""
     from learning.algos.table import UnknownAgentError, get_spec
@@ -211,7 +232,7 @@ def parse_run_config(data, where: str = "config") -> RunConfig:
         spec = get_spec(data["agent"])
     except UnknownAgentError as error:
         raise ConfigError(f"{where}: {error}") from None
-    sections = {k: v for k, v in data.items() if k != "algorithm"}
+    sections = {k: v for k, v in _with_new_keys(data, where).items() if k != "algorithm"}
     base = from_dict(RunConfig, sections, where)
     algorithm = from_dict(spec.config, data.get("algorithm") or {}, f"{where}.algorithm")
     return dataclasses.replace(base, algorithm=algorithm)

@@ -29,8 +29,8 @@ from plant.dynamics import NO_SLIP, model_coefficients, scalar_stepper, transiti
 from plant.params import ModelParams
 from plant.sensors import SENSOR_DIMS, Measurement, SensorConfig
 
-#: Implementations of the update (``EKFConfig.backend``).
-EKF_BACKENDS = ("filterpy", "fast")
+#: Linear algebra of the update (``EKFConfig.algebra``).
+EKF_ALGEBRAS = ("filterpy", "fast")
 #: chi-square 99 % quantiles for 1 and 2 degrees of freedom.
 CHI2_99 = {1: 6.635, 2: 9.210}
 _HEADING_ROWS = {"heading"}
@@ -57,7 +57,7 @@ class EKFConfig:
     predict_substeps : int
         RK4 sub-steps of the mean prediction (2 of 0.05 s: the speed loops' time constant
         is about 0.25 s, so the one-period error is below 1e-5 of the state).
-    backend : {"filterpy", "fast"}
+    algebra : {"filterpy", "fast"}
         Linear algebra of the update. "filterpy" (default) is the reference. "fast" is the
         same update through one small Cholesky factor, in about half the time per update
         and equal to filterpy to about 1e-15 over a 333-s run; it is not the default
@@ -71,11 +71,11 @@ class EKFConfig:
     gate: bool = True
     max_rejections: int = 10
     predict_substeps: int = 2
-    backend: str = "filterpy"
+    algebra: str = "filterpy"
 
     def __post_init__(self) -> None:
-        if self.backend not in EKF_BACKENDS:
-            raise ValueError(f"unknown EKF backend {self.backend!r}; choose one of {EKF_BACKENDS}")
+        if self.algebra not in EKF_ALGEBRAS:
+            raise ValueError(f"unknown EKF algebra {self.algebra!r}; choose one of {EKF_ALGEBRAS}")
         for name in ("process_std", "initial_std"):
             values = getattr(self, name)
             if len(values) != 6 or not all(math.isfinite(v) and v >= 0 for v in values):
@@ -83,7 +83,7 @@ class EKFConfig:
 
 
 class LastUpdate(NamedTuple):
-    """The gain and innovation of the fast backend's last update, under filterpy's names.
+    """The gain and innovation of the fast algebra's last update, under filterpy's names.
 
     K : (6, m) Kalman gain P H^T S^-1. y : (m, 1) innovation z - H x of the fused axes.
     """
@@ -96,10 +96,10 @@ class SSMREKF:
     """The estimator every controller sees. Build, ``reset(x0_true, rng)``, then each period
     ``predict(u)`` and ``update(measurements)``.
 
-    ``filter`` is the filterpy filter (backend "filterpy") or the :class:`LastUpdate` of the
-    fast backend; ``filter.K @ filter.y`` is the last update's correction either way.
+    ``filter`` is the filterpy filter (algebra "filterpy") or the :class:`LastUpdate` of the
+    fast algebra; ``filter.K @ filter.y`` is the last update's correction either way.
 
-    ``config.backend`` picks the update's linear algebra: "filterpy" (the reference) or
+    ``config.algebra`` picks the update's linear algebra: "filterpy" (the reference) or
     "fast" (the same stacked update through a Cholesky factor, no inverse or copies; equal
     to rounding). ``kernel`` picks the RK4 of the mean prediction (the same numbers either
     way).
@@ -128,7 +128,7 @@ class SSMREKF:
         self._q = np.diag(np.square(config.process_std))
         self.filter = (
             ExtendedKalmanFilter(dim_x=6, dim_z=2)
-            if config.backend == "filterpy"
+            if config.algebra == "filterpy"
             else LastUpdate(np.zeros((6, 0)), np.zeros((0, 1)))
         )
         self._x = np.zeros(6)
@@ -173,7 +173,7 @@ class SSMREKF:
 
     def update(self, measurements: list[Measurement]) -> int:
         """Gate each measurement, fuse the accepted ones; returns how many were accepted."""
-        if self.config.backend == "fast":
+        if self.config.algebra == "fast":
             return self._update_fast(measurements)
         rows, zs, hs, rs = [], [], [], []
         for m in measurements:

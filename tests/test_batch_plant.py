@@ -57,7 +57,7 @@ def cross_check_configs() -> list[PlantConfig]:
     robot0 = PlantConfig(
         terrain=Terrain.from_preset("mud"),
         sensors=SensorConfig(position=mud_fix),
-        ekf=EKFConfig(backend="filterpy", max_rejections=5),
+        ekf=EKFConfig(algebra="filterpy", max_rejections=5),
     )
     robot1 = PlantConfig(
         params=ModelParams().scaled(1.2),
@@ -71,7 +71,7 @@ def cross_check_configs() -> list[PlantConfig]:
             gyro=SensorSpec(20.0, 0.02, bias=0.01),
             heading=SensorSpec(10.0, 0.03, dropout_zones=((4.0, 6.0, -1.0, 6.0),)),
         ),
-        ekf=EKFConfig(backend="filterpy"),
+        ekf=EKFConfig(algebra="filterpy"),
     )
     robot2 = PlantConfig(
         terrain=Terrain.from_preset("slippery_uneven"),
@@ -79,7 +79,7 @@ def cross_check_configs() -> list[PlantConfig]:
             gyro=SensorSpec(10.0, 0.02, bias=0.03),
             encoders=SensorSpec(10.0, 0.02, outlier_prob=0.05, outlier_std=0.5),
         ),
-        ekf=EKFConfig(backend="filterpy", process_std=(0.01, 0.01, 0.005, 0.01, 0.02, 1e-4)),
+        ekf=EKFConfig(algebra="filterpy", process_std=(0.01, 0.01, 0.005, 0.01, 0.02, 1e-4)),
     )
     robot3 = PlantConfig(terrain=Terrain.from_preset("loose_soil"), estimator="oracle")
     return [robot0, robot1, robot2, robot3]

@@ -169,6 +169,18 @@ def test_bad_config_is_rejected_with_its_location(data, message):
         parse_run_config(data)
 
 
+def test_a_renamed_key_is_read_under_either_name_but_not_both():
+    """``train.vec_backend`` is ``train.vec_env``'s old name (the shipped config.yaml files)."""
+    old = parse_run_config({"agent": "td3", "train": {"vec_backend": "batched"}})
+    new = parse_run_config({"agent": "td3", "train": {"vec_env": "batched"}})
+    assert old == new and new.train.vec_env == "batched"
+    assert parse_run_config({"agent": "td3"}).train.vec_env == "dummy"
+    with pytest.raises(ConfigError, match="'vec_backend' is the old name of 'vec_env'"):
+        parse_run_config({"agent": "td3", "train": {"vec_backend": "dummy", "vec_env": "dummy"}})
+    with pytest.raises(ConfigError, match="vec_env must be one of"):
+        parse_run_config({"agent": "td3", "train": {"vec_backend": "gpu"}})
+
+
 def test_shipped_yaml_configs_load():
     for agent in MLP_AGENTS:
         path = f"learning/configs/{agent}.yaml"

@@ -510,10 +510,10 @@ def test_ekf_block_diagonal_matches_scipy():
     np.testing.assert_array_equal(_block_diag(blocks), block_diag(*blocks))
 
 
-# --- EKF backends and kernels ----------------------------------------------------------
+# --- EKF algebras and kernels ----------------------------------------------------------
 
 
-def _backend_run(backend, kernel, steps):
+def _algebra_run(algebra, kernel, steps):
     """A mud run with frequent position outliers, a dropout and a short re-anchoring limit."""
     sensors = SensorConfig(
         position=SensorSpec(
@@ -524,7 +524,7 @@ def _backend_run(backend, kernel, steps):
     config = PlantConfig(
         terrain=Terrain.from_preset("mud"),
         sensors=sensors,
-        ekf=EKFConfig(backend=backend, max_rejections=5),
+        ekf=EKFConfig(algebra=algebra, max_rejections=5),
     )
     plant = Plant(config, kernel=kernel)
     out = plant.reset(4, np.zeros(5))
@@ -539,9 +539,9 @@ def _backend_run(backend, kernel, steps):
     return np.array(trace), nis, plant.estimator
 
 
-def test_fast_ekf_backend_reproduces_filterpy_over_a_square_run():
-    fast, fast_nis, fast_ekf = _backend_run("fast", "numpy", 3330)
-    ref, ref_nis, ref_ekf = _backend_run("filterpy", "numpy", 3330)
+def test_fast_ekf_algebra_reproduces_filterpy_over_a_square_run():
+    fast, fast_nis, fast_ekf = _algebra_run("fast", "numpy", 3330)
+    ref, ref_nis, ref_ekf = _algebra_run("filterpy", "numpy", 3330)
     np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-9)
     assert fast_ekf.rejected == ref_ekf.rejected > 100  # outliers and re-anchoring
     assert [n is None for n in fast_nis] == [n is None for n in ref_nis]
@@ -553,13 +553,13 @@ def test_fast_ekf_backend_reproduces_filterpy_over_a_square_run():
 
 def test_numba_kernel_plant_is_bit_identical():
     pytest.importorskip("numba")
-    numba_run, _, _ = _backend_run("fast", "numba", 300)
-    numpy_run, _, _ = _backend_run("fast", "numpy", 300)
+    numba_run, _, _ = _algebra_run("fast", "numba", 300)
+    numpy_run, _, _ = _algebra_run("fast", "numpy", 300)
     np.testing.assert_array_equal(numba_run, numpy_run)
 
 
-def test_bad_backend_and_kernel_names():
-    with pytest.raises(ValueError, match="unknown EKF backend"):
-        EKFConfig(backend="ukf")
+def test_bad_algebra_and_kernel_names():
+    with pytest.raises(ValueError, match="unknown EKF algebra"):
+        EKFConfig(algebra="ukf")
     with pytest.raises(ValueError, match="unknown kernel"):
         Plant(kernel="gpu")

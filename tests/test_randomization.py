@@ -326,7 +326,7 @@ def test_robust_configs_are_the_flat_ones_on_the_randomized_distribution(agent):
         ),
     )
     assert same_env == flat.env
-    assert robust.train.n_envs == 16 and robust.train.vec_backend == "batched"
+    assert robust.train.n_envs == 16 and robust.train.vec_env == "batched"
     assert _changed(robust.algorithm, flat.algorithm) <= ROBUST_ALGORITHM_KEYS
 
 

@@ -214,7 +214,7 @@ def test_training_smoke_run_on_four_batched_envs(tmp_path, agent):
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["status"] == "complete" and manifest["steps"] >= 2000
     saved = yaml.safe_load((out / "config.yaml").read_text())
-    assert saved["train"]["n_envs"] == 4 and saved["train"]["vec_backend"] == "batched"
+    assert saved["train"]["n_envs"] == 4 and saved["train"]["vec_env"] == "batched"
 
 
 def test_bad_vec_backend_and_n_envs_are_refused(tmp_path, capsys):

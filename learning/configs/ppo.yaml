@@ -6,7 +6,7 @@ train:
   # ROBUST: on one batched plant; 1M steps, ~4 min on one core
   total_steps: 1000000
   n_envs: 16                 # 16 copies x horizon 40 = 640 transitions per update
-  vec_backend: batched
+  vec_env: batched
   eval_freq: 50000
 env:
   # ROBUST: the randomized training distribution, drawn per episode (learning/env/randomization.py):

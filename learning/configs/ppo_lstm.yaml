@@ -7,7 +7,7 @@ train:
   # updates, not the simulation, take the time (1.7x faster batched than on DummyVecEnv)
   total_steps: 600000
   n_envs: 16                 # 16 copies x horizon 40 = 640 transitions per update
-  vec_backend: batched
+  vec_env: batched
   eval_freq: 50000
 env:
   # ROBUST: the randomized training distribution, drawn per episode (learning/env/randomization.py):

@@ -1,6 +1,6 @@
 """Stable-Baselines3 ``VecEnv`` over :class:`learning.env.vector.SSMRTrackingVectorEnv`.
 
-``train.vec_backend: batched`` (or ``--vec-backend batched``) trains on it: the N copies
+``train.vec_env: batched`` (or ``--vec-env batched``) trains on it: the N copies
 are one batched plant instead of SB3's ``DummyVecEnv`` of N ``Monitor``-wrapped single
 envs. The contract is the one SB3's algorithms read from ``DummyVecEnv`` + ``Monitor``:
 ``step_wait`` returns ``(obs, rewards, dones, infos)`` with a list of N info dicts; an env

@@ -6,13 +6,13 @@ Usage::
     python -m learning.train --agent sac --config my.yaml --seed 3 --steps 200000
     python -m learning.train --agent td3 --config learning/configs/td3.yaml \
         --seed 0 --out runs/robust/td3-seed0    # as the shipped td3 was made
-    python -m learning.train --agent ppo --n-envs 16 --vec-backend batched   # one batched plant
+    python -m learning.train --agent ppo --n-envs 16 --vec-env batched   # one batched plant
     python -m learning.train --resume runs/robust/td3-seed0 --steps 300000
 
 Works for every name of :data:`learning.algos.table.AGENTS` through its
 :class:`~learning.algos.table.AgentSpec` (recurrent ones included): the spec builds the
 model on a ``VecEnv`` of ``train.n_envs`` copies of ``SSMRTracking-v0`` (``--n-envs``; a
-``DummyVecEnv``, or one batched plant with ``train.vec_backend: batched``), then
+``DummyVecEnv``, or one batched plant with ``train.vec_env: batched``), then
 ``model.learn(steps, callback, progress_bar=True, reset_num_timesteps)`` runs with a
 :class:`learning.evaluation.TrackingEvalCallback`.
 
@@ -47,7 +47,7 @@ from pathlib import Path
 
 from harness.commands import UsageError
 from learning.algos.table import AGENTS
-from learning.config import CONFIG_DIR, VEC_BACKENDS, ConfigError, RunConfig, load_run_config
+from learning.config import CONFIG_DIR, VEC_ENVS, ConfigError, RunConfig, load_run_config
 from learning.deploy.integrity import CheckpointError, read_manifest, verify
 from learning.training.run_folder import (
     check_resumable,
@@ -69,9 +69,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--steps", type=int, help="override train.total_steps")
     parser.add_argument("--n-envs", type=int, help="override train.n_envs")
     parser.add_argument(
-        "--vec-backend",
-        choices=VEC_BACKENDS,
-        help="override train.vec_backend: dummy (DummyVecEnv) or batched (one batched plant)",
+        "--vec-env",
+        "--vec-backend",  # its name until 2026-12-18
+        dest="vec_env",
+        choices=VEC_ENVS,
+        help="override train.vec_env: dummy (DummyVecEnv) or batched (one batched plant)",
     )
     parser.add_argument("--out", help="output folder (default train_runs/<agent>-seed<N>)")
     parser.add_argument("--workdir", help="folder for logs, last checkpoint, replay buffer")
@@ -88,8 +90,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         parser.error("--steps must be a positive integer")
     if args.n_envs is not None and args.n_envs < 1:
         parser.error("--n-envs must be a positive integer")
-    if args.resume and (args.n_envs is not None or args.vec_backend):
-        parser.error("--resume takes its --n-envs and --vec-backend from DIR")
+    if args.resume and (args.n_envs is not None or args.vec_env):
+        parser.error("--resume takes its --n-envs and --vec-env from DIR")
     return args
 
 
@@ -100,7 +102,7 @@ def fresh_run(args) -> tuple[RunConfig, Path, Path, dict]:
     if config.agent != args.agent:
         raise ConfigError(f"config is for agent {config.agent!r}, not {args.agent!r}")
     config = dataclasses.replace(config, seed=config.seed if args.seed is None else args.seed)
-    overrides = {"n_envs": args.n_envs, "vec_backend": args.vec_backend}
+    overrides = {"n_envs": args.n_envs, "vec_env": args.vec_env}
     overrides = {name: value for name, value in overrides.items() if value is not None}
     config = dataclasses.replace(config, train=dataclasses.replace(config.train, **overrides))
     out = Path(args.out or f"train_runs/{config.agent}-seed{config.seed}")

@@ -133,7 +133,7 @@ class Trainer:
                 cfg.distribution, curriculum_start_episode=start_episode
             ),
         )
-        if self.config.train.vec_backend == "batched":
+        if self.config.train.vec_env == "batched":
             from learning.env.sb3_vec import BatchedVecEnv
 
             return BatchedVecEnv(self.config.train.n_envs, cfg, seed=seed)

@@ -8,7 +8,7 @@ train:
   # one step and one update at a time (80-120k updates, 9-17 min).
   total_steps: 160000
   n_envs: 16
-  vec_backend: batched
+  vec_env: batched
   eval_freq: 16000
 env:
   # ROBUST: the randomized training distribution, drawn per episode (learning/env/randomization.py):
