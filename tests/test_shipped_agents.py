@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from controllers import registry
+from learning.algos.table import get_spec
 from learning.config import ABLATION_DIR, CONFIG_DIR, load_run_config
 from learning.deploy.controller import AGENT_DIR
 from learning.training.evaluation import evaluate
@@ -109,17 +110,36 @@ def _config_it_trains_from(folder) -> object:
     return CONFIG_DIR / f"{agent}.yaml"
 
 
-@pytest.mark.parametrize(
-    "folder",
-    [AGENT_DIR / n for n in REGISTERED] + sorted(p for p in ABLATION_DIR.iterdir() if p.is_dir()),
-    ids=lambda folder: folder.name,
+#: Every folder holding a shipped checkpoint: the agents and their versions, the ablations.
+SHIPPED_FOLDERS = [AGENT_DIR / n for n in REGISTERED] + sorted(
+    p for p in ABLATION_DIR.iterdir() if p.is_dir()
 )
+
+
+@pytest.mark.parametrize("folder", SHIPPED_FOLDERS, ids=lambda folder: folder.name)
 def test_each_shipped_config_is_the_config_it_would_train_from_today(folder):
     """The manifests record the command of the day (``configs/robust/...`` for the shipped
     agents); the settings it read are the ones in today's config file, seed aside."""
     shipped = load_run_config(folder / "config.yaml")
     today = load_run_config(_config_it_trains_from(folder))
     assert shipped == dataclasses.replace(today, seed=shipped.seed)
+
+
+@pytest.mark.parametrize("folder", SHIPPED_FOLDERS, ids=lambda folder: folder.name)
+def test_every_shipped_checkpoint_loads_with_its_agent_s_loader(folder):
+    """The classes the zips pickled under their old module paths (``learning.recurrent.*``,
+    ``learning.privileged``) resolve, and the model acts in the normalised action box."""
+    config = load_run_config(folder / "config.yaml")
+    spec = get_spec(config.agent)
+    model = spec.load(folder / "model.zip")
+    obs = np.zeros((1, *model.observation_space.shape), np.float32)
+    action, _ = model.predict(obs, episode_start=np.ones(1, bool), deterministic=True)
+    assert action.shape == (1, 2) and np.all(np.abs(action) <= 1.0)
+    if spec.recurrent and config.agent != "ppo_lstm":
+        assert type(model.policy).__module__ == "learning.algos.recurrent.policies"
+        assert model.replay_buffer_class.__module__ == "learning.algos.recurrent.replay"
+    if config.env.observation.privileged_critic:
+        assert type(model.policy).__module__ == "learning.algos.privileged"
 
 
 def test_a_loaded_policy_stays_in_eval_mode_and_acts_as_plain_sb3_does():
