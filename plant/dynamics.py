@@ -1,4 +1,5 @@
-"""SSMR dynamics (paper Eq. 10) with terrain slip for NumPy, floats, CasADi and numba.
+"""SSMR dynamics (Alcayaga et al. 2025, Eq. 10) with terrain slip for NumPy, floats, CasADi
+and numba.
 
 The model itself, with its state, input, slip parameters and equations, is
 :func:`plant.model.make_rhs`; this module integrates it (RK4), gives its Jacobians, its
@@ -36,7 +37,8 @@ def model_coefficients(beta) -> tuple:
 def speed_input(beta, v, omega, dv=0.0, domega=0.0) -> tuple:
     """The input that gives the speed rates ``(dv, domega)`` at speeds ``(v, omega)``.
 
-    The speed equations of paper Eq. 10 (no slip, no rolling resistance, d = 0) solved for u:
+    The speed equations (Alcayaga et al. 2025, Eq. 10; no slip, no rolling resistance,
+    d = 0) solved for u:
 
         u_v     = b1 v'     + b4 v     - b3 omega^2
         u_omega = b2 omega' + b6 omega + b5 v omega

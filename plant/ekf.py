@@ -1,9 +1,10 @@
 """Extended Kalman filter (filterpy) fusing the position fix, gyro, heading and encoders.
 
-Filter state ``[x, y, psi, v, omega, b_g]``: the robot state of paper Eq. 10 and the gyro
-bias (rad/s, random walk). Prediction runs the nominal model (RK4, no slip) with the applied
-input; its covariance uses the transition Jacobian of one period from the fourth-order
-series of the matrix exponential (:func:`plant.dynamics.jacobians`). Measurement models:
+Filter state ``[x, y, psi, v, omega, b_g]``: the robot state of Eq. 10 (Alcayaga et al.
+2025) and the gyro bias (rad/s, random walk). Prediction runs the nominal model (RK4, no
+slip) with the applied input; its covariance uses the transition Jacobian of one period
+from the fourth-order series of the matrix exponential (:func:`plant.dynamics.jacobians`).
+Measurement models:
 
     position  z = [x, y]                    heading   z = psi (residual wrapped)
     gyro      z = omega + b_g               encoders  z = [v - c omega, v + c omega]

@@ -1,4 +1,4 @@
-"""The SSMR model (paper Eq. 10) with terrain slip: its one definition, :func:`make_rhs`.
+"""The SSMR model (Alcayaga et al. 2025, Eq. 10) with terrain slip, defined once: :func:`make_rhs`.
 
 :mod:`plant.dynamics` integrates it for NumPy, floats and CasADi, and :mod:`plant.kernels`
 compiles the same closure with numba; both import it from here, so neither imports the other
@@ -22,7 +22,7 @@ and the model reads
     v'     = (b3/b1) omega^2 - (b4/b1) v + u_v/b1 - c_roll tanh(v / v_eps) + d_v
     omega' = -(b5/b2) v omega - (b6/b2) omega + u_omega/b2 + d_omega
 
-With all slip parameters zero this is exactly paper Eq. 10 with d = 0, and the lateral
+With all slip parameters zero this is exactly their Eq. 10 with d = 0, and the lateral
 (non-holonomic) constraint ``-x' sin psi + y' cos psi - x_c psi' = v_drift`` holds.
 """
 

@@ -1,7 +1,7 @@
 """Model parameters of the skid-steer robot, as frozen dataclasses with their sources.
 
 The dynamic model is the velocity-input model of Martins et al. (Control Eng. Practice 16,
-2008), used by Alcayaga et al. (Robotics 2025) as paper Eq. 10. ``beta`` are its six
+2008), used by Alcayaga et al. (Robotics 2025) as their Eq. 10. ``beta`` are its six
 identified parameters; ``x_c`` is the longitudinal offset of the instantaneous centre of
 rotation (ICR) from the reference point.
 """
@@ -91,7 +91,7 @@ class InputLimits:
 
 @dataclass(frozen=True)
 class ModelParams:
-    """Parameters of paper Eq. 10.
+    """Parameters of Eq. 10 of Alcayaga et al. 2025.
 
     Attributes
     ----------

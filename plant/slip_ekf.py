@@ -254,7 +254,8 @@ def continuous_jacobian(z, params: ModelParams) -> np.ndarray:
     With ``u_g = (1 - i) v``, ``r_g = (1 - i_yaw) omega``, ``w_g = x_c r_g + v_d``:
     ``x' = u_g cos psi - w_g sin psi``, ``y' = u_g sin psi + w_g cos psi``, ``psi' = r_g``,
     ``v' = a3 omega^2 - a4 v + a_u u_v + d_v``,
-    ``omega' = -a5 v omega - a6 omega + a_w u_omega + d_omega`` (paper Eq. 10 with slip).
+    ``omega' = -a5 v omega - a6 omega + a_w u_omega + d_omega`` (Alcayaga et al. 2025, Eq. 10,
+    with slip).
     """
     _, _, psi, v, omega, _, i_long, i_yaw, v_d, _, _ = z
     a3, a4, _, a5, a6, _ = model_coefficients(params.beta)

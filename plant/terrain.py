@@ -5,7 +5,8 @@ rectangular regions, each with its own patch. The patch in force at time t and p
 (x, y) is the last region that contains (x, y); else the last schedule entry whose start
 time is <= t; else the base. Unevenness is band-limited noise: two unit-variance
 first-order Gauss-Markov processes with bandwidth ``unevenness_bandwidth``, scaled by the
-patch's ``unevenness`` and added to the speed dynamics (d_v, d_omega of paper Eq. 10).
+patch's ``unevenness`` and added to the speed dynamics (d_v, d_omega of Eq. 10 of
+Alcayaga et al. 2025).
 """
 
 from __future__ import annotations

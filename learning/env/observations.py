@@ -9,7 +9,7 @@ policy sees exactly the same vector in training and in the closed-loop runs of
 
 Layouts (:data:`LAYOUTS`):
 
-``"paper"`` (11, paper 6.1)
+``"paper"`` (11 entries, Alcayaga et al. 2025, Sec. 6.1)
     ``[x/P, y/P, sin psi, cos psi, v/V, omega/W, e_x/E, e_y/E, e_psi/pi, e_v/V, e_omega/W]``
     with world-frame errors ``e_x = x_r - x``, ``e_y = y_r - y``; P = ``position_scale``,
     E = ``error_scale``, V = v_max, W = omega_max (the input limits).

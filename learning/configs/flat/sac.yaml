@@ -1,4 +1,5 @@
-# SAC on SSMRTracking-v0. Reference settings: paper Table 3; deviations are marked DEVIATION.
+# SAC on SSMRTracking-v0. Reference settings: Table 3 of Alcayaga et al. 2025;
+# deviations are marked DEVIATION.
 agent: sac
 seed: 0
 train:

@@ -1,4 +1,5 @@
-# TD3-LSTM on SSMRTracking-v0. Reference settings: paper Table 3; deviations are marked DEVIATION.
+# TD3-LSTM on SSMRTracking-v0. Reference settings: Table 3 of Alcayaga et al. 2025;
+# deviations are marked DEVIATION.
 agent: td3_lstm
 seed: 0
 train:
