@@ -4,7 +4,7 @@ Usage::
 
     python -m learning.sweep --agents td3,td3_lstm --seeds 0-2
     python -m learning.sweep --agents td3,sac --seeds 0-4 --distribution flat,randomized
-    python -m learning.sweep --agents td3 --seeds 0-2 --configs learning/configs \\
+    python -m learning.sweep --agents td3 --seeds 0-2 --configs learning/configs/flat \\
         --backend ray --address ray://head:10001
 
 Each run starts from ``<configs>/<agent>.yaml`` with its seed (and, with
