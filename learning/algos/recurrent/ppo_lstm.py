@@ -20,7 +20,7 @@ from sb3_contrib import RecurrentPPO
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
 from learning.algos.privileged import AsymmetricActorCriticMixin
-from learning.algos.sb3_agents import PPOConfig, ppo_kwargs
+from learning.algos.sb3_agents import PPOConfig, loader, ppo_kwargs
 from learning.algos.table import AgentSpec
 
 
@@ -57,10 +57,9 @@ def build(
     return RecurrentPPO(AsymmetricRecurrentPolicy, env, **kwargs)
 
 
-def load(path, env=None) -> RecurrentPPO:
-    """Load a RecurrentPPO checkpoint zip (CPU)."""
-    return RecurrentPPO.load(path, env=env, device="cpu")
-
-
 #: The agent spec of this module, by name (:mod:`learning.algos.table`).
-SPECS = {"ppo_lstm": AgentSpec("ppo_lstm", True, RecurrentPPOConfig, build, load, stochastic=True)}
+SPECS = {
+    "ppo_lstm": AgentSpec(
+        "ppo_lstm", True, RecurrentPPOConfig, build, loader(RecurrentPPO), stochastic=True
+    )
+}
