@@ -1,6 +1,6 @@
 """Run configuration: frozen dataclasses read from YAML, unknown keys rejected.
 
-A run config file (one per agent in ``learning/configs/``) has five top-level keys::
+A run config file has five top-level keys::
 
     agent: td3                  # a name of learning.algos.table.AGENTS
     seed: 0
@@ -8,11 +8,16 @@ A run config file (one per agent in ``learning/configs/``) has five top-level ke
     env: {...}                  # learning.env.single.EnvConfig (observation, reward, distribution)
     algorithm: {...}            # the agent's own config dataclass, AgentSpec.config
 
+``learning/configs/<agent>.yaml`` is the file each shipped agent was trained from (the
+default of ``python -m learning.train``), ``learning/configs/flat/<agent>.yaml`` its
+``<agent>_flat`` version's, and ``learning/configs/ablation/`` holds the ablations'.
+
 Every section may set only the fields its dataclass declares (anything else is a
-:class:`ConfigError` naming the key and the known ones); omitted fields keep their
-defaults. Values are checked against the field's annotation (``float`` accepts integers,
-``int`` rejects fractions and booleans, ``tuple[...]`` accepts YAML lists, ``str | Config``
-takes a name or a mapping of ``Config`` fields, ``Config | None`` a mapping or null) and
+:class:`ConfigError` naming the key and the known ones; a renamed key,
+:data:`RENAMED_KEYS`, is read under its old name too); omitted fields keep their defaults.
+Values are checked against the field's annotation (``float`` accepts integers, ``int``
+rejects fractions and booleans, ``tuple[...]`` accepts YAML lists, ``str | Config`` takes a
+name or a mapping of ``Config`` fields, ``Config | None`` a mapping or null) and
 then by the dataclass' own ``__post_init__``. :func:`to_dict` writes a config back in the
 same form, so ``load_run_config(save_run_config(cfg))`` round-trips. The agent's section is
 parsed with the dataclass its :class:`learning.algos.table.AgentSpec` names, so a recurrent
@@ -33,8 +38,9 @@ import yaml
 from learning.env.single import EnvConfig
 from sim.references import Lemniscate, Square
 
-#: The ``learning/`` package folder, and the folders it ships: the run configs, the trained
-#: agents (loaded without the trust notice) and the ablation checkpoints.
+#: The ``learning/`` package folder, and the folders it ships: the run configs (the shipped
+#: agents' at the top, ``flat/``, ``ablation/``, ``search/``), the trained agents (loaded
+#: without the trust notice) and the ablation checkpoints.
 PACKAGE_DIR = Path(__file__).resolve().parent
 CONFIG_DIR = PACKAGE_DIR / "configs"
 AGENT_DIR = PACKAGE_DIR / "agents"
