@@ -159,3 +159,17 @@ def test_a_section_from_before_sections_had_provenance_keeps_the_file_s():
     assert name == "distribution"
     assert text.startswith("## distribution\n\nWritten by `old cmd` at git commit `abc`.")
     assert text.endswith("| td3 |\n")
+
+
+def test_a_report_under_the_title_before_the_rename_is_still_this_tool_s(tmp_path):
+    """A report under the title it wrote before is updated in place and embedded, not refused."""
+    from scenarios.suite_report import ABLATIONS_TITLES, ablations_section
+
+    old_title = ABLATIONS_TITLES[1]
+    assert old_title != ABLATIONS_TITLE and old_title.startswith(ABLATIONS_TITLE)
+    old = tmp_path / "ablations.md"
+    old.write_text(f"{old_title}\n\nintro\n\n## distribution\n\n| checkpoint |\n|---|\n| td3 |\n")
+    assert ablation.parse_args(["--out", str(old)]).out == old  # no --force needed
+    section = ablations_section(old)
+    assert section[0].startswith("## Ablations") and "### distribution" in section
+    assert list(ablation.read_sections(old.read_text())) == ["distribution"]
