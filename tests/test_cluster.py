@@ -240,9 +240,10 @@ def test_sweep_folders_are_keyed_by_the_config_hash():
     assert [r.hash for r in again] == [r.hash for r in runs]
     longer = sweep.plan(sweep.parse_args([*base, "--steps", "512"]))
     assert not {r.hash for r in longer} & {r.hash for r in runs}
-    robust = sweep.plan(sweep.parse_args([*base, "--distribution", "flat,randomized"]))
-    assert [r.distribution for r in robust] == ["flat"] * 4 + ["randomized"] * 4
-    assert [r.hash for r in robust[:4]] == [r.hash for r in runs]  # flat is the default
+    both = sweep.plan(sweep.parse_args([*base, "--distribution", "flat,randomized"]))
+    assert [r.distribution for r in both] == ["flat"] * 4 + ["randomized"] * 4
+    assert [r.hash for r in both[4:]] == [r.hash for r in runs]  # the shipped config's
+    assert not {r.hash for r in both[:4]} & {r.hash for r in runs}
 
 
 @pytest.mark.parametrize(
