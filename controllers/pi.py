@@ -17,8 +17,8 @@ which gives ``e' = -L tanh(k e / L)`` once the speed loops follow. The heading i
 output of this law: it is the stable zero dynamics of the forward-moving point, so steps in
 the reference heading (square corners) need no wrapping and no special case.
 
-Inner (dynamic) loops: inverse dynamics of the speed equations (Alcayaga et al. 2025, Eq. 10) on the
-nominal beta, applied to the desired speeds, plus a PI on the speed error:
+Inner (dynamic) loops: inverse dynamics of the speed equations (Alcayaga et al. 2025,
+Eq. 10) on the nominal beta, applied to the desired speeds, plus a PI on the speed error:
 
     u_v     = b1 v_d'     + b4 v_d     - b3 omega_d^2     + PI_v(v_d - v)
     u_omega = b2 omega_d' + b6 omega_d + b5 v_d omega_d   + PI_omega(omega_d - omega)
@@ -182,8 +182,6 @@ class PIController:
         self.name = "pi"
         self.solver_failures = 0
         self.params = params
-        self.gain = self.config.gain
-        self.max_correction = self.config.max_correction
         self.loop_v = design_speed_loop(b1, b4, self.config.dt, self.config.bandwidth_v)
         self.loop_omega = design_speed_loop(b2, b6, self.config.dt, self.config.bandwidth_omega)
         self.margins = {"v": self.loop_v, "omega": self.loop_omega}
@@ -203,7 +201,7 @@ class PIController:
     def _desired_speeds(self, reference, t, x, y, psi, v, omega):
         """``eta_d = A^-1 w`` and its time derivative, both (2,) arrays."""
         x_r, y_r, dx_r, dy_r, ddx_r, ddy_r = reference_point_motion(reference, t)
-        x_c, k, lim = self.params.x_c, self.gain, self.max_correction
+        x_c, k, lim = self.params.x_c, self.config.gain, self.config.max_correction
         c, s = math.cos(psi), math.sin(psi)
         sat = np.tanh(k * np.array([x_r - x, y_r - y]) / lim)
         w = np.array([dx_r, dy_r]) + lim * sat

@@ -94,10 +94,6 @@ class SlidingModeController:
         self.name = "smc"
         self.solver_failures = 0
         self.params = params
-        self.surface_slope = self.config.surface_slope
-        self.reaching_rate = self.config.reaching_rate
-        self.switching_gain = self.config.switching_gain
-        self.boundary_layer = self.config.boundary_layer
 
     def reset(self, seed: int | None = None) -> None:
         """Nothing to clear: the law is static (``seed`` is unused, it is deterministic)."""
@@ -110,12 +106,16 @@ class SlidingModeController:
         c, s = math.cos(psi), math.sin(psi)
         e = np.array([x_r - x, y_r - y])
         de = np.array([dx_r, dy_r]) - point_velocity(psi, v, omega, x_c)
-        sigma = de + self.surface_slope * e
-        reach = self.reaching_rate * sigma + self.switching_gain * np.clip(
-            sigma / self.boundary_layer, -1.0, 1.0
+        lam, q, kappa, phi = (
+            self.config.surface_slope,
+            self.config.reaching_rate,
+            self.config.switching_gain,
+            self.config.boundary_layer,
         )
+        sigma = de + lam * e
+        reach = q * sigma + kappa * np.clip(sigma / phi, -1.0, 1.0)
         da_eta = omega * np.array([-v * s - x_c * omega * c, v * c - x_c * omega * s])
-        rhs = np.array([ddx_r, ddy_r]) - da_eta + self.surface_slope * de + reach
+        rhs = np.array([ddx_r, ddy_r]) - da_eta + lam * de + reach
         a_inv = inverse_point_jacobian(psi, x_c)
         return self._inverse_dynamics(a_inv @ rhs, v, omega)
 
