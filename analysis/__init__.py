@@ -1,1 +1,2 @@
-"""Analysis of closed-loop runs: traces, metrics (paper Tables 4-6), tables and figures."""
+"""Analysis of closed-loop runs: traces, metrics (Alcayaga et al. 2025, Tables 4-6), tables
+and figures."""

@@ -1,4 +1,4 @@
-"""Tracking metrics of paper Tables 4-6 as pure functions of sampled signals.
+"""Tracking metrics of Tables 4-6 of Alcayaga et al. 2025 as pure functions of sampled signals.
 
 Errors are taken on the *true* state (not the EKF estimate), reference minus actual:
 
@@ -23,9 +23,10 @@ TRACKING_METRICS: tuple[str, ...] = (
     *(f"{error}_{criterion}" for error in ("pos", "psi", "v") for criterion in INTEGRAL_CRITERIA),
     *("tv_v", "tv_omega", "tvu", "pos_rmse", "pos_max"),
 )
-"""The tracking criteria: the columns of paper Tables 4-6 (IAE, ISE, ITAE, ITSE of the
-position, heading and speed errors; total variation of the inputs) plus our settled position
-RMSE and maximum. Deterministic for a seed, so they are what regression tests compare."""
+"""The tracking criteria: the columns of Alcayaga et al. 2025, Tables 4-6 (IAE, ISE, ITAE,
+ITSE of the position, heading and speed errors; total variation of the inputs) plus our
+settled position RMSE and maximum. Deterministic for a seed, so they are what regression
+tests compare."""
 METRIC_COLUMNS: tuple[str, ...] = (
     *("controller", "scenario", "seed"),
     *TRACKING_METRICS,
