@@ -5,7 +5,8 @@ rectangular regions, each with its own patch. The patch in force at time t and p
 (x, y) is the last region that contains (x, y); else the last schedule entry whose start
 time is <= t; else the base. Unevenness is band-limited noise: two unit-variance
 first-order Gauss-Markov processes with bandwidth ``unevenness_bandwidth``, scaled by the
-patch's ``unevenness`` and added to the speed dynamics (d_v, d_omega of paper Eq. 10).
+patch's ``unevenness`` and added to the speed dynamics (d_v, d_omega of Eq. 10 of
+Alcayaga et al. 2025).
 """
 
 from __future__ import annotations
@@ -99,7 +100,7 @@ class SlipPatch:
 
 #: Terrain presets (ours; slip ratios of this order are reported for tracked and skid-steer
 #: vehicles on gravel, loose soil and mud). ``slippery_uneven`` is the robustness tests'
-#: "low-friction uneven" ground (paper 7.7).
+#: "low-friction uneven" ground (Alcayaga et al. 2025, Sec. 7.7).
 PRESETS: dict[str, SlipPatch] = {
     p.name: p
     for p in (
@@ -169,7 +170,8 @@ class Terrain:
 
     @classmethod
     def transitions(cls, times, names, base: str = "flat") -> Terrain:
-        """Ground that changes at the given times (s) to the given presets (paper 7.7)."""
+        """Ground that changes at the given times (s) to the given presets
+        (Alcayaga et al. 2025, Sec. 7.7)."""
         times, names = list(times), list(names)
         if len(times) != len(names):
             raise ValueError(f"{len(times)} transition times but {len(names)} presets")

@@ -1,4 +1,4 @@
-"""Tuning, sweeps and backends (issue 13): a 3-trial tune writes a loadable best config, two
+"""Tuning, sweeps and backends: a 3-trial tune writes a loadable best config, two
 tuners on one journal share a study without losing a trial, the suite on a local Ray head
 gives the local backend's metrics and caches, and a killed sweep resumes without retraining
 what finished."""
@@ -240,9 +240,10 @@ def test_sweep_folders_are_keyed_by_the_config_hash():
     assert [r.hash for r in again] == [r.hash for r in runs]
     longer = sweep.plan(sweep.parse_args([*base, "--steps", "512"]))
     assert not {r.hash for r in longer} & {r.hash for r in runs}
-    robust = sweep.plan(sweep.parse_args([*base, "--distribution", "flat,randomized"]))
-    assert [r.distribution for r in robust] == ["flat"] * 4 + ["randomized"] * 4
-    assert [r.hash for r in robust[:4]] == [r.hash for r in runs]  # flat is the default
+    both = sweep.plan(sweep.parse_args([*base, "--distribution", "flat,randomized"]))
+    assert [r.distribution for r in both] == ["flat"] * 4 + ["randomized"] * 4
+    assert [r.hash for r in both[4:]] == [r.hash for r in runs]  # the shipped config's
+    assert not {r.hash for r in both[:4]} & {r.hash for r in runs}
 
 
 @pytest.mark.parametrize(
