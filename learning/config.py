@@ -22,6 +22,7 @@ agent's config works here unchanged.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -30,6 +31,7 @@ from typing import Any
 
 import yaml
 
+from harness.userfiles import CLIP, clip, read_yaml, shorten
 from learning.env.single import EnvConfig
 from sim.references import Lemniscate, Square
 
@@ -120,20 +122,19 @@ class RunConfig:
 def from_dict(cls, data, where: str = "config"):
     """Build dataclass ``cls`` from a mapping, rejecting unknown keys and bad values."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping of {cls.__name__} fields, got {data!r}")
+        raise ConfigError(f"{where}: expected a mapping of {cls.__name__} fields, got {clip(data)}")
     hints = typing.get_type_hints(cls)
     known = [f.name for f in dataclasses.fields(cls) if f.init]
     unknown = sorted(set(data) - set(known))
     if unknown:
         raise ConfigError(
-            f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; "
-            f"known keys: {', '.join(known)}"
+            f"{where}: unknown key(s) {clip(unknown)}; known keys: {', '.join(known)}"
         )
     values = {key: _convert(hints[key], value, f"{where}.{key}") for key, value in data.items()}
     try:
         return cls(**values)
-    except (TypeError, ValueError) as error:
-        raise ConfigError(f"{where}: {error}") from None
+    except (TypeError, ValueError) as error:  # __post_init__ may quote a long value
+        raise ConfigError(f"{where}: {shorten(str(error), 4 * CLIP)}") from None
 
 
 def _convert(hint, value, where: str):
@@ -143,7 +144,7 @@ def _convert(hint, value, where: str):
         return from_dict(hint, value, where)
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
+            raise ConfigError(f"{where}: expected a list, got {clip(value)}")
         args = typing.get_args(hint)
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
@@ -167,24 +168,31 @@ def _union(args: tuple, value, where: str):
     if isinstance(value, dict) and classes:
         return from_dict(classes[0], value, where)
     allowed = ["null" if a is type(None) else a.__name__ for a in args]
-    raise ConfigError(f"{where}: expected one of {', '.join(allowed)}, got {value!r}")
+    raise ConfigError(f"{where}: expected one of {', '.join(allowed)}, got {clip(value)}")
 
 
 def _scalar(hint, value, where: str):
     if hint is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+            raise ConfigError(f"{where}: expected true or false, got {clip(value)}")
         return value
     if hint is int:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+            or value != int(value)
+        ):
+            raise ConfigError(f"{where}: expected an integer, got {clip(value)}")
         return int(value)
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
+            raise ConfigError(f"{where}: expected a number, got {clip(value)}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: expected a finite number, got {clip(value)}")
         return float(value)
     if hint is str and not isinstance(value, str):
-        raise ConfigError(f"{where}: expected a string, got {value!r}")
+        raise ConfigError(f"{where}: expected a string, got {clip(value)}")
     return value
 
 
@@ -207,6 +215,8 @@ def parse_run_config(data, where: str = "config") -> RunConfig:
 
     if not isinstance(data, dict) or "agent" not in data:
         raise ConfigError(f"{where}: needs a top-level 'agent' key")
+    if not isinstance(data["agent"], str):
+        raise ConfigError(f"{where}.agent: expected an agent's name, got {clip(data['agent'])}")
     try:
         spec = get_spec(data["agent"])
     except UnknownAgentError as error:
@@ -218,13 +228,11 @@ def parse_run_config(data, where: str = "config") -> RunConfig:
 
 
 def _read_yaml(path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config file not found: {path}")
-    try:
-        return yaml.safe_load(path.read_text())
-    except yaml.YAMLError as error:
-        raise ConfigError(f"{path}: not valid YAML ({error})") from None
+    """A run config file's content: a mapping, read by :func:`harness.userfiles.read_yaml`."""
+    data = read_yaml(path, error=ConfigError)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: needs a mapping of keys at the top, got {clip(data)}")
+    return data
 
 
 def load_run_config(path) -> RunConfig:
@@ -236,8 +244,6 @@ def load_env_config(path) -> EnvConfig:
     """Only the ``env:`` section of a run config file, without importing the agent's module
     (so no torch): what a deployed policy needs to build its observations."""
     data = _read_yaml(path)
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: needs a mapping at the top level")
     return from_dict(EnvConfig, data.get("env") or {}, f"{path}.env")
 
 

@@ -21,15 +21,17 @@ Parameters file (exactly one of ``set`` and ``beta``)::
     x_c: 0.15                        # optional, m
     beta_scale: 1.25                 # optional: b1 and b2 multiplied by this
 
-Every problem raises :class:`ConditionFileError` naming the file, the key and the value.
+Files are read by :func:`harness.userfiles.read_text` and parsed by
+:func:`harness.userfiles.parse_yaml` (regular files only, size and depth bounded, no YAML
+aliases). Every problem raises :class:`ConditionFileError` naming the file, the key, the
+expected type and the value (clipped to :data:`harness.userfiles.CLIP` characters).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import yaml
-
+from harness.userfiles import clip, parse_yaml, read_text
 from plant.params import PARAMETER_SETS, ModelParams, parameter_set, require_real
 from plant.terrain import PATCH_BOUNDS, PRESETS, Region, SlipPatch, Terrain
 
@@ -39,6 +41,8 @@ PATCH_OPTIONAL = ("name", "unevenness_bandwidth")
 #: Beta scales a parameters file may ask for (the inertia-like b1, b2 from a quarter to
 #: four times the identified ones; the paper's robustness test spans 1.0 to 1.25).
 BETA_SCALE_RANGE = (0.25, 4.0)
+#: Longest patch name, characters (names label tables and trace files).
+NAME_LIMIT = 64
 
 
 class ConditionFileError(ValueError):
@@ -47,19 +51,10 @@ class ConditionFileError(ValueError):
 
 def read_mapping(path: Path) -> tuple[dict, str]:
     """The top-level mapping of a YAML file and its text; ConditionFileError otherwise."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise ConditionFileError(f"{path}: file not found") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConditionFileError(f"{path}: cannot read it ({err})") from None
-    try:
-        content = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConditionFileError(f"{path}: not valid YAML ({_first_line(err)})") from None
+    text = read_text(path, error=ConditionFileError)
+    content = parse_yaml(text, str(path), ConditionFileError)
     if not isinstance(content, dict):
-        raise ConditionFileError(f"{path}: needs a mapping of keys at the top, got {content!r}")
+        raise ConditionFileError(f"{path}: needs a mapping of keys at the top, got {clip(content)}")
     return content, text
 
 
@@ -82,7 +77,7 @@ def terrain_from_mapping(content: dict) -> Terrain:
     )
     starts = [t for t, _ in schedule]
     if starts != sorted(starts):
-        raise ConditionFileError(f"schedule: start times t must increase, got {starts}")
+        raise ConditionFileError(f"schedule: start times t must increase, got {clip(starts)}")
     regions = tuple(
         _region(entry, f"regions[{k}]")
         for k, entry in enumerate(_list(content.get("regions", []), "regions"))
@@ -115,16 +110,22 @@ def params_from_mapping(content: dict, name: str) -> tuple[ModelParams, float]:
         overrides["x_c"] = _number(content["x_c"], "x_c")
     try:
         if "set" in content:
+            if not isinstance(content["set"], str):
+                raise ConditionFileError(
+                    f"set: expected the name of a parameter set (text), got {clip(content['set'])}"
+                )
             if content["set"] not in PARAMETER_SETS:
                 raise ConditionFileError(
-                    f"set: unknown parameter set {content['set']!r}; "
+                    f"set: unknown parameter set {clip(content['set'])}; "
                     f"known sets: {', '.join(PARAMETER_SETS)}"
                 )
             params = parameter_set(content["set"], **overrides)
         else:
             beta = content["beta"]
             if not isinstance(beta, list) or len(beta) != 6:
-                raise ConditionFileError(f"beta: needs a list of 6 numbers (b1..b6), got {beta!r}")
+                raise ConditionFileError(
+                    f"beta: expected a list of 6 numbers (b1..b6), got {clip(beta)}"
+                )
             beta = tuple(_number(b, f"beta[{k}] (b{k + 1})") for k, b in enumerate(beta))
             params = ModelParams(beta=beta, name=name, **overrides)
     except ConditionFileError:
@@ -142,12 +143,13 @@ def _patch(value, key: str) -> SlipPatch:
     if isinstance(value, str):
         if value not in PRESETS:
             raise ConditionFileError(
-                f"{key}: unknown terrain preset {value!r}; presets: {', '.join(PRESETS)}"
+                f"{key}: unknown terrain preset {clip(value)}; presets: {', '.join(PRESETS)}"
             )
         return PRESETS[value]
     if not isinstance(value, dict):
         raise ConditionFileError(
-            f"{key}: needs a preset name or a mapping of {', '.join(PATCH_REQUIRED)}, got {value!r}"
+            f"{key}: expected a preset name or a mapping of {', '.join(PATCH_REQUIRED)}, "
+            f"got {clip(value)}"
         )
     _check_keys(value, key, required=PATCH_REQUIRED, optional=PATCH_OPTIONAL)
     fields = {f: _number(value[f], f"{key}.{f}") for f in value if f != "name"}
@@ -157,15 +159,23 @@ def _patch(value, key: str) -> SlipPatch:
             raise ConditionFileError(
                 f"{key}.{field}: must be in [{low:g}, {high:g}]{unit}, got {number}"
             )
+    name = value.get("name", key)
+    if not isinstance(name, str) or not 0 < len(name) <= NAME_LIMIT or not name.isprintable():
+        raise ConditionFileError(
+            f"{key}.name: expected one line of 1 to {NAME_LIMIT} printable characters, "
+            f"got {clip(name)}"
+        )
     try:
-        return SlipPatch(name=str(value.get("name", key)), **fields)
+        return SlipPatch(name=name, **fields)
     except ValueError as err:
         raise ConditionFileError(f"{key}: {err}") from None
 
 
 def _schedule_entry(entry, key: str) -> tuple[float, SlipPatch]:
     if not isinstance(entry, dict):
-        raise ConditionFileError(f"{key}: needs a mapping {{t: ..., patch: ...}}, got {entry!r}")
+        raise ConditionFileError(
+            f"{key}: expected a mapping {{t: ..., patch: ...}}, got {clip(entry)}"
+        )
     _check_keys(entry, key, required=("t", "patch"), optional=())
     t = _number(entry["t"], f"{key}.t")
     if t < 0:
@@ -176,17 +186,18 @@ def _schedule_entry(entry, key: str) -> tuple[float, SlipPatch]:
 def _region(entry, key: str) -> Region:
     if not isinstance(entry, dict):
         raise ConditionFileError(
-            f"{key}: needs a mapping {{x: [min, max], y: [min, max], patch: ...}}, got {entry!r}"
+            f"{key}: expected a mapping {{x: [min, max], y: [min, max], patch: ...}}, "
+            f"got {clip(entry)}"
         )
     _check_keys(entry, key, required=("x", "y", "patch"), optional=())
     bounds = []
     for axis in ("x", "y"):
         pair = entry[axis]
         if not isinstance(pair, list) or len(pair) != 2:
-            raise ConditionFileError(f"{key}.{axis}: needs [min, max] in m, got {pair!r}")
+            raise ConditionFileError(f"{key}.{axis}: expected [min, max] in m, got {clip(pair)}")
         low, high = (_number(v, f"{key}.{axis}") for v in pair)
         if not low < high:
-            raise ConditionFileError(f"{key}.{axis}: needs min < max, got {pair!r}")
+            raise ConditionFileError(f"{key}.{axis}: needs min < max, got {clip(pair)}")
         bounds += [low, high]
     return Region(*bounds, patch=_patch(entry["patch"], f"{key}.patch"))
 
@@ -196,7 +207,7 @@ def _check_keys(mapping: dict, key: str, required, optional) -> None:
     unknown = [k for k in mapping if k not in (*required, *optional)]
     if unknown:
         allowed = ", ".join((*required, *optional))
-        raise ConditionFileError(f"{where}unknown key(s) {unknown}; allowed: {allowed}")
+        raise ConditionFileError(f"{where}unknown key(s) {clip(unknown)}; allowed: {allowed}")
     missing = [k for k in required if k not in mapping]
     if missing:
         raise ConditionFileError(f"{where}missing key(s) {missing}")
@@ -204,7 +215,7 @@ def _check_keys(mapping: dict, key: str, required, optional) -> None:
 
 def _list(value, key: str) -> list:
     if not isinstance(value, list):
-        raise ConditionFileError(f"{key}: needs a list, got {value!r}")
+        raise ConditionFileError(f"{key}: expected a list, got {clip(value)}")
     return value
 
 
@@ -219,9 +230,5 @@ def _number(value, key: str) -> float:
     try:
         require_real(key, value)
     except ValueError:
-        raise ConditionFileError(f"{key}: must be a finite number, got {value!r}") from None
+        raise ConditionFileError(f"{key}: must be a finite number, got {clip(value)}") from None
     return float(value)
-
-
-def _first_line(err: Exception) -> str:
-    return str(err).strip().splitlines()[0]

@@ -83,7 +83,7 @@ BAD_PARAMS = [
     ("x_c: 0.2\n", "give exactly one of 'set'"),
     ("set: pioneer3dx\nbeta: [1, 1, 0, 1, 0, 1]\n", "give exactly one of 'set'"),
     ("set: robot9\n", "set: unknown parameter set 'robot9'"),
-    ("beta: [1, 2, 3]\n", "beta: needs a list of 6 numbers"),
+    ("beta: [1, 2, 3]\n", "beta: expected a list of 6 numbers"),
     ("beta: [1, 1, 0, 1, 0, .nan]\n", "beta[5] (b6): must be a finite number, got nan"),
     ("beta: [-1, 1, 0, 1, 0, 1]\n", "b1 and b2 are inertia-like time scales"),
     ("set: pioneer3dx\nx_c: 0\n", "x_c must satisfy 0.01 <= |x_c| <= 1.0 m"),

@@ -213,20 +213,28 @@ def test_a_stale_export_is_refused_with_the_command_that_renews_it(tmp_path):
 
 @deploy
 def test_a_missing_or_foreign_export_is_refused(tmp_path):
+    """A copied-in export fails the manifest's hashes; recorded anyway (``learning.integrity
+    record``), it still fails the sidecar's agent and source checks; garbage fails to load."""
     folder = _copy_checkpoint("sac", tmp_path / "sac")
     (folder / ONNX_NAME).unlink()
     with pytest.raises(CheckpointError, match="no ONNX export in .*--agent sac --checkpoint"):
         LearnedController.from_checkpoint(folder, expect_agent="sac", runtime="onnx")
     shutil.copy(AGENT_DIR / "td3" / ONNX_NAME, folder / ONNX_NAME)
     shutil.copy(AGENT_DIR / "td3" / "policy.json", folder / "policy.json")
+    with pytest.raises(CheckpointError, match=r"policy\.onnx differs from the export manifest"):
+        LearnedController.from_checkpoint(folder, expect_agent="sac", runtime="onnx")
+    record_integrity(folder)
     with pytest.raises(CheckpointError, match="is a 'td3' policy, not 'sac'"):
         LearnedController.from_checkpoint(folder, expect_agent="sac", runtime="onnx")
     with pytest.raises(CheckpointError, match=r"exported from another model\.zip"):
         LearnedController.from_checkpoint(folder, runtime="onnx")
     (folder / ONNX_NAME).write_bytes(b"not an onnx graph")
+    shutil.copy(AGENT_DIR / "sac" / "policy.json", folder / "policy.json")
+    record_integrity(folder)
     with pytest.raises(CheckpointError, match="cannot load .*policy.onnx"):
         LearnedController.from_checkpoint(folder, runtime="onnx")
     (folder / "policy.json").write_text("{not json")
+    record_integrity(folder)
     with pytest.raises(CheckpointError, match="unreadable sidecar"):
         LearnedController.from_checkpoint(folder, runtime="onnx")
 

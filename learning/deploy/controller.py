@@ -21,7 +21,8 @@ then comes from the export's sidecar, whose checksums tie it to the folder's
 ``model.zip`` and ``config.yaml``.
 
 Before anything is unpickled, both files are checked against the sha256 record in the
-``manifest.json`` beside them (:func:`learning.integrity.verify`); a checkpoint from
+``manifest.json`` beside them (:func:`learning.integrity.verify`), and on the onnx runtime
+the export's two files too (:func:`learning.integrity.verify_export`); a checkpoint from
 outside ``learning/agents/`` also prints a one-line notice that checkpoints are code,
 unless ``trust=True`` (or ``SSMR_TRUST_CHECKPOINTS=1``).
 """
@@ -51,8 +52,8 @@ def checkpoint_files(path) -> tuple[Path, Path]:
         if path.is_dir() or path.suffix != ".zip"
         else (path, path.parent / "config.yaml")
     )
-    for file in (model, config):
-        if not file.is_file():
+    for file in (model, config):  # a non-regular file is refused when it is hashed
+        if not file.exists():
             raise CheckpointError(
                 f"no checkpoint at {path}: missing {file.name} (a checkpoint is a folder "
                 "with model.zip and config.yaml, e.g. written by python -m learning.train)"

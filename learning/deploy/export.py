@@ -26,7 +26,10 @@ shape and meaning, the observation layout (name, scale and unit of every entry, 
 size, the control period and the SHA-256 of the ``model.zip`` and ``config.yaml`` it came
 from (:class:`learning.deploy.onnx_runtime.OnnxPolicy` refuses a stale export). The default
 ``--out`` is ``policy.onnx`` in the checkpoint folder, where ``--runtime onnx`` of the
-scenario scripts looks; an export already there is replaced. Needs the extra ``[deploy]``.
+scenario scripts looks; an export already there is replaced and the hashes of both files are
+added to the checkpoint's ``manifest.json`` (which ``--runtime onnx`` checks them against).
+An ``--out`` whose ``.onnx`` or ``.json`` would replace a file that is not an export (a
+checkpoint's ``manifest.json``, say) is refused. Needs the extra ``[deploy]``.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from harness.userfiles import read_json
 from learning.algos.table import AGENTS
 from learning.deploy.controller import (
     AGENT_DIR,
@@ -52,12 +56,14 @@ from learning.deploy.controller import (
     LearnedController,
     checkpoint_files,
 )
-from learning.deploy.integrity import sha256_file
+from learning.deploy.integrity import record_export, sha256_file, write_atomic
 from learning.deploy.onnx_runtime import ONNX_NAME, ExportError, require, sidecar_path
 from plant.interface import PlantConfig
 from plant.params import InputLimits
 
 FORMAT_VERSION = 1
+#: The ``format`` entry of every sidecar: what marks a ``.json`` as an export's.
+FORMAT = "ssmr-tracking exported policy"
 
 
 def io(name: str, shape: list[int], meaning: str, dtype: str = "float32") -> dict:
@@ -245,7 +251,7 @@ def sidecar(
     observation, limits = controller.observation, InputLimits()
     policy = controller.model.policy
     out = {
-        "format": "ssmr-tracking exported policy",
+        "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "agent": controller.agent,
         "kind": graph.kind,
@@ -300,17 +306,40 @@ def export_checkpoint(
     (onnx_path, sidecar_path)
     """
     model_zip, config_yaml = checkpoint_files(checkpoint)
-    out = Path(out) if out is not None else model_zip.parent / ONNX_NAME
+    folder = model_zip.parent
+    out = Path(out) if out is not None else folder / ONNX_NAME
     if out.suffix != ".onnx":
         raise ExportError(f"--out must name a .onnx file, got {out}")
     if not out.parent.is_dir():
         raise ExportError(f"--out {out}: no folder {out.parent}")
+    refuse_foreign_targets(out)
     controller = LearnedController.from_checkpoint(checkpoint, expect_agent=expect_agent)
     graph = policy_graph(controller.model, controller.observation.size)
     opset = to_onnx(graph, out)
     meta = sidecar(graph, controller, (model_zip, config_yaml), opset, out.name)
-    sidecar_path(out).write_text(json.dumps(meta, indent=1) + "\n")
+    write_atomic(sidecar_path(out), json.dumps(meta, indent=1) + "\n")
+    if out.resolve() == (folder / ONNX_NAME).resolve():
+        record_export(folder)
     return out, sidecar_path(out)
+
+
+def refuse_foreign_targets(out: Path) -> None:
+    """ExportError unless ``out`` and its sidecar are new files or an earlier export: a
+    ``.json`` that is not a sidecar (a checkpoint's ``manifest.json``) and a ``.onnx``
+    without a sidecar beside it are someone's files, never replaced."""
+    side = sidecar_path(out)
+    if not (out.exists() or side.exists()):
+        return
+    try:
+        content = read_json(side, error=ExportError)
+    except ExportError:  # missing or unreadable: not an export's sidecar
+        content = None
+    is_export = isinstance(content, dict) and content.get("format") == FORMAT
+    if not is_export:
+        raise ExportError(
+            f"--out {out} would replace {side if side.exists() else out}, which is not an "
+            "export; choose another --out"
+        )
 
 
 def main(argv=None) -> int:

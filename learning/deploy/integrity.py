@@ -5,11 +5,19 @@ checkpoint is loaded only when its ``manifest.json`` holds an ``integrity`` reco
 matches its files::
 
     "integrity": {
-      "sha256": {"model.zip": "<64 hex>", "config.yaml": "<64 hex>"},
+      "sha256": {"model.zip": "<64 hex>", "config.yaml": "<64 hex>",
+                 "policy.onnx": "<64 hex>", "policy.json": "<64 hex>"},
       "observation": {"layout": ..., "preview_times": [...], ..., "size": 13}
     }
 
-``sha256`` is the SHA-256 of each file's bytes (what ``sha256sum`` prints); ``observation``
+``sha256`` is the SHA-256 of each file's bytes (what ``sha256sum`` prints), for the
+checkpoint (:data:`CHECKPOINT_FILES`, checked by :func:`verify` before every load) and for
+its ONNX export (:data:`EXPORT_FILES`, recorded by ``learning.export`` and checked by
+:func:`verify_export` before ``--runtime onnx`` reads them; a manifest that predates these
+two hashes gets the command that re-exports). Files are hashed by
+:func:`harness.userfiles.sha256_file` (regular files only, at most
+:data:`harness.userfiles.HASH_LIMIT` bytes) and manifests read by
+:func:`harness.userfiles.read_json`. ``observation``
 is the observation layout of ``config.yaml`` with its size (entries), compared entry by
 entry (an entry the record lacks is a field added later, whose default keeps the layout).
 A hash catches any edit, including one that keeps the observation size (``preview_times``
@@ -27,19 +35,22 @@ Command line::
     python -m learning.integrity record DIR [DIR ...]   # (re)write the records of files you trust
 
 ``record`` adds the record to ``DIR/manifest.json`` (creating a minimal manifest if there is
-none); it is how a checkpoint edited on purpose, or copied without its manifest, is trusted
-again.
+none), with the export's hashes if ``DIR`` holds one; it is how a checkpoint edited on
+purpose, or copied without its manifest, is trusted again. ``verify`` checks the export too
+where the manifest records it.
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
+from harness import userfiles
+from harness.userfiles import clip
 from learning.config import ABLATION_DIR, AGENT_DIR, ConfigError, load_env_config, to_dict
 
 #: Environment variable that, set to ``1``, silences the trust notice in every tool.
@@ -48,7 +59,10 @@ TRUST_NOTICE = (
     "notice: loading checkpoint {path} from outside the shipped agents; checkpoints are code "
     f"(pickles), load only ones from trusted sources (silence: --trust or {TRUST_ENV}=1)"
 )
-_CHUNK = 1 << 20
+#: The files of a checkpoint that every load reads, and those of its ONNX export.
+CHECKPOINT_FILES = ("model.zip", "config.yaml")
+EXPORT_FILES = ("policy.onnx", "policy.json")
+_HEX = re.compile(r"[0-9a-f]{64}")
 
 
 class CheckpointError(ValueError):
@@ -56,12 +70,9 @@ class CheckpointError(ValueError):
 
 
 def sha256_file(path) -> str:
-    """Hex SHA-256 of the file's bytes (as ``sha256sum`` prints it)."""
-    digest = hashlib.sha256()
-    with Path(path).open("rb") as file:
-        while chunk := file.read(_CHUNK):
-            digest.update(chunk)
-    return digest.hexdigest()
+    """Hex SHA-256 of a regular file's bytes (as ``sha256sum`` prints it); CheckpointError
+    for anything else or a file over :data:`harness.userfiles.HASH_LIMIT` bytes."""
+    return userfiles.sha256_file(path, error=CheckpointError)
 
 
 def write_atomic(path, data: bytes | str) -> Path:
@@ -86,9 +97,13 @@ def observation_record(config_path) -> dict:
 
 
 def integrity_record(model_path, config_path) -> dict:
-    """The ``integrity`` entry of a manifest for these two files (module docstring)."""
+    """The ``integrity`` entry of a manifest for these two files (module docstring), with
+    the hashes of the export beside them if there is one."""
     model_path, config_path = Path(model_path), Path(config_path)
     hashes = {model_path.name: sha256_file(model_path), "config.yaml": sha256_file(config_path)}
+    exports = [model_path.parent / name for name in EXPORT_FILES]
+    if all(path.is_file() for path in exports):
+        hashes.update((path.name, sha256_file(path)) for path in exports)
     return {
         "sha256": hashes,
         "observation": observation_record(config_path),
@@ -98,18 +113,45 @@ def integrity_record(model_path, config_path) -> dict:
 def read_manifest(folder) -> dict:
     """``folder/manifest.json`` as a dict; CheckpointError (saying how to record one) if absent."""
     path = Path(folder) / "manifest.json"
-    if not path.is_file():
+    if not path.exists():
         raise CheckpointError(
             f"checkpoint {folder} has no manifest.json, so its files cannot be verified; "
             f"if you trust them, record their hashes: python -m learning.integrity record {folder}"
         )
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise CheckpointError(f"cannot read {path}: {error}") from None
+    manifest = userfiles.read_json(path, error=CheckpointError)
     if not isinstance(manifest, dict):
         raise CheckpointError(f"{path} is not a manifest (expected a JSON object)")
     return manifest
+
+
+def recorded_hashes(folder, manifest: dict) -> dict[str, str]:
+    """The ``integrity.sha256`` mapping of ``folder``'s manifest, its types checked;
+    CheckpointError (saying how to record one) if absent or malformed."""
+    record = manifest.get("integrity")
+    where = Path(folder) / "manifest.json"
+    if not isinstance(record, dict) or not isinstance(record.get("sha256"), dict):
+        raise CheckpointError(
+            f"{where} records no file hashes; if you trust the files, record them: "
+            f"python -m learning.integrity record {folder}"
+        )
+    for name, digest in record["sha256"].items():
+        if not isinstance(digest, str) or not _HEX.fullmatch(digest):
+            raise CheckpointError(
+                f"{where}: integrity.sha256.{clip(name)}: expected 64 hexadecimal digits, "
+                f"got {clip(digest)}"
+            )
+    return record["sha256"]
+
+
+def _check_hashes(folder: Path, hashes: dict, names, missing: str, changed: str) -> None:
+    """Each file ``folder/name`` against ``hashes``; CheckpointError with the ``missing`` or
+    ``changed`` remedy (``{name}`` and ``{path}`` filled in) otherwise."""
+    for name in names:
+        path = folder / name
+        if name not in hashes:
+            raise CheckpointError(missing.format(name=name, path=path))
+        if sha256_file(path) != hashes[name]:
+            raise CheckpointError(changed.format(name=name, path=path))
 
 
 def verify(model_path, config_path) -> dict:
@@ -121,28 +163,50 @@ def verify(model_path, config_path) -> dict:
     model_path, config_path = Path(model_path), Path(config_path)
     folder = model_path.parent
     manifest = read_manifest(folder)
-    record = manifest.get("integrity")
+    hashes = recorded_hashes(folder, manifest)
     hint = f"python -m learning.integrity record {folder}"
-    if not isinstance(record, dict) or not isinstance(record.get("sha256"), dict):
-        raise CheckpointError(
-            f"{folder / 'manifest.json'} records no file hashes; if you trust the files, "
-            f"record them: {hint}"
-        )
     for path in (model_path, config_path):
-        expected = record["sha256"].get(path.name)
-        if expected is None:
-            raise CheckpointError(f"{folder / 'manifest.json'} records no hash of {path.name}")
-        if sha256_file(path) != expected:
-            raise CheckpointError(
-                f"{path} was changed after training: its sha256 differs from the one in "
-                f"manifest.json; restore the file, or if the change is yours and trusted: {hint}"
-            )
-    if not _same_layout(record.get("observation"), observation_record(config_path)):
+        _check_hashes(
+            folder,
+            hashes,
+            [path.name],
+            f"{folder / 'manifest.json'} records no hash of {{name}}",
+            "{path} was changed after training: its sha256 differs from the one in "
+            f"manifest.json; restore the file, or if the change is yours and trusted: {hint}",
+        )
+    if not _same_layout(manifest["integrity"].get("observation"), observation_record(config_path)):
         raise CheckpointError(
             f"{folder / 'manifest.json'}: the observation layout it records differs from "
             f"{config_path}'s; if you trust the files: {hint}"
         )
     return manifest
+
+
+def verify_export(folder, remedy: str) -> None:
+    """Check ``folder``'s ``policy.onnx`` and ``policy.json`` against its manifest's hashes
+    (recorded by ``learning.export``); CheckpointError ending in ``remedy`` (the command
+    that re-exports) if a hash is missing or differs."""
+    folder = Path(folder)
+    hashes = recorded_hashes(folder, read_manifest(folder))
+    _check_hashes(
+        folder,
+        hashes,
+        EXPORT_FILES,
+        f"{folder / 'manifest.json'} records no hash of {{name}} (exported before exports "
+        f"were recorded, or copied in); {remedy}",
+        "{path} differs from the export manifest.json records (edited, or copied from "
+        f"another checkpoint); {remedy}",
+    )
+
+
+def record_export(folder) -> Path:
+    """Add the hashes of ``folder``'s fresh export to the manifest's integrity record (which
+    must exist: the checkpoint was verified to be exported); returns the manifest's path."""
+    folder = Path(folder)
+    manifest = read_manifest(folder)
+    hashes = recorded_hashes(folder, manifest)
+    hashes.update((name, sha256_file(folder / name)) for name in EXPORT_FILES)
+    return write_atomic(folder / "manifest.json", json.dumps(manifest, indent=2) + "\n")
 
 
 def _same_layout(recorded, current: dict) -> bool:
@@ -179,8 +243,8 @@ def record(folder) -> Path:
     (keeping the manifest's other entries); returns the manifest's path."""
     folder = Path(folder)
     path = folder / "manifest.json"
-    manifest = read_manifest(folder) if path.is_file() else {}
-    for name in ("model.zip", "config.yaml"):
+    manifest = read_manifest(folder) if path.exists() else {}
+    for name in CHECKPOINT_FILES:
         if not (folder / name).is_file():
             raise CheckpointError(f"cannot record {folder}: missing {name}")
     manifest["integrity"] = integrity_record(folder / "model.zip", folder / "config.yaml")
@@ -203,6 +267,9 @@ def main(argv=None) -> int:
                 print(f"recorded {record(folder)}")
             else:
                 verify(folder / "model.zip", folder / "config.yaml")
+                if "policy.onnx" in recorded_hashes(folder, read_manifest(folder)):
+                    remedy = f"python -m learning.export --agent NAME --checkpoint {folder}"
+                    verify_export(folder, f"re-export it: {remedy}")
                 print(f"ok {folder}")
         except (CheckpointError, OSError) as error:
             print(f"error: {error}", file=sys.stderr)

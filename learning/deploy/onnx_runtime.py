@@ -15,6 +15,11 @@ memory of a recurrent agent is carried in ``state`` as torch carries it:
     ``state = (h, c)``, each (1, 1, H); ``(action, h', c') = f(obs, h, c, episode_start)``,
     the graph zeroing ``h, c`` where ``episode_start`` is 1.
 
+Before anything is parsed, :meth:`OnnxPolicy.from_checkpoint` checks ``policy.onnx`` and
+``policy.json`` against the hashes the checkpoint's ``manifest.json`` records for them
+(:func:`learning.deploy.integrity.verify_export`); the sidecar's types are checked
+(:func:`read_sidecar`) and its observation layout compared with ``config.yaml``'s.
+
 Neither torch nor stable-baselines3 is imported: a robot needs numpy, gymnasium and
 onnxruntime (the optional extra ``[deploy]``). One intra-op and one inter-op thread: the
 networks are tiny and a second thread only costs synchronisation.
@@ -22,14 +27,16 @@ networks are tiny and a second thread only costs synchronisation.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 from gymnasium import spaces
 
+from harness.userfiles import clip, read_json
 from learning.algos.recurrent.history import HistoryState, empty_state, push
-from learning.deploy.integrity import sha256_file
+from learning.config import ConfigError, from_dict, load_env_config
+from learning.deploy.integrity import CheckpointError, sha256_file, verify_export
+from learning.env.observations import ObservationConfig
 
 ONNX_NAME = "policy.onnx"
 """File name of a checkpoint's exported policy (beside ``model.zip``)."""
@@ -60,6 +67,36 @@ def require(module: str, purpose: str):
         ) from None
 
 
+def read_sidecar(path: Path) -> dict:
+    """The sidecar JSON at ``path``, every entry the runtime uses checked for its type;
+    ExportError naming the entry, the expected type and the value otherwise."""
+    sidecar = read_json(path, error=ExportError)
+
+    def entry(value, keys: str, kinds, expected: str):
+        for key in keys.split("."):
+            value = value.get(key) if isinstance(value, dict) else None
+        if not isinstance(value, kinds) or isinstance(value, bool):
+            raise ExportError(f"sidecar {path}: {keys}: expected {expected}, got {clip(value)}")
+        return value
+
+    entry(sidecar, "agent", str, "the agent's name")
+    if entry(sidecar, "kind", str, "a policy kind") not in KINDS:
+        raise ExportError(f"sidecar {path}: kind: expected one of {', '.join(KINDS)}")
+    if entry(sidecar, "observation.size", int, "an integer") < 1:
+        raise ExportError(f"sidecar {path}: observation.size: expected a positive integer")
+    entry(sidecar, "observation.config", dict, "a mapping of ObservationConfig fields")
+    for side in ("inputs", "outputs"):
+        for k in range(len(entry(sidecar, side, list, "a list of graph inputs/outputs"))):
+            entry(sidecar[side][k], "name", str, f"{side}[{k}] to have a name")
+    if sidecar["kind"] == "history":
+        entry(sidecar, "history.window", int, "an integer window length")
+    if sidecar["kind"] == "lstm":
+        entry(sidecar, "lstm.hidden", int, "an integer LSTM size")
+    if "source_sha256" in sidecar:
+        entry(sidecar, "source_sha256", dict, "a mapping of file names to sha256")
+    return sidecar
+
+
 class OnnxPolicy:
     """An exported policy with the ``predict`` protocol of :mod:`learning.algos.table`.
 
@@ -80,17 +117,15 @@ class OnnxPolicy:
         ort = require("onnxruntime", "the onnx runtime")
         onnx_path = Path(onnx_path)
         try:
-            self.sidecar = json.loads(sidecar_path(onnx_path).read_text())
-            self.kind = self.sidecar["kind"]
-            self.obs_dim = int(self.sidecar["observation"]["size"])
-            self._inputs = [i["name"] for i in self.sidecar["inputs"]]
-            self._outputs = [o["name"] for o in self.sidecar["outputs"]]
-            self._window = int(self.sidecar["history"]["window"]) if self.kind == "history" else 0
-            self._hidden = int(self.sidecar["lstm"]["hidden"]) if self.kind == "lstm" else 0
-        except (OSError, ValueError, KeyError, TypeError) as error:
-            raise ExportError(f"unreadable sidecar {sidecar_path(onnx_path)}: {error}") from None
-        if self.kind not in KINDS:
-            raise ExportError(f"{onnx_path}: unknown policy kind {self.kind!r}")
+            self.sidecar = read_sidecar(sidecar_path(onnx_path))
+        except ExportError as error:
+            raise ExportError(f"unreadable sidecar: {error}") from None
+        self.kind = self.sidecar["kind"]
+        self.obs_dim = self.sidecar["observation"]["size"]
+        self._inputs = [i["name"] for i in self.sidecar["inputs"]]
+        self._outputs = [o["name"] for o in self.sidecar["outputs"]]
+        self._window = self.sidecar["history"]["window"] if self.kind == "history" else 0
+        self._hidden = self.sidecar["lstm"]["hidden"] if self.kind == "lstm" else 0
         options = ort.SessionOptions()
         options.intra_op_num_threads = options.inter_op_num_threads = 1
         try:
@@ -110,37 +145,53 @@ class OnnxPolicy:
 
     @classmethod
     def from_checkpoint(cls, folder: str | Path, agent: str | None = None) -> OnnxPolicy:
-        """The export in checkpoint ``folder``; ExportError if absent, of another agent than
-        ``agent`` (if given), or made from another ``model.zip`` or ``config.yaml`` than the
-        folder holds now."""
+        """The export in checkpoint ``folder``; ExportError if absent, not the export the
+        manifest records, of another agent than ``agent`` (if given), made from another
+        ``model.zip`` or ``config.yaml`` than the folder holds now, or for another
+        observation layout than ``config.yaml``'s."""
         folder = Path(folder)
         onnx_path = folder / ONNX_NAME
         remedy = f"export it with: python -m learning.export --agent {agent or 'NAME'}"
         remedy += f" --checkpoint {folder}"
-        if not (onnx_path.is_file() and sidecar_path(onnx_path).is_file()):
+        if not (onnx_path.exists() and sidecar_path(onnx_path).exists()):
             raise ExportError(f"no ONNX export in {folder}; {remedy}")
+        try:
+            verify_export(folder, remedy)
+        except CheckpointError as error:
+            raise ExportError(str(error)) from None
         policy = cls(onnx_path)
         if agent is not None and policy.agent != agent:
-            raise ExportError(f"{onnx_path} is a {policy.agent!r} policy, not {agent!r}")
+            raise ExportError(f"{onnx_path} is a {clip(policy.agent)} policy, not {agent!r}")
         sources = policy.sidecar.get("source_sha256") or {}
         for name in ("model.zip", "config.yaml"):
             file = folder / name
             if name not in sources or not file.is_file() or sha256_file(file) != sources[name]:
                 raise ExportError(f"{onnx_path} was exported from another {name}; {remedy}")
+        try:
+            trained_on = load_env_config(folder / "config.yaml").observation
+        except ConfigError as error:
+            raise ExportError(f"checkpoint {folder}: bad config.yaml: {error}") from None
+        if policy.observation_config != trained_on:
+            raise ExportError(
+                f"{sidecar_path(onnx_path)}: its observation layout differs from "
+                f"{folder / 'config.yaml'}'s; {remedy}"
+            )
         return policy
 
     @property
     def agent(self) -> str:
         """The agent's name, from the sidecar."""
-        return str(self.sidecar.get("agent"))
+        return self.sidecar["agent"]
 
     @property
-    def observation_config(self):
-        """The :class:`learning.env.observations.ObservationConfig` the policy was trained on."""
-        from learning.env.observations import ObservationConfig
-
-        config = dict(self.sidecar["observation"]["config"])
-        return ObservationConfig(**{**config, "preview_times": tuple(config["preview_times"])})
+    def observation_config(self) -> ObservationConfig:
+        """The :class:`learning.env.observations.ObservationConfig` the policy was trained on
+        (ExportError if the sidecar's fields are not one)."""
+        config = self.sidecar["observation"]["config"]
+        try:
+            return from_dict(ObservationConfig, config, "sidecar observation.config")
+        except ConfigError as error:
+            raise ExportError(str(error)) from None
 
     def predict(self, observation, state=None, episode_start=None, deterministic: bool = True):
         """The deterministic action for ``observation`` (obs_dim,) or (1, obs_dim).
