@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import reprlib
 import stat
 
@@ -167,6 +168,12 @@ def _refused(loader, node):
 
 
 _BoundedLoader.add_constructor("tag:yaml.org,2002:timestamp", _as_text)
+# YAML 1.2 reads 1e-4 (no dot) as a number; PyYAML's YAML 1.1 would read it as text.
+_BoundedLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
 for _tag in ("binary", "set", "omap", "pairs"):
     _BoundedLoader.add_constructor(f"tag:yaml.org,2002:{_tag}", _refused)
 

@@ -38,6 +38,7 @@ import numpy as np
 from controllers import registry
 from harness.commands import UsageError, git_commit
 from harness.executors import LocalBackend
+from harness.userfiles import read_json
 from learning.deploy.integrity import ABLATION_DIR, AGENT_DIR
 from scenarios.experiment import code_fingerprint
 from scenarios.suite import Task, read_cache_entry
@@ -172,7 +173,7 @@ def from_suite(folder: str, seed: int, suite: Path) -> dict | None:
     path = AGENT_DIR.parent.parent / folder
     if path.parent != AGENT_DIR:
         return None
-    settings = json.loads((suite / "suite.json").read_text())["variants"]
+    settings = read_json(suite / "suite.json")["variants"]
     rows = {}
     for label, variant in _condition_variants(build_tests(quick=False)).items():
         if json.loads(json.dumps(variant.as_dict())) not in settings.get(variant.test, []):

@@ -29,6 +29,7 @@ from analysis.metrics import METRIC_COLUMNS
 from analysis.trace import Trace
 from controllers import registry
 from harness.commands import UsageError, git_commit, prepare_output
+from harness.userfiles import read_json
 from learning.deploy.controller import RUNTIMES
 from plant.files import BETA_SCALE_RANGE, load_params, load_terrain
 from plant.interface import ESTIMATORS, PlantConfig
@@ -340,7 +341,7 @@ def _read_record(out: Path) -> dict | None:
     if not path.is_file():
         return None
     try:
-        record = json.loads(path.read_text())
+        record = read_json(path)
     except (OSError, ValueError) as err:
         raise UsageError(f"{path} is unreadable ({err}); pass --force to start over") from None
     if not isinstance(record, dict):

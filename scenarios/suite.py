@@ -27,6 +27,7 @@ from tqdm import tqdm
 from controllers import registry
 from harness.commands import UsageError, git_commit, prepare_output
 from harness.executors import add_backend_arguments, make_backend
+from harness.userfiles import read_json
 from learning.deploy.integrity import AGENT_DIR
 from plant.files import load_terrain, read_mapping
 from scenarios.experiment import code_fingerprint
@@ -212,8 +213,8 @@ def prepare_suite_output(out: Path, settings: dict, force: bool = False) -> None
 
 def _read_json(path: Path):
     try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
+        return read_json(path)
+    except ValueError:
         return None
 
 
@@ -284,8 +285,8 @@ def read_cache_entry(path: Path) -> tuple[dict | None, str]:
     """A cache file's metrics row and the fingerprint it was computed under, or
     ``(None, reason)`` for a file that is not a cache entry (truncated, empty, edited)."""
     try:
-        entry = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as err:
+        entry = read_json(path)
+    except ValueError as err:
         return None, f"unreadable JSON ({err})"
     if not isinstance(entry, dict) or not {"controller", "seed", "test", "variant"} <= set(entry):
         return None, "not a metrics row"

@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import bisect
 import csv
+import io
 import math
 from pathlib import Path
 
 import numpy as np
 
+from harness.userfiles import UserFileError, read_text
 from plant.angles import wrap_angle
 
 _MAX_TURN = math.radians(175.0)  # sharper turns (near reversals) cannot be rounded
@@ -281,6 +283,8 @@ class WaypointPath(_Reference):
         path = Path(path)
         try:
             return cls(_read_xy_csv(path), speed, **kwargs)
+        except UserFileError:  # already names the file
+            raise
         except ValueError as error:
             raise ValueError(f"{path}: {error}") from None
 
@@ -368,10 +372,8 @@ def _read_xy_csv(path: Path) -> np.ndarray:
     A UTF-8 byte-order mark (as spreadsheet programs write) is skipped; a header naming a
     column twice is refused, and so is a field longer than ``csv.field_size_limit()``.
     """
-    if not path.is_file():
-        raise ValueError("file not found")
     try:
-        with path.open(newline="", encoding="utf-8-sig") as file:
+        with io.StringIO(read_text(path), newline="") as file:  # bounded, regular files only
             reader = csv.DictReader(file, skipinitialspace=True)
             columns = [name.strip() for name in reader.fieldnames or []]
             repeated = sorted({c for c in columns if columns.count(c) > 1})
@@ -383,8 +385,6 @@ def _read_xy_csv(path: Path) -> np.ndarray:
             rows = list(reader)
     except csv.Error as error:
         raise ValueError(f"not a waypoint table ({error}; waypoint files hold numbers)") from None
-    except UnicodeDecodeError:
-        raise ValueError("not a UTF-8 text file") from None
     try:
         return np.array([[float(row["x"]), float(row["y"])] for row in rows]).reshape(-1, 2)
     except (TypeError, ValueError) as error:

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 import sys
 from dataclasses import dataclass
@@ -44,6 +43,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from harness.userfiles import read_json
 from learning.algos.table import AGENTS, get_spec
 
 CURVES = {
@@ -90,7 +90,7 @@ def load_run(folder) -> Run:
         if not path.is_file():
             raise CurveError(f"{folder} is not a training run folder: no {path.name}")
     try:
-        manifest = json.loads(manifest_path.read_text())
+        manifest = read_json(manifest_path)
         train = manifest["config"]["train"]
         targets = (float(train["target_lemniscate"]), float(train["target_square"]))
         agent, seed = str(manifest["agent"]), int(manifest["seed"])

@@ -27,6 +27,7 @@ import uuid
 from pathlib import Path
 
 from harness.commands import UsageError, prepare_output
+from harness.userfiles import read_json
 from learning.deploy.integrity import sha256_file, write_atomic
 
 #: What the run writes to ``--out``.
@@ -54,8 +55,8 @@ def default_workdir(out) -> Path:
 def is_run_manifest(path) -> bool:
     """True if ``path`` is a manifest written by ``python -m learning.train``."""
     try:
-        manifest = json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        manifest = read_json(path)
+    except ValueError:
         return False
     return isinstance(manifest, dict) and {"agent", "commands"} <= set(manifest)
 
@@ -89,8 +90,8 @@ def claim_output(out, force: bool) -> Path:
 def read_marker(workdir) -> dict | None:
     """The working folder's marker, or None if it has none (or an unreadable one)."""
     try:
-        marker = json.loads((Path(workdir) / MARKER).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        marker = read_json(Path(workdir) / MARKER)
+    except ValueError:
         return None
     return marker if isinstance(marker, dict) and {"out", "run_id"} <= set(marker) else None
 

@@ -38,6 +38,7 @@ from pathlib import Path
 
 from harness.commands import UsageError, prepare_output
 from harness.executors import add_backend_arguments, make_backend
+from harness.userfiles import read_json
 from learning.algos.table import AGENTS
 from learning.config import CONFIG_DIR, ConfigError, load_run_config, parse_run_config, to_dict
 
@@ -156,8 +157,8 @@ def read_manifest(run: SweepRun) -> dict:
     """The run's manifest, or ``{}`` if it has none (or an unreadable one)."""
     path = Path(run.out) / "manifest.json"
     try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
+        return read_json(path)
+    except ValueError:
         return {}
 
 

@@ -47,6 +47,7 @@ from pathlib import Path
 import yaml
 
 from harness.commands import UsageError
+from harness.userfiles import clip, read_json, read_yaml, require_type, shorten
 from learning.algos.table import AGENTS
 from learning.config import CONFIG_DIR, ConfigError, load_run_config, parse_run_config, to_dict
 
@@ -63,28 +64,66 @@ def load_search_space(path, base: dict) -> dict[str, dict]:
 
     Every key must be a dotted path to an existing scalar field of ``base`` (the config as
     :func:`learning.config.to_dict` writes it); every value ``{type: float|int, low, high,
-    log?, step?}`` or ``{type: categorical, choices: [...]}``. Raises ConfigError otherwise.
+    log?, step?}`` or ``{type: categorical, choices: [...]}``, each bound and choice one the
+    run config accepts at that path. Raises ConfigError naming the path, the key, the
+    expected type and the value otherwise.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"search space not found: {path}")
-    data = yaml.safe_load(path.read_text())
+    data = read_yaml(path, error=ConfigError)
     if not isinstance(data, dict) or set(data) != {"params"} or not data["params"]:
         raise ConfigError(f"{path}: expected one key 'params' mapping paths to distributions")
+    if not isinstance(data["params"], dict):
+        raise ConfigError(f"{path}: params: expected a mapping, got {clip(data['params'])}")
     for key, spec in data["params"].items():
         where = f"{path}: {key}"
         _lookup(base, key, where)
-        kind = spec.get("type") if isinstance(spec, dict) else None
-        if kind not in SPEC_KEYS:
-            raise ConfigError(f"{where}: 'type' must be one of {', '.join(SPEC_KEYS)}")
-        unknown = set(spec) - SPEC_KEYS[kind]
-        if unknown:
-            raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)} for type {kind}")
-        if kind == "categorical" and not spec.get("choices"):
-            raise ConfigError(f"{where}: categorical needs a non-empty 'choices' list")
-        if kind != "categorical" and not spec.get("low", math.inf) < spec.get("high", -math.inf):
-            raise ConfigError(f"{where}: needs numbers low < high")
+        check_distribution(spec, where)
+        values = spec["choices"] if spec["type"] == "categorical" else [spec["low"], spec["high"]]
+        for value in values:
+            try:
+                parse_run_config(apply(base, {key: value}))
+            except ConfigError as error:
+                raise ConfigError(
+                    f"{where}: the run config refuses {clip(value)}: {error}"
+                ) from None
     return data["params"]
+
+
+def check_distribution(spec, where: str) -> None:
+    """ConfigError unless ``spec`` is one distribution of the module docstring, its entries
+    of the right types (numbers finite, ``low < high``, ``step > 0``, ``log`` with
+    ``low > 0`` and without ``step``, ``choices`` a non-empty list of scalars)."""
+    kind = spec.get("type") if isinstance(spec, dict) else None
+    if kind not in SPEC_KEYS:
+        raise ConfigError(
+            f"{where}: 'type' must be one of {', '.join(SPEC_KEYS)}, got {clip(kind)}"
+        )
+    unknown = set(spec) - SPEC_KEYS[kind]
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {clip(sorted(unknown))} for type {kind}")
+    if kind == "categorical":
+        choices = spec.get("choices")
+        if not isinstance(choices, list) or not choices:
+            raise ConfigError(f"{where}: choices: expected a non-empty list, got {clip(choices)}")
+        for choice in choices:
+            if not isinstance(choice, (str, int, float, bool)) or choice != choice:
+                raise ConfigError(f"{where}: choices: expected numbers or text, got {clip(choice)}")
+        return
+    number = (int,) if kind == "int" else (int, float)
+    for name in ("low", "high", "step"):
+        if name in spec or name != "step":
+            require_type(
+                spec.get(name), number, f"{where}: {name}", f"a finite {kind}", ConfigError
+            )
+            if not math.isfinite(spec[name]):
+                raise ConfigError(f"{where}: {name}: expected a finite {kind}, got {spec[name]}")
+    if not spec["low"] < spec["high"]:
+        raise ConfigError(f"{where}: needs low < high, got {spec['low']} and {spec['high']}")
+    if "step" in spec and not spec["step"] > 0:
+        raise ConfigError(f"{where}: step: expected a number > 0, got {spec['step']}")
+    log = spec.get("log", False)
+    require_type(log, bool, f"{where}: log", "true or false", ConfigError)
+    if log and (spec["low"] <= 0 or "step" in spec):
+        raise ConfigError(f"{where}: log: needs low > 0 and no step, got {clip(spec)}")
 
 
 def _lookup(config: dict, dotted: str, where: str):
@@ -157,7 +196,7 @@ def objective(trial, base: dict, space: dict, out: Path) -> float:
     )
     if trainer.run(f"python -m learning.tune (trial {trial.number})") != 0:
         raise KeyboardInterrupt  # the trainer caught Ctrl-C and saved; stop the study too
-    manifest = json.loads((out / "trials" / name / "manifest.json").read_text())
+    manifest = read_json(out / "trials" / name / "manifest.json")
     return max(manifest["evaluation"]["worst"].values())
 
 
@@ -206,14 +245,41 @@ def base_config(args) -> dict:
 
 
 def make_storage(spec: str | None, out: Path):
-    """An Optuna storage: an RDB URL as given, else a journal file (default in ``out``)."""
+    """An Optuna storage: an RDB URL (opened here, so that a bad one is reported before any
+    work), else a journal file (default in ``out``); UsageError naming what to check."""
     import optuna
     from optuna.storages.journal import JournalFileBackend
 
     if spec and "://" in spec:
-        return spec
+        try:
+            return optuna.storages.RDBStorage(spec)
+        except Exception as error:  # SQLAlchemy's many error types, one line for the user
+            raise UsageError(
+                f"--storage {shown_url(spec)}: cannot open the database "
+                f"({type(error).__name__}: {shorten(str(error))}); check the URL's scheme "
+                "(sqlite:///FILE, postgresql://USER@HOST/DB), that its driver is installed, "
+                "and that the database or the sqlite file's folder exists and is reachable"
+            ) from None
     path = Path(spec) if spec else out / "journal.log"
-    return optuna.storages.JournalStorage(JournalFileBackend(str(path)))
+    if path.exists() and not path.is_file():
+        raise UsageError(f"--storage {path}: not a regular file (a journal file is expected)")
+    try:
+        return optuna.storages.JournalStorage(JournalFileBackend(str(path)))
+    except OSError as error:
+        raise UsageError(
+            f"--storage {path}: cannot open the journal file ({error.strerror})"
+        ) from None
+
+
+def shown_url(url: str) -> str:
+    """``url`` with its password hidden (``***``), clipped, for messages."""
+    from sqlalchemy.engine import make_url
+
+    try:
+        url = make_url(url).render_as_string(hide_password=True)
+    except Exception:  # unparsable: shown as given (it has no password SQLAlchemy can find)
+        pass
+    return shorten(url)
 
 
 def make_pruner(name: str):
@@ -287,11 +353,12 @@ def main(argv=None) -> int:
     try:
         base = base_config(args)
         space = load_search_space(args.search or CONFIG_DIR / "search" / f"{args.agent}.yaml", base)
+        storage = make_storage(args.storage, args.out) if args.storage else None
         for folder in ("trials", "work"):  # not prepare_output: other tuners may share out
             (args.out / folder).mkdir(parents=True, exist_ok=True)
         study = optuna.create_study(
             study_name=args.study_name,
-            storage=make_storage(args.storage, args.out),
+            storage=storage or make_storage(None, args.out),
             sampler=optuna.samplers.TPESampler(seed=args.seed),
             pruner=make_pruner(args.pruner),
             direction="minimize",
