@@ -53,6 +53,15 @@ class ControllerInput:
     dt: float = 0.1
     measurements: tuple = ()
 
+    def __post_init__(self) -> None:
+        # Shapes only: a NaN estimate (a diverged EKF) is a run-time event controllers handle.
+        for name, shape in (("estimate", (5,)), ("covariance", (5, 5))):
+            if np.shape(getattr(self, name)) != shape:
+                raise ValueError(
+                    f"ControllerInput.{name} must have shape {shape}, "
+                    f"got shape {np.shape(getattr(self, name))}"
+                )
+
 
 @runtime_checkable
 class Controller(Protocol):

@@ -250,4 +250,8 @@ def require_type(value, kinds, where: str, expected: str, error: type[Exception]
 
 
 def _first_line(err: Exception) -> str:
+    """PyYAML's problem and where it is (its message spans several lines), or the message."""
+    problem, mark = getattr(err, "problem", None), getattr(err, "problem_mark", None)
+    if problem and mark:
+        return shorten(f"{problem}, line {mark.line + 1} column {mark.column + 1}", 2 * CLIP)
     return shorten(str(err).strip().splitlines()[0], 2 * CLIP)

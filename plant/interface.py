@@ -202,7 +202,10 @@ class Plant:
     def _saturate(self, u) -> tuple[float, float]:
         """The checked input clipped to +-v_max, +-omega_max (floats)."""
         if isinstance(u, (tuple, list)) and len(u) == 2:  # the common case, checked cheaply
-            u_v, u_omega = float(u[0]), float(u[1])
+            try:
+                u_v, u_omega = float(u[0]), float(u[1])
+            except (TypeError, ValueError):
+                u_v = u_omega = math.nan  # _checked_vector names the problem
             if not (math.isfinite(u_v) and math.isfinite(u_omega)):
                 _checked_vector(u, 2, "control input u")
         else:
@@ -227,7 +230,10 @@ class Plant:
 
 
 def _checked_vector(value, n: int, what: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be {n} real numbers, got {value!r:.80}") from None
     if arr.shape != (n,):
         raise ValueError(f"{what} must have shape ({n},), got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):

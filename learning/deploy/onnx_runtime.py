@@ -215,9 +215,19 @@ class OnnxPolicy:
         if not deterministic:
             raise ValueError("an exported policy is deterministic: call with deterministic=True")
         single = np.ndim(observation) == 1
-        obs = np.asarray(observation, dtype=np.float32).reshape(-1, self.obs_dim)
-        if len(obs) != 1:
-            raise ValueError(f"an exported policy acts for one robot, got {len(obs)} observations")
+        obs = np.asarray(observation, dtype=np.float32)
+        if obs.shape not in ((self.obs_dim,), (1, self.obs_dim)):
+            if obs.ndim == 2 and obs.shape[1] == self.obs_dim:
+                raise ValueError(
+                    f"an exported policy acts for one robot, got {len(obs)} observations"
+                )
+            raise ValueError(
+                f"observation must have shape ({self.obs_dim},) or (1, {self.obs_dim}), "
+                f"got {obs.shape}"
+            )
+        if not np.all(np.isfinite(obs)):
+            raise ValueError(f"observation must be finite, got {clip(obs.tolist())}")
+        obs = obs.reshape(1, self.obs_dim)
         starts = None if episode_start is None else np.asarray(episode_start, bool).reshape(1)
         if self.kind == "feedforward":
             (action,) = self._session.run(self._outputs, {self._inputs[0]: obs})
