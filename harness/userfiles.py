@@ -32,8 +32,10 @@ import yaml
 
 #: Largest YAML or JSON file read, bytes (the largest shipped manifest is about 8 kB).
 TEXT_LIMIT = 4 << 20
-#: Largest file hashed, bytes (the largest shipped model.zip is under 2 MB).
-HASH_LIMIT = 1 << 30
+#: Largest file hashed, bytes: far above any checkpoint or replay buffer a run writes (the
+#: shipped model.zip files are under 2 MB, a million-transition buffer a few hundred MB),
+#: far below a sparse or endless file.
+HASH_LIMIT = 8 << 30
 #: Deepest nesting of lists and mappings accepted (shipped files nest at most 5 deep).
 DEPTH_LIMIT = 32
 #: Longest quoted value in an error message, characters.

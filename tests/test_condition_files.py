@@ -1,5 +1,5 @@
-"""Issue 14 item 2: terrain and true-robot parameters from YAML files, each problem named
-by key and value, the file recorded in the run's output folder."""
+"""Terrain and true-robot parameters from YAML files, each problem named by key and value,
+the file recorded in the run's output folder."""
 
 from __future__ import annotations
 

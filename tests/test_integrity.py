@@ -1,4 +1,4 @@
-"""Checkpoint integrity and trust (issue 15, item 1): hashes, refusals and the trust notice.
+"""Checkpoint integrity and trust: hashes, refusals and the trust notice.
 
 Each reproduction of the issue is a test: a crafted model.zip that runs code when SB3 loads
 it is refused before anything is unpickled; an edited, deleted or hash-less manifest is
@@ -173,3 +173,24 @@ def test_an_interrupted_atomic_write_leaves_the_old_file_whole(tmp_path, monkeyp
     assert target.read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == [
         "manifest.json"
     ]
+
+
+def test_verify_cli_checks_the_export_the_manifest_records(td3_copy, capsys):
+    assert main(["verify", str(td3_copy)]) == 0
+    shutil.copy(AGENT_DIR / "ddpg" / "policy.onnx", td3_copy / "policy.onnx")
+    assert main(["verify", str(td3_copy)]) == 1
+    err = capsys.readouterr().err
+    assert "policy.onnx differs from the export manifest.json records" in err
+    assert "python -m learning.export --agent NAME --checkpoint" in err and err.count("\n") == 1
+
+
+def test_record_adds_the_export_hashes_when_there_is_an_export(td3_copy):
+    manifest = json.loads((td3_copy / "manifest.json").read_text())
+    del manifest["integrity"]
+    (td3_copy / "manifest.json").write_text(json.dumps(manifest))
+    record(td3_copy)
+    hashes = json.loads((td3_copy / "manifest.json").read_text())["integrity"]["sha256"]
+    assert set(hashes) == {"model.zip", "config.yaml", "policy.onnx", "policy.json"}
+    assert (
+        hashes["policy.onnx"] == hashlib.sha256((td3_copy / "policy.onnx").read_bytes()).hexdigest()
+    )

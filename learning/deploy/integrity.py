@@ -255,7 +255,8 @@ def main(argv=None) -> int:
     """``verify`` or ``record`` each folder; prints one line per folder; exit status."""
     parser = argparse.ArgumentParser(
         prog="python -m learning.integrity",
-        description="Verify or record the sha256 of checkpoints' model.zip and config.yaml.",
+        description="Verify or record the sha256 of checkpoints' model.zip and config.yaml "
+        "(and of their ONNX export, policy.onnx and policy.json, where there is one).",
     )
     parser.add_argument("action", choices=("verify", "record"))
     parser.add_argument("folders", nargs="+", type=Path, help="checkpoint folders")
