@@ -143,15 +143,13 @@ def recorded_hashes(folder, manifest: dict) -> dict[str, str]:
     return record["sha256"]
 
 
-def _check_hashes(folder: Path, hashes: dict, names, missing: str, changed: str) -> None:
-    """Each file ``folder/name`` against ``hashes``; CheckpointError with the ``missing`` or
-    ``changed`` remedy (``{name}`` and ``{path}`` filled in) otherwise."""
-    for name in names:
-        path = folder / name
-        if name not in hashes:
-            raise CheckpointError(missing.format(name=name, path=path))
-        if sha256_file(path) != hashes[name]:
-            raise CheckpointError(changed.format(name=name, path=path))
+def _check_hash(path: Path, hashes: dict, missing: str, changed: str) -> None:
+    """``path`` against ``hashes[path.name]``: CheckpointError(``missing``) if the manifest
+    records no hash of it, CheckpointError(``changed``) if its bytes hash otherwise."""
+    if path.name not in hashes:
+        raise CheckpointError(missing)
+    if sha256_file(path) != hashes[path.name]:
+        raise CheckpointError(changed)
 
 
 def verify(model_path, config_path) -> dict:
@@ -166,12 +164,11 @@ def verify(model_path, config_path) -> dict:
     hashes = recorded_hashes(folder, manifest)
     hint = f"python -m learning.integrity record {folder}"
     for path in (model_path, config_path):
-        _check_hashes(
-            folder,
+        _check_hash(
+            path,
             hashes,
-            [path.name],
-            f"{folder / 'manifest.json'} records no hash of {{name}}",
-            "{path} was changed after training: its sha256 differs from the one in "
+            f"{folder / 'manifest.json'} records no hash of {path.name}",
+            f"{path} was changed after training: its sha256 differs from the one in "
             f"manifest.json; restore the file, or if the change is yours and trusted: {hint}",
         )
     if not _same_layout(manifest["integrity"].get("observation"), observation_record(config_path)):
@@ -188,15 +185,15 @@ def verify_export(folder, remedy: str) -> None:
     that re-exports) if a hash is missing or differs."""
     folder = Path(folder)
     hashes = recorded_hashes(folder, read_manifest(folder))
-    _check_hashes(
-        folder,
-        hashes,
-        EXPORT_FILES,
-        f"{folder / 'manifest.json'} records no hash of {{name}} (exported before exports "
-        f"were recorded, or copied in); {remedy}",
-        "{path} differs from the export manifest.json records (edited, or copied from "
-        f"another checkpoint); {remedy}",
-    )
+    for name in EXPORT_FILES:
+        _check_hash(
+            folder / name,
+            hashes,
+            f"{folder / 'manifest.json'} records no hash of {name} (exported before exports "
+            f"were recorded, or copied in); {remedy}",
+            f"{folder / name} differs from the export manifest.json records (edited, or copied "
+            f"from another checkpoint); {remedy}",
+        )
 
 
 def record_export(folder) -> Path:
