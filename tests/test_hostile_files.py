@@ -259,6 +259,18 @@ def test_a_date_as_a_patch_name_is_its_text_and_survives_the_suites_json(tmp_pat
     assert terrain_from_mapping(json.loads(json.dumps(content))) == terrain
 
 
+def test_the_suite_plans_with_a_date_named_terrain(tmp_path):
+    """The suite once crashed in json.dumps on the date YAML made of the name."""
+    from scenarios import suite
+
+    path = _write(tmp_path, f"base: {PATCH}, name: 2026-12-18}}\n")
+    argv = ["--quick", "--terrain", str(path), "--tests", "lemniscate", "--controllers", "pi"]
+    tasks, settings = suite.plan(suite.parse_args([*argv, "--output", str(tmp_path / "s")]))
+    (variant,) = settings["variants"]["lemniscate"]
+    assert json.loads(variant["ground"])["base"]["name"] == "2026-12-18"
+    assert len(tasks) == 1 and "2026-12-18" in json.dumps(settings)
+
+
 BAD_PARAMS = [
     ("set: [pioneer3dx]\n", "set: expected the name of a parameter set (text), got ['pioneer3dx']"),
     ("set: {a: 1}\n", "set: expected the name of a parameter set"),
