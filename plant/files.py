@@ -11,8 +11,9 @@ Terrain file::
       - {x: [2.0, 4.0], y: [-1.0, 1.0], patch: gravel}
 
 A patch mapping needs the five slip fields (``slip_ratio``, ``yaw_slip``, ``lateral_drift``,
-``rolling_resistance``, ``unevenness``) and may add ``name`` and ``unevenness_bandwidth``;
-each value must lie in :data:`plant.terrain.PATCH_BOUNDS`.
+``rolling_resistance``, ``unevenness``) and may add ``name`` (one line of at most
+:data:`NAME_LIMIT` printable characters; a date stays its text) and
+``unevenness_bandwidth``; each value must lie in :data:`plant.terrain.PATCH_BOUNDS`.
 
 Parameters file (exactly one of ``set`` and ``beta``)::
 
