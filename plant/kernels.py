@@ -31,6 +31,7 @@ from plant.model import KERNELS, make_rhs
 
 try:
     import numba
+    from numba.extending import register_jitable
 except ImportError:  # the optional "fast" extra is not installed
     numba = None
 
@@ -191,15 +192,31 @@ def _make_rk4_scalar(rhs, stage):
     return rk4_scalar
 
 
+def _inline(function):
+    """``function``, compiled inline into the kernels that call it, and still a plain
+    Python function.
+
+    Why not ``numba.njit(inline="always")``: the kernels close over the functions they
+    call, numba keys its on-disk cache by the pickled closure, and a dispatcher pickles
+    with a fresh random id in every process, so the cache would never be found again. A
+    plain function pickles to the same bytes each time, the model closure of
+    :mod:`plant.model` by value, so editing the model changes the key and recompiles
+    (numba itself only watches this file).
+    """
+    return register_jitable(inline="always", error_model="numpy")(function)
+
+
 if AVAILABLE:
-    _inline = numba.njit(inline="always", error_model="numpy")
-    _horner = _inline(_horner)
-    _reduce = _inline(_reduce)
+    # Called by global name from _sin, _cos and _tanh, not through a closure: dispatchers.
+    _horner = numba.njit(inline="always", error_model="numpy")(_horner)
+    _reduce = numba.njit(inline="always", error_model="numpy")(_reduce)
     sin, cos, tanh = _inline(_sin), _inline(_cos), _inline(_tanh)
-    _rk4_rows_inplace = numba.njit(error_model="numpy")(
+    # cache=True: compiled once (tens of seconds), then loaded from __pycache__ by every
+    # later process (about a second), pytest-xdist workers and CLI runs included.
+    _rk4_rows_inplace = numba.njit(error_model="numpy", cache=True)(
         _make_rk4_rows(_inline(make_rhs(cos, sin, tanh)), _inline(_stage))
     )
-    _rk4_scalar = numba.njit(error_model="numpy")(
+    _rk4_scalar = numba.njit(error_model="numpy", cache=True)(
         _make_rk4_scalar(_inline(make_rhs(math.cos, math.sin, math.tanh)), _inline(_stage))
     )
 
