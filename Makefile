@@ -1,6 +1,8 @@
-# Two commands from a fresh clone:
+# Three commands from a fresh clone:
 #   make demo   TD3-LSTM and the NMPC on the square: metric table, traces and plots in runs/
-#   make test   the test suite
+#   make test   the fast tier of the tests, on $(WORKERS) processes (a few minutes)
+#   make check  every test, the slow tier (@pytest.mark.slow) included, then ruff's lint and
+#               format checks; prints the 20 slowest tests
 # Each creates the virtual environment $(VENV) on first use (the CPU build of PyTorch
 # first, then this project with the extras $(EXTRAS)) and reuses it afterwards. The stamp
 # file in $(VENV) is named by a hash of pyproject.toml and the install settings, so editing
@@ -8,26 +10,33 @@
 #
 # Settings (make VAR=value): PYTHON, VENV (CI uses .venv-ci), TORCH (the pinned torch),
 # TORCH_PIP_ARGS (e.g. --index-url https://download.pytorch.org/whl/cpu where plain pip
-# would pick a CUDA build), EXTRAS.
+# would pick a CUDA build), EXTRAS, WORKERS (pytest-xdist processes; 2 cores here).
 
 PYTHON ?= python3
 VENV ?= .venv
 TORCH ?= torch==2.13.0
 TORCH_PIP_ARGS ?=
 EXTRAS ?= dev,deploy,tune,cluster,fast
+WORKERS ?= 2
 
 BIN := $(VENV)/bin
 SETTINGS := $(TORCH) $(TORCH_PIP_ARGS) $(EXTRAS)
 KEY := $(shell $(PYTHON) -c "import hashlib, sys; print(hashlib.sha256(open('pyproject.toml', 'rb').read() + sys.argv[1].encode()).hexdigest()[:12])" "$(SETTINGS)")
 STAMP := $(VENV)/.installed-$(KEY)
 
-.PHONY: demo test venv
+.PHONY: demo test check venv
 
 demo: $(STAMP)
 	$(BIN)/python -m scenarios.square --controller td3_lstm
 
+# pyproject.toml's addopts deselect the slow tier; check selects both tiers explicitly.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(WORKERS)
+
+check: $(STAMP)
+	$(BIN)/python -m pytest -q -n $(WORKERS) -m "slow or not slow" --durations=20
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 
 venv: $(STAMP)
 
