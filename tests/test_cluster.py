@@ -22,21 +22,9 @@ from harness.executors import RAY_MISSING, make_backend
 from learning.config import load_run_config
 from learning.training import sweep, tune
 from scenarios import suite
+from tests.conftest import TINY_TRAIN, write_tiny_config
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = {
-    "agent": "td3",
-    "train": {
-        "total_steps": 256,
-        "eval_freq": 128,
-        "lemniscate_duration": 11.0,
-        "square_duration": 11.0,
-        "final_seeds": [0],
-        "check_duration": 11.0,
-    },
-    "env": {"episode_length": 10.0},
-    "algorithm": {"buffer_size": 2000, "batch_size": 32, "learning_starts": 100},
-}
 SPACE = {
     "params": {
         "algorithm.actor_learning_rate": {
@@ -55,12 +43,9 @@ TIMING = {"wall_s", "step_ms_median", "step_ms_p95"}
 
 @pytest.fixture
 def tiny(tmp_path):
-    """A tiny td3 config and search space (files), as ``(config, space)``."""
-    configs = tmp_path / "configs"
-    configs.mkdir()
-    (configs / "td3.yaml").write_text(yaml.safe_dump(TINY))
+    """The tiny td3 config (in a folder of its own) and a search space, as ``(config, space)``."""
     (tmp_path / "space.yaml").write_text(yaml.safe_dump(SPACE))
-    return configs / "td3.yaml", tmp_path / "space.yaml"
+    return write_tiny_config(tmp_path / "configs", "td3"), tmp_path / "space.yaml"
 
 
 def _tune_args(config, space, out, *extra):
@@ -90,7 +75,7 @@ def test_three_trial_tune_writes_a_loadable_best_config(tiny, tmp_path):
     assert best.algorithm.batch_size == int(best_row["algorithm.batch_size"])
     assert best.algorithm.gamma == float(best_row["algorithm.gamma"])
     assert 16 <= best.algorithm.batch_size <= 64 and best.algorithm.gamma in (0.9, 0.95)
-    assert best.train.total_steps == TINY["train"]["total_steps"]
+    assert best.train.total_steps == TINY_TRAIN["total_steps"]
     # the objective is the worst seed and scenario of the trial's own final evaluation
     manifest = json.loads((Path(best_row["folder"]) / "manifest.json").read_text())
     worst = manifest["evaluation"]["worst"]
@@ -98,6 +83,7 @@ def test_three_trial_tune_writes_a_loadable_best_config(tiny, tmp_path):
     assert (out / "history.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_two_tuners_on_one_journal_share_the_study(tiny, tmp_path):
     import optuna
 
@@ -156,6 +142,7 @@ def _outcome(row: dict) -> dict:
     return {k: v for k, v in row.items() if k not in TIMING}
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_local_metrics_and_caches(ray_head, tmp_path, capsys):
     local, remote = tmp_path / "local", tmp_path / "ray"
     assert suite.main([*QUICK_FEW, "--output", str(local), "--workers", "2"]) == 0
@@ -196,6 +183,7 @@ def _manifest(folder: Path) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
+@pytest.mark.slow
 def test_killed_sweep_resumes_without_retraining_finished_runs(tiny, tmp_path, capsys):
     config, _ = tiny
     out = tmp_path / "sweep"

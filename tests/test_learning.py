@@ -19,39 +19,21 @@ from learning.deploy.controller import CheckpointError, LearnedController
 from learning.deploy.integrity import record
 from learning.training.train import main
 from sim.references import Lemniscate, initial_state
+from tests.conftest import write_tiny_config
 
 MLP_AGENTS = ["ppo", "ddpg", "td3", "sac"]
-TINY_ALGORITHM = {
-    "ppo": {"n_steps": 64, "batch_size": 32, "n_epochs": 1},
-    "ddpg": {"buffer_size": 2000, "batch_size": 32, "learning_starts": 100},
-    "td3": {"buffer_size": 2000, "batch_size": 32, "learning_starts": 100},
-    "sac": {"buffer_size": 2000, "batch_size": 32, "learning_starts": 100},
-}
-
-
-def _tiny_config(tmp_path, agent, **train):
-    data = {
-        "agent": agent,
-        "train": {
-            "total_steps": 256,
-            "eval_freq": 128,
-            "lemniscate_duration": 11.0,
-            "square_duration": 11.0,
-            "final_seeds": [0],
-            "check_duration": 11.0,
-            **train,
-        },
-        "env": {"episode_length": 10.0},
-        "algorithm": TINY_ALGORITHM[agent],
-    }
-    path = tmp_path / f"{agent}.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
 
 
 def _train(tmp_path, agent, *extra):
     out, work = tmp_path / f"{agent}-out", tmp_path / f"{agent}-work"
-    args = ["--agent", agent, "--config", str(_tiny_config(tmp_path, agent)), "--out", str(out)]
+    args = [
+        "--agent",
+        agent,
+        "--config",
+        str(write_tiny_config(tmp_path, agent)),
+        "--out",
+        str(out),
+    ]
     return main([*args, "--workdir", str(work), *extra]), out, work
 
 

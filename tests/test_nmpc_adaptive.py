@@ -179,7 +179,11 @@ def test_slip_estimates_reconverge_after_a_terrain_switch(adaptive):
         assert np.all(after <= SLIP_TOLERANCE), f"seed {seed} after: {after}"
 
 
-@pytest.mark.parametrize("reference", [Lemniscate(), Square()], ids=lambda r: r.name)
+@pytest.mark.parametrize(
+    "reference",
+    [pytest.param(Lemniscate(), marks=pytest.mark.slow), Square()],
+    ids=lambda r: r.name,
+)
 def test_on_flat_ground_slip_stays_near_zero_and_tracking_matches_nmpc(adaptive, reference):
     """Nominal ground and parameters, 60 s, 2 seeds: after 10 s the slip ratios stay within
     0.06 of zero and the drift within 0.012 m/s (measured on the lemniscate over 5 seeds,

@@ -171,7 +171,10 @@ SMOKE = {
 }
 
 
-@pytest.mark.parametrize("agent", list(SMOKE))
+@pytest.mark.parametrize(
+    "agent",
+    ["td3", pytest.param("td3_lstm", marks=pytest.mark.slow)],  # the keys of SMOKE
+)
 def test_two_thousand_steps_with_a_privileged_critic_on_randomized_ground(tmp_path, agent):
     data = {
         "agent": agent,

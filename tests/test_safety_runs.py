@@ -70,6 +70,7 @@ def _wait_for_rows(metrics_csv: Path, count: int, timeout: float = 120.0) -> Non
 # ---- item 3: interrupts and failures keep finished work ------------------------------
 
 
+@pytest.mark.slow
 def test_cli_ctrl_c_keeps_finished_runs_and_the_same_command_completes(tmp_path):
     out = tmp_path / "run"
     # runs long enough (about 0.2 s each) that the interrupt lands before the last one

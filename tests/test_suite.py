@@ -32,6 +32,7 @@ def quick_suite(tmp_path_factory):
     return out, report
 
 
+@pytest.mark.slow
 def test_quick_suite_writes_tables_figures_and_report(quick_suite):
     out, report = quick_suite
     for test in build_tests(quick=True):
@@ -52,6 +53,7 @@ def test_quick_suite_writes_tables_figures_and_report(quick_suite):
     assert (out / "figures" / "params__square_b46x0.70_paths.png").exists()
 
 
+@pytest.mark.slow
 def test_quick_suite_reports_learned_agents_over_their_training_seeds(quick_suite):
     out, report = quick_suite
     table = (out / "tables" / "training_seeds.md").read_text().splitlines()[2:]
@@ -71,6 +73,7 @@ def _cached_rows(out: Path) -> dict:
     return {p.stem: json.loads(p.read_text()) for p in sorted((out / "cache").glob("*.json"))}
 
 
+@pytest.mark.slow
 def test_quick_suite_metrics_match_golden(quick_suite):
     out, _ = quick_suite
     golden = json.loads(GOLDEN.read_text())
@@ -93,6 +96,7 @@ def test_quick_suite_metrics_match_golden(quick_suite):
     assert worst[1] <= 1.0, f"largest difference: {worst[0]} ({worst[1]:.1f}x its rtol)"
 
 
+@pytest.mark.slow
 def test_resume_recomputes_nothing(quick_suite, capsys):
     out, _ = quick_suite
     before = {p: p.stat().st_mtime_ns for p in (out / "cache").glob("*.json")}
@@ -101,6 +105,7 @@ def test_resume_recomputes_nothing(quick_suite, capsys):
     assert {p: p.stat().st_mtime_ns for p in (out / "cache").glob("*.json")} == before
 
 
+@pytest.mark.slow
 def test_interrupted_suite_runs_only_what_is_missing(quick_suite, tmp_path, capsys):
     out, _ = quick_suite
     partial = tmp_path / "partial"
@@ -126,6 +131,7 @@ def test_bad_input(args, message, tmp_path, capsys):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_refuses_a_folder_with_another_suite(quick_suite, capsys):
     out, _ = quick_suite
     assert suite.main(["--output", str(out), "--tests", "lemniscate"]) == 2  # not --quick

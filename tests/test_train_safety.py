@@ -3,7 +3,7 @@
 Reproductions as tests: ``--force`` removed the user's files in ``--out`` and the working
 folder; an interrupt during a forced run over a shipped agent left it deleted; ``a/run``
 and ``b/run`` shared one working folder; ``--resume`` unpickled whatever the manifest's
-``workdir`` pointed at. Training runs use the 256-step configs of :mod:`tests.test_learning`.
+``workdir`` pointed at. Training runs use the tiny 256-step config of :mod:`tests.conftest`.
 """
 
 from __future__ import annotations
@@ -26,11 +26,18 @@ from learning.training.run_folder import (
 )
 from learning.training.train import main
 from learning.training.trainer import Trainer
-from tests.test_learning import _tiny_config
+from tests.conftest import write_tiny_config
 
 
 def _args(tmp_path, out, *extra, workdir=None) -> list[str]:
-    args = ["--agent", "td3", "--config", str(_tiny_config(tmp_path, "td3")), "--out", str(out)]
+    args = [
+        "--agent",
+        "td3",
+        "--config",
+        str(write_tiny_config(tmp_path, "td3")),
+        "--out",
+        str(out),
+    ]
     return [*args, *(["--workdir", str(workdir)] if workdir else []), *extra]
 
 
@@ -125,6 +132,7 @@ def test_model_zip_is_replaced_by_rename_and_an_interrupted_run_resumes(tmp_path
     assert manifest["status"] == "complete" and manifest["steps"] >= 256
 
 
+@pytest.mark.slow
 def test_runs_whose_outputs_share_a_name_get_their_own_working_folders(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     first, second = tmp_path / "a" / "run", tmp_path / "b" / "run"

@@ -19,6 +19,7 @@ from learning.env.sb3_vec import BatchedVecEnv
 from learning.env.single import EnvConfig, SSMRTrackingEnv
 from learning.env.vector import SSMRTrackingVectorEnv
 from learning.training.train import main
+from tests.conftest import TINY_ALGORITHM
 
 #: 10-s episodes (100 steps), randomized conditions (the ground switching within the
 #: episode), both observation options.
@@ -175,38 +176,20 @@ def test_sb3_adapter_matches_dummy_vec_env_of_monitored_single_envs():
     assert batched.get_attr("episode_index", indices=[2]) == dummy.get_attr("episode_index", [2])
 
 
-_OFF_POLICY = {"buffer_size": 2000, "batch_size": 16, "learning_starts": 200}
-_LSTM = {"window": 3, "lstm_hidden": 8, "actor_net": [16], "critic_net": [16]}
-TINY = {
-    "ppo": {"n_steps": 64, "batch_size": 64, "n_epochs": 1},
-    "ppo_lstm": {"n_steps": 32, "batch_size": 32, "n_epochs": 1, "lstm_hidden": 8},
-    **{name: _OFF_POLICY for name in ("ddpg", "td3", "sac")},
-    **{f"{name}_lstm": {**_OFF_POLICY, **_LSTM} for name in ("ddpg", "td3", "sac")},
-}
-#: One MLP agent, one off-policy LSTM agent and PPO-LSTM run by default; the rest are slow.
-_DEFAULT = ("ppo", "td3_lstm", "ppo_lstm")
+#: One off-policy LSTM agent and PPO-LSTM run by default (the MLP agents train on batched
+#: envs in the slow tier; the fast tier trains each of them in tests/test_learning.py).
+_DEFAULT = ("td3_lstm", "ppo_lstm")
 
 
 @pytest.mark.parametrize(
     "agent",
-    [a if a in _DEFAULT else pytest.param(a, marks=pytest.mark.slow) for a in sorted(TINY)],
+    [
+        a if a in _DEFAULT else pytest.param(a, marks=pytest.mark.slow)
+        for a in sorted(TINY_ALGORITHM)
+    ],
 )
-def test_training_smoke_run_on_four_batched_envs(tmp_path, agent):
-    data = {
-        "agent": agent,
-        "train": {
-            "total_steps": 2000,
-            "eval_freq": 1000,
-            "lemniscate_duration": 11.0,
-            "square_duration": 11.0,
-            "final_seeds": [0],
-            "check_duration": 11.0,
-        },
-        "env": {"episode_length": 10.0},
-        "algorithm": TINY[agent],
-    }
-    config = tmp_path / f"{agent}.yaml"
-    config.write_text(yaml.safe_dump(data))
+def test_training_smoke_run_on_four_batched_envs(tmp_path, tiny_config, agent):
+    config = tiny_config(agent, total_steps=2000, eval_freq=1000)
     out = tmp_path / "out"
     args = ["--agent", agent, "--config", str(config), "--out", str(out)]
     args += ["--workdir", str(tmp_path / "work"), "--n-envs", "4", "--vec-backend", "batched"]
