@@ -1,7 +1,7 @@
 """The regression cases: short, seeded runs of the classical controllers, and how to run one.
 
 ``python -m tests.golden.regenerate`` rewrites ``classical.json`` from these cases; the
-test ``tests/test_regression.py`` recomputes them and compares with per-quantity tolerances.
+test ``tests/test_classical_golden.py`` recomputes them and compares with per-quantity tolerances.
 """
 
 from __future__ import annotations
