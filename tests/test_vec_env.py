@@ -177,7 +177,7 @@ def test_sb3_adapter_matches_dummy_vec_env_of_monitored_single_envs():
 
 
 #: One off-policy LSTM agent and PPO-LSTM run by default (the MLP agents train on batched
-#: envs in the slow tier; the fast tier trains each of them in tests/test_learning.py).
+#: envs in the slow tier; the fast tier trains each of them in tests/test_training_command.py).
 _DEFAULT = ("td3_lstm", "ppo_lstm")
 
 
