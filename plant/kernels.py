@@ -206,17 +206,27 @@ def _inline(function):
     return register_jitable(inline="always", error_model="numpy")(function)
 
 
+def _cached(kernel):
+    """``kernel`` compiled on first use and cached on disk.
+
+    Compiling takes tens of seconds; every later process (pytest-xdist workers, CLI runs)
+    loads the cached code from ``__pycache__`` (or numba's folder in the user's cache) in
+    about a second. Where neither folder is writable numba refuses to cache, and the kernel
+    is compiled in each process instead.
+    """
+    try:
+        return numba.njit(error_model="numpy", cache=True)(kernel)
+    except RuntimeError:  # "cannot cache function ...: no locator available"
+        return numba.njit(error_model="numpy")(kernel)
+
+
 if AVAILABLE:
     # Called by global name from _sin, _cos and _tanh, not through a closure: dispatchers.
     _horner = numba.njit(inline="always", error_model="numpy")(_horner)
     _reduce = numba.njit(inline="always", error_model="numpy")(_reduce)
     sin, cos, tanh = _inline(_sin), _inline(_cos), _inline(_tanh)
-    # cache=True: compiled once (tens of seconds), then loaded from __pycache__ by every
-    # later process (about a second), pytest-xdist workers and CLI runs included.
-    _rk4_rows_inplace = numba.njit(error_model="numpy", cache=True)(
-        _make_rk4_rows(_inline(make_rhs(cos, sin, tanh)), _inline(_stage))
-    )
-    _rk4_scalar = numba.njit(error_model="numpy", cache=True)(
+    _rk4_rows_inplace = _cached(_make_rk4_rows(_inline(make_rhs(cos, sin, tanh)), _inline(_stage)))
+    _rk4_scalar = _cached(
         _make_rk4_scalar(_inline(make_rhs(math.cos, math.sin, math.tanh)), _inline(_stage))
     )
 

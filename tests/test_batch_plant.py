@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 from dataclasses import replace
 
 import numpy as np
@@ -398,3 +401,30 @@ def test_patch_with_unevenness_steps_like_the_single_plant():
     for field, batch_field in zip(expected.wheels, out.wheels, strict=True):
         assert field.shape == (4,) and batch_field.shape == (2, 4)
         np.testing.assert_allclose(batch_field[1], field, rtol=0, atol=1e-12)
+
+
+_FIRST_CALL = """
+from plant import kernels
+state, u, coefficients, slip = (0.0, 0.0, 0.3, 0.2, 0.1), (0.5, 0.2), (1.0,) * 6, (0.0,) * 6
+out = kernels.rk4_scalar(state, u, coefficients, 0.01, slip, 0.1, 4)
+stats = kernels._rk4_scalar.stats
+print(sum(stats.cache_hits.values()), sum(stats.cache_misses.values()), repr(out))
+"""
+
+
+@needs_numba
+def test_a_second_process_loads_the_compiled_kernel_from_the_disk_cache(tmp_path):
+    """The first process compiles and writes the cache; a fresh one loads it (a hit, no
+    miss: the cache key, the pickled closure of the kernel, is the same in every process)."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}  # an empty cache of its own
+    runs = []
+    for _ in range(2):
+        done = subprocess.run(
+            [sys.executable, "-c", _FIRST_CALL], env=env, capture_output=True, text=True
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+        hits, misses, out = done.stdout.split(maxsplit=2)
+        runs.append((int(hits), int(misses), out))
+    (hits_1, misses_1, out_1), (hits_2, misses_2, out_2) = runs
+    assert (hits_1, misses_1) == (0, 1) and (hits_2, misses_2) == (1, 0)
+    assert out_2 == out_1  # the cached code gives the compiled code's numbers
