@@ -120,7 +120,12 @@ def single_runs():
     return configs, traces, events
 
 
-@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize(
+    "kernel",
+    # NumPy in the slow tier: the fast tier runs the default kernel here, and the two
+    # kernels against each other over 300 steps of the same batch.
+    [pytest.param("numpy", marks=pytest.mark.slow), pytest.param("numba", marks=needs_numba)],
+)
 def test_batch_robot_k_reproduces_the_single_plant_over_a_square_run(single_runs, kernel):
     configs, traces, events = single_runs
     plants = BatchPlant(configs, kernel=kernel)
