@@ -6,9 +6,10 @@ already use.
 
 The tiny config trains an agent in seconds: 256 steps, one evaluation halfway, 11-s
 evaluation episodes on a single seed, small replay buffers and batches, learning from step
-100 (off-policy) or one epoch over 64-step rollouts (PPO), and 8-unit LSTMs over a 3-step
-window for the recurrent agents. It exercises every stage of a run (training, evaluation,
-the final check, saving) without learning anything worth measuring.
+100 (off-policy) or one epoch over 64-step rollouts (PPO; 32 for PPO-LSTM), and 8-unit
+LSTMs for the recurrent agents (off-policy: over a 3-step window, with 16-unit heads). It
+exercises every stage of a run (training, evaluation, the final check, saving) without
+learning anything worth measuring.
 """
 
 from __future__ import annotations
