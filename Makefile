@@ -24,7 +24,7 @@ SETTINGS := $(TORCH) $(TORCH_PIP_ARGS) $(EXTRAS)
 KEY := $(shell $(PYTHON) -c "import hashlib, sys; print(hashlib.sha256(open('pyproject.toml', 'rb').read() + sys.argv[1].encode()).hexdigest()[:12])" "$(SETTINGS)")
 STAMP := $(VENV)/.installed-$(KEY)
 
-.PHONY: demo test check venv
+.PHONY: demo test slow lint check venv
 
 demo: $(STAMP)
 	$(BIN)/python -m scenarios.square --controller td3_lstm
@@ -33,10 +33,15 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(WORKERS)
 
-check: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(WORKERS) -m "slow or not slow" --durations=20
+# The slow tier holds the longest checks, so its 20 slowest are the suite's 20 slowest.
+slow: $(STAMP)
+	$(BIN)/python -m pytest -q -n $(WORKERS) -m slow --durations=20
+
+lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+
+check: test slow lint
 
 venv: $(STAMP)
 
