@@ -34,7 +34,13 @@ from plant.files import BETA_SCALE_RANGE, load_params, load_terrain
 from plant.interface import ESTIMATORS, PlantConfig
 from plant.params import ModelParams
 from plant.terrain import PRESETS, Terrain
-from scenarios.experiment import Experiment, build_controllers, code_fingerprint, run_one
+from scenarios.experiment import (
+    Experiment,
+    build_controllers,
+    code_fingerprint,
+    fingerprint_note,
+    run_one,
+)
 
 #: Columns shown in the terminal table (all columns go to metrics.csv and summary.md).
 TERMINAL_METRICS = (
@@ -78,21 +84,33 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
         metavar="NAME[,NAME...]",
         help=f"controllers to run; registered: {', '.join(registry.names())}; and of each "
         "learned agent its versions <agent>_flat (trained on flat ground), <agent>_seed1, "
-        "<agent>_seed2 (its other training seeds)",
+        "<agent>_seed2 (its other training seeds); or your own: module:attr or "
+        "path/to/file.py:attr (a controller class or factory, see controllers/base.py), or "
+        "a trained checkpoint folder path/to/run_folder; the table calls each by its name "
+        "(the attr's, the folder's)",
     )
     parser.add_argument(
         "--compare",
         default=None,
         metavar="NAME[,NAME...]",
-        help="controllers added to the table as baselines (default: nmpc when a learned "
-        "controller is run, none otherwise)",
+        help="controllers added to the table as baselines, named as for --controller "
+        "(default: nmpc when a learned controller is run, none otherwise)",
+    )
+    parser.add_argument(
+        "--trust",
+        action="store_true",
+        help="no notice for a checkpoint folder outside the shipped agents (checkpoints are "
+        "code: load only ones from trusted sources)",
     )
     parser.add_argument(
         "--seeds",
         type=int,
         default=1,
-        help=f"number of seeds (0..N-1, N <= {MAX_SEEDS}); each seed fixes initial state, "
-        "noise, dropouts and terrain for every controller alike",
+        help=f"number of seeds (0..N-1, N <= {MAX_SEEDS}); seed k fixes the sensor noise, "
+        "outliers and dropouts, the terrain's random unevenness, the EKF's initial estimate "
+        "error and the controller's own random stream (reset(seed)), for every controller "
+        "alike; every seed starts the robot from the same pose, the paper's 0.3 m sideways "
+        "and 0.2 rad off the reference's start",
     )
     parser.add_argument(
         "--duration",
@@ -177,21 +195,32 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
     return parser
 
 
-def controller_names(args) -> list[str]:
-    """The --controller list followed by the --compare baselines, without repeats."""
-    names = _split_names(args.controller, "--controller")
+def controller_specs(args) -> list[registry.ControllerSpec]:
+    """The --controller items followed by the --compare baselines, resolved
+    (:func:`controllers.registry.resolve`), without repeats; two items that would share a
+    table name are refused."""
+    specs = [_resolve(item) for item in _split_names(args.controller, "--controller")]
     if args.compare is None:
-        learned = [n for n in names if n in registry.names(kind="learned", versions=True)]
+        learned = any(spec.kind == "learned" for spec in specs)
         compare = [LEARNED_DEFAULT_BASELINE] if learned else []
     else:
         compare = _split_names(args.compare, "--compare") if args.compare else []
-    ordered = list(dict.fromkeys(names + compare))
-    for name in ordered:
-        try:
-            registry.check(name)
-        except registry.UnknownControllerError as err:
-            raise UsageError(str(err)) from None
-    return ordered
+    by_name = {}
+    for spec in specs + [_resolve(item) for item in compare]:
+        other = by_name.setdefault(spec.name, spec)
+        if other.entry_point != spec.entry_point or other.checkpoint != spec.checkpoint:
+            raise UsageError(
+                f"{other.spec!r} and {spec.spec!r} would both be called {spec.name!r} in the "
+                "table; rename one of them"
+            )
+    return list(by_name.values())
+
+
+def _resolve(item: str) -> registry.ControllerSpec:
+    try:
+        return registry.resolve(item)
+    except (registry.UnknownControllerError, registry.ControllerSpecError) as err:
+        raise UsageError(str(err)) from None
 
 
 def _split_names(text: str, option: str) -> list[str]:
@@ -301,7 +330,9 @@ def output_folder(scenario: str, output: Path | None) -> Path:
     return output
 
 
-def open_run_folder(out: Path, force: bool, conditions: dict) -> tuple[list[dict], dict]:
+def open_run_folder(
+    out: Path, force: bool, conditions: dict, specs: dict | None = None
+) -> tuple[list[dict], dict]:
     """Prepare ``out`` for writing; returns the metric rows already there that this
     command keeps (same conditions and code) and their controllers' fingerprints.
 
@@ -326,10 +357,11 @@ def open_run_folder(out: Path, force: bool, conditions: dict) -> tuple[list[dict
     if record is None:
         return [], {}
     fingerprints = record.get("fingerprints", {})
+    items = {**record.get("controllers", {}), **{n: s.spec for n, s in (specs or {}).items()}}
     kept = [
         row
         for row in _read_rows(out)
-        if _still_valid(row["controller"], fingerprints)
+        if _still_valid(row["controller"], fingerprints, items.get(row["controller"]))
         and (out / "traces" / trace_name(row["controller"], row["seed"])).is_file()
     ]
     return kept, {r["controller"]: fingerprints[r["controller"]] for r in kept}
@@ -359,10 +391,15 @@ def _read_rows(out: Path) -> list[dict]:
         return []
 
 
-def _still_valid(controller: str, fingerprints: dict) -> bool:
-    if controller not in registry.names(versions=True):
+def _still_valid(controller: str, fingerprints: dict, item: str | None) -> bool:
+    """True if ``controller``'s rows were computed by its current code; ``item`` is the
+    --controller item it came from (None: a registered name)."""
+    if item is None and controller not in registry.names(versions=True):
         return False
-    return fingerprints.get(controller) == code_fingerprint(controller)
+    try:
+        return fingerprints.get(controller) == code_fingerprint(item or controller)
+    except (registry.UnknownControllerError, registry.ControllerSpecError):
+        return False  # an own controller that no longer resolves: its rows are not kept
 
 
 def remove_owned(out: Path) -> None:
@@ -382,7 +419,9 @@ def trace_name(controller: str, seed: int) -> str:
     return f"{controller}_seed{seed}.csv"
 
 
-def write_record(out: Path, conditions: dict, fingerprints: dict, files: dict) -> None:
+def write_record(
+    out: Path, conditions: dict, fingerprints: dict, files: dict, items: dict | None = None
+) -> None:
     """``run.json`` (conditions, code fingerprints, command, commit) and copies of the
     terrain, parameters and waypoint files, so the folder alone can reproduce its runs."""
     record = {
@@ -390,6 +429,7 @@ def write_record(out: Path, conditions: dict, fingerprints: dict, files: dict) -
         "git_commit": git_commit(),
         "conditions": conditions,
         "fingerprints": fingerprints,
+        "controllers": items or {},
     }
     for name, text in files.items():
         (out / name).write_text(text)
@@ -477,7 +517,8 @@ def run_cli(
     """
     args = build_parser(scenario, description, waypoints).parse_args(argv)
     try:
-        names = controller_names(args)
+        specs = {spec.name: spec for spec in controller_specs(args)}
+        names = list(specs)
         check_numbers(args)
         config, files = plant_config(args)
         reference = make_reference(args)
@@ -487,22 +528,25 @@ def run_cli(
         extra_metrics, background = extras(args) if extras else (None, None)
         conditions = conditions_of(scenario, args, config, length, files)
         out = output_folder(scenario, args.output)
-        kept, fingerprints = open_run_folder(out, args.force, conditions)
+        kept, fingerprints = open_run_folder(out, args.force, conditions, specs)
         seeds = tuple(range(args.seeds))
         done = {(r["controller"], r["seed"]) for r in kept}
         todo = [(n, s) for n in names for s in seeds if (n, s) not in done]
         pending = list(dict.fromkeys(n for n, _ in todo))
-        learned = [n for n in pending if n in registry.names(kind="learned", versions=True)]
+        learned = [n for n in pending if specs[n].kind == "learned"]
         if learned and args.runtime == "torch":
             one_torch_thread()
-        controllers = build_controllers(
-            pending, options={n: {"runtime": args.runtime} for n in learned}
-        )
+        options = {n: {"runtime": args.runtime, "trust": args.trust} for n in learned}
+        controllers = build_controllers([specs[n].spec for n in pending], options=options)
     except (UsageError, ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    fingerprints.update({n: code_fingerprint(n) for n in names})
-    write_record(out, conditions, fingerprints, files)
+    fingerprints.update({n: code_fingerprint(specs[n]) for n in names})
+    for name in names:
+        if note := fingerprint_note(specs[name]):
+            print(f"note: {name}'s runs are always redone: {note}", file=sys.stderr)
+    own = {n: s.spec for n, s in specs.items() if s.spec != n}
+    write_record(out, conditions, fingerprints, files, own)
     experiment = Experiment(
         scenario,
         reference,

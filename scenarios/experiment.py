@@ -8,6 +8,7 @@ once on the *nominal* model parameters; the plant runs the true (possibly scaled
 from __future__ import annotations
 
 import hashlib
+import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -60,14 +61,16 @@ class Experiment:
 def build_controllers(
     names: Sequence[str], nominal: ModelParams | None = None, options: dict[str, dict] | None = None
 ) -> dict:
-    """Build each named controller once on the nominal parameters (names checked first);
-    ``options[name]``, if given, holds keyword arguments for that controller's factory."""
-    for name in names:
-        registry.check(name)
+    """Build each controller once on the nominal parameters (all resolved first); ``names``
+    are ``--controller`` items (:func:`controllers.registry.resolve`: registered names,
+    ``module:attr``, ``file.py:attr``, checkpoint folders) and the result is keyed by each
+    one's table name; ``options[name]``, if given, holds keyword arguments for that
+    controller's factory."""
+    specs = [registry.resolve(name) for name in names]
     options = options or {}
     return {
-        name: registry.make(name, nominal or ModelParams(), **options.get(name, {}))
-        for name in names
+        spec.name: registry.build(spec, nominal or ModelParams(), **options.get(spec.name, {}))
+        for spec in specs
     }
 
 
@@ -107,26 +110,64 @@ RUN_SOURCES = (
 )
 #: What a learned controller's runs depend on beyond :data:`RUN_SOURCES`.
 LEARNED_SOURCES = ("learning",)
+#: Suffixes of the files hashed under the sources and in a checkpoint folder.
+HASHED_SUFFIXES = (".py", ".json", ".yaml", ".zip", ".onnx")
+#: The project's own packages: an entry point in one of them is covered by the sources.
+PROJECT_PACKAGES = ("harness", "plant", "analysis", "controllers", "sim", "learning", "scenarios")
+#: Prefix of the fingerprint of code that cannot be fingerprinted: never equal to another.
+UNFINGERPRINTED = "unfingerprinted-"
 
 
-@lru_cache(maxsize=64)
-def code_fingerprint(controller: str) -> str:
-    """sha256 (hex, 16 characters) of every file that determines a run of ``controller``.
+def code_fingerprint(controller: str | registry.ControllerSpec) -> str:
+    """sha256 (hex, 16 characters) of every file that determines a run of ``controller``
+    (a ``--controller`` item or its :class:`controllers.registry.ControllerSpec`).
 
     Hashed: the relative path and bytes of each ``*.py``, ``*.json``, ``*.yaml`` and
     ``*.zip`` file under :data:`RUN_SOURCES`, plus, for a learned controller, the learning
     package's sources and configs and its shipped agent files (``learning/agents/<name>/``;
     other agents' folders and the ablation checkpoints are left out, so retraining one
-    agent keeps the others' results).
+    agent keeps the others' results); for a checkpoint folder, the bytes of each file in
+    it (model, config, manifest, ONNX export); for a controller of one's own
+    (``module:attr``, ``file.py:attr``, or a registered entry outside the project), the
+    bytes of the file of its module and of the file defining the class or factory (the
+    modules those import are not followed).
+
+    Code without a source file (typed into ``__main__``, a C extension) gets a fingerprint
+    starting with :data:`UNFINGERPRINTED` that equals no other, so its earlier results are
+    never reused; :func:`fingerprint_note` says why.
     """
+    spec = registry.resolve(controller) if isinstance(controller, str) else controller
+    return _fingerprint(spec)[0]
+
+
+def fingerprint_note(controller: str | registry.ControllerSpec) -> str:
+    """Why ``controller``'s code cannot be fingerprinted, or "" if it can."""
+    spec = registry.resolve(controller) if isinstance(controller, str) else controller
+    return _fingerprint(spec)[1]
+
+
+@lru_cache(maxsize=64)
+def _fingerprint(spec: registry.ControllerSpec) -> tuple[str, str]:
     folders = list(RUN_SOURCES)
-    if registry.kind(controller) == "learned":
+    if spec.kind == "learned":
         folders += LEARNED_SOURCES
     digest = hashlib.sha256()
-    for path in _source_files(folders, controller):
+    for path in _source_files(folders, spec.name):
         digest.update(path.relative_to(ROOT).as_posix().encode() + b"\0")
         digest.update(path.read_bytes())
-    return digest.hexdigest()[:16]
+    if spec.checkpoint:
+        for path in sorted(Path(spec.checkpoint).iterdir()):
+            if path.is_file() and path.suffix in HASHED_SUFFIXES:
+                digest.update(b"checkpoint/" + path.name.encode() + b"\0")
+                digest.update(path.read_bytes())
+    if spec.entry_point.split(":")[0].split(".")[0] not in PROJECT_PACKAGES:
+        files, problem = registry.source_files(spec)
+        if problem:
+            return UNFINGERPRINTED + uuid.uuid4().hex[:16], problem
+        for path in files:
+            digest.update(b"source/" + path.name.encode() + b"\0")
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:16], ""
 
 
 def _source_files(folders, controller: str) -> list[Path]:

@@ -60,6 +60,8 @@ class Task:
     seed: int
     save_trace: bool
     fingerprint: str = ""
+    spec: str = ""  # the --controllers item, if not the registered name itself
+    trust: bool = False
 
     @property
     def key(self) -> str:
@@ -77,7 +79,17 @@ def parse_args(argv=None):
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument(
-        "--controllers", default=",".join(registry.names()), help="comma-separated controllers"
+        "--controllers",
+        default=",".join(registry.names()),
+        help="comma-separated controllers: registered names, or your own as module:attr, "
+        "path/to/file.py:attr or a trained checkpoint folder (as --controller of the "
+        "scenario scripts)",
+    )
+    parser.add_argument(
+        "--trust",
+        action="store_true",
+        help="no notice for a checkpoint folder outside the shipped agents (checkpoints are "
+        "code: load only ones from trusted sources)",
     )
     parser.add_argument(
         "--tests", default=",".join(build_tests(False)), help="comma-separated tests"
@@ -141,14 +153,8 @@ def plan(args) -> tuple[list[Task], dict]:
     unknown = [t for t in chosen if t not in tests]
     if unknown or not chosen:
         raise UsageError(f"unknown test(s) {unknown}; tests: {', '.join(tests)}")
-    names = list(dict.fromkeys(c.strip() for c in args.controllers.split(",") if c.strip()))
-    if not names:
-        raise UsageError("--controllers needs at least one name")
-    for name in names:
-        try:
-            registry.check(name)
-        except registry.UnknownControllerError as err:
-            raise UsageError(str(err)) from None
+    specs = resolve_controllers(args.controllers)
+    names = list(specs)
     if not 1 <= args.seeds <= MAX_SEEDS:
         raise UsageError(f"--seeds must be at least 1 and at most {MAX_SEEDS}, got {args.seeds}")
     if not 1 <= args.workers <= MAX_WORKERS:
@@ -159,11 +165,14 @@ def plan(args) -> tuple[list[Task], dict]:
     tasks = []
     for test in chosen:
         for name in controllers_for(test, names):
-            if not shipped_version(name):
+            spec = specs.get(name) or registry.resolve(name)
+            if spec.spec == name and not shipped_version(name):
                 unshipped.add(name)
                 continue
+            own = "" if spec.spec == name else spec.spec
+            fingerprint = code_fingerprint(spec)
             tasks += [
-                Task(v, name, seed, save_trace=(seed == 0), fingerprint=code_fingerprint(name))
+                Task(v, name, seed, seed == 0, fingerprint, own, args.trust)
                 for v in tests[test]
                 for seed in range(args.seeds)
             ]
@@ -179,6 +188,26 @@ def plan(args) -> tuple[list[Task], dict]:
         "variants": {t: [v.as_dict() for v in tests[t]] for t in tests},
     }
     return tasks, settings
+
+
+def resolve_controllers(text: str) -> dict:
+    """The ``--controllers`` items resolved (:func:`controllers.registry.resolve`), by
+    table name; UsageError for an unknown one or two sharing a name."""
+    specs = {}
+    for item in dict.fromkeys(c.strip() for c in text.split(",") if c.strip()):
+        try:
+            spec = registry.resolve(item)
+        except (registry.UnknownControllerError, registry.ControllerSpecError) as err:
+            raise UsageError(str(err)) from None
+        if spec.name in specs:
+            raise UsageError(
+                f"{specs[spec.name].spec!r} and {item!r} would both be called {spec.name!r} "
+                "in the tables; rename one of them"
+            )
+        specs[spec.name] = spec
+    if not specs:
+        raise UsageError("--controllers needs at least one name")
+    return specs
 
 
 def shipped_version(name: str) -> bool:
@@ -264,7 +293,9 @@ def _run_task(task: Task, out: Path) -> tuple[str, dict]:
 
     torch.set_num_threads(1)
     if task.controller not in _CONTROLLERS:
-        _CONTROLLERS[task.controller] = registry.make(task.controller)
+        spec = registry.resolve(task.spec or task.controller)
+        options = {"trust": task.trust} if spec.checkpoint else {}
+        _CONTROLLERS[task.controller] = registry.build(spec, **options)
     v = task.variant
     tic = time.perf_counter()
     row, trace = run_one(_CONTROLLERS[task.controller], v.experiment(task.seed), task.seed)
@@ -344,21 +375,24 @@ def execute(tasks: list[Task], out: Path, backend) -> dict[str, dict]:
     return rows
 
 
-def cached_rows(out: Path, variants: dict[str, list[dict]]) -> list[dict]:
+def cached_rows(
+    out: Path, variants: dict[str, list[dict]], specs: dict | None = None
+) -> list[dict]:
     """Every cached run in ``out`` of the suite's ``variants`` (``suite.json``'s, by test)
     that the current code would give (stale and corrupt entries are left out), ordered by
-    test, variant, registered controller and seed."""
+    test, variant, registered controller (then ``specs``, the run's own controllers by
+    name) and seed."""
     pairs = [(test, v["name"]) for test, vs in variants.items() for v in vs]
     order = {pair: k for k, pair in enumerate(pairs)}
-    names = {n: k for k, n in enumerate(registry.names(versions=True))}
+    specs = specs or {}
+    names = {n: k for k, n in enumerate([*registry.names(versions=True), *specs])}
     rows = []
     for path in sorted((out / "cache").glob("*.json")):
         row, fingerprint = read_cache_entry(path)
         if row is None or row["controller"] not in names:
             continue
-        if (row["test"], row["variant"]) in order and fingerprint == code_fingerprint(
-            row["controller"]
-        ):
+        spec = specs.get(row["controller"], row["controller"])
+        if (row["test"], row["variant"]) in order and fingerprint == code_fingerprint(spec):
             rows.append(row)
     return sorted(
         rows, key=lambda r: (order[r["test"], r["variant"]], names[r["controller"]], r["seed"])
@@ -390,7 +424,7 @@ def main(argv=None) -> int:
         print(f"error: {err}; finished runs stay cached in {args.output}/cache/", file=sys.stderr)
         return 1
     wall = time.perf_counter() - tic
-    rows = cached_rows(args.output, settings["variants"])
+    rows = cached_rows(args.output, settings["variants"], resolve_controllers(args.controllers))
     from scenarios.suite_report import write_outputs
 
     write_outputs(

@@ -261,3 +261,18 @@ def __getattr__(name: str) -> ShippedAgent:
     if name in registry.names(kind="learned", versions=True):
         return ShippedAgent(name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def checkpoint_controller(
+    params=None, checkpoint=None, name: str = "", runtime: str = "torch", trust: bool = False
+) -> LearnedController:
+    """Registry factory of a checkpoint folder named on a command line
+    (``--controller path/to/run_folder``, :func:`controllers.registry.resolve`): the folder's
+    agent, verified and, outside the shipped agents, with the trust notice unless ``trust``;
+    named ``name`` (the folder's name) in traces and tables. ``params`` is accepted for the
+    registry contract; a learned policy does not use it."""
+    if checkpoint is None:
+        raise CheckpointError("checkpoint_controller needs checkpoint=<folder>")
+    controller = LearnedController.from_checkpoint(checkpoint, runtime=runtime, trust=trust)
+    controller.name = name or Path(checkpoint).name
+    return controller
