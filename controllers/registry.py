@@ -336,8 +336,8 @@ def _controller_factory(target: str, attr: str, spec: str):
         obj = getattr(obj, part)
     if not callable(obj):
         raise ControllerSpecError(
-            f"--controller {spec!r}: {attr} is a {type(obj).__name__}, not a controller class "
-            "or factory"
+            f"--controller {spec!r}: {attr} is an object of type {type(obj).__name__}, not a "
+            "controller class or factory"
         )
     if isinstance(obj, type):
         missing = [a for a in ("reset", "act") if not callable(getattr(obj, a, None))]
