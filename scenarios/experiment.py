@@ -1,8 +1,12 @@
 """Run a set of registered controllers under identical conditions and collect their metrics.
 
-Every controller gets the same seeds, hence the same initial state, sensor noise, outliers,
-dropouts and terrain realisation (see :mod:`plant.interface`). Each controller is built
-once on the *nominal* model parameters; the plant runs the true (possibly scaled) ones.
+Every controller gets the same seeds, hence the same sensor noise, outliers and dropouts,
+the same random unevenness of the terrain, the same draw of the EKF's initial estimate error
+(see :mod:`plant.interface`) and the same ``reset(seed)`` of its own random stream (the
+stochastic agents' sampling). The seed does not move the start: every run starts from the
+paper's pose, 0.3 m sideways and 0.2 rad off the reference's start, at rest
+(:func:`sim.references.initial_state`). Each controller is built once on the *nominal*
+model parameters; the plant runs the true (possibly scaled) ones.
 """
 
 from __future__ import annotations

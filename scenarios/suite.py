@@ -98,7 +98,10 @@ def parse_args(argv=None):
         "--seeds",
         type=int,
         default=None,
-        help=f"seeds 0..N-1 per run, N <= {MAX_SEEDS} (default 5, or 1 with --quick)",
+        help=f"seeds 0..N-1 per run, N <= {MAX_SEEDS} (default 5, or 1 with --quick); a "
+        "seed fixes the sensor noise, outliers and dropouts, the terrain's unevenness, the "
+        "EKF's initial estimate error and the controller's own random stream; every seed "
+        "starts from the paper's pose (0.3 m, 0.2 rad off the reference's start)",
     )
     parser.add_argument(
         "--quick",

@@ -42,7 +42,9 @@ def run_episode(
     plant_config : PlantConfig
         True parameters, terrain, sensors and estimator.
     seed : int
-        Seeds the plant's noise, dropouts and terrain, and the controller.
+        Seeds the plant's sensor noise, outliers and dropouts, the terrain's unevenness and
+        the EKF's initial estimate error, and the controller (``reset(seed)``); it does not
+        move the start state.
     start_state : array (5,), optional
         Default: the reference's start pose offset 0.3 m sideways and 0.2 rad.
     progress : callable, optional
