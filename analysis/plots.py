@@ -21,6 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first
 import numpy as np  # noqa: E402
 from matplotlib.colors import TwoSlopeNorm  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.textpath import TextPath  # noqa: E402
 
 from analysis.metrics import tracking_errors  # noqa: E402
 from analysis.tables import aggregate  # noqa: E402
@@ -415,8 +416,31 @@ def plot_scoreboard(
         f"{metric} relative to {baseline} (< 1: better); {baseline}'s row: "
         f"its own {metric}" + (f" ({unit})" if unit else "")
     )
-    ax.set_title(title or default, fontsize=10, loc="left")
+    # a figure title from the left edge, wrapped to the figure's width (less margins), so
+    # that a scoreboard of two controllers keeps its whole title
+    wrapped = fit_title(title or default, fig.get_figwidth() - 0.3, 10)
+    fig.set_figheight(fig.get_figheight() + 0.17 * wrapped.count("\n"))
+    fig.suptitle(wrapped, x=0.02, ha="left", fontsize=10)
     return _save(fig, path)
+
+
+def fit_title(text: str, width_in: float, fontsize: float) -> str:
+    """``text`` wrapped at word boundaries into lines no wider than ``width_in`` inches at
+    ``fontsize`` points, each line measured in the default font (a word longer than the
+    width gets a line of its own), so a small figure's title is not cut off."""
+    lines: list[str] = []
+    for word in text.split():
+        joined = f"{lines[-1]} {word}" if lines else word
+        if lines and _text_width_in(joined, fontsize) <= width_in:
+            lines[-1] = joined
+        else:
+            lines.append(word)
+    return "\n".join(lines)
+
+
+def _text_width_in(text: str, fontsize: float) -> float:
+    """Width of ``text`` drawn at ``fontsize`` points in the default font, inches."""
+    return TextPath((0.0, 0.0), text, size=fontsize).get_extents().width / 72.0
 
 
 def _cell(ratio: float, base: float, is_baseline: bool, limit: float) -> tuple[str, dict]:

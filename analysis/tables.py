@@ -83,6 +83,26 @@ def t_half_width(values: np.ndarray, confidence: float) -> float:
     return float(st.t.ppf(0.5 * (1.0 + confidence), n - 1) * np.std(values, ddof=1) / np.sqrt(n))
 
 
+def log_t_interval(values, confidence: float = 0.95) -> tuple[float, float, float]:
+    """Geometric mean and confidence interval of strictly positive ``values``, from the
+    Student-t interval of their logarithms::
+
+        g = exp(m),  [exp(m - h), exp(m + h)],  m = mean(ln x),
+        h = t_{(1+c)/2, n-1} s_ln / sqrt(n),  s_ln = std(ln x, ddof = 1)
+
+    An interval for the geometric mean (the median of a log-normal spread), in the values'
+    unit; unlike the t-interval of the plain mean it never reaches below 0, as wall times,
+    step counts and errors cannot. ``(g, g, g)`` for one value; all NaN if there is none
+    or any value is <= 0 or not finite."""
+    x = np.asarray(values, dtype=float)
+    if x.size == 0 or not np.all(np.isfinite(x)) or np.any(x <= 0):
+        return math.nan, math.nan, math.nan
+    logs = np.log(x)
+    m = float(np.mean(logs))
+    h = t_half_width(logs, confidence) if x.size > 1 else 0.0
+    return math.exp(m), math.exp(m - h), math.exp(m + h)
+
+
 def _summarise(values: np.ndarray, confidence: float | None) -> tuple[float, float, float]:
     mean = float(np.mean(values)) if values.size else math.nan
     std = float(np.std(values, ddof=1)) if values.size > 1 else math.nan
@@ -144,7 +164,8 @@ class NestedStats:
     key : the group's columns. unit_means : {unit: mean over its runs}. mean : mean of
     the unit means. half_width : half-width of the ``confidence`` t-interval over the unit
     means (NaN below 2 units). iqm : interquartile mean over all runs. worst : the largest
-    unit mean. n_runs : runs in all.
+    unit mean. n_runs : runs in all. geometric : (geometric mean, low, high) of the unit
+    means, the interval by :func:`log_t_interval` (all NaN unless every unit mean is > 0).
     """
 
     key: dict
@@ -154,6 +175,7 @@ class NestedStats:
     iqm: float
     worst: float
     n_runs: int
+    geometric: tuple[float, float, float] = (math.nan, math.nan, math.nan)
 
 
 def aggregate_nested(
@@ -161,7 +183,9 @@ def aggregate_nested(
 ) -> list[NestedStats]:
     """``metric`` per group of ``by``: each ``unit``'s mean over its rows first (e.g. a
     training seed's mean over evaluation seeds), then the mean and t-interval of those, so
-    the interval speaks of the spread between units (training runs), not between runs."""
+    the interval speaks of the spread between units (training runs), not between runs;
+    ``geometric`` is their geometric mean with its interval (:func:`log_t_interval`), the
+    one to show for a positive metric."""
     result = []
     for key, members in group_rows(rows, by).items():
         values = [(row[unit], row[metric]) for row in members if row.get(metric) is not None]
@@ -179,6 +203,7 @@ def aggregate_nested(
                 iqm=interquartile_mean([v for _, v in values]),
                 worst=float(means.max()) if means.size else math.nan,
                 n_runs=len(values),
+                geometric=log_t_interval(means, confidence),
             )
         )
     return result

@@ -407,6 +407,10 @@ def main(argv=None) -> int:
     try:
         tasks, settings = plan(args)
         check_report(args.report, args.force)
+        from scenarios.suite_report import report_clash
+
+        if clash := report_clash(args.report, args.output):
+            raise UsageError(clash)
         backend = make_backend(args.backend, args.workers, args.address)
         prepare_suite_output(args.output, settings, args.force)
     except (UsageError, ValueError) as err:

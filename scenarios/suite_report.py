@@ -46,6 +46,8 @@ def training_seed(name: str) -> int | None:
     None for anything else (classical controllers, flat-trained versions)."""
     if name in registry.AGENTS:
         return 0
+    if name not in registry.names(versions=True):
+        return None  # a controller of one's own
     for tag in SEED_VERSIONS:
         if name.endswith(f"_{tag}") and registry.agent_of(name) != name:
             return int(tag.removeprefix("seed"))
@@ -80,28 +82,34 @@ def seed_stats(rows: list[dict], metric: str) -> dict[tuple, tables.NestedStats]
 
 
 def _ci(g: tables.NestedStats) -> str:
-    half = "" if np.isnan(g.half_width) else f" ± {g.half_width:.4f}"
-    return f"{g.mean:.4f}{half}"
+    """The geometric mean over training seeds with its 95 % interval
+    (:func:`analysis.tables.log_t_interval`: a t-interval of the logs, so it stays above 0
+    as an error does); the geometric mean alone for one seed."""
+    centre, low, high = g.geometric
+    if np.isnan(centre):
+        return "-"
+    return f"{centre:.4f}" if low == high else f"{centre:.4f} [{low:.4f}, {high:.4f}]"
 
 
 def training_seed_table(rows: list[dict]) -> str:
     """Per variant and agent: pos_rmse and pos_iae over training seeds (mean of the seeds'
-    means with a 95 % t-interval over seeds, the interquartile mean of all runs, the worst
-    seed's mean)."""
+    means, their geometric mean with a 95 % interval from a t-interval of the logs
+    (:func:`_ci`), the interquartile mean of all runs, the worst seed's mean)."""
     rows = [r for r in rows if r["test"] in TRAINING_SEED_TESTS]
     rmse, iae = seed_stats(rows, "pos_rmse"), seed_stats(rows, "pos_iae")
     if not rmse:
         return ""
     lines = [
-        "| test | variant | agent | training seeds | runs | pos_rmse (m): mean ± 95 % CI | IQM | "
-        "worst seed | pos_iae (m s): mean ± 95 % CI | IQM |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| test | variant | agent | training seeds | runs | pos_rmse (m): mean | geometric mean "
+        "[95 % CI] | IQM | worst seed | pos_iae (m s): mean | geometric mean [95 % CI] | IQM |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key, g in rmse.items():
         h = iae[key]
         lines.append(
-            f"| {key[0]} | {key[1]} | {key[2]} | {len(g.unit_means)} | {g.n_runs} | {_ci(g)} | "
-            f"{g.iqm:.4f} | {g.worst:.4f} | {_ci(h)} | {h.iqm:.4f} |"
+            f"| {key[0]} | {key[1]} | {key[2]} | {len(g.unit_means)} | {g.n_runs} | "
+            f"{g.mean:.4f} | {_ci(g)} | {g.iqm:.4f} | {g.worst:.4f} | {h.mean:.4f} | {_ci(h)} | "
+            f"{h.iqm:.4f} |"
         )
     return "\n".join(lines)
 
@@ -113,8 +121,8 @@ def randomization_table(rows_by_test: dict) -> str:
     if not flat:
         return ""
     lines = [
-        "| variant | agent | flat-trained | randomized, seed 0 | randomized, mean ± 95 % CI "
-        "over training seeds | flat / randomized |",
+        "| variant | agent | flat-trained | randomized, seed 0 | randomized, geometric mean "
+        "[95 % CI] over training seeds | flat / randomized (mean over seeds) |",
         "|---|---|---|---|---|---|",
     ]
     for test in ("memory", "terrain"):
@@ -262,7 +270,9 @@ def write_figures(rows_by_test: dict, out: Path) -> list[Path]:
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
     rows = [row for test_rows in rows_by_test.values() for row in test_rows]
-    made = [plots.plot_scoreboard(rows, figures / "scoreboard.png", column=column_label)]
+    made = []
+    if any(row["controller"] == plots.BASELINE for row in rows):  # cells are ratios to it
+        made.append(plots.plot_scoreboard(rows, figures / "scoreboard.png", column=column_label))
     order = {name: i for i, name in enumerate(dict.fromkeys(r["controller"] for r in rows))}
     for folder in sorted((out / "traces").iterdir()):
         traces = [Trace.from_csv(p) for p in folder.glob("*_seed0.csv")]
@@ -434,14 +444,51 @@ def ablations_section(path: Path) -> list[str]:
     ]
 
 
+def section(title: str, intro: str, *body: str) -> list[str]:
+    """A report section's lines, or none when its body is empty (a test that did not run)."""
+    body = [part for part in body if part]
+    if not body:
+        return []
+    lines = [f"## {title}", "", *([intro, ""] if intro else [])]
+    for part in body:
+        lines += [part, ""]
+    return lines
+
+
+def report_clash(report: Path | None, out: Path) -> str:
+    """Why ``report`` cannot be written (it would replace a file the suite writes into
+    ``out``), or "". A report elsewhere inside ``out`` is fine: its figures are the suite's
+    own ``figures/``, which are then not copied onto themselves."""
+    if report is None:
+        return ""
+    target = report.resolve()
+    own = {(out / name).resolve() for name in ("metrics.csv", "suite.json")}
+    inside = [(out / folder).resolve() for folder in ("cache", "traces", "tables", "figures")]
+    if target in own or any(target.is_relative_to(folder) for folder in inside):
+        return (
+            f"--report {report} would replace a file the suite writes into {out}; write it "
+            f"beside them, e.g. --report {out / 'report.md'}"
+        )
+    return ""
+
+
+def copy_figures(figures: list[Path], folder: Path) -> None:
+    """Copy ``figures`` into ``folder`` (created), skipping those already there (a report
+    inside the suite's output shares its ``figures/``)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for fig in figures:
+        target = folder / fig.name
+        if not (target.exists() and target.resolve() == fig.resolve()):
+            shutil.copy(fig, target)
+
+
 def write_report(
     path: Path, rows_by_test, groups, figures, wall, commit, command, rows, curves_table=""
 ) -> None:
+    """The results report, with the sections of the tests that ran only
+    (:func:`section`)."""
     figures = [f for f in figures if _in_report(f.name)]
-    fig_dir = path.parent / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    for fig in figures:
-        shutil.copy(fig, fig_dir / fig.name)
+    copy_figures(figures, path.parent / "figures")
     seeds = sorted({r["seed"] for r in rows})
     lines = [
         REPORT_TITLE,
@@ -454,85 +501,67 @@ def write_report(
         "integral |e| dt etc.; pos_rmse is taken over t >= 10 s. Cells are mean ± std over "
         "seeds; the CSV tables in the suite's output hold 95 % t-intervals.",
         "",
-        "## What our measurements say about the paper's findings",
-        "",
-        *findings(finding_means(groups, rows_by_test)),
-        "",
-        "## Scoreboard",
-        "",
-        "Each cell: a controller's mean pos_rmse over seeds divided by the NMPC's in the "
-        "same test (below 1, blue: more precise than the NMPC; above 1, red: less); the "
-        "NMPC's row gives its own pos_rmse in m.",
-        "",
-        "![scoreboard](figures/scoreboard.png)",
-        "",
     ]
-    for test, g in groups.items():
-        lines += [
-            f"## {TEST_TITLES.get(test, test)}",
-            "",
-            tables.render_markdown(
-                g, (*SHORT_METRICS, *(("min_clearance", "wall_contacts") if test == "mine" else ()))
-            ),
-            "",
-        ]
-        for fig in figures:
-            if fig.name.startswith(f"{test}__") and fig.name.endswith(
-                ("_paths.png", "_errors.png")
-            ):
-                lines.append(f"![{fig.stem}](figures/{fig.name})")
-            if test == "params" and _is_curve(fig.name):
-                lines.append(f"![{fig.stem}](figures/{fig.name})")
-        lines.append("")
-    lines += [
-        "## Over training seeds",
+    lines += section(
+        "What our measurements say about the paper's findings",
         "",
+        "\n".join(findings(finding_means(groups, rows_by_test))),
+    )
+    if any(f.name == "scoreboard.png" for f in figures):
+        lines += section(
+            "Scoreboard",
+            "Each cell: a controller's mean pos_rmse over seeds divided by the NMPC's in the "
+            "same test (below 1, blue: more precise than the NMPC; above 1, red: less); the "
+            "NMPC's row gives its own pos_rmse in m.",
+            "![scoreboard](figures/scoreboard.png)",
+        )
+    for test, g in groups.items():
+        metrics = (*SHORT_METRICS, *(("min_clearance", "wall_contacts") if test == "mine" else ()))
+        table = tables.render_markdown(g, metrics)
+        lines += section(TEST_TITLES.get(test, test), "", table, *_test_figures(test, figures))
+    lines += section(
+        "Over training seeds",
         "Each learned agent was trained under the randomized distribution with every seed "
         "that is shipped (`td3` is seed 0, `td3_seed1` seed 1; the column says how many). "
-        "A seed's value is its "
-        "mean over the evaluation seeds; the interval is the 95 % t-interval over the "
-        "training seeds' values, so it speaks of how much training varies; IQM is the "
-        "interquartile mean of all runs (Agarwal et al. 2021).",
-        "",
+        "A seed's value is its mean over the evaluation seeds. The interval is a 95 % "
+        "interval of the training seeds' geometric mean: the Student-t interval of the "
+        "logarithms of their values, exponentiated (exp(m ± t s / sqrt(n)) for the logs' "
+        "mean m and std s over n seeds), so it speaks of how much training varies and, as "
+        "an error cannot, never reaches below 0; IQM is the interquartile mean of all runs "
+        "(Agarwal et al. 2021).",
         training_seed_table(rows),
-        "",
-        "## Flat-trained against randomized agents",
-        "",
+    )
+    lines += section(
+        "Flat-trained against randomized agents",
         "The shipped agents before this round were trained on flat ground with the nominal "
         "model (now `td3_flat` and so on); the randomized agents met slip, terrain changes, "
         "model changes and sensor-noise changes in training.",
-        "",
         randomization_table(rows_by_test),
-        "",
-        "## Learning curves and sample efficiency",
-        "",
+    )
+    curve_figures = [f for f in figures if f.name.startswith("curves_")]
+    lines += section(
+        "Learning curves and sample efficiency",
         "Mean episode reward and the periodic evaluation's worst-seed pos_rmse (nominal "
         "lemniscate and square) against environment steps, mean and 95 % band over the "
         "training seeds; the table gives the steps, episodes and wall time each agent took to "
-        "first meet both nominal targets (dashed), over the seeds that did (`python -m "
-        "learning.curves` draws the same from any run folders).",
-        "",
+        "first meet both nominal targets (dashed), over the seeds that did: their geometric "
+        "mean and its 95 % interval, the t-interval of the logs, which stays above 0 "
+        "(`python -m learning.curves` draws the same from any run folders).",
         curves_table,
-        "",
-        *(f"![{f.stem}](figures/{f.name})" for f in figures if f.name.startswith("curves_")),
-        "",
-        "## Mean against sampled actions",
-        "",
-        "The stochastic agents' final evaluations (5 seeds, nominal, from each manifest) "
-        "with the mean action, as every table above runs them, and with actions sampled "
-        "from the policy, as the paper may have run them.",
-        "",
-        action_modes_table(),
-        "",
-        *ablations_section(path.parent / "ablations.md"),
-        "## Compute time per control step",
-        "",
-        compute_time_table(rows),
-        "",
-        "## Oracle ablation",
-        "",
-        oracle_ablation(rows_by_test),
-        "",
+        "\n".join(f"![{f.stem}](figures/{f.name})" for f in curve_figures),
+    )
+    if curves_table:  # the shipped agents' manifests: shown when learned agents ran
+        lines += section(
+            "Mean against sampled actions",
+            "The stochastic agents' final evaluations (5 seeds, nominal, from each manifest) "
+            "with the mean action, as every table above runs them, and with actions sampled "
+            "from the policy, as the paper may have run them.",
+            action_modes_table(),
+        )
+    lines += ablations_section(path.parent / "ablations.md")
+    lines += section("Compute time per control step", "", compute_time_table(rows))
+    lines += section("Oracle ablation", "", oracle_ablation(rows_by_test))
+    lines += [
         "Full tables with every paper metric (IAE, ISE, ITAE, ITSE of position, "
         "orientation and speed, TV_v, TV_omega, TVu) are in the suite output's "
         "`tables/` folder as Markdown, CSV and LaTeX.",
@@ -541,22 +570,49 @@ def write_report(
     path.write_text("\n".join(lines))
 
 
+def _test_figures(test: str, figures: list[Path]) -> list[str]:
+    """The report's figure lines of ``test``: its paths and errors, the params curves."""
+    return [
+        f"![{fig.stem}](figures/{fig.name})"
+        for fig in figures
+        if (fig.name.startswith(f"{test}__") and fig.name.endswith(("_paths.png", "_errors.png")))
+        or (test == "params" and _is_curve(fig.name))
+    ]
+
+
+def learned_agents_ran(rows: list[dict]) -> bool:
+    """True if any of the study's shipped agents (any training seed) is among ``rows``."""
+    return any(training_seed(r["controller"]) is not None for r in rows)
+
+
+def write_table(path: Path, text: str) -> None:
+    """``text`` to ``path``, or, for an empty table (its test did not run), no file (an
+    earlier one removed)."""
+    if text:
+        path.write_text(text + "\n")
+    else:
+        path.unlink(missing_ok=True)
+
+
 def write_outputs(
     rows, out: Path, report: Path | None, wall: float, commit: str, command: str
 ) -> None:
+    """``metrics.csv``, ``tables/`` and ``figures/`` in ``out`` and, if ``report``, the
+    report; the shipped agents' learning curves only when some of them ran."""
     tables.write_metrics_csv(rows, out / "metrics.csv")
     rows_by_test = by_test(rows)
     shown = by_test(shipped(rows))
     groups = write_tables(shown, out / "tables")
-    (out / "tables" / "compute_time.md").write_text(compute_time_table(rows) + "\n")
-    (out / "tables" / "oracle_ablation.md").write_text(oracle_ablation(rows_by_test) + "\n")
-    (out / "tables" / "training_seeds.md").write_text(training_seed_table(rows) + "\n")
-    (out / "tables" / "randomization_vs_flat.md").write_text(
-        randomization_table(rows_by_test) + "\n"
-    )
+    folder = out / "tables"
+    write_table(folder / "compute_time.md", compute_time_table(rows))
+    write_table(folder / "oracle_ablation.md", oracle_ablation(rows_by_test))
+    write_table(folder / "training_seeds.md", training_seed_table(rows))
+    write_table(folder / "randomization_vs_flat.md", randomization_table(rows_by_test))
     figures = write_figures(shown, out)
-    curves_table, curves = learning_curves(out / "figures")
-    (out / "tables" / "sample_efficiency.md").write_text(curves_table + "\n")
+    curves_table, curves = "", []
+    if learned_agents_ran(rows):
+        curves_table, curves = learning_curves(out / "figures")
+    write_table(folder / "sample_efficiency.md", curves_table)
     if report is not None:
         write_report(
             report,

@@ -116,9 +116,13 @@ def test_sample_efficiency_table(runs, tmp_path):
     ]
     # first rows meeting 0.15 m: a / (1 + s/1e4) <= 0.15 -> s >= 1e4 (a / 0.15 - 1)
     firsts = [STEPS[STEPS >= 1e4 * (a / 0.15 - 1) - 1e-9][0] for a in SCALES.values()]
-    mean, low, high = table[0]["episodes"]
-    assert mean == pytest.approx(np.mean(firsts) / 600)
-    assert high - mean == pytest.approx(stats.sem(firsts) * stats.t.ppf(0.975, 2) / 600)
+    # geometric mean and the t-interval of the logs: positive bounds for a positive count
+    centre, low, high = table[0]["episodes"]
+    logs = np.log(np.array(firsts) / 600)
+    assert centre == pytest.approx(np.exp(logs.mean()))
+    half = stats.sem(logs) * stats.t.ppf(0.975, 2)
+    assert (low, high) == pytest.approx((np.exp(logs.mean() - half), np.exp(logs.mean() + half)))
+    assert 0 < low < centre < high
     text = format_table(table)
     assert text.splitlines()[2].startswith("| td3 | MLP | 3/3 | ")
     never = load_run(_write_run(tmp_path / "never", "sac", 2, steps=np.array([8000.0])))

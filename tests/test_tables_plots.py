@@ -280,3 +280,18 @@ def test_nested_aggregate_is_over_unit_means_and_iqm_is_the_middle_half():
     # whole runs (one each side), so the mean of the middle four
     assert g.iqm == pytest.approx(np.mean([1.5, 2.0, 2.0, 5.0]))
     assert interquartile_mean(np.arange(8.0)) == pytest.approx(np.mean([2.0, 3.0, 4.0, 5.0]))
+
+
+def test_log_t_interval_is_the_exponentiated_t_interval_of_the_logs():
+    from analysis.tables import log_t_interval
+
+    wall = np.array([1.0, 2.0, 12.0])  # minutes: spread wide, as training wall times are
+    centre, low, high = log_t_interval(wall, 0.95)
+    logs = np.log(wall)
+    half = stats.t.ppf(0.975, 2) * logs.std(ddof=1) / np.sqrt(3)
+    assert centre == pytest.approx(np.exp(logs.mean()))
+    assert (low, high) == pytest.approx((np.exp(logs.mean() - half), np.exp(logs.mean() + half)))
+    # the plain t-interval of these reaches below 0; this one cannot
+    assert wall.mean() - stats.t.ppf(0.975, 2) * stats.sem(wall) < 0 < low
+    assert log_t_interval([4.0], 0.95) == (4.0, 4.0, 4.0)
+    assert all(np.isnan(log_t_interval([1.0, 0.0], 0.95)))

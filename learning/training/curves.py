@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from analysis.tables import log_t_interval
 from learning.algos.table import AGENTS, get_spec
 
 CURVES = {
@@ -179,8 +180,10 @@ def by_agent(runs: list[Run]) -> dict[str, list[Run]]:
 
 
 def sample_efficiency(runs: list[Run]) -> list[dict]:
-    """One row per agent: family, seeds, seeds that reached the targets and the mean and
-    95 % interval ``(mean, low, high)`` of their steps, episodes and wall time (s)."""
+    """One row per agent: family, seeds, seeds that reached the targets and the geometric
+    mean and 95 % interval ``(centre, low, high)`` of their steps, episodes and wall time
+    (s), by :func:`analysis.tables.log_t_interval` (a t-interval of the logs: these are
+    positive, and so is every bound)."""
     table = []
     for agent, group in by_agent(runs).items():
         reached = [t for t in map(time_to_target, group) if t is not None]
@@ -191,17 +194,17 @@ def sample_efficiency(runs: list[Run]) -> list[dict]:
             "reached": len(reached),
         }
         for key in ("steps", "episodes", "wall_s"):
-            values = np.array([[t[key] for t in reached]]).T if reached else np.full((1, 1), np.nan)
-            mean, low, high = band(values)
-            row[key] = (float(mean[0]), float(low[0]), float(high[0]))
+            row[key] = log_t_interval([t[key] for t in reached], 0.95)
         table.append(row)
     return table
 
 
 def format_table(table: list[dict]) -> str:
-    """:func:`sample_efficiency` as a markdown table (wall time in minutes)."""
+    """:func:`sample_efficiency` as a markdown table: geometric means [95 % interval]
+    (wall time in minutes)."""
     lines = [
-        "| agent | family | reached | steps | episodes | wall time (min) |",
+        "| agent | family | reached | steps, geometric mean [95 % CI] | episodes | "
+        "wall time (min) |",
         "|---|---|---|---|---|---|",
     ]
     for row in table:
