@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+from tqdm import tqdm
 
 from analysis.metrics import compute_metrics
 from learning.algos.table import get_spec
@@ -55,6 +56,7 @@ def evaluate_metrics(
     durations: dict[str, float],
     plant_config: PlantConfig | None = None,
     metrics=("pos_rmse",),
+    progress: str = "",
 ) -> dict[str, dict[str, list[float]]]:
     """Metrics of :func:`analysis.metrics.compute_metrics` per seed on each nominal scenario.
 
@@ -68,6 +70,8 @@ def evaluate_metrics(
         Default: nominal plant, flat ground, EKF.
     metrics : sequence of str
         Keys of ``compute_metrics`` (``pos_rmse`` in m, ``tvu`` in the inputs' units, ...).
+    progress : str
+        If given, a progress bar (tqdm, on stderr) of the runs with this label.
 
     Returns
     -------
@@ -76,15 +80,20 @@ def evaluate_metrics(
     """
     plant_config = plant_config or PlantConfig()
     references = nominal_references()
+    seeds = [int(seed) for seed in seeds]
+    bar = tqdm(total=len(SCENARIOS) * len(seeds), desc=progress, unit="run", disable=not progress)
     results = {}
-    for name in SCENARIOS:
-        rows = [
-            compute_metrics(
-                run_episode(controller, references[name], plant_config, int(seed), durations[name])
-            )
-            for seed in seeds
-        ]
-        results[name] = {metric: [float(row[metric]) for row in rows] for metric in metrics}
+    with bar:
+        for name in SCENARIOS:
+            rows = []
+            for seed in seeds:
+                bar.set_postfix_str(f"{name} seed {seed}")
+                trace = run_episode(
+                    controller, references[name], plant_config, seed, durations[name]
+                )
+                rows.append(compute_metrics(trace))
+                bar.update()
+            results[name] = {metric: [float(row[metric]) for row in rows] for metric in metrics}
     return results
 
 
@@ -103,21 +112,39 @@ def action_modes(agent: str) -> dict[str, bool]:
 
 
 def evaluate_action_modes(
-    checkpoint, seeds, durations: dict[str, float], metrics=("pos_rmse", "tvu"), trust=False
+    checkpoint,
+    seeds,
+    durations: dict[str, float],
+    metrics=("pos_rmse", "tvu"),
+    trust=False,
+    progress: str = "",
 ) -> dict[str, dict[str, dict[str, list[float]]]]:
     """:func:`evaluate_metrics` of a checkpoint in each of its :func:`action_modes`:
     ``{mode: {scenario: {metric: [value for each seed]}}}``; ``trust`` as in
-    :meth:`LearnedController.from_checkpoint`."""
+    :meth:`LearnedController.from_checkpoint`; ``progress``, if given, labels a progress
+    bar per mode (``"<progress>, <mode> action"``)."""
     controller = LearnedController.from_checkpoint(checkpoint, trust=trust)
     results = {}
     for mode, deterministic in action_modes(controller.agent).items():
         controller.deterministic = deterministic
-        results[mode] = evaluate_metrics(controller, seeds, durations, metrics=metrics)
+        label = f"{progress}, {mode} action" if progress else ""
+        results[mode] = evaluate_metrics(
+            controller, seeds, durations, metrics=metrics, progress=label
+        )
     return results
 
 
 def score(results: dict[str, list[float]], settings: TrainSettings) -> float:
-    """max over seeds and scenarios of pos_rmse / target (<= 1 meets every target)."""
+    """The tracking score that picks the best checkpoint (``score`` and ``best_score`` in
+    ``evaluations.csv``, ``best_score`` in ``manifest.json``), dimensionless::
+
+        score = max( max_seeds pos_rmse_lemniscate / target_lemniscate,
+                     max_seeds pos_rmse_square / target_square )
+
+    with pos_rmse in m (after the 10-s settle time) and the targets of ``settings`` in m
+    (0.15 and 0.30 by default): <= 1 meets every target, 2 is twice the target somewhere.
+    Lower is better; inf if a run diverged. The tuner (:mod:`learning.training.tune`)
+    minimises the worst pos_rmse itself, in m, not this ratio."""
     worst_l = max(results["lemniscate"]) / settings.target_lemniscate
     worst_s = max(results["square"]) / settings.target_square
     value = max(worst_l, worst_s)
@@ -276,7 +303,9 @@ def main(argv=None) -> int:
     if args.duration is not None:
         lengths = dict.fromkeys(SCENARIOS, args.duration)
     try:
-        results = evaluate_action_modes(args.checkpoint, args.seeds, lengths, trust=args.trust)
+        results = evaluate_action_modes(
+            args.checkpoint, args.seeds, lengths, trust=args.trust, progress="evaluation"
+        )
     except CheckpointError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

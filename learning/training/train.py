@@ -127,6 +127,49 @@ def resumed_run(args) -> tuple[RunConfig, Path, Path, dict]:
     return load_run_config(out / "config.yaml"), out, workdir, manifest
 
 
+#: What a finished run leaves in its ``--out`` folder.
+RUN_FILES = ("model.zip", "config.yaml", "evaluations.csv", "manifest.json")
+
+
+def run_summary(out: Path, workdir: Path, manifest: dict) -> str:
+    """The end of a finished run: a table (agent, env steps, wall and CPU time, and per
+    reference the final evaluation's worst pos_rmse over its seeds against the target),
+    where everything was written, and the next commands.
+
+    The best *score* that chose ``model.zip`` is
+    :func:`learning.training.evaluation.score`: the largest ratio pos_rmse / target over
+    the evaluation seeds and both references, dimensionless (<= 1: every target met). It
+    is not the tuner's objective, the worst pos_rmse itself in m.
+    """
+    evaluation, train = manifest["evaluation"], manifest["config"]["train"]
+    agent, seeds = manifest["agent"], evaluation["seeds"]
+    lines = [
+        f"finished: {agent}, {manifest['steps']:,} env steps, "
+        f"{manifest['wall_time_s'] / 60:.1f} min wall, {manifest['cpu_time_s'] / 60:.1f} min CPU",
+        "",
+        f"final evaluation of model.zip: pos_rmse after 10 s (m), worst of seeds {seeds}",
+        f"{'reference':<11}  {'worst':>7}  {'target':>7}  met",
+    ]
+    for name in ("lemniscate", "square"):
+        worst, target = evaluation["worst"][name], train[f"target_{name}"]
+        lines.append(
+            f"{name:<11}  {worst:7.4f}  {target:7.4f}  {'yes' if worst <= target else 'no'}"
+        )
+    lines += [
+        f"best score {manifest['best_score']:.3f} (the largest pos_rmse / target over the "
+        "periodic evaluations' seeds and references; <= 1 meets every target)",
+        "",
+        f"wrote {out}/ ({', '.join(RUN_FILES)})",
+        f"logs, last checkpoint and replay buffer in {workdir}/",
+        "",
+        "next:",
+        f"  python -m scenarios.lemniscate --controller {out} --compare nmpc,pi --trust",
+        f"  python -m scenarios.square --controller {out} --compare nmpc,pi --trust",
+        f"  python -m learning.export --agent {agent} --checkpoint {out} --trust",
+    ]
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     """Entry point; returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -141,7 +184,10 @@ def main(argv=None) -> int:
 
         trainer = Trainer(config, out, workdir, manifest, resumed=bool(args.resume))
         command = "python -m learning.train " + " ".join(map(shlex.quote, argv))
-        return trainer.run(command)
+        status = trainer.run(command)
+        if status == 0:
+            print(run_summary(out, workdir, read_manifest(out)))
+        return status
     except (ConfigError, CheckpointError, UsageError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -248,7 +248,9 @@ class Trainer:
         action and, for a stochastic agent, sampled actions too) and the short check runs."""
         train = self.config.train
         tic = time.perf_counter()
-        modes = evaluate_action_modes(self.out, train.final_seeds, durations(train), trust=True)
+        modes = evaluate_action_modes(
+            self.out, train.final_seeds, durations(train), trust=True, progress="final evaluation"
+        )
         check_durations = {"lemniscate": train.check_duration, "square": train.check_duration}
         check = evaluate_action_modes(self.out, train.check_seeds, check_durations, trust=True)[
             "mean"
