@@ -30,6 +30,7 @@ from analysis.trace import Trace
 from controllers import registry
 from harness.commands import UsageError, git_commit, prepare_output
 from learning.deploy.controller import RUNTIMES
+from learning.deploy.integrity import TRUST_HELP, TRUST_OPTION
 from plant.files import BETA_SCALE_RANGE, load_params, load_terrain
 from plant.interface import ESTIMATORS, PlantConfig
 from plant.params import ModelParams
@@ -96,12 +97,7 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
         help="controllers added to the table as baselines, named as for --controller "
         "(default: nmpc when a learned controller is run, none otherwise)",
     )
-    parser.add_argument(
-        "--trust",
-        action="store_true",
-        help="no notice for a checkpoint folder outside the shipped agents (checkpoints are "
-        "code: load only ones from trusted sources)",
-    )
+    parser.add_argument(TRUST_OPTION, action="store_true", help=TRUST_HELP)
     parser.add_argument(
         "--seeds",
         type=int,

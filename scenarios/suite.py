@@ -27,7 +27,7 @@ from tqdm import tqdm
 from controllers import registry
 from harness.commands import UsageError, git_commit, prepare_output
 from harness.executors import add_backend_arguments, make_backend
-from learning.deploy.integrity import AGENT_DIR
+from learning.deploy.integrity import AGENT_DIR, TRUST_HELP, TRUST_OPTION
 from plant.files import load_terrain, read_mapping
 from scenarios.experiment import code_fingerprint
 from scenarios.suite_plan import Variant, build_tests, controllers_for
@@ -85,12 +85,7 @@ def parse_args(argv=None):
         "path/to/file.py:attr or a trained checkpoint folder (as --controller of the "
         "scenario scripts)",
     )
-    parser.add_argument(
-        "--trust",
-        action="store_true",
-        help="no notice for a checkpoint folder outside the shipped agents (checkpoints are "
-        "code: load only ones from trusted sources)",
-    )
+    parser.add_argument(TRUST_OPTION, action="store_true", help=TRUST_HELP)
     parser.add_argument(
         "--tests", default=",".join(build_tests(False)), help="comma-separated tests"
     )

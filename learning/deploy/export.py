@@ -52,7 +52,7 @@ from learning.deploy.controller import (
     LearnedController,
     checkpoint_files,
 )
-from learning.deploy.integrity import sha256_file
+from learning.deploy.integrity import TRUST_HELP, TRUST_OPTION, sha256_file, write_atomic
 from learning.deploy.onnx_runtime import ONNX_NAME, ExportError, require, sidecar_path
 from plant.interface import PlantConfig
 from plant.params import InputLimits
@@ -200,7 +200,8 @@ def policy_graph(model, obs_dim: int) -> PolicyGraph:
 
 
 def to_onnx(graph: PolicyGraph, path: Path) -> int:
-    """Write ``graph`` to ``path`` with torch's ONNX exporter; returns the opset."""
+    """Write ``graph`` to ``path`` with torch's ONNX exporter, in the canonical form of
+    :func:`canonical_bytes` (the same checkpoint gives the same bytes); returns the opset."""
     require("onnx", "the ONNX export")
     require("onnxscript", "the ONNX export")
     graph.module.eval()
@@ -213,12 +214,47 @@ def to_onnx(graph: PolicyGraph, path: Path) -> int:
             program = th.onnx.export(
                 graph.module, graph.example, dynamo=True, verbose=False, **names
             )
-        program.save(str(path))
+        model = program.model_proto
     except Exception as error:  # the exporter's own error types; one line for the user
         raise ExportError(
             f"torch's ONNX exporter failed: {type(error).__name__}: {error}"
         ) from None
-    return int(next(o.version for o in program.model_proto.opset_import if o.domain == ""))
+    write_atomic(path, canonical_bytes(model))
+    return int(next(o.version for o in model.opset_import if o.domain == ""))
+
+
+#: The producer recorded in every exported graph (torch's version goes to the sidecar).
+PRODUCER = ("ssmr-tracking learning.export", str(FORMAT_VERSION))
+
+
+def canonical_bytes(model) -> bytes:
+    """The ONNX ``model`` serialised so that an export depends only on the checkpoint.
+
+    torch's exporter annotates every node, input and output with ``metadata_props`` that
+    name where the export ran from: the exporting module (``__main__`` or
+    ``learning.deploy.export``), the absolute paths and line numbers of its stack trace.
+    They are dropped here (onnxruntime never reads them), the producer is fixed to
+    :data:`PRODUCER`, the doc string emptied, and the message serialised with
+    protobuf's deterministic field order. Node and tensor names are the exporter's, which
+    follow the module's structure and so repeat for the same policy.
+    """
+    model.producer_name, model.producer_version = PRODUCER
+    model.doc_string = ""
+    del model.metadata_props[:]
+    graphs = [model.graph]
+    while graphs:
+        graph = graphs.pop()
+        for item in (*graph.node, *graph.input, *graph.output, *graph.value_info):
+            del item.metadata_props[:]
+        for node in graph.node:
+            for attribute in node.attribute:
+                graphs += [attribute.g] if attribute.HasField("g") else []
+                graphs += list(attribute.graphs)
+    for function in model.functions:
+        del function.metadata_props[:]
+        for node in function.node:
+            del node.metadata_props[:]
+    return model.SerializeToString(deterministic=True)
 
 
 @contextlib.contextmanager
@@ -291,9 +327,13 @@ def sidecar(
 
 
 def export_checkpoint(
-    checkpoint: str | Path, out: str | Path | None = None, expect_agent: str | None = None
+    checkpoint: str | Path,
+    out: str | Path | None = None,
+    expect_agent: str | None = None,
+    trust: bool = False,
 ) -> tuple[Path, Path]:
-    """Export the checkpoint's policy to ``out`` (default ``<checkpoint>/policy.onnx``).
+    """Export the checkpoint's policy to ``out`` (default ``<checkpoint>/policy.onnx``);
+    ``trust`` silences the notice for a checkpoint outside the shipped agents.
 
     Returns
     -------
@@ -305,11 +345,13 @@ def export_checkpoint(
         raise ExportError(f"--out must name a .onnx file, got {out}")
     if not out.parent.is_dir():
         raise ExportError(f"--out {out}: no folder {out.parent}")
-    controller = LearnedController.from_checkpoint(checkpoint, expect_agent=expect_agent)
+    controller = LearnedController.from_checkpoint(
+        checkpoint, expect_agent=expect_agent, trust=trust
+    )
     graph = policy_graph(controller.model, controller.observation.size)
     opset = to_onnx(graph, out)
     meta = sidecar(graph, controller, (model_zip, config_yaml), opset, out.name)
-    sidecar_path(out).write_text(json.dumps(meta, indent=1) + "\n")
+    write_atomic(sidecar_path(out), json.dumps(meta, indent=1) + "\n")
     return out, sidecar_path(out)
 
 
@@ -333,13 +375,16 @@ def main(argv=None) -> int:
         help="ONNX file to write, its sidecar JSON beside it (default: policy.onnx in the "
         "checkpoint folder, replaced if there)",
     )
+    parser.add_argument(TRUST_OPTION, action="store_true", help=TRUST_HELP)
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     try:
         if args.agent not in AGENTS:
             raise ExportError(f"unknown agent {args.agent!r}; agents: {', '.join(AGENTS)}")
         checkpoint = args.checkpoint or AGENT_DIR / args.agent
-        onnx_path, json_path = export_checkpoint(checkpoint, args.out, expect_agent=args.agent)
+        onnx_path, json_path = export_checkpoint(
+            checkpoint, args.out, expect_agent=args.agent, trust=args.trust
+        )
     except (ExportError, CheckpointError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -44,9 +44,16 @@ from learning.config import ABLATION_DIR, AGENT_DIR, ConfigError, load_env_confi
 
 #: Environment variable that, set to ``1``, silences the trust notice in every tool.
 TRUST_ENV = "SSMR_TRUST_CHECKPOINTS"
+#: The option, spelled the same in every command that loads checkpoints, and its help.
+TRUST_OPTION = "--trust"
+TRUST_HELP = (
+    "no notice for a checkpoint from outside the shipped agents (checkpoints are code: load "
+    f"only ones from trusted sources; {TRUST_ENV}=1 does the same for every command)"
+)
 TRUST_NOTICE = (
     "notice: loading checkpoint {path} from outside the shipped agents; checkpoints are code "
-    f"(pickles), load only ones from trusted sources (silence: --trust or {TRUST_ENV}=1)"
+    f"(pickles), load only ones from trusted sources (silence: {TRUST_OPTION} or "
+    f"{TRUST_ENV}=1)"
 )
 _CHUNK = 1 << 20
 

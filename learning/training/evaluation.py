@@ -38,6 +38,7 @@ from analysis.metrics import compute_metrics
 from learning.algos.table import get_spec
 from learning.config import TrainSettings
 from learning.deploy.controller import CheckpointError, LearnedController
+from learning.deploy.integrity import TRUST_HELP, TRUST_OPTION
 from plant.interface import PlantConfig
 from sim.references import Lemniscate, Square
 from sim.runner import run_episode
@@ -288,7 +289,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("checkpoint", help="a folder with model.zip and config.yaml")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--duration", type=float, help="run length, s (default: nominal)")
-    parser.add_argument("--trust", action="store_true", help="no notice for an outside checkpoint")
+    parser.add_argument(TRUST_OPTION, action="store_true", help=TRUST_HELP)
     args = parser.parse_args(argv)
     if args.duration is not None and not args.duration > 10.0:
         parser.error("--duration must exceed the 10-s settle time")
