@@ -17,6 +17,10 @@ Add your own controller in two lines::
 
     from controllers.registry import register
     register("my_ctrl", "my_package.my_module:MyController")
+
+or name it on a command line without registering it: :func:`resolve` turns any
+``--controller`` item (a registered name, ``module:attr``, ``path/to/file.py:attr`` or a
+trained checkpoint folder) into a :class:`ControllerSpec`, and :func:`build` makes it.
 """
 
 from __future__ import annotations
