@@ -122,12 +122,16 @@ def kind(name: str) -> str:
 def check(name: str) -> str:
     """Return ``name`` if registered, else raise with the list of registered names."""
     if name not in _REGISTRY:
-        raise UnknownControllerError(
-            f"unknown controller {name!r}; registered controllers: {', '.join(names())} "
-            f"(and the versions {', '.join(f'<agent>_{v}' for v in VERSIONS)} of each learned "
-            "agent)"
-        )
+        raise _unknown(name)
     return name
+
+
+def _unknown(name: str) -> UnknownControllerError:
+    return UnknownControllerError(
+        f"unknown controller {name!r}; registered controllers: {', '.join(names())} "
+        f"(and the versions {', '.join(f'<agent>_{v}' for v in VERSIONS)} of each learned "
+        "agent)"
+    )
 
 
 def make(name: str, params: ModelParams | None = None, **kwargs):
@@ -172,7 +176,8 @@ class ControllerSpec:
     kind : str
         ``"classical"`` or ``"learned"`` (a checkpoint folder is learned).
     entry_point : str
-        ``"module:attr"`` or ``"path/to/file.py:attr"`` of the factory.
+        ``"module:attr"`` or ``"/absolute/path/to/file.py:attr"`` of the factory; like
+        ``checkpoint``, it resolves to this spec from any working folder.
     checkpoint : str
         The checkpoint folder (absolute), or "" for a controller that is code only.
     """
@@ -205,6 +210,8 @@ def resolve(spec: str) -> ControllerSpec:
                 "(write module:attr or path/to/file.py:attr)"
             )
         _controller_factory(target, attr, spec)
+        if target.endswith(".py"):  # absolute, for workers in other working folders
+            target = str(Path(target).expanduser().resolve())
         return _user_spec(attr.rsplit(".", 1)[-1], spec, "classical", f"{target}:{attr}")
     folder = Path(spec).expanduser()
     if folder.is_dir():
@@ -224,8 +231,7 @@ def resolve(spec: str) -> ControllerSpec:
             f"--controller {spec!r}: no such checkpoint folder (for a controller in a file, "
             "write path/to/file.py:attr)"
         )
-    check(spec)  # raises with the registered names
-    raise AssertionError("unreachable: check() raised")
+    raise _unknown(spec)
 
 
 def _user_spec(name: str, spec: str, kind_: str, entry_point: str, checkpoint: str = ""):

@@ -167,7 +167,7 @@ def plan(args) -> tuple[list[Task], dict]:
             if spec.spec == name and not shipped_version(name):
                 unshipped.add(name)
                 continue
-            own = "" if spec.spec == name else spec.spec
+            own = "" if spec.spec == name else (spec.checkpoint or spec.entry_point)
             fingerprint = code_fingerprint(spec)
             tasks += [
                 Task(v, name, seed, seed == 0, fingerprint, own, args.trust)
