@@ -29,7 +29,7 @@ from harness.commands import UsageError, git_commit, prepare_output
 from harness.executors import add_backend_arguments, make_backend
 from learning.deploy.integrity import AGENT_DIR, TRUST_HELP, TRUST_OPTION
 from plant.files import load_terrain, read_mapping
-from scenarios.experiment import code_fingerprint
+from scenarios.experiment import code_fingerprint, fingerprint_note
 from scenarios.suite_plan import Variant, build_tests, controllers_for
 
 SUITE_VERSION = 2
@@ -153,6 +153,9 @@ def plan(args) -> tuple[list[Task], dict]:
         raise UsageError(f"unknown test(s) {unknown}; tests: {', '.join(tests)}")
     specs = resolve_controllers(args.controllers)
     names = list(specs)
+    for name, spec in specs.items():
+        if note := fingerprint_note(spec):
+            print(f"note: {name}'s runs are always redone: {note}", file=sys.stderr)
     if not 1 <= args.seeds <= MAX_SEEDS:
         raise UsageError(f"--seeds must be at least 1 and at most {MAX_SEEDS}, got {args.seeds}")
     if not 1 <= args.workers <= MAX_WORKERS:
