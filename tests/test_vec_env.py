@@ -139,7 +139,7 @@ def test_each_env_draws_its_own_episode_conditions_and_reference():
     envs.reset(seed=0)
     params = {c.params for c in envs.conditions}
     noise = {c.sensor_noise_scale for c in envs.conditions}
-    starts = {tuple(np.round(envs._samplers[k](0.0)[:2], 9)) for k in range(8)}
+    starts = {tuple(np.round(envs.references[k].state_scalar(0.0)[:2], 9)) for k in range(8)}
     assert len(params) == len(noise) == len(starts) == 8
     assert len({cfg.params for cfg in envs._plants.configs}) == 8
 

@@ -1,8 +1,11 @@
 """Observation builders shared by the training environment and the learned-controller adapter.
 
-Both :class:`learning.env.single.SSMRTrackingEnv` and
-:class:`learning.deploy.controller.LearnedController` call :func:`build_observation`, so a
-policy sees exactly the same vector in training and in the closed-loop runs of
+The layout is one table (:func:`layout`): each entry a name, a scale, a unit and how its
+quantity is computed from a :class:`Frame` (the quantities of N robots at one step, as
+arrays). The observation values (:meth:`Layout.values`) and the ONNX sidecar's names and
+scales (:func:`observation_entries`) are both read from it. The single env, the vector env
+and :class:`learning.deploy.controller.LearnedController` build their observations through
+it, so a policy sees exactly the same vector in training and in the closed-loop runs of
 ``sim.runner``. Every entry is built from the EKF *estimate*
 ``[x, y, psi, v, omega]`` (never the true state), scaled by a stated maximum and clipped to
 [-1, 1]. Errors are reference minus actual; heading errors are wrapped to (-pi, pi].
@@ -43,16 +46,19 @@ shipped agents keep their sizes):
     inputs), so a deployed agent builds it exactly as in training.
 
 ``privileged_critic`` (:data:`PRIVILEGED_SIZE`, for an asymmetric critic only)
-    Slots that the environment fills with what only a simulator knows
-    (:func:`privileged_terms`: true errors, the slip of the ground, the true model and the
-    sensor noise) and that every agent's actor is masked from; :func:`build_observation`
-    leaves them zero, which is what a deployed agent feeds.
+    Entries that the environment fills with what only a simulator knows (a :class:`Truth`,
+    :func:`privileged_terms`: true errors, the slip of the ground, the true model and the
+    sensor noise) and that every agent's actor is masked from; without a truth (a deployed
+    agent, :func:`build_observation`) they are zero.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -60,7 +66,6 @@ from plant.angles import wrap_angle
 from plant.dynamics import rk4_step_scalar
 from plant.ekf import EKFConfig
 from plant.params import InputLimits, ModelParams
-from plant.terrain import SlipPatch
 
 CORRECTION_SIZE = 5
 CORRECTION_SCALE = (0.05, 0.05, 0.03, 0.07, 0.1)
@@ -150,60 +155,243 @@ def reference_sampler(reference):
     return getattr(reference, "state_scalar", None) or (lambda t: tuple(reference.state(t)))
 
 
-def observation_entries(config: ObservationConfig, limits: InputLimits) -> list[dict]:
-    """Name, scale and unit of each entry of the observation :func:`build_observation` makes.
+class Truth(NamedTuple):
+    """What only the simulator knows about N robots, for the privileged critic's entries.
 
-    Entry i of the observation is ``clip(q_i / scale_i, -1, 1)`` for the quantity named
-    ``name`` (in ``unit``); the order is the layout's (see the module docstring). A preview
-    entry's name carries its time, e.g. ``d_s@0.5s``.
+    state : (N, 5) the TRUE [x, y, psi, v, omega]. ground : (N, 5) the patch under each
+    robot, fields of :data:`learning.env.randomization.PATCH_FIELDS` (slip ratio, yaw slip,
+    drift m/s, rolling resistance m/s^2, unevenness m/s^2). beta_ratio : (N, 4) the true
+    b1, b2, b4, b6 over the nominal ones, minus 1. noise_octaves : (N,)
+    log2(sensor_noise_scale).
+    """
 
-    Returns
-    -------
-    list of dict
-        ``{"name": str, "scale": float, "unit": str}``, ``config.size`` of them: the
-        EKF-correction terms (``c_s`` ... ``c_omega``) and the critic-only slots (zero in a
-        deployed agent's input) included where the config has them.
+    state: np.ndarray
+    ground: np.ndarray
+    beta_ratio: np.ndarray
+    noise_octaves: np.ndarray
+
+
+class Frame:
+    """The quantities of N robots at one step, from which every entry is read.
+
+    Parameters
+    ----------
+    estimate : array (N, 5)
+        The EKF estimate [x, y, psi, v, omega] (m, m, rad, m/s, rad/s).
+    ref : array (N, 5)
+        The reference [x_r, y_r, psi_r, v_r, omega_r] at the step's time.
+    preview : array (N, K, 3) or None
+        ``(x_r, y_r, psi_r)`` at each preview time ``t + tau_k`` (robot_preview layout).
+    prev_action : array (N, 2)
+        The previous normalised action (zeros after a reset).
+    correction : array (N, 5) or None
+        The EKF correction (:func:`correction_terms`), when the layout has it.
+    truth : Truth or None
+        The privileged critic's inputs; None (a deployed agent) leaves those entries zero.
+
+    Derived quantities are computed once, on first use, for all N robots.
+    """
+
+    def __init__(self, estimate, ref, preview, prev_action, correction=None, truth=None):
+        self.estimate, self.ref, self.preview = estimate, ref, preview
+        self.prev_action, self.correction, self.truth = prev_action, correction, truth
+        self.n = len(estimate)
+
+    @functools.cached_property
+    def heading(self) -> tuple[np.ndarray, np.ndarray]:
+        """(cos psi, sin psi) of the estimate, (N,) each."""
+        psi = self.estimate[:, 2]
+        return np.cos(psi), np.sin(psi)
+
+    @functools.cached_property
+    def robot_error(self) -> tuple[np.ndarray, np.ndarray]:
+        """(e_s, e_n), m: ``(x_r - x, y_r - y)`` rotated into the estimate's frame."""
+        c, s = self.heading
+        ex, ey = self.ref[:, 0] - self.estimate[:, 0], self.ref[:, 1] - self.estimate[:, 1]
+        return c * ex + s * ey, -s * ex + c * ey
+
+    @functools.cached_property
+    def preview_offsets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(d_s, d_n, d_psi), (N, K) each: the previewed points in the estimate's frame (m)
+        and ``wrap_angle(psi_r(t + tau_k) - psi)`` (rad)."""
+        c, s = (a[:, None] for a in self.heading)
+        dx = self.preview[..., 0] - self.estimate[:, 0:1]
+        dy = self.preview[..., 1] - self.estimate[:, 1:2]
+        d_psi = wrap_angle(self.preview[..., 2] - self.estimate[:, 2:3])
+        return c * dx + s * dy, -s * dx + c * dy, d_psi
+
+    @functools.cached_property
+    def privileged(self) -> np.ndarray:
+        """:func:`privileged_terms` of ``ref`` and ``truth``; zeros without ``truth``."""
+        if self.truth is None:
+            return np.zeros((self.n, PRIVILEGED_SIZE))
+        return privileged_terms(self.ref, self.truth)
+
+
+def privileged_terms(ref: np.ndarray, truth: Truth) -> np.ndarray:
+    """The critic-only quantities of N robots, (N, :data:`PRIVILEGED_SIZE`), unscaled.
+
+    ``[e_s, e_n, e_psi, v_r - v, omega_r - omega]`` of the TRUE state against ``ref``
+    (N, 5) (robot frame, as the robot_preview layout: m, m, rad, m/s, rad/s), the ground
+    under the robot (slip ratio, yaw slip, drift m/s, c_roll m/s^2, unevenness m/s^2), the
+    true model ``[b1/b1n - 1, b2/b2n - 1, b4/b4n - 1, b6/b6n - 1]`` and
+    ``log2(sensor_noise_scale)``; :func:`layout` scales them.
+    """
+    state = truth.state
+    c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
+    ex, ey = ref[:, 0] - state[:, 0], ref[:, 1] - state[:, 1]
+    return np.column_stack(
+        [
+            c * ex + s * ey,
+            -s * ex + c * ey,
+            wrap_angle(ref[:, 2] - state[:, 2]),
+            ref[:, 3] - state[:, 3],
+            ref[:, 4] - state[:, 4],
+            truth.ground,
+            truth.beta_ratio,
+            truth.noise_octaves,
+        ]
+    )
+
+
+class Entry(NamedTuple):
+    """One observation entry: ``clip(quantity(frame) / scale, -1, 1)``.
+
+    name : str. scale : float, in ``unit``. unit : str. quantity : ``Frame -> (N,)`` array,
+    in ``unit``.
+    """
+
+    name: str
+    scale: float
+    unit: str
+    quantity: Callable[[Frame], np.ndarray]
+
+
+class Layout:
+    """The table of :class:`Entry` of one :class:`ObservationConfig`; see :func:`layout`."""
+
+    def __init__(self, entries: list[Entry]):
+        self.entries = tuple(entries)
+        self.scales = np.array([entry.scale for entry in self.entries])
+
+    def values(self, frame: Frame) -> np.ndarray:
+        """Observations (N, size), float32 in [-1, 1]: entry i is clip(q_i / scale_i)."""
+        q = np.column_stack([entry.quantity(frame) for entry in self.entries])
+        return np.clip((q / self.scales).astype(np.float32), -1.0, 1.0)
+
+    def sidecar(self) -> list[dict]:
+        """``{"name", "scale", "unit"}`` of each entry, in order (the ONNX sidecar's)."""
+        return [{"name": e.name, "scale": float(e.scale), "unit": e.unit} for e in self.entries]
+
+
+def _column(array: str, index: int) -> Callable[[Frame], np.ndarray]:
+    """The quantity ``frame.<array>[:, index]``."""
+    return lambda frame: getattr(frame, array)[:, index]
+
+
+def _pick(quantity: str, index: int, k: int | None = None) -> Callable[[Frame], np.ndarray]:
+    """Item ``index`` of the tuple ``frame.<quantity>`` (column ``k`` of it if given)."""
+    if k is None:
+        return lambda frame: getattr(frame, quantity)[index]
+    return lambda frame: getattr(frame, quantity)[index][:, k]
+
+
+def _world_error(i: int) -> Callable[[Frame], np.ndarray]:
+    """Reference minus estimate of state component ``i`` (heading wrapped)."""
+    if i == 2:
+        return lambda f: wrap_angle(f.ref[:, 2] - f.estimate[:, 2])
+    return lambda f: f.ref[:, i] - f.estimate[:, i]
+
+
+@functools.lru_cache(maxsize=64)
+def layout(config: ObservationConfig, limits: InputLimits) -> Layout:
+    """The observation table of ``config`` under the input limits ``limits`` (V, W).
+
+    The order is the module docstring's; a preview entry's name carries its time, e.g.
+    ``d_s@0.5s``; the privileged critic's entries are named ``privileged_<quantity>``.
     """
     e, vm, wm = config.error_scale, limits.v_max, limits.omega_max
     if config.layout == "paper":
         p = config.position_scale
-        rows = [
-            ("x", p, "m"),
-            ("y", p, "m"),
-            ("sin_psi", 1.0, "1"),
-            ("cos_psi", 1.0, "1"),
-            ("v", vm, "m/s"),
-            ("omega", wm, "rad/s"),
-            ("e_x", e, "m"),
-            ("e_y", e, "m"),
-            ("e_psi", math.pi, "rad"),
-            ("e_v", vm, "m/s"),
-            ("e_omega", wm, "rad/s"),
+        entries = [
+            Entry("x", p, "m", _column("estimate", 0)),
+            Entry("y", p, "m", _column("estimate", 1)),
+            Entry("sin_psi", 1.0, "1", _pick("heading", 1)),
+            Entry("cos_psi", 1.0, "1", _pick("heading", 0)),
+            Entry("v", vm, "m/s", _column("estimate", 3)),
+            Entry("omega", wm, "rad/s", _column("estimate", 4)),
+            Entry("e_x", e, "m", _world_error(0)),
+            Entry("e_y", e, "m", _world_error(1)),
+            Entry("e_psi", math.pi, "rad", _world_error(2)),
+            Entry("e_v", vm, "m/s", _world_error(3)),
+            Entry("e_omega", wm, "rad/s", _world_error(4)),
         ]
     else:
         d = config.preview_scale
-        rows = [
-            ("e_s", e, "m"),
-            ("e_n", e, "m"),
-            ("e_psi", math.pi, "rad"),
-            ("v", vm, "m/s"),
-            ("omega", wm, "rad/s"),
-            ("v_r", vm, "m/s"),
-            ("omega_r", wm, "rad/s"),
+        entries = [
+            Entry("e_s", e, "m", _pick("robot_error", 0)),
+            Entry("e_n", e, "m", _pick("robot_error", 1)),
+            Entry("e_psi", math.pi, "rad", _world_error(2)),
+            Entry("v", vm, "m/s", _column("estimate", 3)),
+            Entry("omega", wm, "rad/s", _column("estimate", 4)),
+            Entry("v_r", vm, "m/s", _column("ref", 3)),
+            Entry("omega_r", wm, "rad/s", _column("ref", 4)),
         ]
-        for tau in config.preview_times:
-            rows += [
-                (f"d_s@{tau:g}s", d, "m"),
-                (f"d_n@{tau:g}s", d, "m"),
-                (f"d_psi@{tau:g}s", math.pi, "rad"),
+        for k, tau in enumerate(config.preview_times):
+            entries += [
+                Entry(f"d_s@{tau:g}s", d, "m", _pick("preview_offsets", 0, k)),
+                Entry(f"d_n@{tau:g}s", d, "m", _pick("preview_offsets", 1, k)),
+                Entry(f"d_psi@{tau:g}s", math.pi, "rad", _pick("preview_offsets", 2, k)),
             ]
-        rows += [("a_v_prev", 1.0, "1"), ("a_omega_prev", 1.0, "1")]
+        entries += [
+            Entry("a_v_prev", 1.0, "1", _column("prev_action", 0)),
+            Entry("a_omega_prev", 1.0, "1", _column("prev_action", 1)),
+        ]
     if config.ekf_correction:
         names = ("c_s", "c_n", "c_psi", "c_v", "c_omega")
         units = ("m", "m", "rad", "m/s", "rad/s")
-        rows += list(zip(names, config.correction_scale, units, strict=True))
-    rows += [(f"privileged_{k}", 1.0, "1") for k in range(config.privileged_size)]
-    return [{"name": name, "scale": float(scale), "unit": unit} for name, scale, unit in rows]
+        entries += [
+            Entry(name, scale, unit, _column("correction", j))
+            for j, (name, scale, unit) in enumerate(zip(names, config.correction_scale, units))
+        ]
+    if config.privileged_critic:
+        entries += [
+            Entry(f"privileged_{name}", scale, unit, _column("privileged", j))
+            for j, (name, scale, unit) in enumerate(_privileged_rows(config, limits))
+        ]
+    return Layout(entries)
+
+
+def _privileged_rows(config: ObservationConfig, limits: InputLimits) -> list[tuple]:
+    """(name, scale, unit) of the :data:`PRIVILEGED_SIZE` critic-only entries."""
+    return [
+        ("true_e_s", config.error_scale, "m"),
+        ("true_e_n", config.error_scale, "m"),
+        ("true_e_psi", math.pi, "rad"),
+        ("true_e_v", limits.v_max, "m/s"),
+        ("true_e_omega", limits.omega_max, "rad/s"),
+        ("slip_ratio", 1.0, "1"),
+        ("yaw_slip", 1.0, "1"),
+        ("lateral_drift", DRIFT_SCALE, "m/s"),
+        ("rolling_resistance", ROLLING_SCALE, "m/s^2"),
+        ("unevenness", UNEVENNESS_SCALE, "m/s^2"),
+        ("b1_ratio", 1.0, "1"),
+        ("b2_ratio", 1.0, "1"),
+        ("b4_ratio", 1.0, "1"),
+        ("b6_ratio", 1.0, "1"),
+        ("noise_octaves", 1.0, "1"),
+    ]
+
+
+def observation_entries(config: ObservationConfig, limits: InputLimits) -> list[dict]:
+    """Name, scale and unit of each entry of the observation, from :func:`layout`.
+
+    Entry i of the observation is ``clip(q_i / scale_i, -1, 1)`` for the quantity named
+    ``name`` (in ``unit``); ``config.size`` of them, the EKF-correction terms (``c_s`` ...
+    ``c_omega``) and the critic-only entries (``privileged_*``, zero in a deployed agent's
+    input) included where the config has them.
+    """
+    return layout(config, limits).sidecar()
 
 
 def build_observation(
@@ -215,7 +403,7 @@ def build_observation(
     prev_action,
     correction=None,
 ) -> np.ndarray:
-    """The observation at time ``t`` (s) for ``estimate`` [x, y, psi, v, omega].
+    """The observation at time ``t`` (s) of one robot with ``estimate`` [x, y, psi, v, omega].
 
     Parameters
     ----------
@@ -235,49 +423,69 @@ def build_observation(
 
     Returns
     -------
-    ndarray (config.size,), float32, in [-1, 1]; the privileged slots, if any, are zero.
+    ndarray (config.size,), float32, in [-1, 1]; the privileged entries, if any, are zero.
     """
-    x, y, psi, v, omega = (float(s) for s in estimate[:5])
-    ref = sample(t)
-    if config.layout == "paper":
-        values = _paper(config, limits, (x, y, psi, v, omega), ref)
-    else:
-        values = _robot_preview(config, limits, (x, y, psi, v, omega), ref, t, sample)
-        values += [float(prev_action[0]), float(prev_action[1])]
-    if config.ekf_correction:
-        if correction is None:
-            raise ValueError(
-                "this observation has ekf_correction terms, which need the previous estimate: "
-                "build it with learning.env.observations.ObservationBuilder"
-            )
-        values += [float(c) / scale for c, scale in zip(correction, config.correction_scale)]
-    values += [0.0] * config.privileged_size
-    return np.clip(np.array(values, dtype=np.float32), -1.0, 1.0)
+    return layout(config, limits).values(
+        single_frame(config, t, estimate, sample, prev_action, correction)
+    )[0]
+
+
+def single_frame(
+    config: ObservationConfig, t, estimate, sample, prev_action, correction=None, truth=None
+) -> Frame:
+    """The :class:`Frame` of one robot (a batch of one), the reference read by ``sample``
+    at ``t`` and at the preview times; arguments as :func:`build_observation`."""
+    if config.ekf_correction and correction is None:
+        raise ValueError(
+            "this observation has ekf_correction terms, which need the previous estimate: "
+            "build it with learning.env.observations.ObservationBuilder"
+        )
+    ref = np.array([sample(t)], dtype=float)
+    preview = None
+    if config.layout == "robot_preview":
+        preview = np.array([[sample(t + tau)[:3] for tau in config.preview_times]], dtype=float)
+    return Frame(
+        np.array([estimate[:5]], dtype=float),
+        ref,
+        preview,
+        np.array([prev_action[:2]], dtype=float),
+        None if correction is None else np.array([correction], dtype=float),
+        truth,
+    )
+
+
+def correction_terms(predicted: np.ndarray, estimate: np.ndarray) -> np.ndarray:
+    """The EKF correction of N robots, (N, 5): ``d = estimate - predicted`` with the position
+    part rotated by the predicted heading, ``(cos p_psi d_x + sin p_psi d_y,
+    -sin p_psi d_x + cos p_psi d_y, wrap_angle(d_psi), d_v, d_omega)`` (m, m, rad, m/s,
+    rad/s); ``predicted`` and ``estimate`` (N, 5)."""
+    dx, dy = estimate[:, 0] - predicted[:, 0], estimate[:, 1] - predicted[:, 1]
+    c, s = np.cos(predicted[:, 2]), np.sin(predicted[:, 2])
+    return np.column_stack(
+        [
+            c * dx + s * dy,
+            -s * dx + c * dy,
+            wrap_angle(estimate[:, 2] - predicted[:, 2]),
+            estimate[:, 3] - predicted[:, 3],
+            estimate[:, 4] - predicted[:, 4],
+        ]
+    )
 
 
 def ekf_correction(previous, estimate, u, dt: float, params: ModelParams, substeps: int):
     """How far the estimate moved from the nominal one-period prediction, robot frame.
 
-    ``p = RK4(previous, u; params, dt, substeps)`` (no slip) and ``d = estimate - p``;
-    returns ``(cos p_psi d_x + sin p_psi d_y, -sin p_psi d_x + cos p_psi d_y,
-    wrap_angle(d_psi), d_v, d_omega)`` in m, m, rad, m/s, rad/s.
+    ``p = RK4(previous, u; params, dt, substeps)`` (no slip); returns
+    :func:`correction_terms` of ``p`` and ``estimate``, (5,) in m, m, rad, m/s, rad/s.
     """
     p = rk4_step_scalar(
         tuple(previous[:5]), (float(u[0]), float(u[1])), params, dt=dt, substeps=substeps
     )
-    dx, dy = float(estimate[0]) - p[0], float(estimate[1]) - p[1]
-    c, s = math.cos(p[2]), math.sin(p[2])
-    return (
-        c * dx + s * dy,
-        -s * dx + c * dy,
-        wrap_angle(float(estimate[2]) - p[2]),
-        float(estimate[3]) - p[3],
-        float(estimate[4]) - p[4],
-    )
+    return correction_terms(np.array([p]), np.array([estimate[:5]], dtype=float))[0]
 
 
 class ObservationBuilder:
-    """:func:`build_observation` with the memory the ``ekf_correction`` terms need.
+    """The observation of one robot, with the memory the ``ekf_correction`` terms need.
 
     One per episode stream: ``reset()`` at the episode start, then one call per control
     step with the newest estimate and the action applied since the previous call.
@@ -304,6 +512,7 @@ class ObservationBuilder:
         self.limits = limits or InputLimits()
         self.nominal = nominal or ModelParams()
         self.predict_substeps = predict_substeps or EKFConfig().predict_substeps
+        self.layout = layout(config, self.limits)
         self._u_scale = (self.limits.v_max, self.limits.omega_max)
         self._previous: tuple[float, tuple] | None = None
 
@@ -311,9 +520,10 @@ class ObservationBuilder:
         """Forget the previous estimate (a new episode starts)."""
         self._previous = None
 
-    def __call__(self, t: float, estimate, sample, prev_action) -> np.ndarray:
-        """The observation at ``t`` (s); ``prev_action`` is the action applied since the
-        previous call (zeros after a reset). Arguments as :func:`build_observation`."""
+    def __call__(self, t: float, estimate, sample, prev_action, truth=None) -> np.ndarray:
+        """The observation (size,) at ``t`` (s); ``prev_action`` is the action applied since
+        the previous call (zeros after a reset); ``truth`` (a :class:`Truth` of one robot)
+        fills the privileged entries. Other arguments as :func:`build_observation`."""
         correction = None
         if self.config.ekf_correction:
             correction = (0.0,) * CORRECTION_SIZE
@@ -326,89 +536,6 @@ class ObservationBuilder:
                 correction = ekf_correction(
                     previous, estimate, u, t - t_prev, self.nominal, self.predict_substeps
                 )
-            self._previous = (t, tuple(float(e) for e in estimate[:5]))
-        return build_observation(
-            self.config, self.limits, t, estimate, sample, prev_action, correction
-        )
-
-
-def privileged_terms(
-    config: ObservationConfig,
-    limits: InputLimits,
-    t: float,
-    state,
-    sample,
-    patch: SlipPatch,
-    params: ModelParams,
-    sensor_noise_scale: float,
-    nominal: ModelParams | None = None,
-) -> np.ndarray:
-    """The critic-only entries: what the simulator knows and the robot does not.
-
-    ``[e_s/E, e_n/E, e_psi/pi, (v_r - v)/V, (omega_r - omega)/W]`` of the TRUE state
-    (robot frame, as the robot_preview layout; E = ``error_scale``), the ground under the
-    robot ``[i, i_yaw, drift/0.1 m/s, c_roll/0.5 m/s^2, unevenness/0.5 m/s^2]``, the true
-    model ``[b1/b1n - 1, b2/b2n - 1, b4/b4n - 1, b6/b6n - 1]`` against ``nominal`` and
-    ``log2(sensor_noise_scale)``; ndarray (:data:`PRIVILEGED_SIZE`,) float32 in [-1, 1].
-    """
-    nominal = nominal or ModelParams()
-    x, y, psi, v, omega = (float(s) for s in state[:5])
-    ref = sample(t)
-    c, sn = math.cos(psi), math.sin(psi)
-    ex, ey, e = ref[0] - x, ref[1] - y, config.error_scale
-    beta, beta_n = params.beta, nominal.beta
-    values = [
-        (c * ex + sn * ey) / e,
-        (-sn * ex + c * ey) / e,
-        wrap_angle(ref[2] - psi) / math.pi,
-        (ref[3] - v) / limits.v_max,
-        (ref[4] - omega) / limits.omega_max,
-        patch.slip_ratio,
-        patch.yaw_slip,
-        patch.lateral_drift / DRIFT_SCALE,
-        patch.rolling_resistance / ROLLING_SCALE,
-        patch.unevenness / UNEVENNESS_SCALE,
-        *(beta[i] / beta_n[i] - 1.0 for i in (0, 1, 3, 5)),
-        math.log2(sensor_noise_scale),
-    ]
-    return np.clip(np.array(values, dtype=np.float32), -1.0, 1.0)
-
-
-def _paper(config, limits, s, ref) -> list[float]:
-    x, y, psi, v, omega = s
-    p, e, vm, wm = config.position_scale, config.error_scale, limits.v_max, limits.omega_max
-    return [
-        x / p,
-        y / p,
-        math.sin(psi),
-        math.cos(psi),
-        v / vm,
-        omega / wm,
-        (ref[0] - x) / e,
-        (ref[1] - y) / e,
-        wrap_angle(ref[2] - psi) / math.pi,
-        (ref[3] - v) / vm,
-        (ref[4] - omega) / wm,
-    ]
-
-
-def _robot_preview(config, limits, s, ref, t, sample) -> list[float]:
-    x, y, psi, v, omega = s
-    c, sn = math.cos(psi), math.sin(psi)
-    e, d, vm, wm = config.error_scale, config.preview_scale, limits.v_max, limits.omega_max
-    ex, ey = ref[0] - x, ref[1] - y
-    values = [
-        (c * ex + sn * ey) / e,
-        (-sn * ex + c * ey) / e,
-        wrap_angle(ref[2] - psi) / math.pi,
-        v / vm,
-        omega / wm,
-        ref[3] / vm,
-        ref[4] / wm,
-    ]
-    for tau in config.preview_times:
-        xr, yr, psir = sample(t + tau)[:3]
-        dx, dy = xr - x, yr - y
-        heading = wrap_angle(psir - psi) / math.pi
-        values += [(c * dx + sn * dy) / d, (-sn * dx + c * dy) / d, heading]
-    return values
+            self._previous = (t, tuple(float(s) for s in estimate[:5]))
+        frame = single_frame(self.config, t, estimate, sample, prev_action, correction, truth)
+        return self.layout.values(frame)[0]

@@ -1,4 +1,4 @@
-"""The paper's tracking reward (paper 6.2, minus signs restored; spec section 4).
+"""The paper's tracking reward (paper 6.2, minus signs restored).
 
 With errors reference minus actual, ``e_x = x_r - x``, ``e_y = y_r - y`` (m, world frame),
 ``e_psi = wrap(psi_r - psi)`` (rad), ``e_v = v_r - v`` (m/s), the applied input
@@ -20,12 +20,17 @@ is computed by the simulator from the TRUE state (a training signal may be privi
 policy only ever sees the estimate). Leaving the path (see ``EnvConfig.max_distance``) ends
 the episode with ``-termination_penalty`` (ours, not the paper's: without it a negative
 per-step reward would make ending the episode early attractive).
+
+Every function here takes arrays with any leading shape (one robot: state (5,); N robots:
+state (N, 5)), so the single and the vector env pay the same reward by the same code.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from plant.angles import wrap_angle
 
@@ -85,51 +90,56 @@ class RewardConfig:
             raise ValueError("eps_s and eps_alpha must be > 0 m/s")
 
 
-def potential(config: RewardConfig, e_x: float, e_y: float) -> float:
-    """Shaping potential Phi = -k_shape ||(e_x, e_y)||."""
-    return -config.k_shape * math.hypot(e_x, e_y)
+def potential(config: RewardConfig, e_x, e_y):
+    """Shaping potential Phi = -k_shape ||(e_x, e_y)|| (e_x, e_y in m, any shape)."""
+    return -config.k_shape * np.hypot(e_x, e_y)
 
 
-def slip_penalty(config: RewardConfig, wheels) -> float:
-    """r_s from per-wheel speeds (:class:`plant.terrain.WheelSlip`), summed over 4 wheels."""
-    total = 0.0
-    for v_w, v_c, v_lat in zip(wheels.wheel_speed, wheels.contact_vx, wheels.lateral_slip):
-        total -= config.k_s * abs(v_w - v_c) / (max(abs(v_w), abs(v_c)) + config.eps_s)
-        total -= config.k_alpha * abs(v_lat) / max(abs(v_w), config.eps_alpha)
-    return total
+def slip_penalty(config: RewardConfig, wheels):
+    """r_s from per-wheel speeds (:class:`plant.terrain.WheelSlip`, fields (..., 4) m/s),
+    summed over the 4 wheels; shape (...)."""
+    v_w, v_c = np.asarray(wheels.wheel_speed), np.asarray(wheels.contact_vx)
+    v_lat = np.asarray(wheels.lateral_slip)
+    slip = config.k_s * np.abs(v_w - v_c) / (np.maximum(np.abs(v_w), np.abs(v_c)) + config.eps_s)
+    skid = config.k_alpha * np.abs(v_lat) / np.maximum(np.abs(v_w), config.eps_alpha)
+    return -(slip + skid).sum(axis=-1)
 
 
-def reward_terms(config: RewardConfig, state, ref, u, wheels, prev_potential: float) -> dict:
-    """Every reward term for one transition.
+def reward_terms(config: RewardConfig, state, ref, u, wheels, prev_potential) -> dict:
+    """Every reward term for one transition of each robot.
 
     Parameters
     ----------
-    state : sequence (5,)
+    state : array (..., 5)
         True state after the step [x, y, psi, v, omega].
-    ref : sequence (5,)
+    ref : array (..., 5)
         Reference [x_r, y_r, psi_r, v_r, omega_r] at the same time.
-    u : sequence (2,)
+    u : array (..., 2)
         Applied input (u_v m/s, u_omega rad/s).
     wheels : WheelSlip
-        Per-wheel slip after the step.
-    prev_potential : float
+        Per-wheel slip after the step, fields (..., 4).
+    prev_potential : array (...)
         Phi at the previous step.
 
     Returns
     -------
     dict
-        The six terms of :data:`TERMS`, ``"potential"`` (Phi now) and ``"reward"`` (their sum).
+        The six terms of :data:`TERMS`, ``"potential"`` (Phi now) and ``"reward"`` (their
+        sum), arrays of shape (...).
     """
     c = config
-    e_x, e_y = ref[0] - state[0], ref[1] - state[1]
-    e_psi, e_v = abs(wrap_angle(ref[2] - state[2])), abs(ref[3] - state[3])
+    state, ref, u = np.asarray(state, float), np.asarray(ref, float), np.asarray(u, float)
+    e_x, e_y = ref[..., 0] - state[..., 0], ref[..., 1] - state[..., 1]
+    e_psi = np.abs(wrap_angle(ref[..., 2] - state[..., 2]))
+    e_v = np.abs(ref[..., 3] - state[..., 3])
     phi = potential(c, e_x, e_y)
     terms = {
-        "r_p": math.exp(-c.k_x * abs(e_x) - c.k_y * abs(e_y)) - c.k_xy * math.hypot(e_x, e_y),
-        "r_psi": math.exp(-c.k_psi * e_psi) - c.k_psi * e_psi,
-        "r_v": math.exp(-c.k_v * e_v) - c.k_v * e_v,
-        "r_omega": -c.k_omega * abs(u[1]),
+        "r_p": np.exp(-c.k_x * np.abs(e_x) - c.k_y * np.abs(e_y)) - c.k_xy * np.hypot(e_x, e_y),
+        "r_psi": np.exp(-c.k_psi * e_psi) - c.k_psi * e_psi,
+        "r_v": np.exp(-c.k_v * e_v) - c.k_v * e_v,
+        "r_omega": -c.k_omega * np.abs(u[..., 1]),
         "r_s": slip_penalty(c, wheels),
         "r_shape": phi - prev_potential,
     }
-    return {**terms, "potential": phi, "reward": sum(terms.values())}
+    total = terms["r_p"] + terms["r_psi"] + terms["r_v"] + terms["r_omega"]
+    return {**terms, "potential": phi, "reward": total + terms["r_s"] + terms["r_shape"]}

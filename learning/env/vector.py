@@ -10,16 +10,16 @@
     obs, reward, terminated, truncated, info = envs.step(actions)   # actions (64, 2)
 
 Env k is :class:`learning.env.single.SSMRTrackingEnv` with its own random stream (seed ``s + k``
-for ``reset(seed=s)``), its own heading curriculum, episode conditions
-(:func:`learning.env.randomization.draw_episode_conditions`), reference and start state
-(:func:`learning.env.single.draw_reference`, :func:`learning.env.single.start_state`),
-drawn in the single env's order; the N robots are one :class:`plant.batch.BatchPlant`
-(robot k reproduces ``Plant`` to rounding, about 1e-12 per step: NumPy's vectorised
-cos/sin are not libm's).
-Observations and rewards are the single env's functions (:class:`ObservationBuilder`,
-:func:`privileged_terms`, :func:`reward_terms`) applied per robot in a Python loop: each
-robot has its own reference object, so the loop is what remains of the per-robot cost
-(``benchmarks/bench_vec_env.py`` measures it).
+for ``reset(seed=s)``) and its own heading curriculum; the N robots are one
+:class:`plant.batch.BatchPlant` (robot k reproduces ``Plant`` to rounding, about 1e-12 per
+step). A step runs the episode definition of :mod:`learning.env.episode` and the observation
+table of :mod:`learning.env.observations` on arrays of all N robots: the references
+(:class:`learning.env.episode.ReferenceTable`, preview included), the EKF correction (the
+nominal one-period prediction of every robot in one batched RK4), the privileged truth, the
+reward, termination and truncation, with no loop over robots. Only the resets of the robots
+whose episodes ended loop over those robots: each draws its next episode from its own
+generator by :func:`learning.env.episode.draw_episode`, so that env k's draws are the single
+env's, number for number.
 
 Autoreset is Gymnasium's ``AutoresetMode.SAME_STEP`` (as SB3's VecEnv): the step that ends
 env k's episode returns the first observation of its next episode, with the last one in
@@ -31,7 +31,6 @@ Gymnasium's ``RecordEpisodeStatistics`` reports them.
 
 from __future__ import annotations
 
-import math
 import time
 
 import gymnasium as gym
@@ -40,13 +39,21 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from learning.env.observations import ObservationBuilder, privileged_terms, reference_sampler
-from learning.env.randomization import EpisodeConditions, draw_episode_conditions, plant_config
+from learning.env.episode import (
+    EnvConfig,
+    ReferenceTable,
+    draw_episode,
+    model_terms,
+    outcome,
+    patch_fields,
+)
+from learning.env.observations import Frame, Truth, correction_terms, layout
+from learning.env.randomization import EpisodeConditions
 from learning.env.reward import TERMS, potential, reward_terms
-from learning.env.single import EnvConfig, draw_reference, start_state
 from plant.batch import BatchPlant
+from plant.dynamics import NO_SLIP, model_coefficients, rk4_step_rows
+from plant.ekf import EKFConfig
 from plant.params import ModelParams
-from plant.terrain import WheelSlip
 
 #: Per-env arrays of ``info`` after a step: the reward terms, the distance (m) and time (s).
 INFO_KEYS = (*TERMS, "potential", "reward", "distance", "t")
@@ -61,7 +68,7 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
     config : EnvConfig, optional
         Shared by every copy (each draws its own episodes from it).
     kernel : {"auto", "numpy", "numba"}
-        RK4 of the batched plant.
+        RK4 of the batched plant and of the EKF correction's prediction.
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}
@@ -69,74 +76,101 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
     def __init__(
         self, num_envs: int, config: EnvConfig | None = None, kernel: str = "auto", **_ignored
     ):
-        if not isinstance(num_envs, int) or num_envs < 1:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        self.num_envs = num_envs
+        self.num_envs = n = num_envs
         self.config = config or EnvConfig()
         self.render_mode = None
         self._base_plant = self.config.plant_config()
-        self._plants = BatchPlant(self._base_plant, n_robots=num_envs, kernel=kernel)
-        self._limits = ModelParams().limits
+        self._plants = BatchPlant(self._base_plant, n_robots=n, kernel=kernel)
+        nominal = ModelParams()
+        self._limits = nominal.limits
         self._u_scale = np.array([self._limits.v_max, self._limits.omega_max])
-        n = self.config.observation.size
-        self.single_observation_space = gym.spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
+        observation = self.config.observation
+        self._layout = layout(observation, self._limits)
+        self._preview_times = np.array(observation.preview_times)
+        size = observation.size
+        self.single_observation_space = gym.spaces.Box(-1.0, 1.0, shape=(size,), dtype=np.float32)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-        self.observation_space = batch_space(self.single_observation_space, num_envs)
-        self.action_space = batch_space(self.single_action_space, num_envs)
-        self._builders = [
-            ObservationBuilder(self.config.observation, self._limits) for _ in range(num_envs)
-        ]
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self.action_space = batch_space(self.single_action_space, n)
+        # the EKF correction's prediction: the nominal model, as ObservationBuilder's
+        self._nominal_coefficients = np.tile(np.array(model_coefficients(nominal.beta))[:, None], n)
+        self._nominal_x_c = np.full(n, nominal.x_c)
+        self._no_slip = np.tile(np.array(NO_SLIP, dtype=float)[:, None], n)
+        self._predict_substeps = EKFConfig().predict_substeps
         start = self.config.distribution.curriculum_start_episode
-        self.episode_index = np.full(num_envs, start, dtype=np.int64)
-        self._rngs = [seeding.np_random(None)[0] for _ in range(num_envs)]
-        self.conditions = [
-            EpisodeConditions(self._base_plant.terrain, ModelParams(), 1.0)
-        ] * num_envs
-        self.references: list = [None] * num_envs
-        self._samplers: list = [None] * num_envs
-        self._t0 = np.zeros(num_envs)
-        self._potential = np.zeros(num_envs)
-        self._prev_action = np.zeros((num_envs, 2))
-        self._return = np.zeros(num_envs)
-        self._length = np.zeros(num_envs, dtype=np.int64)
-        self._start_time = np.zeros(num_envs)
+        self.episode_index = np.full(n, start, dtype=np.int64)
+        self._rngs = [seeding.np_random(None)[0] for _ in range(n)]
+        self.conditions = [EpisodeConditions(self._base_plant.terrain, nominal, 1.0)] * n
+        self._references = ReferenceTable(n)
+        self._t0 = np.zeros(n)
+        self._potential = np.zeros(n)
+        self._prev_action = np.zeros((n, 2))
+        self._previous_estimate = np.zeros((n, 5))
+        self._has_previous = np.zeros(n, dtype=bool)
+        self._beta_ratio = np.zeros((n, 4))
+        self._noise_octaves = np.zeros(n)
+        self._patch_table = (None, None)  # (BatchPlant.patches, their fields)
+        self._return = np.zeros(n)
+        self._length = np.zeros(n, dtype=np.int64)
+        self._start_time = np.zeros(n)
         self.plant_step = None  # the last BatchStep
+
+    @property
+    def references(self) -> list:
+        """Each env's reference object (:class:`sim.references.Lemniscate` or ``Square``)."""
+        return self._references.references
 
     def reset(self, *, seed=None, options=None):
         """Restart every env (``seed`` s gives env k the seed s + k, or give N seeds)."""
+        every = np.ones(self.num_envs, dtype=bool)
         if seed is not None:
             seeds = [seed + k for k in range(self.num_envs)] if np.isscalar(seed) else seed
             if len(seeds) != self.num_envs:
                 raise ValueError(f"reset needs one seed or {self.num_envs}, got {len(seeds)}")
             self._rngs = [seeding.np_random(int(s))[0] for s in seeds]
             self.episode_index[:] = self.config.distribution.curriculum_start_episode
-        out = self._reset_envs(np.ones(self.num_envs, dtype=bool))
-        return self._observe(out, np.ones(self.num_envs, dtype=bool)), {}
+        out = self._reset_envs(every)
+        self.plant_step = out
+        return self._observe(out, np.flatnonzero(every)), {}
 
     def step(self, actions):
         """Apply actions (N, 2) in [-1, 1] for 0.1 s; SAME_STEP autoreset (module docstring)."""
-        actions = np.clip(np.asarray(actions, dtype=float).reshape(self.num_envs, 2), -1.0, 1.0)
+        actions = np.asarray(actions, dtype=float)
+        if actions.shape != (self.num_envs, 2):
+            raise ValueError(
+                f"actions must have shape ({self.num_envs}, 2) (one row per env), "
+                f"got shape {actions.shape}"
+            )
+        actions = np.clip(actions, -1.0, 1.0)
         out = self._plants.step(actions * self._u_scale)
-        info = self._rewards(out)
-        distance = info["distance"]
-        terminated = distance > self.config.max_distance
-        reward = info["reward"] - np.where(terminated, self.config.reward.termination_penalty, 0.0)
-        truncated = (out.t >= self.config.episode_length - 1e-9) & ~terminated
+        t = self._t0 + out.t
+        ref = self._references.state(t)
+        terms = reward_terms(self.config.reward, out.state, ref, out.u, out.wheels, self._potential)
+        self._potential = terms["potential"]
+        distance, terminated, truncated, reward = outcome(
+            self.config, out.state, ref, out.t, terms["reward"]
+        )
+        info = {**terms, "distance": distance, "t": out.t}
         self._prev_action = actions
-        obs = self._observe(out, np.ones(self.num_envs, dtype=bool))
+        self.plant_step = out
+        every = np.arange(self.num_envs)
+        obs = self._observe(out, every, ref)
         self._return += reward
         self._length += 1
         done = terminated | truncated
         if done.any():
             info = self._finish(info, obs, done)
             new = self._reset_envs(done)
-            obs[done] = self._observe(new, done)[done]
+            self.plant_step = new
+            obs[done] = self._observe(new, np.flatnonzero(done))
         return obs, reward, terminated, truncated, info
 
     def _finish(self, info: dict, obs: np.ndarray, done: np.ndarray) -> dict:
         """Add the final observations, final infos and episode statistics of ``done``."""
         final_obs = np.empty(self.num_envs, dtype=object)
-        for k in np.flatnonzero(done):
+        for k in np.flatnonzero(done):  # Gymnasium's format: an object array of rows
             final_obs[k] = obs[k].copy()
         now = time.perf_counter()
         episode = {
@@ -158,72 +192,79 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         }
 
     def _reset_envs(self, mask: np.ndarray):
-        """Draw new episodes for the envs in ``mask`` (the single env's draws, in its order)."""
+        """Draw new episodes for the envs in ``mask``: a loop over those envs, each drawing
+        from its own generator in the single env's order (:func:`draw_episode`)."""
         n = self.num_envs
         seeds, states = np.zeros(n, dtype=np.int64), np.zeros((n, 5))
         configs: list = [None] * n
-        base = self._base_plant
+        nominal = self._base_plant.params
         for k in np.flatnonzero(mask):
-            rng = self._rngs[k]
-            self.references[k], self._t0[k] = draw_reference(rng, self.config)
-            self._samplers[k] = reference_sampler(self.references[k])
-            self.conditions[k] = draw_episode_conditions(
-                rng, self.config.randomization, base.terrain, base.params
-            )
-            configs[k] = plant_config(self.conditions[k], base)
-            seeds[k] = int(rng.integers(2**31 - 1))
-            ref = self._samplers[k](self._t0[k])
-            states[k] = start_state(rng, self.config.distribution, ref, int(self.episode_index[k]))
-            self._builders[k].reset()
-            self._potential[k] = potential(
-                self.config.reward, ref[0] - states[k, 0], ref[1] - states[k, 1]
-            )
+            draw = draw_episode(self._rngs[k], self.config, self._base_plant, self.episode_index[k])
+            self._references.assign(k, draw.reference)
+            self._t0[k], self.conditions[k] = draw.t0, draw.conditions
+            configs[k], seeds[k], states[k] = draw.plant, draw.plant_seed, draw.start
+            self._beta_ratio[k], self._noise_octaves[k] = model_terms(draw.conditions, nominal)
         self.episode_index[mask] += 1
         self._prev_action[mask] = 0.0
+        self._has_previous[mask] = False
         self._start_time[mask] = time.perf_counter()
-        return self._plants.reset(seeds, states, mask=mask, configs=configs)
+        out = self._plants.reset(seeds, states, mask=mask, configs=configs)
+        ref = self._references.state(self._t0)
+        start_potential = potential(
+            self.config.reward, ref[:, 0] - out.state[:, 0], ref[:, 1] - out.state[:, 1]
+        )
+        self._potential = np.where(mask, start_potential, self._potential)
+        return out
 
-    def _rewards(self, out) -> dict:
-        """:func:`reward_terms` of each robot (a Python loop), as arrays of :data:`INFO_KEYS`."""
-        columns = {key: np.zeros(self.num_envs) for key in INFO_KEYS}
-        wheels = [np.asarray(f) for f in out.wheels]
-        reward_config = self.config.reward
-        for k in range(self.num_envs):
-            t = self._t0[k] + out.t[k]
-            ref = self._samplers[k](t)
-            state = out.state[k].tolist()
-            terms = reward_terms(
-                reward_config,
-                state,
-                ref,
-                out.u[k],
-                WheelSlip(*(w[k] for w in wheels)),
-                self._potential[k],
-            )
-            terms.update(distance=math.hypot(ref[0] - state[0], ref[1] - state[1]), t=out.t[k])
-            for key in INFO_KEYS:
-                columns[key][k] = terms[key]
-        self._potential[:] = columns["potential"]
-        return columns
-
-    def _observe(self, out, mask: np.ndarray) -> np.ndarray:
-        """Observations of the envs in ``mask`` (others zero): the single env's builders."""
-        self.plant_step = out
+    def _observe(self, out, rows: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
+        """Observations (len(rows), size) of the envs ``rows`` (indices) after ``out``;
+        ``ref`` (N, 5), the references at the step's time, when already sampled."""
         config = self.config.observation
-        obs = np.zeros((self.num_envs, config.size), dtype=np.float32)
-        for k in np.flatnonzero(mask):
-            t, sample = self._t0[k] + out.t[k], self._samplers[k]
-            obs[k] = self._builders[k](t, out.estimate[k], sample, self._prev_action[k])
-            if config.privileged_critic:
-                obs[k, config.actor_size :] = privileged_terms(
-                    config,
-                    self._limits,
-                    t,
-                    out.state[k],
-                    sample,
-                    self._plants.patches[out.patch[k]],
-                    self.conditions[k].params,
-                    self.conditions[k].sensor_noise_scale,
-                    nominal=self._base_plant.params,
-                )
-        return obs
+        t = self._t0[rows] + out.t[rows]
+        ref = self._references.state(self._t0 + out.t)[rows] if ref is None else ref[rows]
+        estimate = out.estimate[rows]
+        preview = None
+        if config.layout == "robot_preview":
+            times = np.zeros((self.num_envs, len(self._preview_times)))
+            times[rows] = t[:, None] + self._preview_times
+            preview = self._references.state(times)[rows, :, :3]
+        correction = self._correction(rows, estimate) if config.ekf_correction else None
+        truth = None
+        if config.privileged_critic:
+            truth = Truth(
+                out.state[rows],
+                self._ground(out.patch[rows]),
+                self._beta_ratio[rows],
+                self._noise_octaves[rows],
+            )
+        frame = Frame(estimate, ref, preview, self._prev_action[rows], correction, truth)
+        return self._layout.values(frame)
+
+    def _correction(self, rows: np.ndarray, estimate: np.ndarray) -> np.ndarray:
+        """The EKF correction of the envs ``rows``: each estimate against the nominal RK4
+        prediction from its previous estimate under the action applied since (zeros at an
+        episode's first step); remembers ``estimate`` for the next step."""
+        u = self._prev_action * self._u_scale
+        predicted = rk4_step_rows(
+            self._previous_estimate.T.copy(),
+            u.T.copy(),
+            self._nominal_coefficients,
+            self._nominal_x_c,
+            self._no_slip,
+            self._plants.dt,
+            self._predict_substeps,
+            self._plants.kernel,
+        ).T[rows]
+        correction = np.where(
+            self._has_previous[rows, None], correction_terms(predicted, estimate), 0.0
+        )
+        self._previous_estimate[rows] = estimate
+        self._has_previous[rows] = True
+        return correction
+
+    def _ground(self, patch: np.ndarray) -> np.ndarray:
+        """The fields of the patches ``patch`` (indices into the plant's patches), (M, 5)."""
+        patches = self._plants.patches
+        if self._patch_table[0] is not patches:
+            self._patch_table = (patches, patch_fields(patches))
+        return self._patch_table[1][patch]
