@@ -35,6 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 from learning.env.observations import ObservationConfig, reference_sampler
+from learning.env.ops import ops_of
 from learning.env.randomization import (
     PATCH_FIELDS,
     EpisodeConditions,
@@ -263,16 +264,18 @@ class ReferenceTable:
         self.square[k] = isinstance(reference, Square)
         self.references[k] = reference
 
-    def state(self, t: np.ndarray) -> np.ndarray:
-        """``[x_r, y_r, psi_r, v_r, omega_r]`` of robot k at ``t[k]``: ``t`` (N,) or (N, K)
-        (s); returns ``t.shape + (5,)``."""
+    def state(self, t: np.ndarray, rows=None) -> np.ndarray:
+        """``[x_r, y_r, psi_r, v_r, omega_r]`` of the robots ``rows`` (indices, default
+        all) at their times ``t``, (M,) or (M, K) (s); returns ``t.shape + (5,)``."""
         t = np.asarray(t, dtype=float)
-        if not self.square.any():
-            return self._lemniscate(t, slice(None))
+        rows = np.arange(len(self.square)) if rows is None else np.asarray(rows)
+        square = self.square[rows]
+        if not square.any():
+            return self._lemniscate(t, rows)
         out = np.empty(t.shape + (5,))
-        for rows, formula in ((~self.square, self._lemniscate), (self.square, self._square)):
-            if rows.any():
-                out[rows] = formula(t[rows], rows)
+        for subset, formula in ((~square, self._lemniscate), (square, self._square)):
+            if subset.any():
+                out[subset] = formula(t[subset], rows[subset])
         return out
 
     def _column(self, name: str, rows, t: np.ndarray) -> np.ndarray:
@@ -322,19 +325,18 @@ class ReferenceTable:
 
 
 def outcome(config: EnvConfig, state, ref, t, reward):
-    """The outcome rules after a step: ``(distance, terminated, truncated, penalised reward)``
-    of each robot (any leading shape: one robot, state (5,); N robots, state (N, 5)).
+    """The outcome rules after a step: ``(distance, terminated, truncated, penalised
+    reward)`` of one robot (floats) or of N (components: arrays (N,)).
 
     ``distance = ||(x_r - x, y_r - y)||`` (m, the true ``state`` against ``ref``);
     terminated where ``distance > max_distance``, which costs the reward's
     ``termination_penalty``; truncated where the episode time ``t`` (s) reached
     ``episode_length`` and not terminated.
     """
-    distance = np.hypot(ref[..., 0] - state[..., 0], ref[..., 1] - state[..., 1])
+    distance = ops_of(state[0]).hypot(ref[0] - state[0], ref[1] - state[1])
     terminated = distance > config.max_distance
-    truncated = (t >= config.episode_length - 1e-9) & ~terminated
-    penalised = reward - np.where(terminated, config.reward.termination_penalty, 0.0)
-    return distance, terminated, truncated, penalised
+    truncated = np.logical_and(t >= config.episode_length - 1e-9, np.logical_not(terminated))
+    return distance, terminated, truncated, reward - config.reward.termination_penalty * terminated
 
 
 def model_terms(conditions: EpisodeConditions, nominal: ModelParams) -> tuple[np.ndarray, float]:

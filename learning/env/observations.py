@@ -62,6 +62,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from learning.env.ops import ops_of
 from plant.angles import wrap_angle
 from plant.dynamics import rk4_step_scalar
 from plant.ekf import EKFConfig
@@ -156,115 +157,115 @@ def reference_sampler(reference):
 
 
 class Truth(NamedTuple):
-    """What only the simulator knows about N robots, for the privileged critic's entries.
+    """What only the simulator knows, for the privileged critic's entries; each field holds
+    components (floats for one robot, arrays (N,) for N robots).
 
-    state : (N, 5) the TRUE [x, y, psi, v, omega]. ground : (N, 5) the patch under each
-    robot, fields of :data:`learning.env.randomization.PATCH_FIELDS` (slip ratio, yaw slip,
-    drift m/s, rolling resistance m/s^2, unevenness m/s^2). beta_ratio : (N, 4) the true
-    b1, b2, b4, b6 over the nominal ones, minus 1. noise_octaves : (N,)
-    log2(sensor_noise_scale).
+    state : 5, the TRUE [x, y, psi, v, omega]. ground : 5, the patch under the robot, fields
+    of :data:`learning.env.randomization.PATCH_FIELDS` (slip ratio, yaw slip, drift m/s,
+    rolling resistance m/s^2, unevenness m/s^2). beta_ratio : 4, the true b1, b2, b4, b6
+    over the nominal ones, minus 1. noise_octaves : log2(sensor_noise_scale).
     """
 
-    state: np.ndarray
-    ground: np.ndarray
-    beta_ratio: np.ndarray
-    noise_octaves: np.ndarray
+    state: tuple
+    ground: tuple
+    beta_ratio: tuple
+    noise_octaves: object
 
 
 class Frame:
-    """The quantities of N robots at one step, from which every entry is read.
+    """The quantities of one robot (floats) or of N robots (arrays (N,)) at one step, from
+    which every entry is read.
 
     Parameters
     ----------
-    estimate : array (N, 5)
+    estimate : 5 components
         The EKF estimate [x, y, psi, v, omega] (m, m, rad, m/s, rad/s).
-    ref : array (N, 5)
+    ref : 5 components
         The reference [x_r, y_r, psi_r, v_r, omega_r] at the step's time.
-    preview : array (N, K, 3) or None
+    preview : K triples of components, or None
         ``(x_r, y_r, psi_r)`` at each preview time ``t + tau_k`` (robot_preview layout).
-    prev_action : array (N, 2)
+    prev_action : 2 components
         The previous normalised action (zeros after a reset).
-    correction : array (N, 5) or None
+    correction : 5 components, optional
         The EKF correction (:func:`correction_terms`), when the layout has it.
-    truth : Truth or None
+    truth : Truth, optional
         The privileged critic's inputs; None (a deployed agent) leaves those entries zero.
 
-    Derived quantities are computed once, on first use, for all N robots.
+    Derived quantities are computed once, on first use.
     """
 
     def __init__(self, estimate, ref, preview, prev_action, correction=None, truth=None):
         self.estimate, self.ref, self.preview = estimate, ref, preview
         self.prev_action, self.correction, self.truth = prev_action, correction, truth
-        self.n = len(estimate)
+        self.ops = ops_of(estimate[2])
 
     @functools.cached_property
-    def heading(self) -> tuple[np.ndarray, np.ndarray]:
-        """(cos psi, sin psi) of the estimate, (N,) each."""
-        psi = self.estimate[:, 2]
-        return np.cos(psi), np.sin(psi)
+    def heading(self) -> tuple:
+        """(cos psi, sin psi) of the estimate."""
+        psi = self.estimate[2]
+        return self.ops.cos(psi), self.ops.sin(psi)
 
     @functools.cached_property
-    def robot_error(self) -> tuple[np.ndarray, np.ndarray]:
+    def robot_error(self) -> tuple:
         """(e_s, e_n), m: ``(x_r - x, y_r - y)`` rotated into the estimate's frame."""
         c, s = self.heading
-        ex, ey = self.ref[:, 0] - self.estimate[:, 0], self.ref[:, 1] - self.estimate[:, 1]
+        ex, ey = self.ref[0] - self.estimate[0], self.ref[1] - self.estimate[1]
         return c * ex + s * ey, -s * ex + c * ey
 
     @functools.cached_property
-    def preview_offsets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(d_s, d_n, d_psi), (N, K) each: the previewed points in the estimate's frame (m)
-        and ``wrap_angle(psi_r(t + tau_k) - psi)`` (rad)."""
-        c, s = (a[:, None] for a in self.heading)
-        dx = self.preview[..., 0] - self.estimate[:, 0:1]
-        dy = self.preview[..., 1] - self.estimate[:, 1:2]
-        d_psi = wrap_angle(self.preview[..., 2] - self.estimate[:, 2:3])
-        return c * dx + s * dy, -s * dx + c * dy, d_psi
+    def preview_offsets(self) -> list[tuple]:
+        """(d_s, d_n, d_psi) of each preview time: the previewed point in the estimate's
+        frame (m) and ``wrap_angle(psi_r(t + tau_k) - psi)`` (rad)."""
+        c, s = self.heading
+        x, y, psi = self.estimate[:3]
+        offsets = []
+        for xr, yr, psir in self.preview:
+            dx, dy = xr - x, yr - y
+            offsets.append((c * dx + s * dy, -s * dx + c * dy, wrap_angle(psir - psi)))
+        return offsets
 
     @functools.cached_property
-    def privileged(self) -> np.ndarray:
+    def privileged(self) -> list:
         """:func:`privileged_terms` of ``ref`` and ``truth``; zeros without ``truth``."""
         if self.truth is None:
-            return np.zeros((self.n, PRIVILEGED_SIZE))
+            return [0.0 * self.estimate[0]] * PRIVILEGED_SIZE
         return privileged_terms(self.ref, self.truth)
 
 
-def privileged_terms(ref: np.ndarray, truth: Truth) -> np.ndarray:
-    """The critic-only quantities of N robots, (N, :data:`PRIVILEGED_SIZE`), unscaled.
+def privileged_terms(ref, truth: Truth) -> list:
+    """The :data:`PRIVILEGED_SIZE` critic-only quantities, unscaled (components).
 
     ``[e_s, e_n, e_psi, v_r - v, omega_r - omega]`` of the TRUE state against ``ref``
-    (N, 5) (robot frame, as the robot_preview layout: m, m, rad, m/s, rad/s), the ground
-    under the robot (slip ratio, yaw slip, drift m/s, c_roll m/s^2, unevenness m/s^2), the
-    true model ``[b1/b1n - 1, b2/b2n - 1, b4/b4n - 1, b6/b6n - 1]`` and
-    ``log2(sensor_noise_scale)``; :func:`layout` scales them.
+    (robot frame, as the robot_preview layout: m, m, rad, m/s, rad/s), the ground under the
+    robot (slip ratio, yaw slip, drift m/s, c_roll m/s^2, unevenness m/s^2), the true model
+    ``[b1/b1n - 1, b2/b2n - 1, b4/b4n - 1, b6/b6n - 1]`` and ``log2(sensor_noise_scale)``;
+    :func:`layout` scales them.
     """
-    state = truth.state
-    c, s = np.cos(state[:, 2]), np.sin(state[:, 2])
-    ex, ey = ref[:, 0] - state[:, 0], ref[:, 1] - state[:, 1]
-    return np.column_stack(
-        [
-            c * ex + s * ey,
-            -s * ex + c * ey,
-            wrap_angle(ref[:, 2] - state[:, 2]),
-            ref[:, 3] - state[:, 3],
-            ref[:, 4] - state[:, 4],
-            truth.ground,
-            truth.beta_ratio,
-            truth.noise_octaves,
-        ]
-    )
+    x, y, psi, v, omega = truth.state
+    ops = ops_of(psi)
+    c, s = ops.cos(psi), ops.sin(psi)
+    ex, ey = ref[0] - x, ref[1] - y
+    errors = [
+        c * ex + s * ey,
+        -s * ex + c * ey,
+        wrap_angle(ref[2] - psi),
+        ref[3] - v,
+        ref[4] - omega,
+    ]
+    return [*errors, *truth.ground, *truth.beta_ratio, truth.noise_octaves]
 
 
 class Entry(NamedTuple):
     """One observation entry: ``clip(quantity(frame) / scale, -1, 1)``.
 
-    name : str. scale : float, in ``unit``. unit : str. quantity : ``Frame -> (N,)`` array,
-    in ``unit``.
+    name : str. scale : float, in ``unit``. unit : str. quantity : ``Frame ->`` the
+    quantity in ``unit`` (a float, or an array (N,)).
     """
 
     name: str
     scale: float
     unit: str
-    quantity: Callable[[Frame], np.ndarray]
+    quantity: Callable[[Frame], object]
 
 
 class Layout:
@@ -275,32 +276,28 @@ class Layout:
         self.scales = np.array([entry.scale for entry in self.entries])
 
     def values(self, frame: Frame) -> np.ndarray:
-        """Observations (N, size), float32 in [-1, 1]: entry i is clip(q_i / scale_i)."""
-        q = np.column_stack([entry.quantity(frame) for entry in self.entries])
-        return np.clip((q / self.scales).astype(np.float32), -1.0, 1.0)
+        """The observation, float32 in [-1, 1], entry i = clip(q_i / scale_i, -1, 1):
+        (size,) for one robot, (N, size) for N."""
+        q = np.array([entry.quantity(frame) for entry in self.entries], dtype=float)
+        return np.clip((q.T / self.scales).astype(np.float32), -1.0, 1.0)
 
     def sidecar(self) -> list[dict]:
         """``{"name", "scale", "unit"}`` of each entry, in order (the ONNX sidecar's)."""
         return [{"name": e.name, "scale": float(e.scale), "unit": e.unit} for e in self.entries]
 
 
-def _column(array: str, index: int) -> Callable[[Frame], np.ndarray]:
-    """The quantity ``frame.<array>[:, index]``."""
-    return lambda frame: getattr(frame, array)[:, index]
-
-
-def _pick(quantity: str, index: int, k: int | None = None) -> Callable[[Frame], np.ndarray]:
-    """Item ``index`` of the tuple ``frame.<quantity>`` (column ``k`` of it if given)."""
-    if k is None:
+def _item(quantity: str, index: int, sub: int | None = None) -> Callable[[Frame], object]:
+    """The quantity ``frame.<quantity>[index]`` (``[index][sub]`` if ``sub`` is given)."""
+    if sub is None:
         return lambda frame: getattr(frame, quantity)[index]
-    return lambda frame: getattr(frame, quantity)[index][:, k]
+    return lambda frame: getattr(frame, quantity)[index][sub]
 
 
-def _world_error(i: int) -> Callable[[Frame], np.ndarray]:
+def _world_error(i: int) -> Callable[[Frame], object]:
     """Reference minus estimate of state component ``i`` (heading wrapped)."""
     if i == 2:
-        return lambda f: wrap_angle(f.ref[:, 2] - f.estimate[:, 2])
-    return lambda f: f.ref[:, i] - f.estimate[:, i]
+        return lambda f: wrap_angle(f.ref[2] - f.estimate[2])
+    return lambda f: f.ref[i] - f.estimate[i]
 
 
 @functools.lru_cache(maxsize=64)
@@ -314,12 +311,12 @@ def layout(config: ObservationConfig, limits: InputLimits) -> Layout:
     if config.layout == "paper":
         p = config.position_scale
         entries = [
-            Entry("x", p, "m", _column("estimate", 0)),
-            Entry("y", p, "m", _column("estimate", 1)),
-            Entry("sin_psi", 1.0, "1", _pick("heading", 1)),
-            Entry("cos_psi", 1.0, "1", _pick("heading", 0)),
-            Entry("v", vm, "m/s", _column("estimate", 3)),
-            Entry("omega", wm, "rad/s", _column("estimate", 4)),
+            Entry("x", p, "m", _item("estimate", 0)),
+            Entry("y", p, "m", _item("estimate", 1)),
+            Entry("sin_psi", 1.0, "1", _item("heading", 1)),
+            Entry("cos_psi", 1.0, "1", _item("heading", 0)),
+            Entry("v", vm, "m/s", _item("estimate", 3)),
+            Entry("omega", wm, "rad/s", _item("estimate", 4)),
             Entry("e_x", e, "m", _world_error(0)),
             Entry("e_y", e, "m", _world_error(1)),
             Entry("e_psi", math.pi, "rad", _world_error(2)),
@@ -329,34 +326,34 @@ def layout(config: ObservationConfig, limits: InputLimits) -> Layout:
     else:
         d = config.preview_scale
         entries = [
-            Entry("e_s", e, "m", _pick("robot_error", 0)),
-            Entry("e_n", e, "m", _pick("robot_error", 1)),
+            Entry("e_s", e, "m", _item("robot_error", 0)),
+            Entry("e_n", e, "m", _item("robot_error", 1)),
             Entry("e_psi", math.pi, "rad", _world_error(2)),
-            Entry("v", vm, "m/s", _column("estimate", 3)),
-            Entry("omega", wm, "rad/s", _column("estimate", 4)),
-            Entry("v_r", vm, "m/s", _column("ref", 3)),
-            Entry("omega_r", wm, "rad/s", _column("ref", 4)),
+            Entry("v", vm, "m/s", _item("estimate", 3)),
+            Entry("omega", wm, "rad/s", _item("estimate", 4)),
+            Entry("v_r", vm, "m/s", _item("ref", 3)),
+            Entry("omega_r", wm, "rad/s", _item("ref", 4)),
         ]
         for k, tau in enumerate(config.preview_times):
             entries += [
-                Entry(f"d_s@{tau:g}s", d, "m", _pick("preview_offsets", 0, k)),
-                Entry(f"d_n@{tau:g}s", d, "m", _pick("preview_offsets", 1, k)),
-                Entry(f"d_psi@{tau:g}s", math.pi, "rad", _pick("preview_offsets", 2, k)),
+                Entry(f"d_s@{tau:g}s", d, "m", _item("preview_offsets", k, 0)),
+                Entry(f"d_n@{tau:g}s", d, "m", _item("preview_offsets", k, 1)),
+                Entry(f"d_psi@{tau:g}s", math.pi, "rad", _item("preview_offsets", k, 2)),
             ]
         entries += [
-            Entry("a_v_prev", 1.0, "1", _column("prev_action", 0)),
-            Entry("a_omega_prev", 1.0, "1", _column("prev_action", 1)),
+            Entry("a_v_prev", 1.0, "1", _item("prev_action", 0)),
+            Entry("a_omega_prev", 1.0, "1", _item("prev_action", 1)),
         ]
     if config.ekf_correction:
         names = ("c_s", "c_n", "c_psi", "c_v", "c_omega")
         units = ("m", "m", "rad", "m/s", "rad/s")
         entries += [
-            Entry(name, scale, unit, _column("correction", j))
+            Entry(name, scale, unit, _item("correction", j))
             for j, (name, scale, unit) in enumerate(zip(names, config.correction_scale, units))
         ]
     if config.privileged_critic:
         entries += [
-            Entry(f"privileged_{name}", scale, unit, _column("privileged", j))
+            Entry(f"privileged_{name}", scale, unit, _item("privileged", j))
             for j, (name, scale, unit) in enumerate(_privileged_rows(config, limits))
         ]
     return Layout(entries)
@@ -402,6 +399,7 @@ def build_observation(
     sample,
     prev_action,
     correction=None,
+    truth: Truth | None = None,
 ) -> np.ndarray:
     """The observation at time ``t`` (s) of one robot with ``estimate`` [x, y, psi, v, omega].
 
@@ -420,72 +418,63 @@ def build_observation(
     correction : sequence of 5 floats, optional
         The EKF correction (m, m, rad, m/s, rad/s, see :func:`ekf_correction`); required
         when ``config.ekf_correction`` (:class:`ObservationBuilder` computes it).
+    truth : Truth, optional
+        The simulator's truth for the privileged entries (zero without it).
 
     Returns
     -------
-    ndarray (config.size,), float32, in [-1, 1]; the privileged entries, if any, are zero.
+    ndarray (config.size,), float32, in [-1, 1].
     """
-    return layout(config, limits).values(
-        single_frame(config, t, estimate, sample, prev_action, correction)
-    )[0]
-
-
-def single_frame(
-    config: ObservationConfig, t, estimate, sample, prev_action, correction=None, truth=None
-) -> Frame:
-    """The :class:`Frame` of one robot (a batch of one), the reference read by ``sample``
-    at ``t`` and at the preview times; arguments as :func:`build_observation`."""
     if config.ekf_correction and correction is None:
         raise ValueError(
             "this observation has ekf_correction terms, which need the previous estimate: "
             "build it with learning.env.observations.ObservationBuilder"
         )
-    ref = np.array([sample(t)], dtype=float)
     preview = None
     if config.layout == "robot_preview":
-        preview = np.array([[sample(t + tau)[:3] for tau in config.preview_times]], dtype=float)
-    return Frame(
-        np.array([estimate[:5]], dtype=float),
-        ref,
+        preview = [sample(t + tau)[:3] for tau in config.preview_times]
+    frame = Frame(
+        tuple(map(float, estimate[:5])),
+        sample(t),
         preview,
-        np.array([prev_action[:2]], dtype=float),
-        None if correction is None else np.array([correction], dtype=float),
+        (float(prev_action[0]), float(prev_action[1])),
+        None if correction is None else tuple(map(float, correction)),
         truth,
     )
+    return layout(config, limits).values(frame)
 
 
-def correction_terms(predicted: np.ndarray, estimate: np.ndarray) -> np.ndarray:
-    """The EKF correction of N robots, (N, 5): ``d = estimate - predicted`` with the position
-    part rotated by the predicted heading, ``(cos p_psi d_x + sin p_psi d_y,
-    -sin p_psi d_x + cos p_psi d_y, wrap_angle(d_psi), d_v, d_omega)`` (m, m, rad, m/s,
-    rad/s); ``predicted`` and ``estimate`` (N, 5)."""
-    dx, dy = estimate[:, 0] - predicted[:, 0], estimate[:, 1] - predicted[:, 1]
-    c, s = np.cos(predicted[:, 2]), np.sin(predicted[:, 2])
-    return np.column_stack(
-        [
-            c * dx + s * dy,
-            -s * dx + c * dy,
-            wrap_angle(estimate[:, 2] - predicted[:, 2]),
-            estimate[:, 3] - predicted[:, 3],
-            estimate[:, 4] - predicted[:, 4],
-        ]
-    )
+def correction_terms(predicted, estimate) -> list:
+    """The EKF correction (5 components): ``d = estimate - predicted`` with the position part
+    rotated by the predicted heading, ``(cos p_psi d_x + sin p_psi d_y, -sin p_psi d_x +
+    cos p_psi d_y, wrap_angle(d_psi), d_v, d_omega)`` (m, m, rad, m/s, rad/s); ``predicted``
+    and ``estimate`` 5 components each."""
+    dx, dy = estimate[0] - predicted[0], estimate[1] - predicted[1]
+    ops = ops_of(predicted[2])
+    c, s = ops.cos(predicted[2]), ops.sin(predicted[2])
+    return [
+        c * dx + s * dy,
+        -s * dx + c * dy,
+        wrap_angle(estimate[2] - predicted[2]),
+        estimate[3] - predicted[3],
+        estimate[4] - predicted[4],
+    ]
 
 
 def ekf_correction(previous, estimate, u, dt: float, params: ModelParams, substeps: int):
     """How far the estimate moved from the nominal one-period prediction, robot frame.
 
     ``p = RK4(previous, u; params, dt, substeps)`` (no slip); returns
-    :func:`correction_terms` of ``p`` and ``estimate``, (5,) in m, m, rad, m/s, rad/s.
+    :func:`correction_terms` of ``p`` and ``estimate``: 5 floats, m, m, rad, m/s, rad/s.
     """
     p = rk4_step_scalar(
         tuple(previous[:5]), (float(u[0]), float(u[1])), params, dt=dt, substeps=substeps
     )
-    return correction_terms(np.array([p]), np.array([estimate[:5]], dtype=float))[0]
+    return tuple(correction_terms(p, tuple(map(float, estimate[:5]))))
 
 
 class ObservationBuilder:
-    """The observation of one robot, with the memory the ``ekf_correction`` terms need.
+    """:func:`build_observation` with the memory the ``ekf_correction`` terms need.
 
     One per episode stream: ``reset()`` at the episode start, then one call per control
     step with the newest estimate and the action applied since the previous call.
@@ -512,7 +501,6 @@ class ObservationBuilder:
         self.limits = limits or InputLimits()
         self.nominal = nominal or ModelParams()
         self.predict_substeps = predict_substeps or EKFConfig().predict_substeps
-        self.layout = layout(config, self.limits)
         self._u_scale = (self.limits.v_max, self.limits.omega_max)
         self._previous: tuple[float, tuple] | None = None
 
@@ -521,9 +509,9 @@ class ObservationBuilder:
         self._previous = None
 
     def __call__(self, t: float, estimate, sample, prev_action, truth=None) -> np.ndarray:
-        """The observation (size,) at ``t`` (s); ``prev_action`` is the action applied since
-        the previous call (zeros after a reset); ``truth`` (a :class:`Truth` of one robot)
-        fills the privileged entries. Other arguments as :func:`build_observation`."""
+        """The observation at ``t`` (s); ``prev_action`` is the action applied since the
+        previous call (zeros after a reset); ``truth`` fills the privileged entries. Other
+        arguments as :func:`build_observation`."""
         correction = None
         if self.config.ekf_correction:
             correction = (0.0,) * CORRECTION_SIZE
@@ -536,6 +524,7 @@ class ObservationBuilder:
                 correction = ekf_correction(
                     previous, estimate, u, t - t_prev, self.nominal, self.predict_substeps
                 )
-            self._previous = (t, tuple(float(s) for s in estimate[:5]))
-        frame = single_frame(self.config, t, estimate, sample, prev_action, correction, truth)
-        return self.layout.values(frame)[0]
+            self._previous = (t, tuple(float(e) for e in estimate[:5]))
+        return build_observation(
+            self.config, self.limits, t, estimate, sample, prev_action, correction, truth
+        )

@@ -21,8 +21,9 @@ policy only ever sees the estimate). Leaving the path (see ``EnvConfig.max_dista
 the episode with ``-termination_penalty`` (ours, not the paper's: without it a negative
 per-step reward would make ending the episode early attractive).
 
-Every function here takes arrays with any leading shape (one robot: state (5,); N robots:
-state (N, 5)), so the single and the vector env pay the same reward by the same code.
+Every function here takes components (``state[0]`` is x: a float for one robot, an array
+(N,) for N robots; see :mod:`learning.env.ops`), so the single and the vector env pay the
+same reward by the same code.
 """
 
 from __future__ import annotations
@@ -30,8 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
+from learning.env.ops import ops_of
 from plant.angles import wrap_angle
 
 TERMS = ("r_p", "r_psi", "r_v", "r_omega", "r_s", "r_shape")
@@ -91,55 +91,55 @@ class RewardConfig:
 
 
 def potential(config: RewardConfig, e_x, e_y):
-    """Shaping potential Phi = -k_shape ||(e_x, e_y)|| (e_x, e_y in m, any shape)."""
-    return -config.k_shape * np.hypot(e_x, e_y)
+    """Shaping potential Phi = -k_shape ||(e_x, e_y)|| (m; floats or arrays (N,))."""
+    return -config.k_shape * ops_of(e_x).hypot(e_x, e_y)
 
 
 def slip_penalty(config: RewardConfig, wheels):
-    """r_s from per-wheel speeds (:class:`plant.terrain.WheelSlip`, fields (..., 4) m/s),
-    summed over the 4 wheels; shape (...)."""
-    v_w, v_c = np.asarray(wheels.wheel_speed), np.asarray(wheels.contact_vx)
-    v_lat = np.asarray(wheels.lateral_slip)
-    slip = config.k_s * np.abs(v_w - v_c) / (np.maximum(np.abs(v_w), np.abs(v_c)) + config.eps_s)
-    skid = config.k_alpha * np.abs(v_lat) / np.maximum(np.abs(v_w), config.eps_alpha)
-    return -(slip + skid).sum(axis=-1)
+    """r_s from per-wheel speeds (:class:`plant.terrain.WheelSlip`, each field 4 components,
+    front-left to rear-right: floats, or arrays (N,) as rows of a (4, N) array), summed
+    over the 4 wheels."""
+    maximum = ops_of(wheels.wheel_speed[0]).maximum
+    total = 0.0
+    for v_w, v_c, v_lat in zip(wheels.wheel_speed, wheels.contact_vx, wheels.lateral_slip):
+        total -= config.k_s * abs(v_w - v_c) / (maximum(abs(v_w), abs(v_c)) + config.eps_s)
+        total -= config.k_alpha * abs(v_lat) / maximum(abs(v_w), config.eps_alpha)
+    return total
 
 
 def reward_terms(config: RewardConfig, state, ref, u, wheels, prev_potential) -> dict:
-    """Every reward term for one transition of each robot.
+    """Every reward term for one transition (of one robot, or of N in components).
 
     Parameters
     ----------
-    state : array (..., 5)
+    state : 5 components
         True state after the step [x, y, psi, v, omega].
-    ref : array (..., 5)
+    ref : 5 components
         Reference [x_r, y_r, psi_r, v_r, omega_r] at the same time.
-    u : array (..., 2)
+    u : 2 components
         Applied input (u_v m/s, u_omega rad/s).
     wheels : WheelSlip
-        Per-wheel slip after the step, fields (..., 4).
-    prev_potential : array (...)
+        Per-wheel slip after the step (:func:`slip_penalty`).
+    prev_potential : float or array (N,)
         Phi at the previous step.
 
     Returns
     -------
     dict
         The six terms of :data:`TERMS`, ``"potential"`` (Phi now) and ``"reward"`` (their
-        sum), arrays of shape (...).
+        sum): floats, or arrays (N,).
     """
     c = config
-    state, ref, u = np.asarray(state, float), np.asarray(ref, float), np.asarray(u, float)
-    e_x, e_y = ref[..., 0] - state[..., 0], ref[..., 1] - state[..., 1]
-    e_psi = np.abs(wrap_angle(ref[..., 2] - state[..., 2]))
-    e_v = np.abs(ref[..., 3] - state[..., 3])
+    ops = ops_of(state[0])
+    e_x, e_y = ref[0] - state[0], ref[1] - state[1]
+    e_psi, e_v = abs(wrap_angle(ref[2] - state[2])), abs(ref[3] - state[3])
     phi = potential(c, e_x, e_y)
     terms = {
-        "r_p": np.exp(-c.k_x * np.abs(e_x) - c.k_y * np.abs(e_y)) - c.k_xy * np.hypot(e_x, e_y),
-        "r_psi": np.exp(-c.k_psi * e_psi) - c.k_psi * e_psi,
-        "r_v": np.exp(-c.k_v * e_v) - c.k_v * e_v,
-        "r_omega": -c.k_omega * np.abs(u[..., 1]),
+        "r_p": ops.exp(-c.k_x * abs(e_x) - c.k_y * abs(e_y)) - c.k_xy * ops.hypot(e_x, e_y),
+        "r_psi": ops.exp(-c.k_psi * e_psi) - c.k_psi * e_psi,
+        "r_v": ops.exp(-c.k_v * e_v) - c.k_v * e_v,
+        "r_omega": -c.k_omega * abs(u[1]),
         "r_s": slip_penalty(c, wheels),
         "r_shape": phi - prev_potential,
     }
-    total = terms["r_p"] + terms["r_psi"] + terms["r_v"] + terms["r_omega"]
-    return {**terms, "potential": phi, "reward": total + terms["r_s"] + terms["r_shape"]}
+    return {**terms, "potential": phi, "reward": sum(terms.values())}

@@ -35,6 +35,7 @@ from learning.env.randomization import EpisodeConditions
 from learning.env.reward import potential, reward_terms
 from plant.interface import Plant
 from plant.params import ModelParams
+from plant.terrain import WheelSlip
 
 __all__ = ["EnvConfig", "SSMRTrackingEnv", "TrainingDistribution"]
 
@@ -85,15 +86,16 @@ class SSMRTrackingEnv(gym.Env):
         """Apply one normalised action for 0.1 s; returns the Gymnasium 5-tuple."""
         action = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
         out = self._plant.step(action * self._u_scale)
-        ref = np.array(self._sample(self._t0 + out.t))
-        terms = reward_terms(self.config.reward, out.state, ref, out.u, out.wheels, self._potential)
-        self._potential = terms["potential"]
+        ref = self._sample(self._t0 + out.t)
+        state = out.state.tolist()
+        wheels = WheelSlip(*(field.tolist() for field in out.wheels))
+        info = reward_terms(self.config.reward, state, ref, out.u.tolist(), wheels, self._potential)
+        self._potential = info["potential"]
         distance, terminated, truncated, reward = outcome(
-            self.config, out.state, ref, out.t, terms["reward"]
+            self.config, state, ref, out.t, info["reward"]
         )
         self._prev_action = action
-        info = {key: float(value) for key, value in terms.items()}
-        info.update(distance=float(distance), t=out.t)
+        info.update(distance=distance, t=out.t)
         return self._observe(out), float(reward), bool(terminated), bool(truncated), info
 
     @property
@@ -106,8 +108,7 @@ class SSMRTrackingEnv(gym.Env):
         truth = None
         if self.config.observation.privileged_critic:
             ratios, octaves = self._model_terms
-            truth = Truth(
-                out.state[None], patch_fields([out.patch]), ratios[None], np.array([octaves])
-            )
+            ground = patch_fields([out.patch])[0]
+            truth = Truth(out.state.tolist(), ground.tolist(), ratios.tolist(), octaves)
         t = self._t0 + out.t
         return self._observation(t, out.estimate, self._sample, self._prev_action, truth)

@@ -54,6 +54,7 @@ from plant.batch import BatchPlant
 from plant.dynamics import NO_SLIP, model_coefficients, rk4_step_rows
 from plant.ekf import EKFConfig
 from plant.params import ModelParams
+from plant.terrain import WheelSlip
 
 #: Per-env arrays of ``info`` after a step: the reward terms, the distance (m) and time (s).
 INFO_KEYS = (*TERMS, "potential", "reward", "distance", "t")
@@ -88,7 +89,9 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         self._u_scale = np.array([self._limits.v_max, self._limits.omega_max])
         observation = self.config.observation
         self._layout = layout(observation, self._limits)
-        self._preview_times = np.array(observation.preview_times)
+        self._preview = observation.layout == "robot_preview"
+        # the step's time (offset 0) and, for the robot_preview layout, the preview times
+        self._offsets = np.array([0.0, *(observation.preview_times if self._preview else ())])
         size = observation.size
         self.single_observation_space = gym.spaces.Box(-1.0, 1.0, shape=(size,), dtype=np.float32)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -133,30 +136,32 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
             self.episode_index[:] = self.config.distribution.curriculum_start_episode
         out = self._reset_envs(every)
         self.plant_step = out
-        return self._observe(out, np.flatnonzero(every)), {}
+        rows = np.arange(self.num_envs)
+        return self._observe(out, rows, *self._reference(rows, self._t0)), {}
 
     def step(self, actions):
         """Apply actions (N, 2) in [-1, 1] for 0.1 s; SAME_STEP autoreset (module docstring)."""
         actions = np.asarray(actions, dtype=float)
         if actions.shape != (self.num_envs, 2):
             raise ValueError(
-                f"actions must have shape ({self.num_envs}, 2) (one row per env), "
+                f"actions must have shape ({self.num_envs}, 2), one row per env; "
                 f"got shape {actions.shape}"
             )
         actions = np.clip(actions, -1.0, 1.0)
         out = self._plants.step(actions * self._u_scale)
-        t = self._t0 + out.t
-        ref = self._references.state(t)
-        terms = reward_terms(self.config.reward, out.state, ref, out.u, out.wheels, self._potential)
+        every = np.arange(self.num_envs)
+        ref, preview = self._reference(every, self._t0 + out.t)
+        state = out.state.T
+        wheels = WheelSlip(*(field.T for field in out.wheels))
+        terms = reward_terms(self.config.reward, state, ref, out.u.T, wheels, self._potential)
         self._potential = terms["potential"]
         distance, terminated, truncated, reward = outcome(
-            self.config, out.state, ref, out.t, terms["reward"]
+            self.config, state, ref, out.t, terms["reward"]
         )
         info = {**terms, "distance": distance, "t": out.t}
         self._prev_action = actions
         self.plant_step = out
-        every = np.arange(self.num_envs)
-        obs = self._observe(out, every, ref)
+        obs = self._observe(out, every, ref, preview)
         self._return += reward
         self._length += 1
         done = terminated | truncated
@@ -164,7 +169,8 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
             info = self._finish(info, obs, done)
             new = self._reset_envs(done)
             self.plant_step = new
-            obs[done] = self._observe(new, np.flatnonzero(done))
+            rows = np.flatnonzero(done)
+            obs[rows] = self._observe(new, rows, *self._reference(rows, self._t0[rows]))
         return obs, reward, terminated, truncated, info
 
     def _finish(self, info: dict, obs: np.ndarray, done: np.ndarray) -> dict:
@@ -198,7 +204,8 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         seeds, states = np.zeros(n, dtype=np.int64), np.zeros((n, 5))
         configs: list = [None] * n
         nominal = self._base_plant.params
-        for k in np.flatnonzero(mask):
+        rows = np.flatnonzero(mask)
+        for k in rows:
             draw = draw_episode(self._rngs[k], self.config, self._base_plant, self.episode_index[k])
             self._references.assign(k, draw.reference)
             self._t0[k], self.conditions[k] = draw.t0, draw.conditions
@@ -209,56 +216,59 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         self._has_previous[mask] = False
         self._start_time[mask] = time.perf_counter()
         out = self._plants.reset(seeds, states, mask=mask, configs=configs)
-        ref = self._references.state(self._t0)
-        start_potential = potential(
-            self.config.reward, ref[:, 0] - out.state[:, 0], ref[:, 1] - out.state[:, 1]
+        ref = self._references.state(self._t0[rows], rows)
+        start = out.state[rows]
+        self._potential[rows] = potential(
+            self.config.reward, ref[:, 0] - start[:, 0], ref[:, 1] - start[:, 1]
         )
-        self._potential = np.where(mask, start_potential, self._potential)
         return out
 
-    def _observe(self, out, rows: np.ndarray, ref: np.ndarray | None = None) -> np.ndarray:
-        """Observations (len(rows), size) of the envs ``rows`` (indices) after ``out``;
-        ``ref`` (N, 5), the references at the step's time, when already sampled."""
+    def _reference(self, rows: np.ndarray, t: np.ndarray) -> tuple:
+        """The references of the envs ``rows`` at their times ``t`` (s), and at the preview
+        times after them (robot_preview layout, else None), as components, in one call."""
+        states = self._references.state(t[:, None] + self._offsets, rows)
+        ref = states[:, 0].T
+        if not self._preview:
+            return ref, None
+        return ref, [states[:, k, :3].T for k in range(1, len(self._offsets))]
+
+    def _observe(self, out, rows: np.ndarray, ref, preview) -> np.ndarray:
+        """Observations (len(rows), size) of the envs ``rows`` (indices) after ``out``, with
+        their references ``ref`` and ``preview`` (:meth:`_reference`)."""
         config = self.config.observation
-        t = self._t0[rows] + out.t[rows]
-        ref = self._references.state(self._t0 + out.t)[rows] if ref is None else ref[rows]
-        estimate = out.estimate[rows]
-        preview = None
-        if config.layout == "robot_preview":
-            times = np.zeros((self.num_envs, len(self._preview_times)))
-            times[rows] = t[:, None] + self._preview_times
-            preview = self._references.state(times)[rows, :, :3]
+        estimate = out.estimate[rows].T
         correction = self._correction(rows, estimate) if config.ekf_correction else None
         truth = None
         if config.privileged_critic:
             truth = Truth(
-                out.state[rows],
-                self._ground(out.patch[rows]),
-                self._beta_ratio[rows],
+                out.state[rows].T,
+                self._ground(out.patch[rows]).T,
+                self._beta_ratio[rows].T,
                 self._noise_octaves[rows],
             )
-        frame = Frame(estimate, ref, preview, self._prev_action[rows], correction, truth)
+        prev_action = self._prev_action[rows].T
+        frame = Frame(estimate, ref, preview, prev_action, correction, truth)
         return self._layout.values(frame)
 
-    def _correction(self, rows: np.ndarray, estimate: np.ndarray) -> np.ndarray:
-        """The EKF correction of the envs ``rows``: each estimate against the nominal RK4
-        prediction from its previous estimate under the action applied since (zeros at an
-        episode's first step); remembers ``estimate`` for the next step."""
-        u = self._prev_action * self._u_scale
+    def _correction(self, rows: np.ndarray, estimate: np.ndarray) -> list:
+        """The EKF correction of the envs ``rows`` (components): each estimate (5, M)
+        against the nominal RK4 prediction from its previous estimate under the action
+        applied since (zeros at an episode's first step); remembers the estimate."""
+        m = len(rows)
+        u = (self._prev_action[rows] * self._u_scale).T.copy()
         predicted = rk4_step_rows(
-            self._previous_estimate.T.copy(),
-            u.T.copy(),
-            self._nominal_coefficients,
-            self._nominal_x_c,
-            self._no_slip,
+            self._previous_estimate[rows].T.copy(),
+            u,
+            np.ascontiguousarray(self._nominal_coefficients[:, :m]),
+            self._nominal_x_c[:m],
+            np.ascontiguousarray(self._no_slip[:, :m]),
             self._plants.dt,
             self._predict_substeps,
             self._plants.kernel,
-        ).T[rows]
-        correction = np.where(
-            self._has_previous[rows, None], correction_terms(predicted, estimate), 0.0
         )
-        self._previous_estimate[rows] = estimate
+        started = self._has_previous[rows]
+        correction = [np.where(started, c, 0.0) for c in correction_terms(predicted, estimate)]
+        self._previous_estimate[rows] = estimate.T
         self._has_previous[rows] = True
         return correction
 

@@ -1,0 +1,38 @@
+"""The few math functions the episode, observation and reward formulas call, for one robot
+(Python floats, :mod:`math`) or for N robots (arrays (N,), NumPy).
+
+The formulas of :mod:`learning.env.episode`, :mod:`learning.env.observations` and
+:mod:`learning.env.reward` are written once over *components* (``state[0]`` is x: a float
+for one robot, an array (N,) for N robots) and pick their functions by :func:`ops_of`, so
+the single env and a deployed agent run them on floats (fast, and bit for bit what they
+always computed) and the vector env on arrays. On this toolkit's NumPy builds ``np.cos``,
+``np.sin`` and ``np.exp`` return libm's values, so the two agree to the last bit but for
+``hypot`` (1 ulp at most).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+
+class Ops(NamedTuple):
+    """cos, sin, exp, hypot and the elementwise maximum of two values."""
+
+    cos: Callable
+    sin: Callable
+    exp: Callable
+    hypot: Callable
+    maximum: Callable
+
+
+FLOATS = Ops(math.cos, math.sin, math.exp, math.hypot, max)
+ARRAYS = Ops(np.cos, np.sin, np.exp, np.hypot, np.maximum)
+
+
+def ops_of(value) -> Ops:
+    """:data:`FLOATS` for a float (NumPy's float64 included), else :data:`ARRAYS`."""
+    return FLOATS if isinstance(value, float) else ARRAYS
