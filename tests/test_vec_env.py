@@ -13,12 +13,14 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 
 import learning  # noqa: F401  (registers SSMRTracking-v0)
+from learning.env.episode import ReferenceTable
 from learning.env.observations import ObservationConfig
 from learning.env.randomization import resolve
 from learning.env.sb3_vec import BatchedVecEnv
 from learning.env.single import EnvConfig, SSMRTrackingEnv
 from learning.env.vector import SSMRTrackingVectorEnv
 from learning.training.train import main
+from sim.references import Lemniscate, Square, WaypointPath
 
 #: 10-s episodes (100 steps), randomized conditions (the ground switching within the
 #: episode), both observation options.
@@ -72,13 +74,23 @@ def test_bad_num_envs_is_refused():
         SSMRTrackingVectorEnv(0)
 
 
-def test_env_k_reproduces_the_single_env_seeded_alike_across_autoresets():
-    """Env k with reset(seed=s) is the single env with reset(seed=s + k), then reset() after
-    each episode: the same references, conditions, curriculum and numbers to rounding
-    (the batched plant's vectorised cos/sin differ from libm's in the last bits)."""
-    n, steps, seed = 3, 230, 7  # 100-step episodes: two autoresets per env at least
-    envs = SSMRTrackingVectorEnv(n, CONFIG)
-    singles = [SSMRTrackingEnv(CONFIG) for _ in range(n)]
+@pytest.mark.parametrize("shape", [(2, 3), (3,), (6,), (3, 2, 1), (1, 2)])
+def test_actions_not_of_shape_n_by_2_are_refused_with_both_shapes(shape):
+    """(2, N) used to be regrouped into (N, 2), handing robots each other's commands."""
+    envs = SSMRTrackingVectorEnv(3, CONFIG)
+    envs.reset(seed=0)
+    with pytest.raises(ValueError) as error:
+        envs.step(np.zeros(shape))
+    message = str(error.value)
+    assert "shape (3, 2)" in message and f"got shape {shape}" in message
+    assert envs.plant_step.t.tolist() == [0.0, 0.0, 0.0]  # nothing was stepped
+
+
+def _assert_env_k_is_the_single_env(config, n: int, steps: int, seed: int) -> int:
+    """Step a vector env and n single envs (reset(seed + k), then reset() after each
+    episode) with the same actions; returns the number of episodes that ended."""
+    envs = SSMRTrackingVectorEnv(n, config)
+    singles = [SSMRTrackingEnv(config) for _ in range(n)]
     obs, _ = envs.reset(seed=seed)
     single_obs = [env.reset(seed=seed + k)[0] for k, env in enumerate(singles)]
     np.testing.assert_allclose(obs, single_obs, rtol=0, atol=1e-6)
@@ -96,7 +108,77 @@ def test_env_k_reproduces_the_single_env_seeded_alike_across_autoresets():
                 o, _ = env.reset()
                 assert env.episode_index == envs.episode_index[k]
             np.testing.assert_allclose(obs[k], o, rtol=0, atol=1e-6)
-    assert ends >= 2 * n
+    return ends
+
+
+def test_env_k_reproduces_the_single_env_seeded_alike_across_autoresets():
+    """Env k with reset(seed=s) is the single env with reset(seed=s + k), then reset() after
+    each episode: the same references, conditions, curriculum and numbers to rounding
+    (the batched plant's vectorised cos/sin differ from libm's in the last bits)."""
+    n = 3  # 100-step episodes: two autoresets per env at least
+    assert _assert_env_k_is_the_single_env(CONFIG, n, steps=230, seed=7) >= 2 * n
+
+
+def test_env_k_reproduces_the_single_env_on_squares_with_the_paper_layout():
+    """Half the episodes on squares (the reference table's other formula), world-frame
+    observations and the EKF correction."""
+    config = dataclasses.replace(
+        CONFIG,
+        distribution=dataclasses.replace(CONFIG.distribution, rectangle_fraction=0.5),
+        observation=ObservationConfig(layout="paper", ekf_correction=True),
+    )
+    envs = SSMRTrackingVectorEnv(4, config)
+    envs.reset(seed=1)
+    assert {type(r).__name__ for r in envs.references} == {"Square", "Lemniscate"}
+    assert _assert_env_k_is_the_single_env(config, 4, steps=120, seed=1) >= 4
+
+
+def test_a_step_runs_the_observation_and_reward_code_once_for_all_robots(monkeypatch):
+    """No per-robot Python loop on the step path: one Frame and one reward_terms call per
+    step at N = 2 and at N = 64 alike; episode draws only for the robots whose episode ended."""
+    import learning.env.vector as vector
+
+    calls = {"Frame": 0, "reward_terms": 0, "draw_episode": 0}
+
+    def counted(name, function):
+        def wrapper(*args, **kwargs):
+            calls[name] += 1
+            return function(*args, **kwargs)
+
+        return wrapper
+
+    for name in calls:
+        monkeypatch.setattr(vector, name, counted(name, getattr(vector, name)))
+    for n in (2, 64):
+        envs = SSMRTrackingVectorEnv(n, CONFIG)
+        envs.reset(seed=0)
+        assert calls["draw_episode"] == n
+        for key in calls:
+            calls[key] = 0
+        for _ in range(20):  # standing still: nothing ends within 2 s
+            _, _, terminated, truncated, _ = envs.step(np.zeros((n, 2)))
+            assert not (terminated | truncated).any()
+        assert calls == {"Frame": 20, "reward_terms": 20, "draw_episode": 0}
+
+
+def test_the_reference_table_is_each_robots_own_reference():
+    """Lemniscates and squares side by side, at times before the start, along the way and
+    after the end, against each reference's own scalar formula."""
+    rng = np.random.default_rng(0)
+    references = [
+        Lemniscate.randomised(rng, duration=60.0) if k % 2 else Square(4.0, 0.5, 1, (1.0, -1.0))
+        for k in range(6)
+    ]
+    table = ReferenceTable(6)
+    for k, reference in enumerate(references):
+        table.assign(k, reference)
+    t = rng.uniform(-5.0, 70.0, (6, 9))
+    expected = [[ref.state_scalar(float(tk)) for tk in row] for ref, row in zip(references, t)]
+    np.testing.assert_allclose(table.state(t), expected, rtol=0, atol=1e-12)
+    rows = np.array([4, 1])
+    np.testing.assert_allclose(table.state(t[rows, 0], rows), np.array(expected)[rows, 0])
+    with pytest.raises(ValueError, match="Lemniscate or a Square"):
+        table.assign(0, WaypointPath([[0, 0], [1, 0]], speed=0.5))
 
 
 def test_same_seed_same_rollout_and_other_seed_another():

@@ -283,17 +283,19 @@ class ReferenceTable:
         return self._params[name][rows].reshape((-1,) + (1,) * (t.ndim - 1))
 
     def _lemniscate(self, t: np.ndarray, rows) -> np.ndarray:
-        """:meth:`sim.references.Lemniscate.state` with per-robot a, f, centre, duration."""
+        """:meth:`sim.references.Lemniscate.state_scalar` with per-robot a, f, centre and
+        duration (its formulas, written with sin s and cos s only)."""
         a, f, duration = (self._column(name, rows, t) for name in ("a", "f", "duration"))
         s = f * np.minimum(t, duration)
-        dx, dy = -a * f * np.sin(s), a * f * np.cos(2.0 * s)
-        ddx, ddy = -a * f * f * np.cos(s), -2.0 * a * f * f * np.sin(2.0 * s)
-        v2 = dx**2 + dy**2
+        sin_s, cos_s = np.sin(s), np.cos(s)
+        dx, dy = -a * f * sin_s, a * f * (1.0 - 2.0 * sin_s * sin_s)
+        ddx, ddy = -a * f * f * cos_s, -4.0 * a * f * f * sin_s * cos_s
+        v2 = dx * dx + dy * dy
         moving = t <= duration
         return np.stack(
             [
-                self._column("cx", rows, t) + a * np.cos(s),
-                self._column("cy", rows, t) + 0.5 * a * np.sin(2.0 * s),
+                self._column("cx", rows, t) + a * cos_s,
+                self._column("cy", rows, t) + a * sin_s * cos_s,
                 0.5 * np.pi + np.arctan2(-dx, dy),
                 np.where(moving, np.sqrt(v2), 0.0),
                 np.where(moving, (dx * ddy - dy * ddx) / v2, 0.0),

@@ -191,7 +191,10 @@ class Frame:
     truth : Truth, optional
         The privileged critic's inputs; None (a deployed agent) leaves those entries zero.
 
-    Derived quantities are computed once, on first use.
+    The derived quantities (``heading``, ``robot_error``, ``preview_offsets``,
+    ``privileged``) are computed on first use, by the method of that name with a leading
+    underscore, and then kept as plain attributes (``functools.cached_property`` takes a
+    lock per read, a tenth of a one-robot observation's time).
     """
 
     def __init__(self, estimate, ref, preview, prev_action, correction=None, truth=None):
@@ -199,21 +202,26 @@ class Frame:
         self.prev_action, self.correction, self.truth = prev_action, correction, truth
         self.ops = ops_of(estimate[2])
 
-    @functools.cached_property
-    def heading(self) -> tuple:
+    def __getattr__(self, name: str):
+        derive = getattr(type(self), f"_{name}", None) if not name.startswith("_") else None
+        if derive is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        value = derive(self)
+        setattr(self, name, value)
+        return value
+
+    def _heading(self) -> tuple:
         """(cos psi, sin psi) of the estimate."""
         psi = self.estimate[2]
         return self.ops.cos(psi), self.ops.sin(psi)
 
-    @functools.cached_property
-    def robot_error(self) -> tuple:
+    def _robot_error(self) -> tuple:
         """(e_s, e_n), m: ``(x_r - x, y_r - y)`` rotated into the estimate's frame."""
         c, s = self.heading
         ex, ey = self.ref[0] - self.estimate[0], self.ref[1] - self.estimate[1]
         return c * ex + s * ey, -s * ex + c * ey
 
-    @functools.cached_property
-    def preview_offsets(self) -> list[tuple]:
+    def _preview_offsets(self) -> list[tuple]:
         """(d_s, d_n, d_psi) of each preview time: the previewed point in the estimate's
         frame (m) and ``wrap_angle(psi_r(t + tau_k) - psi)`` (rad)."""
         c, s = self.heading
@@ -224,8 +232,7 @@ class Frame:
             offsets.append((c * dx + s * dy, -s * dx + c * dy, wrap_angle(psir - psi)))
         return offsets
 
-    @functools.cached_property
-    def privileged(self) -> list:
+    def _privileged(self) -> list:
         """:func:`privileged_terms` of ``ref`` and ``truth``; zeros without ``truth``."""
         if self.truth is None:
             return [0.0 * self.estimate[0]] * PRIVILEGED_SIZE
@@ -279,7 +286,8 @@ class Layout:
         """The observation, float32 in [-1, 1], entry i = clip(q_i / scale_i, -1, 1):
         (size,) for one robot, (N, size) for N."""
         q = np.array([entry.quantity(frame) for entry in self.entries], dtype=float)
-        return np.clip((q.T / self.scales).astype(np.float32), -1.0, 1.0)
+        scaled = (q.T / self.scales).astype(np.float32, order="C")
+        return np.minimum(np.maximum(scaled, -1.0, out=scaled), 1.0, out=scaled)
 
     def sidecar(self) -> list[dict]:
         """``{"name", "scale", "unit"}`` of each entry, in order (the ONNX sidecar's)."""
@@ -434,7 +442,7 @@ def build_observation(
     if config.layout == "robot_preview":
         preview = [sample(t + tau)[:3] for tau in config.preview_times]
     frame = Frame(
-        tuple(map(float, estimate[:5])),
+        np.asarray(estimate[:5], dtype=float).tolist(),
         sample(t),
         preview,
         (float(prev_action[0]), float(prev_action[1])),
