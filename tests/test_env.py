@@ -14,6 +14,7 @@ import pytest
 import learning
 from controllers.base import ControllerInput
 from learning.deploy.controller import LearnedController
+from learning.env.episode import outcome
 from learning.env.observations import ObservationConfig, build_observation
 from learning.env.reward import TERMS, RewardConfig, reward_terms
 from learning.env.single import EnvConfig, SSMRTrackingEnv, TrainingDistribution
@@ -226,3 +227,42 @@ def test_bad_configs_are_rejected():
         RewardConfig(k_psi=-1.0)
     with pytest.raises(ValueError):
         replace(TrainingDistribution(), rectangle_fraction=2.0)
+
+
+# --- the same code for one robot and for N ------------------------------------------------
+
+
+def test_reward_terms_of_n_robots_at_once_are_each_robots_terms():
+    rng = np.random.default_rng(2)
+    n = 7
+    state = rng.normal(0.0, 1.0, (n, 5))
+    ref = state + rng.normal(0.0, 0.5, (n, 5))
+    u = rng.uniform(-1.0, 1.0, (n, 2))
+    wheels = [
+        wheel_slip(s[3], s[4], SlipPatch(slip_ratio=i, lateral_drift=0.02), GEOMETRY, 0.15)
+        for s, i in zip(state, rng.uniform(0.0, 0.3, n))
+    ]
+    by_wheel = type(wheels[0])(*(np.array(field).T for field in zip(*wheels)))
+    prev = rng.normal(-1.0, 0.5, n)
+    batch = reward_terms(GAINS, state.T, ref.T, u.T, by_wheel, prev)
+    for k in range(n):
+        one = reward_terms(GAINS, state[k].tolist(), ref[k].tolist(), u[k], wheels[k], prev[k])
+        for key, value in one.items():
+            assert batch[key][k] == pytest.approx(value, abs=1e-12)
+
+
+def test_outcome_rules_on_hand_made_distances_and_times():
+    config = EnvConfig(episode_length=2.0, max_distance=1.5)
+    ref = np.zeros((5, 4))
+    state = np.zeros((5, 4))
+    state[0] = [1.5, 1.2, 1.0, 0.3]  # with y: distances 1.5 (not beyond), 2.0, 1.0 and 0.5
+    state[1] = [0.0, 1.6, 0.0, 0.4]
+    t = np.array([0.5, 2.0, 2.0, 1.9])
+    reward = np.array([1.0, 1.0, 1.0, 1.0])
+    distance, terminated, truncated, penalised = outcome(config, state, ref, t, reward)
+    np.testing.assert_allclose(distance, [1.5, 2.0, 1.0, 0.5], rtol=1e-15)
+    np.testing.assert_array_equal(terminated, [False, True, False, False])
+    np.testing.assert_array_equal(truncated, [False, False, True, False])  # ended ones are not
+    np.testing.assert_array_equal(penalised, [1.0, 1.0 - GAINS.termination_penalty, 1.0, 1.0])
+    one = outcome(config, state[:, 1].tolist(), ref[:, 1].tolist(), 2.0, 1.0)
+    assert one == (2.0, True, False, 1.0 - GAINS.termination_penalty)

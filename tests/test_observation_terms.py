@@ -12,10 +12,14 @@ from controllers.base import ControllerInput
 from learning.deploy.controller import LearnedController
 from learning.env.observations import (
     CORRECTION_SIZE,
+    Frame,
     ObservationBuilder,
     ObservationConfig,
+    Truth,
     build_observation,
     ekf_correction,
+    layout,
+    observation_entries,
     reference_sampler,
 )
 from learning.env.single import EnvConfig, SSMRTrackingEnv, TrainingDistribution
@@ -131,3 +135,89 @@ def test_adapter_builds_the_env_observation_bit_for_bit(layout):
         seen = np.array(model.seen[-15:])[:, : observation.actor_size]
         np.testing.assert_array_equal(seen, np.array(env_obs[:15])[:, : observation.actor_size])
         assert np.any(seen[1:, observation.actor_size - CORRECTION_SIZE :] != 0.0)
+
+
+# --- one table, one robot or N ----------------------------------------------------------------
+
+
+def _random_frames(config: ObservationConfig, n: int, seed: int = 0):
+    """N robots' quantities as arrays (N,), and robot k's the same as floats."""
+    rng = np.random.default_rng(seed)
+    estimate = rng.normal(0.0, 1.0, (n, 5)) * [3, 3, 4, 0.5, 1]
+    ref = estimate + rng.normal(0.0, 0.8, (n, 5))
+    preview = ref[:, None, :3] + rng.normal(0.0, 1.5, (n, len(config.preview_times), 3))
+    action = rng.uniform(-1, 1, (n, 2))
+    correction = rng.normal(0.0, 0.05, (n, 5))
+    truth = Truth(
+        tuple(estimate.T + rng.normal(0.0, 0.3, (5, n))),
+        tuple(rng.uniform(0.0, 0.3, (5, n))),
+        tuple(rng.uniform(-0.2, 0.2, (4, n))),
+        rng.uniform(-1.0, 1.0, n),
+    )
+    arrays = Frame(
+        estimate.T,
+        ref.T,
+        [p.T for p in np.moveaxis(preview, 1, 0)],
+        action.T,
+        correction.T,
+        truth,
+    )
+    floats = [
+        Frame(
+            estimate[k].tolist(),
+            ref[k].tolist(),
+            [p.tolist() for p in preview[k]],
+            action[k].tolist(),
+            correction[k].tolist(),
+            Truth(*(tuple(float(c[k]) for c in field) for field in truth[:3]), truth[3][k]),
+        )
+        for k in range(n)
+    ]
+    return arrays, floats
+
+
+@pytest.mark.parametrize("layout_name", ["robot_preview", "paper"])
+def test_the_table_gives_n_robots_at_once_what_it_gives_each_robot(layout_name):
+    """The array path (vector env) against the float path (single env, deployed agent)."""
+    config = ObservationConfig(layout=layout_name, ekf_correction=True, privileged_critic=True)
+    table = layout(config, InputLimits())
+    arrays, floats = _random_frames(config, 9)
+    batch = table.values(arrays)
+    assert batch.shape == (9, config.size) and batch.dtype == np.float32
+    assert batch.flags["C_CONTIGUOUS"]
+    np.testing.assert_allclose(batch, [table.values(f) for f in floats], rtol=0, atol=1e-6)
+    assert np.any(np.abs(batch) == 1.0) and np.any(np.abs(batch) < 1.0)  # clipping happens
+
+
+def test_each_entry_is_its_named_quantity_over_its_scale_tails_included():
+    """Closed form for the correction and privileged tails: the true robot at the estimate
+    heading along +x, so the true robot-frame errors are world-frame ones."""
+    config = ObservationConfig(preview_times=(1.0,), ekf_correction=True, privileged_critic=True)
+    limits = InputLimits()
+    ref = (0.3, -0.2, 0.4, 0.5, -0.6)
+    correction = (0.01, -0.02, 0.005, 0.03, -0.04)
+    truth = Truth(
+        (0.0, 0.0, 0.0, 0.2, 0.1), (0.1, 0.2, 0.03, 0.4, 0.25), (0.1, -0.2, 0.05, 0.0), 0.5
+    )
+    obs = build_observation(
+        config, limits, 0.0, [0, 0, 0, 0.2, 0.1], lambda t: ref, [0.1, 0.2], correction, truth
+    )
+    quantity = {
+        "c_s": 0.01, "c_n": -0.02, "c_psi": 0.005, "c_v": 0.03, "c_omega": -0.04,
+        "privileged_true_e_s": 0.3, "privileged_true_e_n": -0.2, "privileged_true_e_psi": 0.4,
+        "privileged_true_e_v": 0.3, "privileged_true_e_omega": -0.7,
+        "privileged_slip_ratio": 0.1, "privileged_yaw_slip": 0.2,
+        "privileged_lateral_drift": 0.03, "privileged_rolling_resistance": 0.4,
+        "privileged_unevenness": 0.25, "privileged_b1_ratio": 0.1, "privileged_b2_ratio": -0.2,
+        "privileged_b4_ratio": 0.05, "privileged_b6_ratio": 0.0, "privileged_noise_octaves": 0.5,
+    }  # fmt: skip
+    entries = observation_entries(config, limits)
+    tail = entries[config.actor_size - CORRECTION_SIZE :]
+    assert [e["name"] for e in tail] == list(quantity)
+    expected = [np.clip(quantity[e["name"]] / e["scale"], -1, 1) for e in tail]
+    np.testing.assert_allclose(obs[config.actor_size - CORRECTION_SIZE :], expected, atol=1e-7)
+    deployed = build_observation(
+        config, limits, 0.0, [0, 0, 0, 0.2, 0.1], lambda t: ref, [0.1, 0.2], correction
+    )
+    np.testing.assert_array_equal(deployed[config.actor_size :], 0.0)
+    np.testing.assert_array_equal(deployed[: config.actor_size], obs[: config.actor_size])
