@@ -56,13 +56,13 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
-from learning.env.ops import ops_of
+from learning.env.ops import FLOATS, ops_of
 from plant.angles import wrap_angle
 from plant.dynamics import rk4_step_scalar
 from plant.ekf import EKFConfig
@@ -173,8 +173,8 @@ class Truth(NamedTuple):
 
 
 class Frame:
-    """The quantities of one robot (floats) or of N robots (arrays (N,)) at one step, from
-    which every entry is read.
+    """The quantities of one robot (floats) or of N robots (arrays (N,)) at one step; its
+    methods are the *sources* the table's entries read (each returns a sequence).
 
     Parameters
     ----------
@@ -190,52 +190,65 @@ class Frame:
         The EKF correction (:func:`correction_terms`), when the layout has it.
     truth : Truth, optional
         The privileged critic's inputs; None (a deployed agent) leaves those entries zero.
-
-    The derived quantities (``heading``, ``robot_error``, ``preview_offsets``,
-    ``privileged``) are computed on first use, by the method of that name with a leading
-    underscore, and then kept as plain attributes (``functools.cached_property`` takes a
-    lock per read, a tenth of a one-robot observation's time).
     """
 
     def __init__(self, estimate, ref, preview, prev_action, correction=None, truth=None):
         self.estimate, self.ref, self.preview = estimate, ref, preview
         self.prev_action, self.correction, self.truth = prev_action, correction, truth
         self.ops = ops_of(estimate[2])
+        self._heading = None
 
-    def __getattr__(self, name: str):
-        derive = getattr(type(self), f"_{name}", None) if not name.startswith("_") else None
-        if derive is None:
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        value = derive(self)
-        setattr(self, name, value)
-        return value
+    def state(self) -> tuple:
+        """[x, y, psi, v, omega] of the estimate."""
+        return self.estimate
 
-    def _heading(self) -> tuple:
-        """(cos psi, sin psi) of the estimate."""
-        psi = self.estimate[2]
-        return self.ops.cos(psi), self.ops.sin(psi)
+    def reference(self) -> tuple:
+        """[x_r, y_r, psi_r, v_r, omega_r] at the step's time."""
+        return self.ref
 
-    def _robot_error(self) -> tuple:
+    def action(self) -> tuple:
+        """The previous normalised action (a_v, a_omega)."""
+        return self.prev_action
+
+    def ekf_correction(self) -> tuple:
+        """The EKF correction (c_s, c_n, c_psi, c_v, c_omega)."""
+        return self.correction
+
+    def heading(self) -> tuple:
+        """(cos psi, sin psi) of the estimate (computed once)."""
+        if self._heading is None:
+            psi = self.estimate[2]
+            self._heading = (self.ops.cos(psi), self.ops.sin(psi))
+        return self._heading
+
+    def world_error(self) -> list:
+        """Reference minus estimate, [e_x, e_y, e_psi, e_v, e_omega] (e_psi wrapped)."""
+        ref, est = self.ref, self.estimate
+        errors = [r - e for r, e in zip(ref, est)]
+        errors[2] = wrap_angle(ref[2] - est[2])
+        return errors
+
+    def robot_error(self) -> tuple:
         """(e_s, e_n), m: ``(x_r - x, y_r - y)`` rotated into the estimate's frame."""
-        c, s = self.heading
+        c, s = self.heading()
         ex, ey = self.ref[0] - self.estimate[0], self.ref[1] - self.estimate[1]
         return c * ex + s * ey, -s * ex + c * ey
 
-    def _preview_offsets(self) -> list[tuple]:
-        """(d_s, d_n, d_psi) of each preview time: the previewed point in the estimate's
-        frame (m) and ``wrap_angle(psi_r(t + tau_k) - psi)`` (rad)."""
-        c, s = self.heading
+    def preview_offsets(self) -> list:
+        """(d_s, d_n, d_psi) of each preview time in turn, flat (3 K): the previewed point
+        in the estimate's frame (m) and ``wrap_angle(psi_r(t + tau_k) - psi)`` (rad)."""
+        c, s = self.heading()
         x, y, psi = self.estimate[:3]
         offsets = []
         for xr, yr, psir in self.preview:
             dx, dy = xr - x, yr - y
-            offsets.append((c * dx + s * dy, -s * dx + c * dy, wrap_angle(psir - psi)))
+            offsets += [c * dx + s * dy, -s * dx + c * dy, wrap_angle(psir - psi)]
         return offsets
 
-    def _privileged(self) -> list:
+    def privileged(self) -> list:
         """:func:`privileged_terms` of ``ref`` and ``truth``; zeros without ``truth``."""
         if self.truth is None:
-            return [0.0 * self.estimate[0]] * PRIVILEGED_SIZE
+            return [0.0 * self.estimate[0]] * PRIVILEGED_SIZE  # zeros shaped like x
         return privileged_terms(self.ref, self.truth)
 
 
@@ -263,49 +276,54 @@ def privileged_terms(ref, truth: Truth) -> list:
 
 
 class Entry(NamedTuple):
-    """One observation entry: ``clip(quantity(frame) / scale, -1, 1)``.
+    """One observation entry: ``clip(source(frame)[index] / scale, -1, 1)``.
 
-    name : str. scale : float, in ``unit``. unit : str. quantity : ``Frame ->`` the
-    quantity in ``unit`` (a float, or an array (N,)).
+    name : str. scale : float, in ``unit``. unit : str. source : a :class:`Frame` method
+    (``Frame.robot_error``, ...) whose item ``index`` is the quantity, in ``unit``.
     """
 
     name: str
     scale: float
     unit: str
-    quantity: Callable[[Frame], object]
+    source: Callable[[Frame], Sequence]
+    index: int
 
 
 class Layout:
-    """The table of :class:`Entry` of one :class:`ObservationConfig`; see :func:`layout`."""
+    """The table of :class:`Entry` of one :class:`ObservationConfig`; see :func:`layout`.
+
+    Consecutive entries of one source are read from one call of it.
+    """
 
     def __init__(self, entries: list[Entry]):
         self.entries = tuple(entries)
         self.scales = np.array([entry.scale for entry in self.entries])
+        self._scale_list = self.scales.tolist()
+        self._reads: list[tuple[Callable, list[int]]] = []
+        for entry in self.entries:
+            if self._reads and self._reads[-1][0] is entry.source:
+                self._reads[-1][1].append(entry.index)
+            else:
+                self._reads.append((entry.source, [entry.index]))
 
     def values(self, frame: Frame) -> np.ndarray:
         """The observation, float32 in [-1, 1], entry i = clip(q_i / scale_i, -1, 1):
         (size,) for one robot, (N, size) for N."""
-        q = np.array([entry.quantity(frame) for entry in self.entries], dtype=float)
-        scaled = (q.T / self.scales).astype(np.float32, order="C")
-        return np.minimum(np.maximum(scaled, -1.0, out=scaled), 1.0, out=scaled)
+        q = []
+        for source, indices in self._reads:
+            quantities = source(frame)
+            q += [quantities[i] for i in indices]
+        if frame.ops is FLOATS:
+            # one robot: float arithmetic beats NumPy's call overhead; clipping before the
+            # float32 cast gives the same numbers (the cast keeps +-1 and the order)
+            scaled = [min(max(v / s, -1.0), 1.0) for v, s in zip(q, self._scale_list)]
+            return np.array(scaled, dtype=np.float32)
+        scaled = (np.array(q).T / self.scales).astype(np.float32, order="C")
+        return np.clip(scaled, -1.0, 1.0, out=scaled)
 
     def sidecar(self) -> list[dict]:
         """``{"name", "scale", "unit"}`` of each entry, in order (the ONNX sidecar's)."""
         return [{"name": e.name, "scale": float(e.scale), "unit": e.unit} for e in self.entries]
-
-
-def _item(quantity: str, index: int, sub: int | None = None) -> Callable[[Frame], object]:
-    """The quantity ``frame.<quantity>[index]`` (``[index][sub]`` if ``sub`` is given)."""
-    if sub is None:
-        return lambda frame: getattr(frame, quantity)[index]
-    return lambda frame: getattr(frame, quantity)[index][sub]
-
-
-def _world_error(i: int) -> Callable[[Frame], object]:
-    """Reference minus estimate of state component ``i`` (heading wrapped)."""
-    if i == 2:
-        return lambda f: wrap_angle(f.ref[2] - f.estimate[2])
-    return lambda f: f.ref[i] - f.estimate[i]
 
 
 @functools.lru_cache(maxsize=64)
@@ -319,49 +337,49 @@ def layout(config: ObservationConfig, limits: InputLimits) -> Layout:
     if config.layout == "paper":
         p = config.position_scale
         entries = [
-            Entry("x", p, "m", _item("estimate", 0)),
-            Entry("y", p, "m", _item("estimate", 1)),
-            Entry("sin_psi", 1.0, "1", _item("heading", 1)),
-            Entry("cos_psi", 1.0, "1", _item("heading", 0)),
-            Entry("v", vm, "m/s", _item("estimate", 3)),
-            Entry("omega", wm, "rad/s", _item("estimate", 4)),
-            Entry("e_x", e, "m", _world_error(0)),
-            Entry("e_y", e, "m", _world_error(1)),
-            Entry("e_psi", math.pi, "rad", _world_error(2)),
-            Entry("e_v", vm, "m/s", _world_error(3)),
-            Entry("e_omega", wm, "rad/s", _world_error(4)),
+            Entry("x", p, "m", Frame.state, 0),
+            Entry("y", p, "m", Frame.state, 1),
+            Entry("sin_psi", 1.0, "1", Frame.heading, 1),
+            Entry("cos_psi", 1.0, "1", Frame.heading, 0),
+            Entry("v", vm, "m/s", Frame.state, 3),
+            Entry("omega", wm, "rad/s", Frame.state, 4),
+            Entry("e_x", e, "m", Frame.world_error, 0),
+            Entry("e_y", e, "m", Frame.world_error, 1),
+            Entry("e_psi", math.pi, "rad", Frame.world_error, 2),
+            Entry("e_v", vm, "m/s", Frame.world_error, 3),
+            Entry("e_omega", wm, "rad/s", Frame.world_error, 4),
         ]
     else:
         d = config.preview_scale
         entries = [
-            Entry("e_s", e, "m", _item("robot_error", 0)),
-            Entry("e_n", e, "m", _item("robot_error", 1)),
-            Entry("e_psi", math.pi, "rad", _world_error(2)),
-            Entry("v", vm, "m/s", _item("estimate", 3)),
-            Entry("omega", wm, "rad/s", _item("estimate", 4)),
-            Entry("v_r", vm, "m/s", _item("ref", 3)),
-            Entry("omega_r", wm, "rad/s", _item("ref", 4)),
+            Entry("e_s", e, "m", Frame.robot_error, 0),
+            Entry("e_n", e, "m", Frame.robot_error, 1),
+            Entry("e_psi", math.pi, "rad", Frame.world_error, 2),
+            Entry("v", vm, "m/s", Frame.state, 3),
+            Entry("omega", wm, "rad/s", Frame.state, 4),
+            Entry("v_r", vm, "m/s", Frame.reference, 3),
+            Entry("omega_r", wm, "rad/s", Frame.reference, 4),
         ]
         for k, tau in enumerate(config.preview_times):
             entries += [
-                Entry(f"d_s@{tau:g}s", d, "m", _item("preview_offsets", k, 0)),
-                Entry(f"d_n@{tau:g}s", d, "m", _item("preview_offsets", k, 1)),
-                Entry(f"d_psi@{tau:g}s", math.pi, "rad", _item("preview_offsets", k, 2)),
+                Entry(f"d_s@{tau:g}s", d, "m", Frame.preview_offsets, 3 * k),
+                Entry(f"d_n@{tau:g}s", d, "m", Frame.preview_offsets, 3 * k + 1),
+                Entry(f"d_psi@{tau:g}s", math.pi, "rad", Frame.preview_offsets, 3 * k + 2),
             ]
         entries += [
-            Entry("a_v_prev", 1.0, "1", _item("prev_action", 0)),
-            Entry("a_omega_prev", 1.0, "1", _item("prev_action", 1)),
+            Entry("a_v_prev", 1.0, "1", Frame.action, 0),
+            Entry("a_omega_prev", 1.0, "1", Frame.action, 1),
         ]
     if config.ekf_correction:
         names = ("c_s", "c_n", "c_psi", "c_v", "c_omega")
         units = ("m", "m", "rad", "m/s", "rad/s")
         entries += [
-            Entry(name, scale, unit, _item("correction", j))
+            Entry(name, scale, unit, Frame.ekf_correction, j)
             for j, (name, scale, unit) in enumerate(zip(names, config.correction_scale, units))
         ]
     if config.privileged_critic:
         entries += [
-            Entry(f"privileged_{name}", scale, unit, _item("privileged", j))
+            Entry(f"privileged_{name}", scale, unit, Frame.privileged, j)
             for j, (name, scale, unit) in enumerate(_privileged_rows(config, limits))
         ]
     return Layout(entries)
@@ -438,10 +456,17 @@ def build_observation(
             "this observation has ekf_correction terms, which need the previous estimate: "
             "build it with learning.env.observations.ObservationBuilder"
         )
+    return layout(config, limits).values(
+        _one_robot(config, t, estimate, sample, prev_action, correction, truth)
+    )
+
+
+def _one_robot(config: ObservationConfig, t, estimate, sample, prev_action, correction, truth):
+    """The :class:`Frame` of one robot (floats); arguments as :func:`build_observation`."""
     preview = None
     if config.layout == "robot_preview":
         preview = [sample(t + tau)[:3] for tau in config.preview_times]
-    frame = Frame(
+    return Frame(
         np.asarray(estimate[:5], dtype=float).tolist(),
         sample(t),
         preview,
@@ -449,7 +474,6 @@ def build_observation(
         None if correction is None else tuple(map(float, correction)),
         truth,
     )
-    return layout(config, limits).values(frame)
 
 
 def correction_terms(predicted, estimate) -> list:
@@ -509,6 +533,7 @@ class ObservationBuilder:
         self.limits = limits or InputLimits()
         self.nominal = nominal or ModelParams()
         self.predict_substeps = predict_substeps or EKFConfig().predict_substeps
+        self._layout = layout(config, self.limits)
         self._u_scale = (self.limits.v_max, self.limits.omega_max)
         self._previous: tuple[float, tuple] | None = None
 
@@ -533,6 +558,5 @@ class ObservationBuilder:
                     previous, estimate, u, t - t_prev, self.nominal, self.predict_substeps
                 )
             self._previous = (t, tuple(float(e) for e in estimate[:5]))
-        return build_observation(
-            self.config, self.limits, t, estimate, sample, prev_action, correction, truth
-        )
+        frame = _one_robot(self.config, t, estimate, sample, prev_action, correction, truth)
+        return self._layout.values(frame)
