@@ -232,12 +232,15 @@ def draw_episode_conditions(
 
 
 def plant_config(conditions: EpisodeConditions, base: PlantConfig) -> PlantConfig:
-    """``base`` with the episode's terrain, true parameters and scaled sensor noise."""
+    """``base`` with the episode's terrain, true parameters and scaled sensor noise; ``base``
+    itself when the episode keeps all three (the ``flat`` distribution), so that checking
+    whether a plant must be rebuilt is an identity test."""
+    sensors = scaled_sensors(base.sensors, conditions.sensor_noise_scale)
+    episode = (conditions.params, conditions.terrain, sensors)
+    if all(a is b for a, b in zip(episode, (base.params, base.terrain, base.sensors))):
+        return base
     return dataclasses.replace(
-        base,
-        params=conditions.params,
-        terrain=conditions.terrain,
-        sensors=scaled_sensors(base.sensors, conditions.sensor_noise_scale),
+        base, params=conditions.params, terrain=conditions.terrain, sensors=sensors
     )
 
 
