@@ -15,8 +15,9 @@ Measured in one run, one thread, random actions, episodes autoreset (default Env
   8 s) and the share of the vector env's time spent in ``BatchPlant.reset`` of those
   robots, which costs about one batched step per call whatever the number reset.
 
-Each figure is the best of three repeats after a warm-up (numba compiles on first use); the
-machine is shared, so the ratios, measured side by side, mean more than the rates.
+Each figure is the best of seven repeats after a warm-up (numba compiles on first use): on a
+shared machine the fastest repeat is the one least disturbed, and the ratios, measured side
+by side, mean more than the rates.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from learning.env.single import SSMRTrackingEnv
 from learning.env.vector import SSMRTrackingVectorEnv
 
 
-def _best_rate(run, work: int, repeats: int = 3) -> float:
+def _best_rate(run, work: int, repeats: int = 7) -> float:
     """Best of ``repeats`` of work / seconds of ``run()``."""
     best = 0.0
     for _ in range(repeats):
