@@ -134,10 +134,9 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
                 raise ValueError(f"reset needs one seed or {self.num_envs}, got {len(seeds)}")
             self._rngs = [seeding.np_random(int(s))[0] for s in seeds]
             self.episode_index[:] = self.config.distribution.curriculum_start_episode
-        out = self._reset_envs(every)
+        out, rows, ref, preview = self._reset_envs(every)
         self.plant_step = out
-        rows = np.arange(self.num_envs)
-        return self._observe(out, rows, *self._reference(rows, self._t0)), {}
+        return self._observe(out, rows, ref, preview), {}
 
     def step(self, actions):
         """Apply actions (N, 2) in [-1, 1] for 0.1 s; SAME_STEP autoreset (module docstring)."""
@@ -167,10 +166,9 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         done = terminated | truncated
         if done.any():
             info = self._finish(info, obs, done)
-            new = self._reset_envs(done)
+            new, rows, ref, preview = self._reset_envs(done)
             self.plant_step = new
-            rows = np.flatnonzero(done)
-            obs[rows] = self._observe(new, rows, *self._reference(rows, self._t0[rows]))
+            obs[rows] = self._observe(new, rows, ref, preview)
         return obs, reward, terminated, truncated, info
 
     def _finish(self, info: dict, obs: np.ndarray, done: np.ndarray) -> dict:
@@ -199,7 +197,9 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
 
     def _reset_envs(self, mask: np.ndarray):
         """Draw new episodes for the envs in ``mask``: a loop over those envs, each drawing
-        from its own generator in the single env's order (:func:`draw_episode`)."""
+        from its own generator in the single env's order (:func:`draw_episode`). Returns
+        the plant's output, the reset envs (indices) and their references
+        (:meth:`_reference`) at the start."""
         n = self.num_envs
         seeds, states = np.zeros(n, dtype=np.int64), np.zeros((n, 5))
         configs: list = [None] * n
@@ -216,12 +216,12 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         self._has_previous[mask] = False
         self._start_time[mask] = time.perf_counter()
         out = self._plants.reset(seeds, states, mask=mask, configs=configs)
-        ref = self._references.state(self._t0[rows], rows)
+        ref, preview = self._reference(rows, self._t0[rows])
         start = out.state[rows]
         self._potential[rows] = potential(
-            self.config.reward, ref[:, 0] - start[:, 0], ref[:, 1] - start[:, 1]
+            self.config.reward, ref[0] - start[:, 0], ref[1] - start[:, 1]
         )
-        return out
+        return out, rows, ref, preview
 
     def _reference(self, rows: np.ndarray, t: np.ndarray) -> tuple:
         """The references of the envs ``rows`` at their times ``t`` (s), and at the preview
