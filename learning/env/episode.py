@@ -335,9 +335,10 @@ def outcome(config: EnvConfig, state, ref, t, reward):
     ``termination_penalty``; truncated where the episode time ``t`` (s) reached
     ``episode_length`` and not terminated.
     """
-    distance = ops_of(state[0]).hypot(ref[0] - state[0], ref[1] - state[1])
+    ops = ops_of(state[0])
+    distance = ops.hypot(ref[0] - state[0], ref[1] - state[1])
     terminated = distance > config.max_distance
-    truncated = np.logical_and(t >= config.episode_length - 1e-9, np.logical_not(terminated))
+    truncated = ops.and_not(t >= config.episode_length - 1e-9, terminated)
     return distance, terminated, truncated, reward - config.reward.termination_penalty * terminated
 
 

@@ -20,17 +20,27 @@ import numpy as np
 
 
 class Ops(NamedTuple):
-    """cos, sin, exp, hypot and the elementwise maximum of two values."""
+    """cos, sin, exp, hypot, the elementwise maximum of two values and ``a and not b`` of
+    two truth values."""
 
     cos: Callable
     sin: Callable
     exp: Callable
     hypot: Callable
     maximum: Callable
+    and_not: Callable
 
 
-FLOATS = Ops(math.cos, math.sin, math.exp, math.hypot, max)
-ARRAYS = Ops(np.cos, np.sin, np.exp, np.hypot, np.maximum)
+def _and_not_floats(a: bool, b: bool) -> bool:
+    return a and not b
+
+
+def _and_not_arrays(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a & ~b
+
+
+FLOATS = Ops(math.cos, math.sin, math.exp, math.hypot, max, _and_not_floats)
+ARRAYS = Ops(np.cos, np.sin, np.exp, np.hypot, np.maximum, _and_not_arrays)
 
 
 def ops_of(value) -> Ops:
