@@ -60,7 +60,7 @@ def _check_range(name: str, bounds) -> None:
 
 @dataclass(frozen=True)
 class TerrainRanges:
-    """Ranges of the drawn ground (issue 11's defaults) and of its switch.
+    """Ranges of the drawn ground and of its switch.
 
     Attributes
     ----------
@@ -163,7 +163,8 @@ DISTRIBUTIONS: dict[str, RandomizationConfig] = {
     "randomized": RandomizationConfig(name="randomized"),
 }
 """Named distributions: ``flat`` is the paper's (the env's terrain preset, the nominal model
-and sensors: what every shipped agent was trained on); ``randomized`` is issue 11's."""
+and sensors: what every shipped agent was trained on); ``randomized`` draws the ground, the
+model and the sensor noise from the default ranges."""
 
 
 def resolve(distribution: str | RandomizationConfig) -> RandomizationConfig:
