@@ -1,8 +1,11 @@
 """Observation builders shared by the training environment and the learned-controller adapter.
 
-Both :class:`learning.env.single.SSMRTrackingEnv` and
-:class:`learning.deploy.controller.LearnedController` call :func:`build_observation`, so a
-policy sees exactly the same vector in training and in the closed-loop runs of
+The layout is one table (:func:`layout`): each entry a name, a scale, a unit and how its
+quantity is computed from a :class:`Frame` (the quantities of N robots at one step, as
+arrays). The observation values (:meth:`Layout.values`) and the ONNX sidecar's names and
+scales (:func:`observation_entries`) are both read from it. The single env, the vector env
+and :class:`learning.deploy.controller.LearnedController` build their observations through
+it, so a policy sees exactly the same vector in training and in the closed-loop runs of
 ``sim.runner``. Every entry is built from the EKF *estimate*
 ``[x, y, psi, v, omega]`` (never the true state), scaled by a stated maximum and clipped to
 [-1, 1]. Errors are reference minus actual; heading errors are wrapped to (-pi, pi].
@@ -43,24 +46,27 @@ shipped agents keep their sizes):
     inputs), so a deployed agent builds it exactly as in training.
 
 ``privileged_critic`` (:data:`PRIVILEGED_SIZE`, for an asymmetric critic only)
-    Slots that the environment fills with what only a simulator knows
-    (:func:`privileged_terms`: true errors, the slip of the ground, the true model and the
-    sensor noise) and that every agent's actor is masked from; :func:`build_observation`
-    leaves them zero, which is what a deployed agent feeds.
+    Entries that the environment fills with what only a simulator knows (a :class:`Truth`,
+    :func:`privileged_terms`: true errors, the slip of the ground, the true model and the
+    sensor noise) and that every agent's actor is masked from; without a truth (a deployed
+    agent, :func:`build_observation`) they are zero.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
+from learning.env.ops import FLOATS, ops_of
 from plant.angles import wrap_angle
 from plant.dynamics import rk4_step_scalar
 from plant.ekf import EKFConfig
 from plant.params import InputLimits, ModelParams
-from plant.terrain import SlipPatch
 
 CORRECTION_SIZE = 5
 CORRECTION_SCALE = (0.05, 0.05, 0.03, 0.07, 0.1)
@@ -76,7 +82,7 @@ DRIFT_SCALE, ROLLING_SCALE, UNEVENNESS_SCALE = 0.1, 0.5, 0.5
 """Scales of the privileged slip entries: m/s, m/s^2, m/s^2 (beyond the randomized ranges)."""
 
 LAYOUTS: dict[str, str] = {
-    "paper": "paper 6.1: world pose, speeds and world-frame errors (11)",
+    "paper": "Alcayaga et al. 2025, Sec. 6.1: world pose, speeds and world-frame errors (11)",
     "robot_preview": "robot-frame errors, feed-forward, reference preview, previous action",
 }
 
@@ -150,60 +156,265 @@ def reference_sampler(reference):
     return getattr(reference, "state_scalar", None) or (lambda t: tuple(reference.state(t)))
 
 
-def observation_entries(config: ObservationConfig, limits: InputLimits) -> list[dict]:
-    """Name, scale and unit of each entry of the observation :func:`build_observation` makes.
+class Truth(NamedTuple):
+    """What only the simulator knows, for the privileged critic's entries; each field holds
+    components (floats for one robot, arrays (N,) for N robots).
 
-    Entry i of the observation is ``clip(q_i / scale_i, -1, 1)`` for the quantity named
-    ``name`` (in ``unit``); the order is the layout's (see the module docstring). A preview
-    entry's name carries its time, e.g. ``d_s@0.5s``.
+    state : 5, the TRUE [x, y, psi, v, omega]. ground : 5, the patch under the robot, fields
+    of :data:`learning.env.randomization.PATCH_FIELDS` (slip ratio, yaw slip, drift m/s,
+    rolling resistance m/s^2, unevenness m/s^2). beta_ratio : 4, the true b1, b2, b4, b6
+    over the nominal ones, minus 1. noise_octaves : log2(sensor_noise_scale).
+    """
 
-    Returns
-    -------
-    list of dict
-        ``{"name": str, "scale": float, "unit": str}``, ``config.size`` of them: the
-        EKF-correction terms (``c_s`` ... ``c_omega``) and the critic-only slots (zero in a
-        deployed agent's input) included where the config has them.
+    state: tuple
+    ground: tuple
+    beta_ratio: tuple
+    noise_octaves: object
+
+
+class Frame:
+    """The quantities of one robot (floats) or of N robots (arrays (N,)) at one step; its
+    methods are the *sources* the table's entries read (each returns a sequence).
+
+    Parameters
+    ----------
+    estimate : 5 components
+        The EKF estimate [x, y, psi, v, omega] (m, m, rad, m/s, rad/s).
+    ref : 5 components
+        The reference [x_r, y_r, psi_r, v_r, omega_r] at the step's time.
+    preview : K triples of components, or None
+        ``(x_r, y_r, psi_r)`` at each preview time ``t + tau_k`` (robot_preview layout).
+    prev_action : 2 components
+        The previous normalised action (zeros after a reset).
+    correction : 5 components, optional
+        The EKF correction (:func:`correction_terms`), when the layout has it.
+    truth : Truth, optional
+        The privileged critic's inputs; None (a deployed agent) leaves those entries zero.
+    """
+
+    def __init__(self, estimate, ref, preview, prev_action, correction=None, truth=None):
+        self.estimate, self.ref, self.preview = estimate, ref, preview
+        self.prev_action, self.correction, self.truth = prev_action, correction, truth
+        self.ops = ops_of(estimate[2])
+        self._heading = None
+
+    def state(self) -> tuple:
+        """[x, y, psi, v, omega] of the estimate."""
+        return self.estimate
+
+    def reference(self) -> tuple:
+        """[x_r, y_r, psi_r, v_r, omega_r] at the step's time."""
+        return self.ref
+
+    def action(self) -> tuple:
+        """The previous normalised action (a_v, a_omega)."""
+        return self.prev_action
+
+    def ekf_correction(self) -> tuple:
+        """The EKF correction (c_s, c_n, c_psi, c_v, c_omega)."""
+        return self.correction
+
+    def heading(self) -> tuple:
+        """(cos psi, sin psi) of the estimate (computed once)."""
+        if self._heading is None:
+            psi = self.estimate[2]
+            self._heading = (self.ops.cos(psi), self.ops.sin(psi))
+        return self._heading
+
+    def world_error(self) -> list:
+        """Reference minus estimate, [e_x, e_y, e_psi, e_v, e_omega] (e_psi wrapped)."""
+        ref, est = self.ref, self.estimate
+        errors = [r - e for r, e in zip(ref, est)]
+        errors[2] = wrap_angle(ref[2] - est[2])
+        return errors
+
+    def robot_error(self) -> tuple:
+        """(e_s, e_n), m: ``(x_r - x, y_r - y)`` rotated into the estimate's frame."""
+        c, s = self.heading()
+        ex, ey = self.ref[0] - self.estimate[0], self.ref[1] - self.estimate[1]
+        return c * ex + s * ey, -s * ex + c * ey
+
+    def preview_offsets(self) -> list:
+        """(d_s, d_n, d_psi) of each preview time in turn, flat (3 K): the previewed point
+        in the estimate's frame (m) and ``wrap_angle(psi_r(t + tau_k) - psi)`` (rad)."""
+        c, s = self.heading()
+        x, y, psi = self.estimate[:3]
+        offsets = []
+        for xr, yr, psir in self.preview:
+            dx, dy = xr - x, yr - y
+            offsets += [c * dx + s * dy, -s * dx + c * dy, wrap_angle(psir - psi)]
+        return offsets
+
+    def privileged(self) -> list:
+        """:func:`privileged_terms` of ``ref`` and ``truth``; zeros without ``truth``."""
+        if self.truth is None:
+            return [0.0 * self.estimate[0]] * PRIVILEGED_SIZE  # zeros shaped like x
+        return privileged_terms(self.ref, self.truth)
+
+
+def privileged_terms(ref, truth: Truth) -> list:
+    """The :data:`PRIVILEGED_SIZE` critic-only quantities, unscaled (components).
+
+    ``[e_s, e_n, e_psi, v_r - v, omega_r - omega]`` of the TRUE state against ``ref``
+    (robot frame, as the robot_preview layout: m, m, rad, m/s, rad/s), the ground under the
+    robot (slip ratio, yaw slip, drift m/s, c_roll m/s^2, unevenness m/s^2), the true model
+    ``[b1/b1n - 1, b2/b2n - 1, b4/b4n - 1, b6/b6n - 1]`` and ``log2(sensor_noise_scale)``;
+    :func:`layout` scales them.
+    """
+    x, y, psi, v, omega = truth.state
+    ops = ops_of(psi)
+    c, s = ops.cos(psi), ops.sin(psi)
+    ex, ey = ref[0] - x, ref[1] - y
+    errors = [
+        c * ex + s * ey,
+        -s * ex + c * ey,
+        wrap_angle(ref[2] - psi),
+        ref[3] - v,
+        ref[4] - omega,
+    ]
+    return [*errors, *truth.ground, *truth.beta_ratio, truth.noise_octaves]
+
+
+class Entry(NamedTuple):
+    """One observation entry: ``clip(source(frame)[index] / scale, -1, 1)``.
+
+    name : str. scale : float, in ``unit``. unit : str. source : a :class:`Frame` method
+    (``Frame.robot_error``, ...) whose item ``index`` is the quantity, in ``unit``.
+    """
+
+    name: str
+    scale: float
+    unit: str
+    source: Callable[[Frame], Sequence]
+    index: int
+
+
+class Layout:
+    """The table of :class:`Entry` of one :class:`ObservationConfig`; see :func:`layout`.
+
+    Consecutive entries of one source are read from one call of it.
+    """
+
+    def __init__(self, entries: list[Entry]):
+        self.entries = tuple(entries)
+        self.scales = np.array([entry.scale for entry in self.entries])
+        self._scale_list = self.scales.tolist()
+        self._reads: list[tuple[Callable, list[int]]] = []
+        for entry in self.entries:
+            if self._reads and self._reads[-1][0] is entry.source:
+                self._reads[-1][1].append(entry.index)
+            else:
+                self._reads.append((entry.source, [entry.index]))
+
+    def values(self, frame: Frame) -> np.ndarray:
+        """The observation, float32 in [-1, 1], entry i = clip(q_i / scale_i, -1, 1):
+        (size,) for one robot, (N, size) for N."""
+        q = []
+        for source, indices in self._reads:
+            quantities = source(frame)
+            q += [quantities[i] for i in indices]
+        if frame.ops is FLOATS:
+            # one robot: float arithmetic beats NumPy's call overhead; clipping before the
+            # float32 cast gives the same numbers (the cast keeps +-1 and the order)
+            scaled = [min(max(v / s, -1.0), 1.0) for v, s in zip(q, self._scale_list)]
+            return np.array(scaled, dtype=np.float32)
+        scaled = (np.array(q).T / self.scales).astype(np.float32, order="C")
+        return np.clip(scaled, -1.0, 1.0, out=scaled)
+
+    def sidecar(self) -> list[dict]:
+        """``{"name", "scale", "unit"}`` of each entry, in order (the ONNX sidecar's)."""
+        return [{"name": e.name, "scale": float(e.scale), "unit": e.unit} for e in self.entries]
+
+
+@functools.lru_cache(maxsize=64)
+def layout(config: ObservationConfig, limits: InputLimits) -> Layout:
+    """The observation table of ``config`` under the input limits ``limits`` (V, W).
+
+    The order is the module docstring's; a preview entry's name carries its time, e.g.
+    ``d_s@0.5s``; the privileged critic's entries are named ``privileged_<quantity>``.
     """
     e, vm, wm = config.error_scale, limits.v_max, limits.omega_max
     if config.layout == "paper":
         p = config.position_scale
-        rows = [
-            ("x", p, "m"),
-            ("y", p, "m"),
-            ("sin_psi", 1.0, "1"),
-            ("cos_psi", 1.0, "1"),
-            ("v", vm, "m/s"),
-            ("omega", wm, "rad/s"),
-            ("e_x", e, "m"),
-            ("e_y", e, "m"),
-            ("e_psi", math.pi, "rad"),
-            ("e_v", vm, "m/s"),
-            ("e_omega", wm, "rad/s"),
+        entries = [
+            Entry("x", p, "m", Frame.state, 0),
+            Entry("y", p, "m", Frame.state, 1),
+            Entry("sin_psi", 1.0, "1", Frame.heading, 1),
+            Entry("cos_psi", 1.0, "1", Frame.heading, 0),
+            Entry("v", vm, "m/s", Frame.state, 3),
+            Entry("omega", wm, "rad/s", Frame.state, 4),
+            Entry("e_x", e, "m", Frame.world_error, 0),
+            Entry("e_y", e, "m", Frame.world_error, 1),
+            Entry("e_psi", math.pi, "rad", Frame.world_error, 2),
+            Entry("e_v", vm, "m/s", Frame.world_error, 3),
+            Entry("e_omega", wm, "rad/s", Frame.world_error, 4),
         ]
     else:
         d = config.preview_scale
-        rows = [
-            ("e_s", e, "m"),
-            ("e_n", e, "m"),
-            ("e_psi", math.pi, "rad"),
-            ("v", vm, "m/s"),
-            ("omega", wm, "rad/s"),
-            ("v_r", vm, "m/s"),
-            ("omega_r", wm, "rad/s"),
+        entries = [
+            Entry("e_s", e, "m", Frame.robot_error, 0),
+            Entry("e_n", e, "m", Frame.robot_error, 1),
+            Entry("e_psi", math.pi, "rad", Frame.world_error, 2),
+            Entry("v", vm, "m/s", Frame.state, 3),
+            Entry("omega", wm, "rad/s", Frame.state, 4),
+            Entry("v_r", vm, "m/s", Frame.reference, 3),
+            Entry("omega_r", wm, "rad/s", Frame.reference, 4),
         ]
-        for tau in config.preview_times:
-            rows += [
-                (f"d_s@{tau:g}s", d, "m"),
-                (f"d_n@{tau:g}s", d, "m"),
-                (f"d_psi@{tau:g}s", math.pi, "rad"),
+        for k, tau in enumerate(config.preview_times):
+            entries += [
+                Entry(f"d_s@{tau:g}s", d, "m", Frame.preview_offsets, 3 * k),
+                Entry(f"d_n@{tau:g}s", d, "m", Frame.preview_offsets, 3 * k + 1),
+                Entry(f"d_psi@{tau:g}s", math.pi, "rad", Frame.preview_offsets, 3 * k + 2),
             ]
-        rows += [("a_v_prev", 1.0, "1"), ("a_omega_prev", 1.0, "1")]
+        entries += [
+            Entry("a_v_prev", 1.0, "1", Frame.action, 0),
+            Entry("a_omega_prev", 1.0, "1", Frame.action, 1),
+        ]
     if config.ekf_correction:
         names = ("c_s", "c_n", "c_psi", "c_v", "c_omega")
         units = ("m", "m", "rad", "m/s", "rad/s")
-        rows += list(zip(names, config.correction_scale, units, strict=True))
-    rows += [(f"privileged_{k}", 1.0, "1") for k in range(config.privileged_size)]
-    return [{"name": name, "scale": float(scale), "unit": unit} for name, scale, unit in rows]
+        entries += [
+            Entry(name, scale, unit, Frame.ekf_correction, j)
+            for j, (name, scale, unit) in enumerate(zip(names, config.correction_scale, units))
+        ]
+    if config.privileged_critic:
+        entries += [
+            Entry(f"privileged_{name}", scale, unit, Frame.privileged, j)
+            for j, (name, scale, unit) in enumerate(_privileged_rows(config, limits))
+        ]
+    return Layout(entries)
+
+
+def _privileged_rows(config: ObservationConfig, limits: InputLimits) -> list[tuple]:
+    """(name, scale, unit) of the :data:`PRIVILEGED_SIZE` critic-only entries."""
+    return [
+        ("true_e_s", config.error_scale, "m"),
+        ("true_e_n", config.error_scale, "m"),
+        ("true_e_psi", math.pi, "rad"),
+        ("true_e_v", limits.v_max, "m/s"),
+        ("true_e_omega", limits.omega_max, "rad/s"),
+        ("slip_ratio", 1.0, "1"),
+        ("yaw_slip", 1.0, "1"),
+        ("lateral_drift", DRIFT_SCALE, "m/s"),
+        ("rolling_resistance", ROLLING_SCALE, "m/s^2"),
+        ("unevenness", UNEVENNESS_SCALE, "m/s^2"),
+        ("b1_ratio", 1.0, "1"),
+        ("b2_ratio", 1.0, "1"),
+        ("b4_ratio", 1.0, "1"),
+        ("b6_ratio", 1.0, "1"),
+        ("noise_octaves", 1.0, "1"),
+    ]
+
+
+def observation_entries(config: ObservationConfig, limits: InputLimits) -> list[dict]:
+    """Name, scale and unit of each entry of the observation, from :func:`layout`.
+
+    Entry i of the observation is ``clip(q_i / scale_i, -1, 1)`` for the quantity named
+    ``name`` (in ``unit``); ``config.size`` of them, the EKF-correction terms (``c_s`` ...
+    ``c_omega``) and the critic-only entries (``privileged_*``, zero in a deployed agent's
+    input) included where the config has them.
+    """
+    return layout(config, limits).sidecar()
 
 
 def build_observation(
@@ -214,8 +425,9 @@ def build_observation(
     sample,
     prev_action,
     correction=None,
+    truth: Truth | None = None,
 ) -> np.ndarray:
-    """The observation at time ``t`` (s) for ``estimate`` [x, y, psi, v, omega].
+    """The observation at time ``t`` (s) of one robot with ``estimate`` [x, y, psi, v, omega].
 
     Parameters
     ----------
@@ -232,48 +444,65 @@ def build_observation(
     correction : sequence of 5 floats, optional
         The EKF correction (m, m, rad, m/s, rad/s, see :func:`ekf_correction`); required
         when ``config.ekf_correction`` (:class:`ObservationBuilder` computes it).
+    truth : Truth, optional
+        The simulator's truth for the privileged entries (zero without it).
 
     Returns
     -------
-    ndarray (config.size,), float32, in [-1, 1]; the privileged slots, if any, are zero.
+    ndarray (config.size,), float32, in [-1, 1].
     """
-    x, y, psi, v, omega = (float(s) for s in estimate[:5])
-    ref = sample(t)
-    if config.layout == "paper":
-        values = _paper(config, limits, (x, y, psi, v, omega), ref)
-    else:
-        values = _robot_preview(config, limits, (x, y, psi, v, omega), ref, t, sample)
-        values += [float(prev_action[0]), float(prev_action[1])]
-    if config.ekf_correction:
-        if correction is None:
-            raise ValueError(
-                "this observation has ekf_correction terms, which need the previous estimate: "
-                "build it with learning.env.observations.ObservationBuilder"
-            )
-        values += [float(c) / scale for c, scale in zip(correction, config.correction_scale)]
-    values += [0.0] * config.privileged_size
-    return np.clip(np.array(values, dtype=np.float32), -1.0, 1.0)
+    if config.ekf_correction and correction is None:
+        raise ValueError(
+            "this observation has ekf_correction terms, which need the previous estimate: "
+            "build it with learning.env.observations.ObservationBuilder"
+        )
+    return layout(config, limits).values(
+        _one_robot(config, t, estimate, sample, prev_action, correction, truth)
+    )
+
+
+def _one_robot(config: ObservationConfig, t, estimate, sample, prev_action, correction, truth):
+    """The :class:`Frame` of one robot (floats); arguments as :func:`build_observation`."""
+    preview = None
+    if config.layout == "robot_preview":
+        preview = [sample(t + tau)[:3] for tau in config.preview_times]
+    return Frame(
+        np.asarray(estimate[:5], dtype=float).tolist(),
+        sample(t),
+        preview,
+        (float(prev_action[0]), float(prev_action[1])),
+        None if correction is None else tuple(map(float, correction)),
+        truth,
+    )
+
+
+def correction_terms(predicted, estimate) -> list:
+    """The EKF correction (5 components): ``d = estimate - predicted`` with the position part
+    rotated by the predicted heading, ``(cos p_psi d_x + sin p_psi d_y, -sin p_psi d_x +
+    cos p_psi d_y, wrap_angle(d_psi), d_v, d_omega)`` (m, m, rad, m/s, rad/s); ``predicted``
+    and ``estimate`` 5 components each."""
+    dx, dy = estimate[0] - predicted[0], estimate[1] - predicted[1]
+    ops = ops_of(predicted[2])
+    c, s = ops.cos(predicted[2]), ops.sin(predicted[2])
+    return [
+        c * dx + s * dy,
+        -s * dx + c * dy,
+        wrap_angle(estimate[2] - predicted[2]),
+        estimate[3] - predicted[3],
+        estimate[4] - predicted[4],
+    ]
 
 
 def ekf_correction(previous, estimate, u, dt: float, params: ModelParams, substeps: int):
     """How far the estimate moved from the nominal one-period prediction, robot frame.
 
-    ``p = RK4(previous, u; params, dt, substeps)`` (no slip) and ``d = estimate - p``;
-    returns ``(cos p_psi d_x + sin p_psi d_y, -sin p_psi d_x + cos p_psi d_y,
-    wrap_angle(d_psi), d_v, d_omega)`` in m, m, rad, m/s, rad/s.
+    ``p = RK4(previous, u; params, dt, substeps)`` (no slip); returns
+    :func:`correction_terms` of ``p`` and ``estimate``: 5 floats, m, m, rad, m/s, rad/s.
     """
     p = rk4_step_scalar(
         tuple(previous[:5]), (float(u[0]), float(u[1])), params, dt=dt, substeps=substeps
     )
-    dx, dy = float(estimate[0]) - p[0], float(estimate[1]) - p[1]
-    c, s = math.cos(p[2]), math.sin(p[2])
-    return (
-        c * dx + s * dy,
-        -s * dx + c * dy,
-        wrap_angle(float(estimate[2]) - p[2]),
-        float(estimate[3]) - p[3],
-        float(estimate[4]) - p[4],
-    )
+    return tuple(correction_terms(p, tuple(map(float, estimate[:5]))))
 
 
 class ObservationBuilder:
@@ -304,6 +533,7 @@ class ObservationBuilder:
         self.limits = limits or InputLimits()
         self.nominal = nominal or ModelParams()
         self.predict_substeps = predict_substeps or EKFConfig().predict_substeps
+        self._layout = layout(config, self.limits)
         self._u_scale = (self.limits.v_max, self.limits.omega_max)
         self._previous: tuple[float, tuple] | None = None
 
@@ -311,9 +541,10 @@ class ObservationBuilder:
         """Forget the previous estimate (a new episode starts)."""
         self._previous = None
 
-    def __call__(self, t: float, estimate, sample, prev_action) -> np.ndarray:
+    def __call__(self, t: float, estimate, sample, prev_action, truth=None) -> np.ndarray:
         """The observation at ``t`` (s); ``prev_action`` is the action applied since the
-        previous call (zeros after a reset). Arguments as :func:`build_observation`."""
+        previous call (zeros after a reset); ``truth`` fills the privileged entries. Other
+        arguments as :func:`build_observation`."""
         correction = None
         if self.config.ekf_correction:
             correction = (0.0,) * CORRECTION_SIZE
@@ -327,88 +558,5 @@ class ObservationBuilder:
                     previous, estimate, u, t - t_prev, self.nominal, self.predict_substeps
                 )
             self._previous = (t, tuple(float(e) for e in estimate[:5]))
-        return build_observation(
-            self.config, self.limits, t, estimate, sample, prev_action, correction
-        )
-
-
-def privileged_terms(
-    config: ObservationConfig,
-    limits: InputLimits,
-    t: float,
-    state,
-    sample,
-    patch: SlipPatch,
-    params: ModelParams,
-    sensor_noise_scale: float,
-    nominal: ModelParams | None = None,
-) -> np.ndarray:
-    """The critic-only entries: what the simulator knows and the robot does not.
-
-    ``[e_s/E, e_n/E, e_psi/pi, (v_r - v)/V, (omega_r - omega)/W]`` of the TRUE state
-    (robot frame, as the robot_preview layout; E = ``error_scale``), the ground under the
-    robot ``[i, i_yaw, drift/0.1 m/s, c_roll/0.5 m/s^2, unevenness/0.5 m/s^2]``, the true
-    model ``[b1/b1n - 1, b2/b2n - 1, b4/b4n - 1, b6/b6n - 1]`` against ``nominal`` and
-    ``log2(sensor_noise_scale)``; ndarray (:data:`PRIVILEGED_SIZE`,) float32 in [-1, 1].
-    """
-    nominal = nominal or ModelParams()
-    x, y, psi, v, omega = (float(s) for s in state[:5])
-    ref = sample(t)
-    c, sn = math.cos(psi), math.sin(psi)
-    ex, ey, e = ref[0] - x, ref[1] - y, config.error_scale
-    beta, beta_n = params.beta, nominal.beta
-    values = [
-        (c * ex + sn * ey) / e,
-        (-sn * ex + c * ey) / e,
-        wrap_angle(ref[2] - psi) / math.pi,
-        (ref[3] - v) / limits.v_max,
-        (ref[4] - omega) / limits.omega_max,
-        patch.slip_ratio,
-        patch.yaw_slip,
-        patch.lateral_drift / DRIFT_SCALE,
-        patch.rolling_resistance / ROLLING_SCALE,
-        patch.unevenness / UNEVENNESS_SCALE,
-        *(beta[i] / beta_n[i] - 1.0 for i in (0, 1, 3, 5)),
-        math.log2(sensor_noise_scale),
-    ]
-    return np.clip(np.array(values, dtype=np.float32), -1.0, 1.0)
-
-
-def _paper(config, limits, s, ref) -> list[float]:
-    x, y, psi, v, omega = s
-    p, e, vm, wm = config.position_scale, config.error_scale, limits.v_max, limits.omega_max
-    return [
-        x / p,
-        y / p,
-        math.sin(psi),
-        math.cos(psi),
-        v / vm,
-        omega / wm,
-        (ref[0] - x) / e,
-        (ref[1] - y) / e,
-        wrap_angle(ref[2] - psi) / math.pi,
-        (ref[3] - v) / vm,
-        (ref[4] - omega) / wm,
-    ]
-
-
-def _robot_preview(config, limits, s, ref, t, sample) -> list[float]:
-    x, y, psi, v, omega = s
-    c, sn = math.cos(psi), math.sin(psi)
-    e, d, vm, wm = config.error_scale, config.preview_scale, limits.v_max, limits.omega_max
-    ex, ey = ref[0] - x, ref[1] - y
-    values = [
-        (c * ex + sn * ey) / e,
-        (-sn * ex + c * ey) / e,
-        wrap_angle(ref[2] - psi) / math.pi,
-        v / vm,
-        omega / wm,
-        ref[3] / vm,
-        ref[4] / wm,
-    ]
-    for tau in config.preview_times:
-        xr, yr, psir = sample(t + tau)[:3]
-        dx, dy = xr - x, yr - y
-        heading = wrap_angle(psir - psi) / math.pi
-        values += [(c * dx + sn * dy) / d, (-sn * dx + c * dy) / d, heading]
-    return values
+        frame = _one_robot(self.config, t, estimate, sample, prev_action, correction, truth)
+        return self._layout.values(frame)

@@ -20,6 +20,10 @@ is computed by the simulator from the TRUE state (a training signal may be privi
 policy only ever sees the estimate). Leaving the path (see ``EnvConfig.max_distance``) ends
 the episode with ``-termination_penalty`` (ours, not the paper's: without it a negative
 per-step reward would make ending the episode early attractive).
+
+Every function here takes components (``state[0]`` is x: a float for one robot, an array
+(N,) for N robots; see :mod:`learning.env.ops`), so the single and the vector env pay the
+same reward by the same code.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from learning.env.ops import ops_of
 from plant.angles import wrap_angle
 
 TERMS = ("r_p", "r_psi", "r_v", "r_omega", "r_s", "r_shape")
@@ -85,49 +90,54 @@ class RewardConfig:
             raise ValueError("eps_s and eps_alpha must be > 0 m/s")
 
 
-def potential(config: RewardConfig, e_x: float, e_y: float) -> float:
-    """Shaping potential Phi = -k_shape ||(e_x, e_y)||."""
-    return -config.k_shape * math.hypot(e_x, e_y)
+def potential(config: RewardConfig, e_x, e_y):
+    """Shaping potential Phi = -k_shape ||(e_x, e_y)|| (m; floats or arrays (N,))."""
+    return -config.k_shape * ops_of(e_x).hypot(e_x, e_y)
 
 
-def slip_penalty(config: RewardConfig, wheels) -> float:
-    """r_s from per-wheel speeds (:class:`plant.terrain.WheelSlip`), summed over 4 wheels."""
+def slip_penalty(config: RewardConfig, wheels):
+    """r_s from per-wheel speeds (:class:`plant.terrain.WheelSlip`, each field 4 components,
+    front-left to rear-right: floats, or arrays (N,) as rows of a (4, N) array), summed
+    over the 4 wheels."""
+    maximum = ops_of(wheels.wheel_speed[0]).maximum
     total = 0.0
     for v_w, v_c, v_lat in zip(wheels.wheel_speed, wheels.contact_vx, wheels.lateral_slip):
-        total -= config.k_s * abs(v_w - v_c) / (max(abs(v_w), abs(v_c)) + config.eps_s)
-        total -= config.k_alpha * abs(v_lat) / max(abs(v_w), config.eps_alpha)
+        total -= config.k_s * abs(v_w - v_c) / (maximum(abs(v_w), abs(v_c)) + config.eps_s)
+        total -= config.k_alpha * abs(v_lat) / maximum(abs(v_w), config.eps_alpha)
     return total
 
 
-def reward_terms(config: RewardConfig, state, ref, u, wheels, prev_potential: float) -> dict:
-    """Every reward term for one transition.
+def reward_terms(config: RewardConfig, state, ref, u, wheels, prev_potential) -> dict:
+    """Every reward term for one transition (of one robot, or of N in components).
 
     Parameters
     ----------
-    state : sequence (5,)
+    state : 5 components
         True state after the step [x, y, psi, v, omega].
-    ref : sequence (5,)
+    ref : 5 components
         Reference [x_r, y_r, psi_r, v_r, omega_r] at the same time.
-    u : sequence (2,)
+    u : 2 components
         Applied input (u_v m/s, u_omega rad/s).
     wheels : WheelSlip
-        Per-wheel slip after the step.
-    prev_potential : float
+        Per-wheel slip after the step (:func:`slip_penalty`).
+    prev_potential : float or array (N,)
         Phi at the previous step.
 
     Returns
     -------
     dict
-        The six terms of :data:`TERMS`, ``"potential"`` (Phi now) and ``"reward"`` (their sum).
+        The six terms of :data:`TERMS`, ``"potential"`` (Phi now) and ``"reward"`` (their
+        sum): floats, or arrays (N,).
     """
     c = config
+    ops = ops_of(state[0])
     e_x, e_y = ref[0] - state[0], ref[1] - state[1]
     e_psi, e_v = abs(wrap_angle(ref[2] - state[2])), abs(ref[3] - state[3])
     phi = potential(c, e_x, e_y)
     terms = {
-        "r_p": math.exp(-c.k_x * abs(e_x) - c.k_y * abs(e_y)) - c.k_xy * math.hypot(e_x, e_y),
-        "r_psi": math.exp(-c.k_psi * e_psi) - c.k_psi * e_psi,
-        "r_v": math.exp(-c.k_v * e_v) - c.k_v * e_v,
+        "r_p": ops.exp(-c.k_x * abs(e_x) - c.k_y * abs(e_y)) - c.k_xy * ops.hypot(e_x, e_y),
+        "r_psi": ops.exp(-c.k_psi * e_psi) - c.k_psi * e_psi,
+        "r_v": ops.exp(-c.k_v * e_v) - c.k_v * e_v,
         "r_omega": -c.k_omega * abs(u[1]),
         "r_s": slip_penalty(c, wheels),
         "r_shape": phi - prev_potential,
