@@ -59,7 +59,9 @@ def cache_dir() -> Path:
     return Path(root) if root else Path.home() / ".cache" / "ssmr-tracking"
 
 
-def compile_function(function: ca.Function, flags=DEFAULT_FLAGS) -> ca.Function | None:
+def compile_function(
+    function: ca.Function, flags=DEFAULT_FLAGS, link: tuple = ()
+) -> ca.Function | None:
     """Compiled, loaded copy of ``function``, or None (with a warning) if it cannot be had.
 
     Parameters
@@ -69,13 +71,16 @@ def compile_function(function: ca.Function, flags=DEFAULT_FLAGS) -> ca.Function 
         ``sqpmethod`` and ``qrqp``).
     flags : sequence of str
         Compiler flags.
+    link : sequence of str
+        What the compiler needs after the source: the flags and static libraries of the
+        CasADi plugins the code calls (:func:`plugin_build`).
     """
     compiler = find_c_compiler()
     if compiler is None:
         error = "no C compiler found (set $CC or install gcc)"
     else:
         try:
-            library, error = _cached_library(function, compiler, tuple(flags))
+            library, error = _cached_library(function, compiler, (*flags, *link))
         except OSError as err:  # e.g. a cache folder that cannot be written
             error = f"cache folder {cache_dir()}: {err.strerror or err}"
     if error:
@@ -114,7 +119,7 @@ def _problem_hash(source: bytes, compiler: str, flags) -> str:
 def _compile(compiler: str, flags, source: Path, library: Path) -> str | None:
     """Compile ``source`` into ``library`` (atomically renamed); returns an error or None."""
     partial = source.with_suffix(".so")
-    command = [compiler, *flags, str(source), "-o", str(partial), "-lm"]
+    command = [compiler, str(source), *flags, "-o", str(partial), "-lm"]
     try:
         result = subprocess.run(
             command, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S, check=False
@@ -126,6 +131,20 @@ def _compile(compiler: str, flags, source: Path, library: Path) -> str | None:
         return f"{Path(compiler).name} exit status {result.returncode}: {last}"
     os.replace(partial, library)
     return None
+
+
+def plugin_build(plugin: str) -> tuple[str, ...]:
+    """Compiler arguments for generated code that calls a CasADi QP plugin's library.
+
+    ``daqp`` and ``osqp`` generate calls into their libraries, which CasADi's wheel ships
+    as headers under ``casadi/include`` and as static archives beside its own libraries;
+    linking the archive makes the compiled solver self-contained. Other plugins: none.
+    """
+    root = Path(ca.__file__).parent
+    archives = {"daqp": "libdaqpstat.a", "osqp": "libosqpstatic.a"}
+    if plugin not in archives:
+        return ()
+    return (f"-I{root / 'include'}", str(root / archives[plugin]))
 
 
 class BufferedCall:

@@ -52,16 +52,21 @@ import casadi as ca
 import numpy as np
 
 from controllers.base import ControllerInput
-from controllers.compiled import BufferedCall, compile_function
+from controllers.compiled import BufferedCall, compile_function, plugin_build
 from plant.dynamics import casadi_rk4, speed_input
 from plant.params import ModelParams
 
 #: Reference channels per horizon step in the parameter vector: x, y, cos psi, sin psi, v, omega.
 _REF_WIDTH = 6
-#: Where the solver runs: generated C compiled by the machine's compiler, or interpreted.
-BACKENDS = ("compiled", "interpreted")
-#: SQP run to convergence each period, or one real-time iteration.
-SCHEMES = ("sqp", "rti")
+#: Sizes of the robot's state ``(x, y, psi, v, omega)`` and input ``(u_v, u_omega)``.
+_N_STATES, _N_INPUTS = 5, 2
+#: How the solver runs: generated C compiled by the machine's compiler, or interpreted.
+EXECUTIONS = ("compiled", "interpreted")
+#: One real-time iteration per period, or the SQP run to convergence.
+SCHEMES = ("rti", "sqp")
+#: QP solver per scheme when none is given: the condensed dense QP (DAQP) for a real-time
+#: iteration, the sparse QP (``qrqp``) inside the SQP's loop.
+DEFAULT_QPSOL = {"rti": "daqp", "sqp": "qrqp"}
 #: Convergence tolerances of the SQP: shooting gaps in state units, and the Lagrangian's
 #: gradient (Gauss-Newton converges linearly: 1e-6 costs iterations, not accuracy).
 TOL_PR, TOL_DU = 1e-6, 1e-4
@@ -111,18 +116,20 @@ class NMPCController:
         SQP iteration limit per solve (bounds the solve time; a tiny value forces failures,
         which the tests use).
     qpsol : str
-        QP solver of the SQP, a key of :data:`QP_OPTIONS`.
-    backend : {"compiled", "interpreted"}
+        QP solver, a key of :data:`QP_OPTIONS`; None picks the fastest for the scheme
+        (:data:`DEFAULT_QPSOL`). Under ``rti``, ``daqp`` solves the condensed QP.
+    execution : {"compiled", "interpreted"}
         Compiled C (falls back to interpreted, with a warning, without a C compiler).
-    scheme : {"sqp", "rti"}
-        Converged SQP, or one real-time iteration per period.
+        ``backend``, its former name, is still accepted.
+    scheme : {"rti", "sqp"}
+        One real-time iteration per period, or the SQP run to convergence.
     fallback_qpsol : str or None
         QP solver of a second SQP tried when the first fails (None: apply the shifted plan).
 
     Attributes
     ----------
-    backend : str
-        The backend in use ("interpreted" if compiling was impossible).
+    execution : str
+        The execution in use ("interpreted" if compiling was impossible).
     solve_times : list of float
         Wall time of every solver call since the last reset (fallback solve included), s.
     solver_failures : int
@@ -138,15 +145,20 @@ class NMPCController:
         dt: float = 0.1,
         weights: NMPCWeights | None = None,
         max_iter: int = 10,
-        qpsol: str = "qrqp",
-        backend: str = "compiled",
-        scheme: str = "sqp",
+        qpsol: str | None = None,
+        execution: str = "compiled",
+        scheme: str = "rti",
         fallback_qpsol: str | None = "osqp",
+        backend: str | None = None,
     ) -> None:
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1 shooting interval, got {horizon}")
-        _check_choice("backend", backend, BACKENDS)
+        if backend is not None:  # the switch's former name
+            execution = backend
+        _check_choice("execution", execution, EXECUTIONS)
         _check_choice("scheme", scheme, SCHEMES)
+        qpsol = qpsol or DEFAULT_QPSOL[scheme]
+        _check_choice("QP solver", qpsol, tuple(QP_OPTIONS))
         self.name = "nmpc"
         self.params = params
         self.horizon = horizon
@@ -155,15 +167,18 @@ class NMPCController:
         self.scheme = scheme
         nlp, residuals = self._build_nlp()
         self._lbg, self._ubg, self._lbw, self._ubw = self._constraint_bounds()
-        if scheme == "rti":
+        self.qpsol = qpsol
+        if scheme == "rti" and qpsol == "daqp":
+            self._solver = _condensed_rti_step(nlp, residuals, _N_STATES)
+        elif scheme == "rti":
             self._solver = _rti_step(nlp, residuals, qpsol)
         else:
             self._solver = _sqp_solver(nlp, residuals, max_iter, qpsol)
         self._fallback_spec = (nlp, residuals, max_iter, fallback_qpsol)
         self._fallback: ca.Function | None = None
         self._fallback_used = True  # (re)built by reset()
-        compiled = self._compile() if backend == "compiled" else None
-        self.backend = "compiled" if compiled is not None else "interpreted"
+        compiled = self._compile() if execution == "compiled" else None
+        self.execution = "compiled" if compiled is not None else "interpreted"
         self._primary = BufferedCall(self._solver if compiled is None else compiled)
         self.reset()
 
@@ -295,8 +310,8 @@ class NMPCController:
     def _compile(self) -> ca.Function | None:
         """The solver as compiled C; under ``sqp`` with its convergence test on the result."""
         if self.scheme == "rti":
-            return compile_function(self._solver)
-        return compile_function(_checked_solver(self._solver))
+            return compile_function(self._solver, link=plugin_build(self.qpsol))
+        return compile_function(_checked_solver(self._solver), link=plugin_build(self.qpsol))
 
     def _solve(self, args: dict) -> dict | None:
         """Solution ``{x, lam_x, lam_g}`` of the NLP, or None if every solver failed."""
@@ -313,7 +328,7 @@ class NMPCController:
         sol = self._primary.call(args)
         if sol is None:  # generated code reports a failed QP as a failed call
             return None
-        if self.backend == "interpreted" and self.scheme == "sqp":
+        if self.execution == "interpreted" and self.scheme == "sqp":
             converged = self._primary.stats()["success"]  # a large dict: read it once
         else:
             converged = bool(sol["converged"][0])
@@ -451,6 +466,108 @@ def _rti_step(nlp: dict, residuals, qpsol: str) -> ca.Function:
     return ca.Function("nmpc_rti", list(a.values()), list(outputs.values()), list(a), list(outputs))
 
 
+def _condensed_rti_step(nlp: dict, residuals, n_states: int) -> ca.Function:
+    """One real-time iteration with the states eliminated: the QP of :func:`_rti_step`
+    over the ``2N`` input steps only, solved by DAQP (a dense active-set method).
+
+    With ``A_k = dF/ds`` and ``B_k = dF/du`` read off ``J = dg/dw``, the shooting rows of
+    the linearised constraints, ``ds_0 = -g_0`` and ``ds_k+1 = A_k ds_k + B_k du_k - g_k+1``,
+    give every state step as an affine function of the input steps, so ``dw = T du + t``.
+    With ``r_c = r + J_r t`` and ``J_c = J_r T`` the QP becomes
+
+        min_du  |r_c + J_c du|^2   s.t.  the rate rows of  lbg <= g + J (T du + t) <= ubg,
+                                         lbx <= u + du <= ubx,
+
+    the same step as the sparse QP's, with ``2N`` variables (40 at N = 20) instead of
+    ``7N + 5``. The condensing is generated as straight-line C (SX), the QP is solved in the
+    same compiled function. Inputs and outputs are those of :func:`_rti_step`; the
+    multipliers of the eliminated rows (shooting gaps, state bounds) are returned as zero.
+    """
+    w, p = nlp["x"], nlp["p"]
+    n_w, n_g = w.shape[0], nlp["g"].shape[0]
+    stride = n_states + _N_INPUTS
+    horizon = (n_w - n_states) // stride
+    n_shoot, n_du = n_states * (horizon + 1), _N_INPUTS * horizon
+    inputs = [stride * k + n_states + i for k in range(horizon) for i in range(_N_INPUTS)]
+    rate = list(range(n_shoot, n_g))
+    g, jac_g = nlp["g"], ca.jacobian(nlp["g"], w)
+    t_mat, t_vec = _state_elimination(g, jac_g, n_states, horizon)
+    jac_r = ca.jacobian(residuals, w)
+    j_c, r_c = ca.mtimes(jac_r, t_mat), residuals + ca.mtimes(jac_r, t_vec)
+    g_rate = g[rate] + ca.mtimes(jac_g[rate, :], t_vec)
+    bounds = {name: ca.SX.sym(name, size) for name, size in (("lbx", n_w), ("ubx", n_w))}
+    bounds.update({name: ca.SX.sym(name, n_g) for name in ("lbg", "ubg")})
+    condense = ca.Function(
+        "nmpc_condense",
+        [w, p, *bounds.values()],
+        [
+            ca.densify(2.0 * ca.mtimes(j_c.T, j_c)),
+            2.0 * ca.mtimes(j_c.T, r_c),
+            ca.densify(ca.mtimes(jac_g[rate, :], t_mat)),
+            bounds["lbg"][rate] - g_rate,
+            bounds["ubg"][rate] - g_rate,
+            bounds["lbx"][inputs] - w[inputs],
+            bounds["ubx"][inputs] - w[inputs],
+            ca.densify(t_mat),
+            t_vec,
+            g,
+            jac_g,
+        ],
+    )
+    sizes = {"x0": n_w, "p": p.shape[0], "lbx": n_w, "ubx": n_w, "lbg": n_g, "ubg": n_g}
+    sizes.update(lam_x0=n_w, lam_g0=n_g)
+    a = {name: ca.MX.sym(name, size) for name, size in sizes.items()}
+    h, q, a_c, lba, uba, lbdu, ubdu, t_num, t_off, g_0, jac_0 = condense(
+        a["x0"], a["p"], a["lbx"], a["ubx"], a["lbg"], a["ubg"]
+    )
+    qp = ca.conic(
+        "nmpc_qp_dense",
+        "daqp",
+        {"h": ca.Sparsity.dense(n_du, n_du), "a": ca.Sparsity.dense(len(rate), n_du)},
+        QP_OPTIONS["daqp"],
+    )
+    step = qp(h=h, g=q, a=a_c, lba=lba, uba=uba, lbx=lbdu, ubx=ubdu)
+    dw = ca.mtimes(t_num, step["x"]) + t_off
+    linear = g_0 + ca.mtimes(jac_0, dw)
+    violation = ca.vertcat(
+        a["lbg"] - linear, linear - a["ubg"], a["lbx"] - a["x0"] - dw, a["x0"] + dw - a["ubx"]
+    )
+    lam_x = ca.MX(n_w, 1)
+    lam_x[inputs] = step["lam_x"]
+    outputs = {
+        "x": a["x0"] + dw,
+        "lam_x": ca.densify(lam_x),
+        "lam_g": ca.vertcat(ca.MX.zeros(n_shoot, 1), step["lam_a"]),
+        "converged": ca.mmax(violation) < TOL_PR,
+    }
+    return ca.Function(
+        "nmpc_rti_dense", list(a.values()), list(outputs.values()), list(a), list(outputs)
+    )
+
+
+def _state_elimination(g, jac_g, n_states: int, horizon: int) -> tuple:
+    """``T, t`` with ``dw = T du + t`` on the linearised shooting rows (symbolic, SX).
+
+    Row block ``k + 1`` of the shooting gaps is ``s_k+1 - F(s_k, u_k)``, so its Jacobian
+    holds ``-A_k`` at ``s_k`` and ``-B_k`` at ``u_k``; a state step is ``M_k du + m_k``.
+    """
+    stride, n_du = n_states + _N_INPUTS, _N_INPUTS * horizon
+    sens, offset = ca.SX(n_states, n_du), -g[0:n_states]
+    rows, offsets = [], []
+    for k in range(horizon):
+        select = ca.SX(_N_INPUTS, n_du)
+        select[:, _N_INPUTS * k : _N_INPUTS * (k + 1)] = ca.SX.eye(_N_INPUTS)
+        rows += [sens, select]
+        offsets += [offset, ca.SX.zeros(_N_INPUTS)]
+        gap = slice(n_states * (k + 1), n_states * (k + 2))
+        a_k = -jac_g[gap, stride * k : stride * k + n_states]
+        b_k = -jac_g[gap, stride * k + n_states : stride * (k + 1)]
+        sens = ca.mtimes(a_k, sens)
+        sens[:, _N_INPUTS * k : _N_INPUTS * (k + 1)] += b_k
+        offset = ca.mtimes(a_k, offset) - g[gap]
+    return ca.vertcat(*rows, sens), ca.vertcat(*offsets, offset)
+
+
 def _checked_solver(solver: ca.Function) -> ca.Function:
     """``solver`` followed by the SQP's convergence test on its result, as one function.
 
@@ -495,6 +612,7 @@ QP_OPTIONS = {
         "max_iter": 100,
     },
     "piqp": {"error_on_fail": False},
+    "daqp": {"error_on_fail": False},
     "osqp": {
         "osqp": {"verbose": False, "eps_abs": 1e-8, "eps_rel": 1e-8, "polish": True},
         "warm_start_primal": True,
