@@ -11,12 +11,14 @@ Every variant runs in the same process, one after the other, on the same problem
    its slip EKF too), as wall time and as the thread's CPU time (free of the time a shared
    machine's scheduler gives to other processes).
 
-Variants: ``nmpc`` interpreted (CasADi's virtual machine), compiled (generated C, the
-default), and compiled real-time iteration (one SQP step per period); ``nmpc_adaptive``
-compiled. Targets (issue 12): nmpc ``step_ms`` median <= 0.5 ms and p99 <= 2 ms in the loop
-with the EKF; nmpc_adaptive <= 1 ms median. The first run compiles each problem (about a
-minute each); later runs load the cached libraries. Timings on a shared machine are noisy:
-compare variants of the same run only.
+Variants: ``nmpc`` by default (compiled real-time iteration on the condensed QP, DAQP),
+its real-time iteration on the sparse QP (``qpsol="qrqp"``), interpreted (CasADi's virtual
+machine), the converged SQP compiled and interpreted; ``nmpc_adaptive`` by default (the
+same real-time iteration with the slip EKF). Targets: nmpc ``step_ms`` median <= 0.3 ms and
+p99 thread CPU <= 1 ms in the loop with the EKF; nmpc_adaptive <= 0.4 ms median. The first
+run compiles each problem (one to three minutes each); later runs load the cached
+libraries. Timings on a shared machine are noisy: compare variants of the same run only.
+``--quick`` runs the two defaults only, on short runs (a smoke test).
 
 Run from the repository root::
 
@@ -44,11 +46,15 @@ from sim.runner import run_episode  # noqa: E402
 DT = 0.1
 #: (label, registered name, keyword arguments), in the order they are run.
 VARIANTS = (
-    ("nmpc interpreted sqp", "nmpc", {"backend": "interpreted"}),
-    ("nmpc compiled sqp", "nmpc", {"backend": "compiled"}),
-    ("nmpc compiled rti", "nmpc", {"backend": "compiled", "scheme": "rti"}),
-    ("nmpc_adaptive compiled", "nmpc_adaptive", {"backend": "compiled"}),
+    ("nmpc (default)", "nmpc", {}),
+    ("nmpc rti sparse qrqp", "nmpc", {"qpsol": "qrqp"}),
+    ("nmpc rti interpreted", "nmpc", {"execution": "interpreted"}),
+    ("nmpc sqp compiled", "nmpc", {"scheme": "sqp"}),
+    ("nmpc sqp interpreted", "nmpc", {"scheme": "sqp", "execution": "interpreted"}),
+    ("nmpc_adaptive (default)", "nmpc_adaptive", {}),
 )
+#: The variants of ``--quick``: the registered defaults (compiled by the tests already).
+QUICK_VARIANTS = ("nmpc (default)", "nmpc_adaptive (default)")
 
 
 def square_run(controller, params: ModelParams, reference: Square) -> float:
@@ -72,7 +78,7 @@ def distribution(times_ms) -> str:
 
 
 def noise_free(controllers: dict, params: ModelParams, quick: bool) -> None:
-    reference = Square(laps=2 if quick else 10)
+    reference = Square(laps=1 if quick else 10)
     print(f"1. noise-free square ({reference.duration:.0f} s, true state), solve times:")
     for name in ("pi", "smc"):
         wall = square_run(make(name, params), params, reference)
@@ -115,8 +121,8 @@ class ThreadTimed:
 
 def ekf_loop(controllers: dict, quick: bool) -> None:
     print("2. in the loop with the EKF (step_ms: the whole act()), nominal ground:")
-    for reference in (Lemniscate(), Square(laps=2 if quick else 10)):
-        duration = 40.0 if quick else reference.duration
+    for reference in (Lemniscate(), Square(laps=1 if quick else 10)):
+        duration = 10.0 if quick else reference.duration
         for label, controller in controllers.items():
             timed = ThreadTimed(controller)
             trace = run_episode(timed, reference, PlantConfig(), 0, duration)
@@ -135,11 +141,13 @@ def main(argv=None) -> None:
     params = ModelParams()
     controllers = {}
     for label, name, kwargs in VARIANTS:
+        if args.quick and label not in QUICK_VARIANTS:
+            continue
         started = time.perf_counter()
         controller = make(name, params, horizon=args.horizon, **kwargs)
         controllers[label] = controller
         print(
-            f"built {label:24s} backend {controller.backend:11s} "
+            f"built {label:24s} {controller.execution:11s} "
             f"in {time.perf_counter() - started:6.1f} s"
         )
     noise_free(controllers, params, args.quick)

@@ -95,10 +95,13 @@ def _line(label: str, rates: tuple[float, float], unit: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer steps and repeats")
+    parser.add_argument(
+        "--quick", action="store_true", help="fewer steps, repeats and batch sizes (a smoke test)"
+    )
     args = parser.parse_args(argv)
-    repeats = 2 if args.quick else 5
-    steps = 600 if args.quick else 3330
+    repeats = 1 if args.quick else 5
+    steps = 200 if args.quick else 3330
+    sizes = (1, 64) if args.quick else (1, 64, 256, 1024)
     kernel_names = ("numpy", "numba") if kernels.AVAILABLE else ("numpy",)
     if not kernels.AVAILABLE:
         print("numba is not installed: only the NumPy kernel is measured")
@@ -115,14 +118,14 @@ def main(argv: list[str] | None = None) -> int:
 
     print("batched plant with sensors and EKF:")
     for kernel in kernel_names:
-        for n in (1, 64, 256, 1024):
+        for n in sizes:
             batch_steps = max(20, min(steps // 10, 200_000 // n))
             rates = batched_plant(n, kernel, batch_steps, repeats)
             print(_line(f"  B = {n:4d}, RK4 {kernel}", rates, "robot-steps/s"))
 
     print("batched dynamics alone (RK4, 4 sub-steps):")
     for kernel in kernel_names:
-        rates = dynamics_alone(1024, kernel, 50 if args.quick else 200, repeats)
+        rates = dynamics_alone(1024, kernel, 10 if args.quick else 200, repeats)
         print(_line(f"  B = 1024, {kernel}", rates, "robot-steps/s"))
     return 0
 

@@ -169,6 +169,11 @@ class BufferedCall:
         for i, array in enumerate(self._outputs.values()):
             self._buffer.set_res(i, memoryview(array))
 
+    @property
+    def arguments(self) -> dict[str, np.ndarray]:
+        """The input arrays by name: writing into them sets the next call's inputs."""
+        return self._inputs
+
     def call(self, inputs: dict) -> dict[str, np.ndarray] | None:
         for name, value in inputs.items():
             np.copyto(self._inputs[name], np.ravel(value))

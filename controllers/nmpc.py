@@ -60,6 +60,8 @@ from plant.params import ModelParams
 _REF_WIDTH = 6
 #: Sizes of the robot's state ``(x, y, psi, v, omega)`` and input ``(u_v, u_omega)``.
 _N_STATES, _N_INPUTS = 5, 2
+#: Entries per shooting interval in the decision vector ``[s_0, u_0, s_1, u_1, ..., s_N]``.
+_STRIDE = _N_STATES + _N_INPUTS
 #: How the solver runs: generated C compiled by the machine's compiler, or interpreted.
 EXECUTIONS = ("compiled", "interpreted")
 #: One real-time iteration per period, or the SQP run to convergence.
@@ -190,42 +192,38 @@ class NMPCController:
             self._fallback = _sqp_solver(*self._fallback_spec)  # OSQP keeps state: a fresh one
         self._fallback_used = False
         self.solve_times: list[float] = []
-        self._u_last = np.zeros(2)
-        self._states: np.ndarray | None = None  # (N+1, 5) plan, None until the first solve
-        self._inputs = np.zeros((self.horizon, 2))
-        self._lam_g = np.zeros(self._lbg.size)
-        self._lam_w = np.zeros(self._lbw.size)
+        self._u_last = np.zeros(_N_INPUTS)
+        self._window = _ReferenceWindow(self.dt, self.horizon)
+        self._planned = False  # no plan until the first solve
+        args = self._primary.arguments  # the solver's own input arrays, filled in place
+        args["lbg"][:], args["ubg"][:] = self._lbg, self._ubg
+        args["lbx"][:], args["ubx"][:] = self._lbw, self._ubw
+        args["lam_x0"][:], args["lam_g0"][:] = 0.0, 0.0
 
     def act(self, obs: ControllerInput) -> np.ndarray:
         """Solve the NLP from the estimate and return the first input ``[u_v, u_omega]``."""
-        ref = np.asarray(obs.reference.state(obs.t + self.dt * np.arange(self.horizon + 1)))
+        states, channels = self._window.sample(obs.reference, obs.t)
+        args = self._primary.arguments
+        plan = args["x0"]
         state = np.array(obs.estimate, dtype=float)
-        if self._states is None:
-            self._cold_start(state, ref)
-        else:
-            state[2] = _same_branch(state[2], self._states[0, 2])
-            self._states[0] = state
-        params = np.concatenate(
-            [state, self._u_last, self._reference_channels(ref).ravel(), self._model_parameters()]
-        )
-        bounds = self._input_bounds()
+        if not self._planned:
+            self._cold_start(state, states)
+        state[2] = _same_branch(state[2], plan[2])
+        plan[:_N_STATES] = state
+        p = args["p"]
+        p[:_N_STATES], p[_N_STATES : _N_STATES + _N_INPUTS] = state, self._u_last
+        p[_N_STATES + _N_INPUTS : self._theta_at] = channels.ravel()
+        p[self._theta_at :] = self._model_parameters()
+        lbx, ubx = self._first_input_bounds()
+        args["lbx"][_N_STATES:_STRIDE], args["ubx"][_N_STATES:_STRIDE] = lbx, ubx
         started = time.perf_counter()
-        args = {
-            "x0": self._pack(),
-            "p": params,
-            "lbg": self._lbg,
-            "ubg": self._ubg,
-            "lam_x0": self._lam_w,
-            "lam_g0": self._lam_g,
-            **bounds,
-        }
-        sol = self._solve(args)
+        sol = self._solve()
         self.solve_times.append(time.perf_counter() - started)
         if sol is not None:
-            self._unpack(sol)
+            self._store(sol)
         else:  # the warm start already is the previous plan shifted by one period
             self.solver_failures += 1
-        u = np.clip(self._inputs[0], bounds["lbx"][5:7], bounds["ubx"][5:7])
+        u = np.clip(plan[_N_STATES:_STRIDE], lbx, ubx)
         self._u_last = u
         self._shift()
         return u
@@ -313,19 +311,22 @@ class NMPCController:
             return compile_function(self._solver, link=plugin_build(self.qpsol))
         return compile_function(_checked_solver(self._solver), link=plugin_build(self.qpsol))
 
-    def _solve(self, args: dict) -> dict | None:
+    def _solve(self) -> dict | None:
         """Solution ``{x, lam_x, lam_g}`` of the NLP, or None if every solver failed."""
+        args = self._primary.arguments
         sol = self._solve_primary(args)
         if sol is None and self._fallback is not None:
             self._fallback_used = True
-            sol = self._fallback(**args)
+            sol = self._fallback(**{name: value.copy() for name, value in args.items()})
             if not self._fallback.stats()["success"]:
                 return None
             self.qp_fallbacks += 1
         return sol
 
     def _solve_primary(self, args: dict) -> dict | None:
-        sol = self._primary.call(args)
+        """The primary solver on ``args`` (its own input arrays), or None if it failed."""
+        del args  # already in the solver's input arrays
+        sol = self._primary.call({})
         if sol is None:  # generated code reports a failed QP as a failed call
             return None
         if self.execution == "interpreted" and self.scheme == "sqp":
@@ -348,52 +349,85 @@ class NMPCController:
 
     # -- per-period bookkeeping ---------------------------------------------------------------
 
-    def _reference_channels(self, ref: np.ndarray) -> np.ndarray:
-        """``(N+1, 5)`` reference states -> ``(N+1, 6)`` rows of x, y, cos, sin, v, omega."""
-        psi = ref[:, 2]
-        return np.column_stack([ref[:, :2], np.cos(psi), np.sin(psi), ref[:, 3:5]])
+    @property
+    def _theta_at(self) -> int:
+        """Where ``theta`` starts in the parameter vector."""
+        return _N_STATES + _N_INPUTS + _REF_WIDTH * (self.horizon + 1)
 
-    def _input_bounds(self) -> dict:
-        """Variable bounds, with the first rate limit folded into the bounds of ``u_0``.
+    def _first_input_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of ``u_0``: the input limits and the first rate limit, folded together.
 
         As a constraint ``|u_0 - u_-1| <= du`` would be parallel to the bound on ``u_0``;
         when both are active the QP's active set is degenerate and ``qrqp`` stalls.
         """
         limits = self.params.limits
         rate = np.array([limits.dv_max, limits.domega_max])
-        lbw, ubw = self._lbw.copy(), self._ubw.copy()
-        lbw[5:7] = np.maximum(lbw[5:7], self._u_last - rate)
-        ubw[5:7] = np.minimum(ubw[5:7], self._u_last + rate)
-        return {"lbx": lbw, "ubx": ubw}
+        lower = np.maximum(self._lbw[_N_STATES:_STRIDE], self._u_last - rate)
+        upper = np.minimum(self._ubw[_N_STATES:_STRIDE], self._u_last + rate)
+        return lower, upper
 
     def _cold_start(self, state: np.ndarray, ref: np.ndarray) -> None:
         """First guess after a reset: the reference itself, starting from the estimate."""
         state[2] = _same_branch(state[2], ref[0, 2])
-        self._states = ref.copy()
-        self._states[0] = state
-        self._inputs = np.column_stack(speed_input(self.params.beta, ref[:-1, 3], ref[:-1, 4]))
-        self._clip_inputs()
+        states = ref.copy()
+        states[0] = state
+        inputs = np.column_stack(speed_input(self.params.beta, ref[:-1, 3], ref[:-1, 4]))
+        self._primary.arguments["x0"][:] = self._pack_arrays(
+            states, self.params.limits.clip(inputs)
+        )
+        self._planned = True
 
-    def _pack(self) -> np.ndarray:
-        return self._pack_arrays(self._states, self._inputs)
-
-    def _unpack(self, sol) -> None:
-        """Store the optimal plan and multipliers as the next warm start."""
-        w = np.asarray(sol["x"]).ravel()
-        body = w[: 7 * self.horizon].reshape(self.horizon, 7)
-        self._states = np.vstack([body[:, :5], w[7 * self.horizon :]])
-        self._inputs = body[:, 5:].copy()
-        self._lam_g = np.array(sol["lam_g"], dtype=float).ravel()  # a copy: buffers are reused
-        self._lam_w = np.array(sol["lam_x"], dtype=float).ravel()
+    def _store(self, sol: dict) -> None:
+        """Keep the optimal plan and multipliers as the next warm start."""
+        args = self._primary.arguments
+        for into, name in (("x0", "x"), ("lam_x0", "lam_x"), ("lam_g0", "lam_g")):
+            args[into][:] = np.ravel(sol[name])  # the fallback returns DM columns
 
     def _shift(self) -> None:
-        """Advance the plan by one period, repeating its last state and input."""
-        self._states = np.vstack([self._states[1:], self._states[-1:]])
-        self._inputs = np.vstack([self._inputs[1:], self._inputs[-1:]])
-        self._clip_inputs()
+        """Advance the plan by one period in place, repeating its last state and input."""
+        w, end = self._primary.arguments["x0"], _STRIDE * self.horizon
+        w[: end - _STRIDE] = w[_STRIDE:end]
+        w[end - _STRIDE : end - _N_INPUTS] = w[end:]
+        inputs = w[:end].reshape(self.horizon, _STRIDE)[:, _N_STATES:]
+        np.clip(inputs, self._lbw[_N_STATES:_STRIDE], self._ubw[_N_STATES:_STRIDE], out=inputs)
 
-    def _clip_inputs(self) -> None:
-        self._inputs = self.params.limits.clip(self._inputs)
+
+class _ReferenceWindow:
+    """The reference sampled at ``t0 + k dt`` for many periods at once.
+
+    Sampling the reference costs about as much as a solve when done every period for the
+    ``N + 1`` horizon points; consecutive horizons share ``N`` of them. The window samples
+    ``BLOCK + N + 1`` points at once and serves every period whose time is ``t0 + j dt``
+    (to 1e-9 s) with ``j <= BLOCK``; any other time (or another reference) resamples from
+    it. The samples are those at ``t0 + (j + k) dt`` instead of ``t + k dt``: the same times
+    to rounding.
+    """
+
+    BLOCK = 100
+
+    def __init__(self, dt: float, horizon: int) -> None:
+        self.dt, self.horizon = dt, horizon
+        self._reference = None
+        self._t0 = 0.0
+
+    def sample(self, reference, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(N+1, 5)`` reference states at ``t + k dt`` and their ``(N+1, 6)`` channels
+        ``x, y, cos psi, sin psi, v, omega`` (views: do not modify)."""
+        j = round((t - self._t0) / self.dt)
+        if reference is not self._reference or not (
+            0 <= j <= self.BLOCK and abs(self._t0 + j * self.dt - t) < 1e-9
+        ):
+            self._fill(reference, t)
+            j = 0
+        window = slice(j, j + self.horizon + 1)
+        return self._states[window], self._channels[window]
+
+    def _fill(self, reference, t: float) -> None:
+        times = t + self.dt * np.arange(self.BLOCK + self.horizon + 1)
+        states = np.array(reference.state(times), dtype=float)
+        psi = states[:, 2]
+        self._channels = np.column_stack([states[:, :2], np.cos(psi), np.sin(psi), states[:, 3:5]])
+        self._states, self._reference, self._t0 = states, reference, t
 
 
 def _same_branch(angle: float, target: float) -> float:

@@ -98,7 +98,7 @@ def test_nmpc_respects_the_rate_limits(controllers):
 
 def test_nmpc_falls_back_and_counts_when_the_solver_fails():
     # one SQP iteration cannot converge cold (interpreted: no compile for this one-off problem)
-    nmpc = make("nmpc", NOMINAL, max_iter=1, backend="interpreted")
+    nmpc = make("nmpc", NOMINAL, max_iter=1, execution="interpreted", scheme="sqp")
     reference = Lemniscate()
     obs = ControllerInput(0.0, initial_state(reference), np.zeros((5, 5)), reference, DT)
     u = nmpc.act(obs)

@@ -47,8 +47,8 @@ def _nlp_function(controller) -> ca.Function:
 
 
 def test_with_zero_slip_the_adaptive_nlp_is_the_nominal_one():
-    nominal = _nlp_function(NMPCController(NOMINAL, backend="interpreted"))
-    adaptive = _nlp_function(AdaptiveNMPCController(NOMINAL, backend="interpreted"))
+    nominal = _nlp_function(NMPCController(NOMINAL, execution="interpreted"))
+    adaptive = _nlp_function(AdaptiveNMPCController(NOMINAL, execution="interpreted"))
     rng = np.random.default_rng(0)
     for _ in range(5):
         w = rng.normal(size=nominal.size1_in(0))
@@ -62,7 +62,7 @@ def test_with_zero_slip_the_adaptive_nlp_is_the_nominal_one():
 def test_slip_aware_steady_state_input_holds_the_ground_speeds_in_the_plant():
     """Hold u_ss for 30 s in the plant's own model on that ground: the chassis' ground
     speeds settle at the reference's, (1 - i) v = v_r and (1 - i_yaw) omega = omega_r."""
-    controller = AdaptiveNMPCController(NOMINAL, backend="interpreted")
+    controller = AdaptiveNMPCController(NOMINAL, execution="interpreted")
     slip = np.array([0.2, 0.25, 0.03, 0.1, 0.05, -0.1])
     v_r, omega_r = 0.4, 0.3
     u = np.asarray(controller._steady_state(v_r, omega_r, ca.DM(slip))).ravel()

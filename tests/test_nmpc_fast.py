@@ -1,9 +1,10 @@
 """The fast NMPC: compiled solver, its cache, the no-compiler fallback, RTI and the osqp fallback.
 
 The compiled solver must return the interpreted solver's iterates (same algorithm in C), so
-its closed loop is compared input by input; the cache is checked on a small function so
-that the test compiles in a second. Compiling the NMPC itself happens once per machine
-(about a minute) and is then loaded from the cache by every test that builds ``nmpc``.
+its closed loop is compared input by input; the condensed QP of the default real-time
+iteration must give the sparse QP's step; the cache is checked on a small function so that
+the test compiles in a second. Compiling the NMPC itself happens once per machine (one to
+three minutes) and is then loaded from the cache by every test that builds ``nmpc``.
 """
 
 from __future__ import annotations
@@ -56,8 +57,8 @@ def test_no_c_compiler_warns_and_runs_interpreted(monkeypatch, tmp_path):
     monkeypatch.setenv("CC", "no-such-compiler-anywhere")
     assert compiled.find_c_compiler() is None
     with pytest.warns(compiled.CompilationWarning, match="no C compiler found"):
-        nmpc = NMPCController(NOMINAL, backend="compiled")
-    assert nmpc.backend == "interpreted"
+        nmpc = NMPCController(NOMINAL, execution="compiled")
+    assert nmpc.execution == "interpreted"
     reference = Lemniscate()
     obs = ControllerInput(0.0, initial_state(reference), np.zeros((5, 5)), reference)
     assert np.all(np.isfinite(nmpc.act(obs))) and nmpc.solver_failures == 0
@@ -80,16 +81,17 @@ def test_unwritable_cache_folder_warns_and_returns_none(monkeypatch, tmp_path):
 
 
 @pytest.mark.skipif(compiled.find_c_compiler() is None, reason="needs a C compiler")
-def test_compiled_nmpc_gives_the_interpreted_inputs():
+@pytest.mark.parametrize("scheme", ["rti", "sqp"])
+def test_compiled_nmpc_gives_the_interpreted_inputs(scheme):
     """Same algorithm in C: the closed loops agree to round-off (EKF, mud, beta +25 %)."""
     with warnings.catch_warnings():
         warnings.simplefilter("error", compiled.CompilationWarning)
-        fast = NMPCController(NOMINAL, backend="compiled")
+        fast = NMPCController(NOMINAL, execution="compiled", scheme=scheme)
     reference = Lemniscate()
-    slow = NMPCController(NOMINAL, backend="interpreted")
+    slow = NMPCController(NOMINAL, execution="interpreted", scheme=scheme)
     a = run_episode(fast, reference, MUD, seed=1, duration=15.0)
     b = run_episode(slow, reference, MUD, seed=1, duration=15.0)
-    assert fast.backend == "compiled"
+    assert fast.execution == "compiled"
     np.testing.assert_allclose(a.u_v, b.u_v, atol=1e-9)
     np.testing.assert_allclose(a.u_omega, b.u_omega, atol=1e-9)
     assert fast.solver_failures == slow.solver_failures
@@ -101,7 +103,7 @@ def test_convergence_test_of_compiled_code_agrees_with_the_solver_status():
     reference, state = Square(), initial_state(Square())
     for max_iter in (10, 1):
         nmpc = NMPCController(
-            NOMINAL, max_iter=max_iter, backend="interpreted", fallback_qpsol=None
+            NOMINAL, max_iter=max_iter, execution="interpreted", scheme="sqp", fallback_qpsol=None
         )
         checked = _checked_solver(nmpc._solver)
         captured = []
@@ -122,8 +124,8 @@ def test_convergence_test_of_compiled_code_agrees_with_the_solver_status():
 def test_osqp_fallback_rescues_a_failed_solve():
     reference, state = Lemniscate(), initial_state(Lemniscate())
     obs = ControllerInput(0.0, state, np.zeros((5, 5)), reference)
-    plain = NMPCController(NOMINAL, backend="interpreted")
-    rescued = NMPCController(NOMINAL, backend="interpreted")
+    plain = NMPCController(NOMINAL, execution="interpreted", scheme="sqp")
+    rescued = NMPCController(NOMINAL, execution="interpreted", scheme="sqp")
     rescued._solve_primary = lambda args: None  # the first solver fails
     u_plain, u_rescued = plain.act(obs), rescued.act(obs)
     assert rescued.qp_fallbacks == 1 and rescued.solver_failures == 0
@@ -132,11 +134,47 @@ def test_osqp_fallback_rescues_a_failed_solve():
     assert rescued.qp_fallbacks == 0
 
 
-def test_unknown_backend_or_scheme_is_a_clear_error():
-    with pytest.raises(ValueError, match="unsupported NMPC backend 'gpu'"):
-        NMPCController(NOMINAL, backend="gpu")
-    with pytest.raises(ValueError, match="unsupported NMPC scheme 'ipm'; supported: sqp, rti"):
+def test_unknown_execution_scheme_or_qp_solver_is_a_clear_error():
+    for spelling in ("execution", "backend"):  # backend: the switch's former name
+        with pytest.raises(ValueError, match="unsupported NMPC execution 'gpu'"):
+            NMPCController(NOMINAL, **{spelling: "gpu"})
+    with pytest.raises(ValueError, match="unsupported NMPC scheme 'ipm'; supported: rti, sqp"):
         NMPCController(NOMINAL, scheme="ipm")
+    with pytest.raises(ValueError, match="unsupported NMPC QP solver 'cplex'"):
+        NMPCController(NOMINAL, qpsol="cplex")
+
+
+def test_backend_is_still_accepted_for_execution():
+    nmpc = NMPCController(NOMINAL, backend="interpreted")
+    assert nmpc.execution == "interpreted" and nmpc.scheme == "rti" and nmpc.qpsol == "daqp"
+
+
+def test_condensed_qp_gives_the_sparse_qp_step():
+    """The default RTI eliminates the states and solves a dense QP (DAQP) over the inputs;
+    the sparse QP over states and inputs (qrqp) must give the same step, plan for plan.
+
+    Plans are taken from a closed loop with a noisy estimate (the EKF on mud), so that the
+    steps are not the trivial ones of a converged plan; the two QP solvers' tolerances are
+    of the order 1e-9, so 1e-6 is tight against any error of the elimination."""
+    dense = NMPCController(NOMINAL, execution="interpreted")
+    sparse = NMPCController(NOMINAL, execution="interpreted", qpsol="qrqp")
+    plans = []
+    solve = dense._solve_primary
+
+    def capture(args):
+        plans.append({name: value.copy() for name, value in args.items()})
+        return solve(args)
+
+    dense._solve_primary = capture
+    run_episode(dense, Lemniscate(), MUD, seed=2, duration=6.0)
+    compared = 0
+    for args in plans[1:]:
+        a, b = dense._solver(**args), sparse._solver(**args)
+        if int(b["converged"]):
+            assert int(a["converged"])
+            np.testing.assert_allclose(np.ravel(a["x"]), np.ravel(b["x"]), atol=1e-6)
+            compared += 1
+    assert compared >= 0.9 * (len(plans) - 1)
 
 
 @pytest.mark.parametrize("reference", [Lemniscate(), Square()], ids=lambda r: r.name)
@@ -144,7 +182,7 @@ def test_real_time_iteration_tracks_like_the_converged_sqp(reference):
     """One QP per period from the shifted plan: pos_rmse within 2 % of the SQP's (EKF)."""
     rows = {}
     for scheme in ("sqp", "rti"):
-        nmpc = NMPCController(NOMINAL, backend="interpreted", scheme=scheme)
+        nmpc = NMPCController(NOMINAL, execution="interpreted", scheme=scheme)
         trace = run_episode(nmpc, reference, PlantConfig(), seed=0, duration=30.0)
         rows[scheme] = compute_metrics(trace)
         assert nmpc.solver_failures == 0
