@@ -123,14 +123,19 @@ def ekf_loop(controllers: dict, quick: bool) -> None:
     print("2. in the loop with the EKF (step_ms: the whole act()), nominal ground:")
     for reference in (Lemniscate(), Square(laps=1 if quick else 10)):
         duration = 10.0 if quick else reference.duration
+        medians = {}
         for label, controller in controllers.items():
             timed = ThreadTimed(controller)
             trace = run_episode(timed, reference, PlantConfig(), 0, duration)
+            medians[label] = float(np.median(trace.step_ms))
             print(
                 f"   {reference.name:10s} {label:24s} {len(trace.step_ms)} steps, wall: "
                 f"{distribution(trace.step_ms)}; failures {trace.solver_failures}\n"
                 f"   {'':10s} {'':24s} thread CPU: {distribution(timed.cpu_ms)}"
             )
+        base = medians[VARIANTS[0][0]]
+        ratios = ", ".join(f"{label} {median / base:.2f}" for label, median in medians.items())
+        print(f"   {reference.name:10s} median step / the default's: {ratios}")
 
 
 def main(argv=None) -> None:

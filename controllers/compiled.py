@@ -5,7 +5,9 @@ machine's C compiler into a shared library and loads it with ``casadi.external``
 library's file name is the SHA-256 of the generated source, the compiler and its flags, so
 the same problem compiles on the first run and loads on every later one, and any change of
 the problem (horizon, weights, model, solver options) makes a new library. Compiling takes
-about 15 s for the NMPC at ``-O1`` on a busy 2-core machine; loading takes milliseconds.
+15 s to 3 minutes for the NMPC's solvers at ``-O1`` on a busy 2-core machine (the condensed
+real-time iteration is the longest: its condensing is straight-line code); loading takes
+milliseconds.
 
 Where no C compiler is found (or compiling fails), ``compile_function`` returns ``None`` and
 says why in one warning; the caller keeps the interpreted function.

@@ -16,26 +16,32 @@ the input that holds the reference speeds in steady state (:func:`plant.dynamics
 so the effort term does not pull the robot off the reference). The reference is sampled at
 ``t + k dt``.
 
-The NLP is built once with ``ca.nlpsol`` over parameters (not Opti), solved by
-``sqpmethod`` with the ``qrqp`` QP solver and a Gauss-Newton Hessian (the cost is a sum
-of squares, so every QP is convex), warm-started from the previous solution shifted by one
-period (the multipliers are reused unshifted). If the solver reports failure, the
+The NLP is built once over parameters (not Opti). By default every period takes one
+real-time iteration (RTI, Diehl et al. 2005): one Gauss-Newton QP at the previous plan
+shifted by one period, full step. Measured against the SQP run to convergence on the
+suite's nominal, memory and terrain tests (3 seeds each), its pos_rmse is within 0.2 % (the
+plan is warm-started one period on, so one step is nearly converged). If a step fails, the
 controller applies the shifted previous plan instead (kept inside the input and rate
 limits) and counts the failure in ``solver_failures``.
 
-Solver options (same NLP, same answers):
+Switches, one word per kind (same NLP under every setting):
 
-- ``backend="compiled"`` (default): the whole solver, SQP loop and QP included, is generated
-  as C, compiled once with the machine's C compiler and cached by a hash of the problem
-  (:mod:`controllers.compiled`); it returns the same iterates as the interpreted solver
-  in 20-50 % less time (benchmarks/bench_nmpc.py). Convergence is checked on the returned
-  point with the SQP's own test (``max |g - bounds|_+ < tol_pr`` and
-  ``|grad L|_inf < tol_du``), since generated code reports no status. Without a C
-  compiler it warns once and runs interpreted.
-- ``scheme="rti"``: a real-time iteration (one Gauss-Newton QP per period at the shifted
-  plan, full step, Diehl et al. 2005), accepted when its step is finite and feasible: a
-  fraction of the converged SQP's cost for the same tracking here, but not the same answers.
-- ``fallback_qpsol="osqp"``: when the SQP fails, the same SQP is run again with OSQP as
+- ``scheme``: ``"rti"`` (default) or ``"sqp"``, ``sqpmethod`` to convergence with a
+  Gauss-Newton Hessian (the cost is a sum of squares, so every QP is convex), warm-started
+  from the shifted plan (the multipliers reused unshifted). Convergence of compiled code is
+  checked on the returned point with the SQP's own test (``max |g - bounds|_+ < tol_pr``
+  and ``|grad L|_inf < tol_du``), since generated code reports no status.
+- ``qpsol``: the QP solver. Under ``rti`` the default ``"daqp"`` eliminates the states
+  (condensing, :func:`_condensed_rti_step`) and solves the dense QP over the ``2N`` inputs
+  with DAQP; any other (``"qrqp"``) solves the sparse QP over states and inputs: the same
+  step, in about 1.9 times the time (0.31 against 0.17 ms per solve, measured side by side).
+  Under ``sqp`` the default is ``"qrqp"``.
+- ``execution``: ``"compiled"`` (default) generates the whole solver, QP included, as C,
+  compiled once with the machine's C compiler and cached by a hash of the problem
+  (:mod:`controllers.compiled`); ``"interpreted"`` runs it in CasADi's virtual machine.
+  Without a C compiler it warns once and runs interpreted. (``backend``, the former name
+  of this switch, is still accepted.)
+- ``fallback_qpsol`` (default ``"osqp"``): when a solve fails, the SQP is run with OSQP as
   its QP solver (slower, does not cycle) before the shifted plan is applied;
   ``qp_fallbacks`` counts the rescues. OSQP keeps internal state between solves (its
   answers to the same QP differ in the last bits), so a reset after a run that used it

@@ -14,15 +14,16 @@ over the horizon in the plant's slip-aware model (``plant.dynamics.rhs_component
 
 (the traction speeds that hold the reference's ground speeds on that ground). With
 ``theta = 0`` this is exactly the nominal NMPC's NLP, so a comparison with ``nmpc`` isolates
-the estimation; it is solved by one real-time iteration per period by default (see
-``scheme``: the converged SQP tracks the same here at twice the cost). The robot state
+the estimation; it is solved, as the nominal NMPC, by one real-time iteration per period
+on the condensed QP by default (see ``scheme``: the converged SQP tracks the same here at
+twice the cost). The robot state
 handed to the NMPC is the slip EKF's own (unbiased on slipping ground, where the nominal
 EKF lags); under the oracle ablation (zero covariance) the true state is used and only the
 slip comes from the filter. The controller never sees the true slip.
 
 Why an augmented EKF with slip states rather than a robust (scenario-tree) NMPC: under the
 memory test the NMPC given the terrain's true mean slip tracks about 40 % better, and a
-3-scenario tree over beta cost 6 times the solve time for no gain (docs/spec.md). The
+3-scenario tree over beta cost 6 times the solve time for no gain. The
 estimator's disturbance model, one random walk per measured channel, is the offset-free
 design of Pannocchia and Rawlings (2003); see :mod:`plant.slip_ekf`.
 """
@@ -54,7 +55,7 @@ class AdaptiveNMPCController(NMPCController):
     estimator : SlipEKFConfig, optional
         Noise model of the slip EKF.
     sensors : SensorConfig, optional
-        The sensors' noise (the designer's datasheet values; default: the spec's).
+        The sensors' noise (the designer's datasheet values; default: ``SensorConfig()``).
     scheme : {"rti", "sqp"}
         One real-time iteration per period (default), or the converged SQP of ``nmpc``.
         Measured over 5 seeds on the memory test and on nominal ground (lemniscate and
@@ -62,7 +63,7 @@ class AdaptiveNMPCController(NMPCController):
         0.0405 m, 0.0184 / 0.0184 m, 0.0233 / 0.0233 m) and the same TVu, for about half the
         cost per step: with the estimator the converged SQP is over the 1-ms budget.
     **solver_options
-        ``max_iter``, ``qpsol``, ``backend``, ``fallback_qpsol`` of the NMPC.
+        ``max_iter``, ``qpsol``, ``execution``, ``fallback_qpsol`` of the NMPC.
 
     Attributes
     ----------
