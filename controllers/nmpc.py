@@ -175,6 +175,7 @@ class NMPCController:
         self.scheme = scheme
         nlp, residuals = self._build_nlp()
         self._lbg, self._ubg, self._lbw, self._ubw = self._constraint_bounds()
+        self._rate_limit = np.array([params.limits.dv_max, params.limits.domega_max])
         self.qpsol = qpsol
         if scheme == "rti" and qpsol == "daqp":
             self._solver = _condensed_rti_step(nlp, residuals, _N_STATES)
@@ -218,8 +219,9 @@ class NMPCController:
         plan[:_N_STATES] = state
         p = args["p"]
         p[:_N_STATES], p[_N_STATES : _N_STATES + _N_INPUTS] = state, self._u_last
-        p[_N_STATES + _N_INPUTS : self._theta_at] = channels.ravel()
-        p[self._theta_at :] = self._model_parameters()
+        theta_at = p.size - self.n_model_parameters
+        p[_N_STATES + _N_INPUTS : theta_at] = channels.ravel()
+        p[theta_at:] = self._model_parameters()
         lbx, ubx = self._first_input_bounds()
         args["lbx"][_N_STATES:_STRIDE], args["ubx"][_N_STATES:_STRIDE] = lbx, ubx
         started = time.perf_counter()
@@ -355,21 +357,14 @@ class NMPCController:
 
     # -- per-period bookkeeping ---------------------------------------------------------------
 
-    @property
-    def _theta_at(self) -> int:
-        """Where ``theta`` starts in the parameter vector."""
-        return _N_STATES + _N_INPUTS + _REF_WIDTH * (self.horizon + 1)
-
     def _first_input_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of ``u_0``: the input limits and the first rate limit, folded together.
 
         As a constraint ``|u_0 - u_-1| <= du`` would be parallel to the bound on ``u_0``;
         when both are active the QP's active set is degenerate and ``qrqp`` stalls.
         """
-        limits = self.params.limits
-        rate = np.array([limits.dv_max, limits.domega_max])
-        lower = np.maximum(self._lbw[_N_STATES:_STRIDE], self._u_last - rate)
-        upper = np.minimum(self._ubw[_N_STATES:_STRIDE], self._u_last + rate)
+        lower = np.maximum(self._lbw[_N_STATES:_STRIDE], self._u_last - self._rate_limit)
+        upper = np.minimum(self._ubw[_N_STATES:_STRIDE], self._u_last + self._rate_limit)
         return lower, upper
 
     def _cold_start(self, state: np.ndarray, ref: np.ndarray) -> None:
@@ -438,7 +433,7 @@ class _ReferenceWindow:
 
 def _same_branch(angle: float, target: float) -> float:
     """``angle`` shifted by a multiple of 2 pi to lie within pi of ``target``, rad."""
-    return float(angle + 2.0 * np.pi * np.round((target - angle) / (2.0 * np.pi)))
+    return angle + 2.0 * math.pi * round((target - angle) / (2.0 * math.pi))  # half to even
 
 
 def _check_choice(what: str, value: str, choices: tuple) -> None:
