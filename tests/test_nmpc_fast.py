@@ -18,7 +18,7 @@ import pytest
 from analysis.metrics import compute_metrics
 from controllers import compiled
 from controllers.base import ControllerInput
-from controllers.nmpc import NMPCController, _checked_solver
+from controllers.nmpc import NMPCController, _checked_solver, _ReferenceWindow
 from plant.interface import PlantConfig
 from plant.params import ModelParams
 from plant.terrain import Terrain
@@ -187,3 +187,17 @@ def test_real_time_iteration_tracks_like_the_converged_sqp(reference):
         rows[scheme] = compute_metrics(trace)
         assert nmpc.solver_failures == 0
     assert rows["rti"]["pos_rmse"] == pytest.approx(rows["sqp"]["pos_rmse"], rel=0.02)
+
+
+def test_reference_window_serves_the_horizon_samples_on_and_off_the_grid():
+    """Sampled in blocks, the horizon's reference equals a fresh sample at ``t + k dt``
+    (to rounding of the times), for times on the window's grid, past its block, off the
+    grid and for another reference."""
+    window = _ReferenceWindow(dt=0.1, horizon=20)
+    for reference in (Lemniscate(), Square()):
+        for t in (0.0, 0.1, 0.2, 7.3, 17.3, 17.35, 3.0):
+            states, channels = window.sample(reference, t)
+            fresh = np.asarray(reference.state(t + 0.1 * np.arange(21)))
+            np.testing.assert_allclose(states, fresh, atol=1e-9)
+            np.testing.assert_allclose(channels[:, 2], np.cos(fresh[:, 2]), atol=1e-9)
+            np.testing.assert_allclose(channels[:, 3], np.sin(fresh[:, 2]), atol=1e-9)
