@@ -1,6 +1,6 @@
 """Run configuration: frozen dataclasses read from YAML, unknown keys rejected.
 
-A run config file (one per agent in ``learning/configs/``) has five top-level keys::
+A run config file has five top-level keys::
 
     agent: td3                  # a name of learning.algos.table.AGENTS
     seed: 0
@@ -8,11 +8,16 @@ A run config file (one per agent in ``learning/configs/``) has five top-level ke
     env: {...}                  # learning.env.single.EnvConfig (observation, reward, distribution)
     algorithm: {...}            # the agent's own config dataclass, AgentSpec.config
 
+``learning/configs/<agent>.yaml`` is the file each shipped agent was trained from (the
+default of ``python -m learning.train``), ``learning/configs/flat/<agent>.yaml`` its
+``<agent>_flat`` version's, and ``learning/configs/ablation/`` holds the ablations'.
+
 Every section may set only the fields its dataclass declares (anything else is a
-:class:`ConfigError` naming the key and the known ones); omitted fields keep their
-defaults. Values are checked against the field's annotation (``float`` accepts integers,
-``int`` rejects fractions and booleans, ``tuple[...]`` accepts YAML lists, ``str | Config``
-takes a name or a mapping of ``Config`` fields, ``Config | None`` a mapping or null) and
+:class:`ConfigError` naming the key and the known ones; a renamed key,
+:data:`RENAMED_KEYS`, is read under its old name too); omitted fields keep their defaults.
+Values are checked against the field's annotation (``float`` accepts integers, ``int``
+rejects fractions and booleans, ``tuple[...]`` accepts YAML lists, ``str | Config`` takes a
+name or a mapping of ``Config`` fields, ``Config | None`` a mapping or null) and
 then by the dataclass' own ``__post_init__``. :func:`to_dict` writes a config back in the
 same form, so ``load_run_config(save_run_config(cfg))`` round-trips. The agent's section is
 parsed with the dataclass its :class:`learning.algos.table.AgentSpec` names, so a recurrent
@@ -22,6 +27,7 @@ agent's config works here unchanged.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -30,11 +36,13 @@ from typing import Any
 
 import yaml
 
+from harness.userfiles import CLIP, clip, read_yaml, shorten
 from learning.env.single import EnvConfig
 from sim.references import Lemniscate, Square
 
-#: The ``learning/`` package folder, and the folders it ships: the run configs, the trained
-#: agents (loaded without the trust notice) and the ablation checkpoints.
+#: The ``learning/`` package folder, and the folders it ships: the run configs (the shipped
+#: agents' at the top, ``flat/``, ``ablation/``, ``search/``), the trained agents (loaded
+#: without the trust notice) and the ablation checkpoints.
 PACKAGE_DIR = Path(__file__).resolve().parent
 CONFIG_DIR = PACKAGE_DIR / "configs"
 AGENT_DIR = PACKAGE_DIR / "agents"
@@ -45,8 +53,12 @@ class ConfigError(ValueError):
     """A config file or value that cannot be used; the message says where and why."""
 
 
-#: How the training copies are stepped (TrainSettings.vec_backend).
-VEC_BACKENDS = ("dummy", "batched")
+#: How the training copies are stepped (TrainSettings.vec_env).
+VEC_ENVS = ("dummy", "batched")
+#: Keys renamed since run configs were first written, by section: old name -> new name. A
+#: file may use either (the shipped agents' ``config.yaml`` files and older runs have the
+#: old one), not both.
+RENAMED_KEYS = {"train": {"vec_backend": "vec_env"}}
 
 
 @dataclass(frozen=True)
@@ -59,10 +71,11 @@ class TrainSettings:
         Environment steps (0.1 s each, summed over environment copies).
     n_envs : int
         Environment copies stepped together.
-    vec_backend : {"dummy", "batched"}
+    vec_env : {"dummy", "batched"}
         How they are stepped: "dummy", SB3's ``DummyVecEnv`` of ``Monitor``-wrapped single
-        envs (the default: the shipped agents were trained on it, and their runs reproduce
-        bit for bit only there), or "batched", one batched plant
+        envs (the default: the ``_flat`` versions were trained on it, and their runs
+        reproduce bit for bit only there), or "batched", one batched plant (the shipped
+        agents')
         (:class:`learning.env.sb3_vec.BatchedVecEnv`; the same episodes to rounding, faster at
         many copies).
     eval_freq : int
@@ -85,7 +98,7 @@ class TrainSettings:
 
     total_steps: int = 150_000
     n_envs: int = 1
-    vec_backend: str = "dummy"
+    vec_env: str = "dummy"
     eval_freq: int = 10_000
     eval_seeds: tuple[int, ...] = (0,)
     final_seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
@@ -100,8 +113,8 @@ class TrainSettings:
         for name in ("total_steps", "n_envs", "eval_freq"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.vec_backend not in VEC_BACKENDS:
-            raise ValueError(f"vec_backend must be one of {VEC_BACKENDS}, got {self.vec_backend!r}")
+        if self.vec_env not in VEC_ENVS:
+            raise ValueError(f"vec_env must be one of {VEC_ENVS}, got {self.vec_env!r}")
         if not self.eval_seeds or not self.final_seeds or not self.check_seeds:
             raise ValueError("eval_seeds, final_seeds and check_seeds must not be empty")
 
@@ -120,20 +133,19 @@ class RunConfig:
 def from_dict(cls, data, where: str = "config"):
     """Build dataclass ``cls`` from a mapping, rejecting unknown keys and bad values."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{where}: expected a mapping of {cls.__name__} fields, got {data!r}")
+        raise ConfigError(f"{where}: expected a mapping of {cls.__name__} fields, got {clip(data)}")
     hints = typing.get_type_hints(cls)
     known = [f.name for f in dataclasses.fields(cls) if f.init]
     unknown = sorted(set(data) - set(known))
     if unknown:
         raise ConfigError(
-            f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; "
-            f"known keys: {', '.join(known)}"
+            f"{where}: unknown key(s) {clip(unknown)}; known keys: {', '.join(known)}"
         )
     values = {key: _convert(hints[key], value, f"{where}.{key}") for key, value in data.items()}
     try:
         return cls(**values)
-    except (TypeError, ValueError) as error:
-        raise ConfigError(f"{where}: {error}") from None
+    except (TypeError, ValueError) as error:  # __post_init__ may quote a long value
+        raise ConfigError(f"{where}: {shorten(str(error), 4 * CLIP)}") from None
 
 
 def _convert(hint, value, where: str):
@@ -143,7 +155,7 @@ def _convert(hint, value, where: str):
         return from_dict(hint, value, where)
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
+            raise ConfigError(f"{where}: expected a list, got {clip(value)}")
         args = typing.get_args(hint)
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
@@ -167,24 +179,31 @@ def _union(args: tuple, value, where: str):
     if isinstance(value, dict) and classes:
         return from_dict(classes[0], value, where)
     allowed = ["null" if a is type(None) else a.__name__ for a in args]
-    raise ConfigError(f"{where}: expected one of {', '.join(allowed)}, got {value!r}")
+    raise ConfigError(f"{where}: expected one of {', '.join(allowed)}, got {clip(value)}")
 
 
 def _scalar(hint, value, where: str):
     if hint is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+            raise ConfigError(f"{where}: expected true or false, got {clip(value)}")
         return value
     if hint is int:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
-            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+            or value != int(value)
+        ):
+            raise ConfigError(f"{where}: expected an integer, got {clip(value)}")
         return int(value)
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
+            raise ConfigError(f"{where}: expected a number, got {clip(value)}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: expected a finite number, got {clip(value)}")
         return float(value)
     if hint is str and not isinstance(value, str):
-        raise ConfigError(f"{where}: expected a string, got {value!r}")
+        raise ConfigError(f"{where}: expected a string, got {clip(value)}")
     return value
 
 
@@ -201,30 +220,46 @@ def _plain(value):
     return value
 
 
+def _with_new_keys(data: dict, where: str) -> dict:
+    """``data`` with the old names of :data:`RENAMED_KEYS` replaced by the new ones."""
+    data = dict(data)
+    for section, renames in RENAMED_KEYS.items():
+        values = data.get(section)
+        if not isinstance(values, dict):
+            continue
+        for old, new in renames.items():
+            if old in values and new in values:
+                raise ConfigError(
+                    f"{where}.{section}: {old!r} is the old name of {new!r}; give one"
+                )
+        data[section] = {renames.get(key, key): value for key, value in values.items()}
+    return data
+
+
 def parse_run_config(data, where: str = "config") -> RunConfig:
     """A :class:`RunConfig` from parsed YAML; the agent's section uses its spec's dataclass."""
     from learning.algos.table import UnknownAgentError, get_spec
 
     if not isinstance(data, dict) or "agent" not in data:
         raise ConfigError(f"{where}: needs a top-level 'agent' key")
+    if not isinstance(data["agent"], str):
+        raise ConfigError(f"{where}.agent: expected an agent's name, got {clip(data['agent'])}")
     try:
         spec = get_spec(data["agent"])
     except UnknownAgentError as error:
         raise ConfigError(f"{where}: {error}") from None
-    sections = {k: v for k, v in data.items() if k != "algorithm"}
+    sections = {k: v for k, v in _with_new_keys(data, where).items() if k != "algorithm"}
     base = from_dict(RunConfig, sections, where)
     algorithm = from_dict(spec.config, data.get("algorithm") or {}, f"{where}.algorithm")
     return dataclasses.replace(base, algorithm=algorithm)
 
 
 def _read_yaml(path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config file not found: {path}")
-    try:
-        return yaml.safe_load(path.read_text())
-    except yaml.YAMLError as error:
-        raise ConfigError(f"{path}: not valid YAML ({error})") from None
+    """A run config file's content: a mapping, read by :func:`harness.userfiles.read_yaml`."""
+    data = read_yaml(path, error=ConfigError)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: needs a mapping of keys at the top, got {clip(data)}")
+    return data
 
 
 def load_run_config(path) -> RunConfig:
@@ -236,8 +271,6 @@ def load_env_config(path) -> EnvConfig:
     """Only the ``env:`` section of a run config file, without importing the agent's module
     (so no torch): what a deployed policy needs to build its observations."""
     data = _read_yaml(path)
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: needs a mapping at the top level")
     return from_dict(EnvConfig, data.get("env") or {}, f"{path}.env")
 
 

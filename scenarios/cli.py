@@ -1,6 +1,6 @@
 """The command line shared by ``python -m scenarios.square``, ``.lemniscate`` and ``.mine``.
 
-Every option is explained by ``--help``. Output (see the README): a folder with
+Every option is explained by ``--help``. Output (see docs/cli.md): a folder with
 ``metrics.csv`` (one row per controller and seed), ``summary.md`` (mean ± std over seeds),
 ``traces/<controller>_seed<k>.csv``, PNG plots of paths, errors and controls, and
 ``run.json``: the conditions, the code fingerprint of each controller and the text of any
@@ -29,6 +29,7 @@ from analysis.metrics import METRIC_COLUMNS
 from analysis.trace import Trace
 from controllers import registry
 from harness.commands import UsageError, git_commit, prepare_output
+from harness.userfiles import read_json
 from learning.deploy.controller import RUNTIMES
 from plant.files import BETA_SCALE_RANGE, load_params, load_terrain
 from plant.interface import ESTIMATORS, PlantConfig
@@ -104,8 +105,8 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
         "--terrain",
         default="flat",
         metavar="PRESET|FILE.yaml",
-        help=f"terrain preset ({', '.join(PRESETS)}) or a terrain file (README: 'Your own "
-        "terrain and robot')",
+        help=f"terrain preset ({', '.join(PRESETS)}) or a terrain file (format: docs/plant.md, "
+        "'Terrain and robot files')",
     )
     parser.add_argument(
         "--params",
@@ -340,7 +341,7 @@ def _read_record(out: Path) -> dict | None:
     if not path.is_file():
         return None
     try:
-        record = json.loads(path.read_text())
+        record = read_json(path)
     except (OSError, ValueError) as err:
         raise UsageError(f"{path} is unreadable ({err}); pass --force to start over") from None
     if not isinstance(record, dict):

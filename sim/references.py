@@ -1,4 +1,4 @@
-"""Reference trajectories: lemniscate, square and waypoint paths (spec section 3, paper 7.1).
+"""Reference trajectories: lemniscate, square and waypoint paths (Alcayaga et al. 2025, Sec. 7.1).
 
 Every reference satisfies :class:`controllers.base.ReferenceLike` and more:
 
@@ -15,11 +15,13 @@ from __future__ import annotations
 
 import bisect
 import csv
+import io
 import math
 from pathlib import Path
 
 import numpy as np
 
+from harness.userfiles import UserFileError, read_text
 from plant.angles import wrap_angle
 
 _MAX_TURN = math.radians(175.0)  # sharper turns (near reversals) cannot be rounded
@@ -113,7 +115,8 @@ class Lemniscate(_Reference):
     @classmethod
     def randomised(cls, rng: np.random.Generator, spread: float = 0.25, **kwargs) -> Lemniscate:
         """A lemniscate with ``scale`` drawn from U[1 - spread, 1 + spread] and each centre
-        coordinate from U[-spread, spread] * amplitude (m): the training draw (paper 7.3)."""
+        coordinate from U[-spread, spread] * amplitude (m): the training draw (Alcayaga et al.
+        2025, Sec. 7.3)."""
         amplitude = kwargs.pop("amplitude", 4.0)
         scale = rng.uniform(1.0 - spread, 1.0 + spread)
         center = tuple(rng.uniform(-spread, spread, size=2) * amplitude)
@@ -153,7 +156,7 @@ class Lemniscate(_Reference):
 
 
 class Square(_Reference):
-    r"""Counter-clockwise square at constant speed with sharp corners (paper 7.1).
+    r"""Counter-clockwise square at constant speed, sharp corners (Alcayaga et al. 2025, 7.1).
 
     Starts at ``start`` heading :math:`+x`; edge :math:`k` (0-based, ``side / speed`` s each)
     has heading :math:`\psi_r = k\pi/2`, so the continuous heading rises by a *step* of
@@ -281,6 +284,8 @@ class WaypointPath(_Reference):
         path = Path(path)
         try:
             return cls(_read_xy_csv(path), speed, **kwargs)
+        except UserFileError:  # already names the file
+            raise
         except ValueError as error:
             raise ValueError(f"{path}: {error}") from None
 
@@ -368,10 +373,8 @@ def _read_xy_csv(path: Path) -> np.ndarray:
     A UTF-8 byte-order mark (as spreadsheet programs write) is skipped; a header naming a
     column twice is refused, and so is a field longer than ``csv.field_size_limit()``.
     """
-    if not path.is_file():
-        raise ValueError("file not found")
     try:
-        with path.open(newline="", encoding="utf-8-sig") as file:
+        with io.StringIO(read_text(path), newline="") as file:  # bounded, regular files only
             reader = csv.DictReader(file, skipinitialspace=True)
             columns = [name.strip() for name in reader.fieldnames or []]
             repeated = sorted({c for c in columns if columns.count(c) > 1})
@@ -383,8 +386,6 @@ def _read_xy_csv(path: Path) -> np.ndarray:
             rows = list(reader)
     except csv.Error as error:
         raise ValueError(f"not a waypoint table ({error}; waypoint files hold numbers)") from None
-    except UnicodeDecodeError:
-        raise ValueError("not a UTF-8 text file") from None
     try:
         return np.array([[float(row["x"]), float(row["y"])] for row in rows]).reshape(-1, 2)
     except (TypeError, ValueError) as error:

@@ -1,14 +1,15 @@
 """PPO-LSTM: sb3-contrib's RecurrentPPO, the standard recurrent PPO, with a small LSTM.
 
-Paper 6.3 puts the LSTM of a stochastic agent before the distribution head and into the
-state-value critic: here the actor and the critic each own an LSTM (``shared_lstm=False``,
-``enable_critic_lstm=True``) read by the dense layers ``actor_net`` / ``critic_net`` that
-produce the Gaussian's mean and V. Unlike the off-policy agents' windows, the hidden state
-runs over the whole episode, carried by ``predict`` and reset at each episode start; the
-rollouts are trained on as sequences cut at episode starts (sb3-contrib's recurrent buffer).
-Hyperparameters are the MLP PPO's (:class:`learning.algos.sb3_agents.PPOConfig`). With
-``privileged_dim > 0`` the actor's LSTM reads the observation with the critic-only entries
-masked (:class:`AsymmetricRecurrentPolicy`), the critic's LSTM the whole of it.
+Alcayaga et al. 2025 (Sec. 6.3) put the LSTM of a stochastic agent before the distribution
+head and into the state-value critic: here the actor and the critic each own an LSTM
+(``shared_lstm=False``, ``enable_critic_lstm=True``) read by the dense layers ``actor_net`` /
+``critic_net`` that produce the Gaussian's mean and V. Unlike the off-policy agents'
+windows, the hidden state runs over the whole episode, carried by ``predict`` and reset at
+each episode start; the rollouts are trained on as sequences cut at episode starts
+(sb3-contrib's recurrent buffer). Hyperparameters are the MLP PPO's
+(:class:`learning.algos.sb3_agents.PPOConfig`). With ``privileged_dim > 0`` the actor's
+LSTM reads the observation with the critic-only entries masked
+(:class:`AsymmetricRecurrentPolicy`), the critic's LSTM the whole of it.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from sb3_contrib import RecurrentPPO
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 
 from learning.algos.privileged import AsymmetricActorCriticMixin
-from learning.algos.sb3_agents import PPOConfig, ppo_kwargs
+from learning.algos.sb3_agents import PPOConfig, loader, ppo_kwargs
 from learning.algos.table import AgentSpec
 
 
@@ -56,9 +57,9 @@ def build(
     return RecurrentPPO(AsymmetricRecurrentPolicy, env, **kwargs)
 
 
-def load(path, env=None) -> RecurrentPPO:
-    """Load a RecurrentPPO checkpoint zip (CPU)."""
-    return RecurrentPPO.load(path, env=env, device="cpu")
-
-
-SPEC = AgentSpec("ppo_lstm", True, RecurrentPPOConfig, build, load, stochastic=True)
+#: The agent spec of this module, by name (:mod:`learning.algos.table`).
+SPECS = {
+    "ppo_lstm": AgentSpec(
+        "ppo_lstm", True, RecurrentPPOConfig, build, loader(RecurrentPPO), stochastic=True
+    )
+}
