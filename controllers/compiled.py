@@ -5,7 +5,9 @@ machine's C compiler into a shared library and loads it with ``casadi.external``
 library's file name is the SHA-256 of the generated source, the compiler and its flags, so
 the same problem compiles on the first run and loads on every later one, and any change of
 the problem (horizon, weights, model, solver options) makes a new library. Compiling takes
-about 15 s for the NMPC at ``-O1`` on a busy 2-core machine; loading takes milliseconds.
+15 s to 3 minutes for the NMPC's solvers at ``-O1`` on a busy 2-core machine (the condensed
+real-time iteration is the longest: its condensing is straight-line code); loading takes
+milliseconds.
 
 Where no C compiler is found (or compiling fails), ``compile_function`` returns ``None`` and
 says why in one warning; the caller keeps the interpreted function.
@@ -59,7 +61,9 @@ def cache_dir() -> Path:
     return Path(root) if root else Path.home() / ".cache" / "ssmr-tracking"
 
 
-def compile_function(function: ca.Function, flags=DEFAULT_FLAGS) -> ca.Function | None:
+def compile_function(
+    function: ca.Function, flags=DEFAULT_FLAGS, link: tuple = ()
+) -> ca.Function | None:
     """Compiled, loaded copy of ``function``, or None (with a warning) if it cannot be had.
 
     Parameters
@@ -69,13 +73,16 @@ def compile_function(function: ca.Function, flags=DEFAULT_FLAGS) -> ca.Function 
         ``sqpmethod`` and ``qrqp``).
     flags : sequence of str
         Compiler flags.
+    link : sequence of str
+        What the compiler needs after the source: the flags and static libraries of the
+        CasADi plugins the code calls (:func:`plugin_build`).
     """
     compiler = find_c_compiler()
     if compiler is None:
         error = "no C compiler found (set $CC or install gcc)"
     else:
         try:
-            library, error = _cached_library(function, compiler, tuple(flags))
+            library, error = _cached_library(function, compiler, (*flags, *link))
         except OSError as err:  # e.g. a cache folder that cannot be written
             error = f"cache folder {cache_dir()}: {err.strerror or err}"
     if error:
@@ -114,7 +121,7 @@ def _problem_hash(source: bytes, compiler: str, flags) -> str:
 def _compile(compiler: str, flags, source: Path, library: Path) -> str | None:
     """Compile ``source`` into ``library`` (atomically renamed); returns an error or None."""
     partial = source.with_suffix(".so")
-    command = [compiler, *flags, str(source), "-o", str(partial), "-lm"]
+    command = [compiler, str(source), *flags, "-o", str(partial), "-lm"]
     try:
         result = subprocess.run(
             command, capture_output=True, text=True, timeout=COMPILE_TIMEOUT_S, check=False
@@ -126,6 +133,20 @@ def _compile(compiler: str, flags, source: Path, library: Path) -> str | None:
         return f"{Path(compiler).name} exit status {result.returncode}: {last}"
     os.replace(partial, library)
     return None
+
+
+def plugin_build(plugin: str) -> tuple[str, ...]:
+    """Compiler arguments for generated code that calls a CasADi QP plugin's library.
+
+    ``daqp`` and ``osqp`` generate calls into their libraries, which CasADi's wheel ships
+    as headers under ``casadi/include`` and as static archives beside its own libraries;
+    linking the archive makes the compiled solver self-contained. Other plugins: none.
+    """
+    root = Path(ca.__file__).parent
+    archives = {"daqp": "libdaqpstat.a", "osqp": "libosqpstatic.a"}
+    if plugin not in archives:
+        return ()
+    return (f"-I{root / 'include'}", str(root / archives[plugin]))
 
 
 class BufferedCall:
@@ -149,6 +170,11 @@ class BufferedCall:
             self._buffer.set_arg(i, memoryview(array))
         for i, array in enumerate(self._outputs.values()):
             self._buffer.set_res(i, memoryview(array))
+
+    @property
+    def arguments(self) -> dict[str, np.ndarray]:
+        """The input arrays by name: writing into them sets the next call's inputs."""
+        return self._inputs
 
     def call(self, inputs: dict) -> dict[str, np.ndarray] | None:
         for name, value in inputs.items():

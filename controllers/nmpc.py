@@ -16,26 +16,32 @@ the input that holds the reference speeds in steady state (:func:`plant.dynamics
 so the effort term does not pull the robot off the reference). The reference is sampled at
 ``t + k dt``.
 
-The NLP is built once with ``ca.nlpsol`` over parameters (not Opti), solved by
-``sqpmethod`` with the ``qrqp`` QP solver and a Gauss-Newton Hessian (the cost is a sum
-of squares, so every QP is convex), warm-started from the previous solution shifted by one
-period (the multipliers are reused unshifted). If the solver reports failure, the
+The NLP is built once over parameters (not Opti). By default every period takes one
+real-time iteration (RTI, Diehl et al. 2005): one Gauss-Newton QP at the previous plan
+shifted by one period, full step. Measured against the SQP run to convergence on the
+suite's nominal, memory and terrain tests (3 seeds each), its pos_rmse is within 0.2 % (the
+plan is warm-started one period on, so one step is nearly converged). If a step fails, the
 controller applies the shifted previous plan instead (kept inside the input and rate
 limits) and counts the failure in ``solver_failures``.
 
-Solver options (same NLP, same answers):
+Switches, one word per kind (same NLP under every setting):
 
-- ``backend="compiled"`` (default): the whole solver, SQP loop and QP included, is generated
-  as C, compiled once with the machine's C compiler and cached by a hash of the problem
-  (:mod:`controllers.compiled`); it returns the same iterates as the interpreted solver
-  in 20-50 % less time (benchmarks/bench_nmpc.py). Convergence is checked on the returned
-  point with the SQP's own test (``max |g - bounds|_+ < tol_pr`` and
-  ``|grad L|_inf < tol_du``), since generated code reports no status. Without a C
-  compiler it warns once and runs interpreted.
-- ``scheme="rti"``: a real-time iteration (one Gauss-Newton QP per period at the shifted
-  plan, full step, Diehl et al. 2005), accepted when its step is finite and feasible: a
-  fraction of the converged SQP's cost for the same tracking here, but not the same answers.
-- ``fallback_qpsol="osqp"``: when the SQP fails, the same SQP is run again with OSQP as
+- ``scheme``: ``"rti"`` (default) or ``"sqp"``, ``sqpmethod`` to convergence with a
+  Gauss-Newton Hessian (the cost is a sum of squares, so every QP is convex), warm-started
+  from the shifted plan (the multipliers reused unshifted). Convergence of compiled code is
+  checked on the returned point with the SQP's own test (``max |g - bounds|_+ < tol_pr``
+  and ``|grad L|_inf < tol_du``), since generated code reports no status.
+- ``qpsol``: the QP solver. Under ``rti`` the default ``"daqp"`` eliminates the states
+  (condensing, :func:`_condensed_rti_step`) and solves the dense QP over the ``2N`` inputs
+  with DAQP; any other (``"qrqp"``) solves the sparse QP over states and inputs: the same
+  step, in about 1.9 times the time (0.31 against 0.17 ms per solve, measured side by side).
+  Under ``sqp`` the default is ``"qrqp"``.
+- ``execution``: ``"compiled"`` (default) generates the whole solver, QP included, as C,
+  compiled once with the machine's C compiler and cached by a hash of the problem
+  (:mod:`controllers.compiled`); ``"interpreted"`` runs it in CasADi's virtual machine.
+  Without a C compiler it warns once and runs interpreted. (``backend``, the former name
+  of this switch, is still accepted.)
+- ``fallback_qpsol`` (default ``"osqp"``): when a solve fails, the SQP is run with OSQP as
   its QP solver (slower, does not cycle) before the shifted plan is applied;
   ``qp_fallbacks`` counts the rescues. OSQP keeps internal state between solves (its
   answers to the same QP differ in the last bits), so a reset after a run that used it
@@ -52,16 +58,23 @@ import casadi as ca
 import numpy as np
 
 from controllers.base import ControllerInput
-from controllers.compiled import BufferedCall, compile_function
+from controllers.compiled import BufferedCall, compile_function, plugin_build
 from plant.dynamics import casadi_rk4, speed_input
 from plant.params import ModelParams
 
 #: Reference channels per horizon step in the parameter vector: x, y, cos psi, sin psi, v, omega.
 _REF_WIDTH = 6
-#: Where the solver runs: generated C compiled by the machine's compiler, or interpreted.
-BACKENDS = ("compiled", "interpreted")
-#: SQP run to convergence each period, or one real-time iteration.
-SCHEMES = ("sqp", "rti")
+#: Sizes of the robot's state ``(x, y, psi, v, omega)`` and input ``(u_v, u_omega)``.
+_N_STATES, _N_INPUTS = 5, 2
+#: Entries per shooting interval in the decision vector ``[s_0, u_0, s_1, u_1, ..., s_N]``.
+_STRIDE = _N_STATES + _N_INPUTS
+#: How the solver runs: generated C compiled by the machine's compiler, or interpreted.
+EXECUTIONS = ("compiled", "interpreted")
+#: One real-time iteration per period, or the SQP run to convergence.
+SCHEMES = ("rti", "sqp")
+#: QP solver per scheme when none is given: the condensed dense QP (DAQP) for a real-time
+#: iteration, the sparse QP (``qrqp``) inside the SQP's loop.
+DEFAULT_QPSOL = {"rti": "daqp", "sqp": "qrqp"}
 #: Convergence tolerances of the SQP: shooting gaps in state units, and the Lagrangian's
 #: gradient (Gauss-Newton converges linearly: 1e-6 costs iterations, not accuracy).
 TOL_PR, TOL_DU = 1e-6, 1e-4
@@ -111,18 +124,20 @@ class NMPCController:
         SQP iteration limit per solve (bounds the solve time; a tiny value forces failures,
         which the tests use).
     qpsol : str
-        QP solver of the SQP, a key of :data:`QP_OPTIONS`.
-    backend : {"compiled", "interpreted"}
+        QP solver, a key of :data:`QP_OPTIONS`; None picks the fastest for the scheme
+        (:data:`DEFAULT_QPSOL`). Under ``rti``, ``daqp`` solves the condensed QP.
+    execution : {"compiled", "interpreted"}
         Compiled C (falls back to interpreted, with a warning, without a C compiler).
-    scheme : {"sqp", "rti"}
-        Converged SQP, or one real-time iteration per period.
+        ``backend``, its former name, is still accepted.
+    scheme : {"rti", "sqp"}
+        One real-time iteration per period, or the SQP run to convergence.
     fallback_qpsol : str or None
         QP solver of a second SQP tried when the first fails (None: apply the shifted plan).
 
     Attributes
     ----------
-    backend : str
-        The backend in use ("interpreted" if compiling was impossible).
+    execution : str
+        The execution in use ("interpreted" if compiling was impossible).
     solve_times : list of float
         Wall time of every solver call since the last reset (fallback solve included), s.
     solver_failures : int
@@ -138,15 +153,20 @@ class NMPCController:
         dt: float = 0.1,
         weights: NMPCWeights | None = None,
         max_iter: int = 10,
-        qpsol: str = "qrqp",
-        backend: str = "compiled",
-        scheme: str = "sqp",
+        qpsol: str | None = None,
+        execution: str = "compiled",
+        scheme: str = "rti",
         fallback_qpsol: str | None = "osqp",
+        backend: str | None = None,
     ) -> None:
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1 shooting interval, got {horizon}")
-        _check_choice("backend", backend, BACKENDS)
+        if backend is not None:  # the switch's former name
+            execution = backend
+        _check_choice("execution", execution, EXECUTIONS)
         _check_choice("scheme", scheme, SCHEMES)
+        qpsol = qpsol or DEFAULT_QPSOL[scheme]
+        _check_choice("QP solver", qpsol, tuple(QP_OPTIONS))
         self.name = "nmpc"
         self.params = params
         self.horizon = horizon
@@ -155,15 +175,19 @@ class NMPCController:
         self.scheme = scheme
         nlp, residuals = self._build_nlp()
         self._lbg, self._ubg, self._lbw, self._ubw = self._constraint_bounds()
-        if scheme == "rti":
+        self._rate_limit = np.array([params.limits.dv_max, params.limits.domega_max])
+        self.qpsol = qpsol
+        if scheme == "rti" and qpsol == "daqp":
+            self._solver = _condensed_rti_step(nlp, residuals, _N_STATES)
+        elif scheme == "rti":
             self._solver = _rti_step(nlp, residuals, qpsol)
         else:
             self._solver = _sqp_solver(nlp, residuals, max_iter, qpsol)
         self._fallback_spec = (nlp, residuals, max_iter, fallback_qpsol)
         self._fallback: ca.Function | None = None
         self._fallback_used = True  # (re)built by reset()
-        compiled = self._compile() if backend == "compiled" else None
-        self.backend = "compiled" if compiled is not None else "interpreted"
+        compiled = self._compile() if execution == "compiled" else None
+        self.execution = "compiled" if compiled is not None else "interpreted"
         self._primary = BufferedCall(self._solver if compiled is None else compiled)
         self.reset()
 
@@ -175,42 +199,39 @@ class NMPCController:
             self._fallback = _sqp_solver(*self._fallback_spec)  # OSQP keeps state: a fresh one
         self._fallback_used = False
         self.solve_times: list[float] = []
-        self._u_last = np.zeros(2)
-        self._states: np.ndarray | None = None  # (N+1, 5) plan, None until the first solve
-        self._inputs = np.zeros((self.horizon, 2))
-        self._lam_g = np.zeros(self._lbg.size)
-        self._lam_w = np.zeros(self._lbw.size)
+        self._u_last = np.zeros(_N_INPUTS)
+        self._window = _ReferenceWindow(self.dt, self.horizon)
+        self._planned = False  # no plan until the first solve
+        args = self._primary.arguments  # the solver's own input arrays, filled in place
+        args["lbg"][:], args["ubg"][:] = self._lbg, self._ubg
+        args["lbx"][:], args["ubx"][:] = self._lbw, self._ubw
+        args["lam_x0"][:], args["lam_g0"][:] = 0.0, 0.0
 
     def act(self, obs: ControllerInput) -> np.ndarray:
         """Solve the NLP from the estimate and return the first input ``[u_v, u_omega]``."""
-        ref = np.asarray(obs.reference.state(obs.t + self.dt * np.arange(self.horizon + 1)))
+        states, channels = self._window.sample(obs.reference, obs.t)
+        args = self._primary.arguments
+        plan = args["x0"]
         state = np.array(obs.estimate, dtype=float)
-        if self._states is None:
-            self._cold_start(state, ref)
-        else:
-            state[2] = _same_branch(state[2], self._states[0, 2])
-            self._states[0] = state
-        params = np.concatenate(
-            [state, self._u_last, self._reference_channels(ref).ravel(), self._model_parameters()]
-        )
-        bounds = self._input_bounds()
+        if not self._planned:
+            self._cold_start(state, states)
+        state[2] = _same_branch(state[2], plan[2])
+        plan[:_N_STATES] = state
+        p = args["p"]
+        p[:_N_STATES], p[_N_STATES : _N_STATES + _N_INPUTS] = state, self._u_last
+        theta_at = p.size - self.n_model_parameters
+        p[_N_STATES + _N_INPUTS : theta_at] = channels.ravel()
+        p[theta_at:] = self._model_parameters()
+        lbx, ubx = self._first_input_bounds()
+        args["lbx"][_N_STATES:_STRIDE], args["ubx"][_N_STATES:_STRIDE] = lbx, ubx
         started = time.perf_counter()
-        args = {
-            "x0": self._pack(),
-            "p": params,
-            "lbg": self._lbg,
-            "ubg": self._ubg,
-            "lam_x0": self._lam_w,
-            "lam_g0": self._lam_g,
-            **bounds,
-        }
-        sol = self._solve(args)
+        sol = self._solve()
         self.solve_times.append(time.perf_counter() - started)
         if sol is not None:
-            self._unpack(sol)
+            self._store(sol)
         else:  # the warm start already is the previous plan shifted by one period
             self.solver_failures += 1
-        u = np.clip(self._inputs[0], bounds["lbx"][5:7], bounds["ubx"][5:7])
+        u = np.clip(plan[_N_STATES:_STRIDE], lbx, ubx)
         self._u_last = u
         self._shift()
         return u
@@ -295,25 +316,28 @@ class NMPCController:
     def _compile(self) -> ca.Function | None:
         """The solver as compiled C; under ``sqp`` with its convergence test on the result."""
         if self.scheme == "rti":
-            return compile_function(self._solver)
-        return compile_function(_checked_solver(self._solver))
+            return compile_function(self._solver, link=plugin_build(self.qpsol))
+        return compile_function(_checked_solver(self._solver), link=plugin_build(self.qpsol))
 
-    def _solve(self, args: dict) -> dict | None:
+    def _solve(self) -> dict | None:
         """Solution ``{x, lam_x, lam_g}`` of the NLP, or None if every solver failed."""
+        args = self._primary.arguments
         sol = self._solve_primary(args)
         if sol is None and self._fallback is not None:
             self._fallback_used = True
-            sol = self._fallback(**args)
+            sol = self._fallback(**{name: value.copy() for name, value in args.items()})
             if not self._fallback.stats()["success"]:
                 return None
             self.qp_fallbacks += 1
         return sol
 
     def _solve_primary(self, args: dict) -> dict | None:
-        sol = self._primary.call(args)
+        """The primary solver on ``args`` (its own input arrays), or None if it failed."""
+        del args  # already in the solver's input arrays
+        sol = self._primary.call({})
         if sol is None:  # generated code reports a failed QP as a failed call
             return None
-        if self.backend == "interpreted" and self.scheme == "sqp":
+        if self.execution == "interpreted" and self.scheme == "sqp":
             converged = self._primary.stats()["success"]  # a large dict: read it once
         else:
             converged = bool(sol["converged"][0])
@@ -333,57 +357,83 @@ class NMPCController:
 
     # -- per-period bookkeeping ---------------------------------------------------------------
 
-    def _reference_channels(self, ref: np.ndarray) -> np.ndarray:
-        """``(N+1, 5)`` reference states -> ``(N+1, 6)`` rows of x, y, cos, sin, v, omega."""
-        psi = ref[:, 2]
-        return np.column_stack([ref[:, :2], np.cos(psi), np.sin(psi), ref[:, 3:5]])
-
-    def _input_bounds(self) -> dict:
-        """Variable bounds, with the first rate limit folded into the bounds of ``u_0``.
+    def _first_input_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of ``u_0``: the input limits and the first rate limit, folded together.
 
         As a constraint ``|u_0 - u_-1| <= du`` would be parallel to the bound on ``u_0``;
         when both are active the QP's active set is degenerate and ``qrqp`` stalls.
         """
-        limits = self.params.limits
-        rate = np.array([limits.dv_max, limits.domega_max])
-        lbw, ubw = self._lbw.copy(), self._ubw.copy()
-        lbw[5:7] = np.maximum(lbw[5:7], self._u_last - rate)
-        ubw[5:7] = np.minimum(ubw[5:7], self._u_last + rate)
-        return {"lbx": lbw, "ubx": ubw}
+        lower = np.maximum(self._lbw[_N_STATES:_STRIDE], self._u_last - self._rate_limit)
+        upper = np.minimum(self._ubw[_N_STATES:_STRIDE], self._u_last + self._rate_limit)
+        return lower, upper
 
     def _cold_start(self, state: np.ndarray, ref: np.ndarray) -> None:
         """First guess after a reset: the reference itself, starting from the estimate."""
         state[2] = _same_branch(state[2], ref[0, 2])
-        self._states = ref.copy()
-        self._states[0] = state
-        self._inputs = np.column_stack(speed_input(self.params.beta, ref[:-1, 3], ref[:-1, 4]))
-        self._clip_inputs()
+        states = ref.copy()
+        states[0] = state
+        inputs = np.column_stack(speed_input(self.params.beta, ref[:-1, 3], ref[:-1, 4]))
+        self._primary.arguments["x0"][:] = self._pack_arrays(
+            states, self.params.limits.clip(inputs)
+        )
+        self._planned = True
 
-    def _pack(self) -> np.ndarray:
-        return self._pack_arrays(self._states, self._inputs)
-
-    def _unpack(self, sol) -> None:
-        """Store the optimal plan and multipliers as the next warm start."""
-        w = np.asarray(sol["x"]).ravel()
-        body = w[: 7 * self.horizon].reshape(self.horizon, 7)
-        self._states = np.vstack([body[:, :5], w[7 * self.horizon :]])
-        self._inputs = body[:, 5:].copy()
-        self._lam_g = np.array(sol["lam_g"], dtype=float).ravel()  # a copy: buffers are reused
-        self._lam_w = np.array(sol["lam_x"], dtype=float).ravel()
+    def _store(self, sol: dict) -> None:
+        """Keep the optimal plan and multipliers as the next warm start."""
+        args = self._primary.arguments
+        for into, name in (("x0", "x"), ("lam_x0", "lam_x"), ("lam_g0", "lam_g")):
+            args[into][:] = np.ravel(sol[name])  # the fallback returns DM columns
 
     def _shift(self) -> None:
-        """Advance the plan by one period, repeating its last state and input."""
-        self._states = np.vstack([self._states[1:], self._states[-1:]])
-        self._inputs = np.vstack([self._inputs[1:], self._inputs[-1:]])
-        self._clip_inputs()
+        """Advance the plan by one period in place, repeating its last state and input."""
+        w, end = self._primary.arguments["x0"], _STRIDE * self.horizon
+        w[: end - _STRIDE] = w[_STRIDE:end]
+        w[end - _STRIDE : end - _N_INPUTS] = w[end:]
+        inputs = w[:end].reshape(self.horizon, _STRIDE)[:, _N_STATES:]
+        np.clip(inputs, self._lbw[_N_STATES:_STRIDE], self._ubw[_N_STATES:_STRIDE], out=inputs)
 
-    def _clip_inputs(self) -> None:
-        self._inputs = self.params.limits.clip(self._inputs)
+
+class _ReferenceWindow:
+    """The reference sampled at ``t0 + k dt`` for many periods at once.
+
+    Sampling the reference costs about as much as a solve when done every period for the
+    ``N + 1`` horizon points; consecutive horizons share ``N`` of them. The window samples
+    ``BLOCK + N + 1`` points at once and serves every period whose time is ``t0 + j dt``
+    (to 1e-9 s) with ``j <= BLOCK``; any other time (or another reference) resamples from
+    it. The samples are those at ``t0 + (j + k) dt`` instead of ``t + k dt``: the same times
+    to rounding.
+    """
+
+    BLOCK = 100
+
+    def __init__(self, dt: float, horizon: int) -> None:
+        self.dt, self.horizon = dt, horizon
+        self._reference = None
+        self._t0 = 0.0
+
+    def sample(self, reference, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(N+1, 5)`` reference states at ``t + k dt`` and their ``(N+1, 6)`` channels
+        ``x, y, cos psi, sin psi, v, omega`` (views: do not modify)."""
+        j = round((t - self._t0) / self.dt)
+        if reference is not self._reference or not (
+            0 <= j <= self.BLOCK and abs(self._t0 + j * self.dt - t) < 1e-9
+        ):
+            self._fill(reference, t)
+            j = 0
+        window = slice(j, j + self.horizon + 1)
+        return self._states[window], self._channels[window]
+
+    def _fill(self, reference, t: float) -> None:
+        times = t + self.dt * np.arange(self.BLOCK + self.horizon + 1)
+        states = np.array(reference.state(times), dtype=float)
+        psi = states[:, 2]
+        self._channels = np.column_stack([states[:, :2], np.cos(psi), np.sin(psi), states[:, 3:5]])
+        self._states, self._reference, self._t0 = states, reference, t
 
 
 def _same_branch(angle: float, target: float) -> float:
     """``angle`` shifted by a multiple of 2 pi to lie within pi of ``target``, rad."""
-    return float(angle + 2.0 * np.pi * np.round((target - angle) / (2.0 * np.pi)))
+    return angle + 2.0 * math.pi * round((target - angle) / (2.0 * math.pi))  # half to even
 
 
 def _check_choice(what: str, value: str, choices: tuple) -> None:
@@ -451,6 +501,108 @@ def _rti_step(nlp: dict, residuals, qpsol: str) -> ca.Function:
     return ca.Function("nmpc_rti", list(a.values()), list(outputs.values()), list(a), list(outputs))
 
 
+def _condensed_rti_step(nlp: dict, residuals, n_states: int) -> ca.Function:
+    """One real-time iteration with the states eliminated: the QP of :func:`_rti_step`
+    over the ``2N`` input steps only, solved by DAQP (a dense active-set method).
+
+    With ``A_k = dF/ds`` and ``B_k = dF/du`` read off ``J = dg/dw``, the shooting rows of
+    the linearised constraints, ``ds_0 = -g_0`` and ``ds_k+1 = A_k ds_k + B_k du_k - g_k+1``,
+    give every state step as an affine function of the input steps, so ``dw = T du + t``.
+    With ``r_c = r + J_r t`` and ``J_c = J_r T`` the QP becomes
+
+        min_du  |r_c + J_c du|^2   s.t.  the rate rows of  lbg <= g + J (T du + t) <= ubg,
+                                         lbx <= u + du <= ubx,
+
+    the same step as the sparse QP's, with ``2N`` variables (40 at N = 20) instead of
+    ``7N + 5``. The condensing is generated as straight-line C (SX), the QP is solved in the
+    same compiled function. Inputs and outputs are those of :func:`_rti_step`; the
+    multipliers of the eliminated rows (shooting gaps, state bounds) are returned as zero.
+    """
+    w, p = nlp["x"], nlp["p"]
+    n_w, n_g = w.shape[0], nlp["g"].shape[0]
+    stride = n_states + _N_INPUTS
+    horizon = (n_w - n_states) // stride
+    n_shoot, n_du = n_states * (horizon + 1), _N_INPUTS * horizon
+    inputs = [stride * k + n_states + i for k in range(horizon) for i in range(_N_INPUTS)]
+    rate = list(range(n_shoot, n_g))
+    g, jac_g = nlp["g"], ca.jacobian(nlp["g"], w)
+    t_mat, t_vec = _state_elimination(g, jac_g, n_states, horizon)
+    jac_r = ca.jacobian(residuals, w)
+    j_c, r_c = ca.mtimes(jac_r, t_mat), residuals + ca.mtimes(jac_r, t_vec)
+    g_rate = g[rate] + ca.mtimes(jac_g[rate, :], t_vec)
+    bounds = {name: ca.SX.sym(name, size) for name, size in (("lbx", n_w), ("ubx", n_w))}
+    bounds.update({name: ca.SX.sym(name, n_g) for name in ("lbg", "ubg")})
+    condense = ca.Function(
+        "nmpc_condense",
+        [w, p, *bounds.values()],
+        [
+            ca.densify(2.0 * ca.mtimes(j_c.T, j_c)),
+            2.0 * ca.mtimes(j_c.T, r_c),
+            ca.densify(ca.mtimes(jac_g[rate, :], t_mat)),
+            bounds["lbg"][rate] - g_rate,
+            bounds["ubg"][rate] - g_rate,
+            bounds["lbx"][inputs] - w[inputs],
+            bounds["ubx"][inputs] - w[inputs],
+            ca.densify(t_mat),
+            t_vec,
+            g,
+            jac_g,
+        ],
+    )
+    sizes = {"x0": n_w, "p": p.shape[0], "lbx": n_w, "ubx": n_w, "lbg": n_g, "ubg": n_g}
+    sizes.update(lam_x0=n_w, lam_g0=n_g)
+    a = {name: ca.MX.sym(name, size) for name, size in sizes.items()}
+    h, q, a_c, lba, uba, lbdu, ubdu, t_num, t_off, g_0, jac_0 = condense(
+        a["x0"], a["p"], a["lbx"], a["ubx"], a["lbg"], a["ubg"]
+    )
+    qp = ca.conic(
+        "nmpc_qp_dense",
+        "daqp",
+        {"h": ca.Sparsity.dense(n_du, n_du), "a": ca.Sparsity.dense(len(rate), n_du)},
+        QP_OPTIONS["daqp"],
+    )
+    step = qp(h=h, g=q, a=a_c, lba=lba, uba=uba, lbx=lbdu, ubx=ubdu)
+    dw = ca.mtimes(t_num, step["x"]) + t_off
+    linear = g_0 + ca.mtimes(jac_0, dw)
+    violation = ca.vertcat(
+        a["lbg"] - linear, linear - a["ubg"], a["lbx"] - a["x0"] - dw, a["x0"] + dw - a["ubx"]
+    )
+    lam_x = ca.MX(n_w, 1)
+    lam_x[inputs] = step["lam_x"]
+    outputs = {
+        "x": a["x0"] + dw,
+        "lam_x": ca.densify(lam_x),
+        "lam_g": ca.vertcat(ca.MX.zeros(n_shoot, 1), step["lam_a"]),
+        "converged": ca.mmax(violation) < TOL_PR,
+    }
+    return ca.Function(
+        "nmpc_rti_dense", list(a.values()), list(outputs.values()), list(a), list(outputs)
+    )
+
+
+def _state_elimination(g, jac_g, n_states: int, horizon: int) -> tuple:
+    """``T, t`` with ``dw = T du + t`` on the linearised shooting rows (symbolic, SX).
+
+    Row block ``k + 1`` of the shooting gaps is ``s_k+1 - F(s_k, u_k)``, so its Jacobian
+    holds ``-A_k`` at ``s_k`` and ``-B_k`` at ``u_k``; a state step is ``M_k du + m_k``.
+    """
+    stride, n_du = n_states + _N_INPUTS, _N_INPUTS * horizon
+    sens, offset = ca.SX(n_states, n_du), -g[0:n_states]
+    rows, offsets = [], []
+    for k in range(horizon):
+        select = ca.SX(_N_INPUTS, n_du)
+        select[:, _N_INPUTS * k : _N_INPUTS * (k + 1)] = ca.SX.eye(_N_INPUTS)
+        rows += [sens, select]
+        offsets += [offset, ca.SX.zeros(_N_INPUTS)]
+        gap = slice(n_states * (k + 1), n_states * (k + 2))
+        a_k = -jac_g[gap, stride * k : stride * k + n_states]
+        b_k = -jac_g[gap, stride * k + n_states : stride * (k + 1)]
+        sens = ca.mtimes(a_k, sens)
+        sens[:, _N_INPUTS * k : _N_INPUTS * (k + 1)] += b_k
+        offset = ca.mtimes(a_k, offset) - g[gap]
+    return ca.vertcat(*rows, sens), ca.vertcat(*offsets, offset)
+
+
 def _checked_solver(solver: ca.Function) -> ca.Function:
     """``solver`` followed by the SQP's convergence test on its result, as one function.
 
@@ -495,6 +647,7 @@ QP_OPTIONS = {
         "max_iter": 100,
     },
     "piqp": {"error_on_fail": False},
+    "daqp": {"error_on_fail": False},
     "osqp": {
         "osqp": {"verbose": False, "eps_abs": 1e-8, "eps_rel": 1e-8, "polish": True},
         "warm_start_primal": True,
