@@ -12,17 +12,24 @@ ran them, and a run interrupted on one can be resumed on the other.
 - :class:`RayBackend`: one Ray task per run (``num_cpus=1``) on the cluster at
   ``address`` (or ``RAY_ADDRESS``; neither: a head started in this process on this
   machine). Ray is the optional extra ``[cluster]``; without it :func:`make_backend`
-  raises a :class:`~harness.commands.UsageError` that names the extra.
+  raises a :class:`~harness.commands.UsageError` that names the extra. A cluster address
+  is checked first: if nothing answers there within ``connect_timeout`` s
+  (:data:`CONNECT_TIMEOUT` by default) a UsageError names the address and what to check,
+  and Ctrl-C stops the wait.
 
-Each worker should call ``torch.set_num_threads(1)`` itself (the task functions of the
-suite and the sweep do), so that ``N`` tasks use ``N`` cores.
+The command-line switch is ``--executor {local,ray}`` (``--backend``, its old name, is
+still accepted). Each worker process that shares the machine with others (a pool of two
+or more, every Ray task) runs with one BLAS thread and one torch thread
+(:func:`one_thread_per_worker`), so that ``N`` tasks use ``N`` cores.
 """
 
 from __future__ import annotations
 
+import argparse
 import multiprocessing
 import os
 import signal
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -30,6 +37,10 @@ from collections.abc import Callable, Iterator, Sequence
 from harness.commands import UsageError
 
 BACKENDS = ("local", "ray")
+#: Seconds to wait for a Ray cluster address to answer before giving up.
+CONNECT_TIMEOUT = 30.0
+#: Environment variables read by the BLAS and OpenMP libraries loaded after the pinning.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 RAY_MISSING = 'Ray is not installed: install the cluster extra, pip install -e ".[cluster]"'
 
 
@@ -60,7 +71,8 @@ class LocalBackend:
         """
         if not tasks:
             return
-        pool = multiprocessing.Pool(min(self.workers, len(tasks)), _worker_init, (os.getpid(),))
+        processes = min(self.workers, len(tasks))
+        pool = multiprocessing.Pool(processes, _worker_init, (os.getpid(), processes > 1))
         try:
             yield from pool.imap_unordered(fn, tasks)
             pool.close()
@@ -77,11 +89,33 @@ class LocalBackend:
             raise
 
 
-def _worker_init(parent: int) -> None:
-    """Worker set-up: Ctrl-C is the parent's to handle, and the worker exits when its
-    parent dies (even by ``kill -9``), checked twice a second."""
+def _worker_init(parent: int, shared: bool) -> None:
+    """Worker set-up: Ctrl-C is the parent's to handle, the worker exits when its parent
+    dies (even by ``kill -9``), checked twice a second, and, ``shared`` with other
+    workers, it runs on one thread."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
+    if shared:
+        one_thread_per_worker()
+
+
+_THREAD_LIMITS = []  # the threadpoolctl limiter of this process, kept alive
+
+
+def one_thread_per_worker() -> None:
+    """One BLAS/OpenMP thread (threadpoolctl, and the environment for libraries loaded
+    later) and one torch thread in this process: with N workers on N cores a second
+    thread per worker only waits for a core."""
+    from threadpoolctl import threadpool_limits
+
+    for name in THREAD_VARIABLES:
+        os.environ[name] = "1"
+    _THREAD_LIMITS.append(threadpool_limits(limits=1))
+    try:
+        import torch
+    except ImportError:
+        return
+    torch.set_num_threads(1)
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -99,13 +133,18 @@ class RayBackend:
         A running cluster (``ray://host:10001`` or ``host:6379``; default ``RAY_ADDRESS``).
         With neither, ``ray.init()`` starts a local head on this machine, stopped again
         when the map ends.
+    connect_timeout : float
+        Seconds to wait for ``address`` to accept a connection (checked here, before any
+        run); UsageError after that.
     """
 
     name = "ray"
 
-    def __init__(self, address: str | None = None):
+    def __init__(self, address: str | None = None, connect_timeout: float = CONNECT_TIMEOUT):
         self.ray = import_ray()
         self.address = address or os.environ.get("RAY_ADDRESS") or None
+        if self.address and self.address != "auto":
+            wait_for_address(self.address, connect_timeout)
 
     def describe(self) -> str:
         return f"Ray at {self.address}" if self.address else "a local Ray head"
@@ -128,8 +167,38 @@ class RayBackend:
 
 
 def _call(fn: Callable, task):
-    """``fn(task)``: the one Ray remote function (``fn`` may be a ``functools.partial``)."""
+    """``fn(task)``: the one Ray remote function (``fn`` may be a ``functools.partial``),
+    on one thread (a Ray task has one CPU)."""
+    one_thread_per_worker()
     return fn(task)
+
+
+def wait_for_address(address: str, timeout: float) -> None:
+    """Return once ``host:port`` of ``address`` (``ray://host:port`` or ``host:port``)
+    accepts a TCP connection; UsageError if it does not within ``timeout`` s. Tries twice
+    a second in this thread, so Ctrl-C (KeyboardInterrupt) ends the wait."""
+    host, port = _host_port(address)
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=min(2.0, timeout)):
+                return
+        except OSError as err:
+            reason = err.strerror or type(err).__name__
+        if time.monotonic() >= deadline:
+            raise UsageError(
+                f"no Ray cluster answered at {address} within {timeout:g} s ({reason}): "
+                "check that the head is running there (ray status) and that the host and "
+                "port are right and reachable, or raise --connect-timeout"
+            )
+        time.sleep(0.5)
+
+
+def _host_port(address: str) -> tuple[str, int]:
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise UsageError(f"--address {address!r} is not HOST:PORT or ray://HOST:PORT")
+    return host.strip("[]"), int(port)
 
 
 def import_ray():
@@ -141,24 +210,50 @@ def import_ray():
     return ray
 
 
-def make_backend(name: str, workers: int, address: str | None = None):
-    """The backend called ``name`` (:data:`BACKENDS`); ``address`` only applies to Ray."""
+def make_backend(
+    name: str, workers: int, address: str | None = None, connect_timeout: float = CONNECT_TIMEOUT
+):
+    """The executor called ``name`` (:data:`BACKENDS`); ``address`` and ``connect_timeout``
+    only apply to Ray."""
+    if not connect_timeout > 0:
+        raise UsageError(f"--connect-timeout must be a positive number of s, got {connect_timeout}")
     if name == "local":
         if address:
-            raise UsageError("--address applies only to --backend ray")
+            raise UsageError("--address applies only to --executor ray")
         return LocalBackend(workers)
     if name == "ray":
-        return RayBackend(address)
-    raise UsageError(f"unknown backend {name!r}; backends: {', '.join(BACKENDS)}")
+        return RayBackend(address, connect_timeout)
+    raise UsageError(f"unknown executor {name!r}; executors: {', '.join(BACKENDS)}")
+
+
+def backend_from_args(args, workers: int):
+    """The executor of the options :func:`add_backend_arguments` added."""
+    return make_backend(args.executor, workers, args.address, args.connect_timeout)
 
 
 def add_backend_arguments(parser) -> None:
-    """``--backend`` and ``--address`` on an argparse parser (``--workers`` is the caller's)."""
+    """``--executor``, ``--address`` and ``--connect-timeout`` on an argparse parser
+    (``--workers`` is the caller's); ``--backend`` is accepted for ``--executor``."""
     parser.add_argument(
-        "--backend", choices=BACKENDS, default="local", help="where the runs execute"
+        "--executor", choices=BACKENDS, default="local", help="where the runs execute"
+    )
+    # the option's old name, so that commands written before the rename keep working
+    parser.add_argument(
+        "--backend",
+        dest="executor",
+        choices=BACKENDS,
+        default=argparse.SUPPRESS,
+        help=argparse.SUPPRESS,
     )
     parser.add_argument(
         "--address",
         default=None,
-        help="Ray cluster address for --backend ray (default RAY_ADDRESS, else a local head)",
+        help="Ray cluster address for --executor ray (default RAY_ADDRESS, else a local head)",
+    )
+    parser.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=CONNECT_TIMEOUT,
+        metavar="S",
+        help="seconds to wait for --address to answer before giving up",
     )

@@ -10,14 +10,14 @@ Each run's trace and metrics row are written as soon as it finishes. Running the
 command again on the same ``--output`` resumes: runs already in the folder (same
 conditions, same code) are kept and only the missing ones are run; other controllers or
 more seeds under the same conditions are added. A folder holding runs under other
-conditions is refused; ``--force`` removes the files this tool wrote there (and nothing
-else) and starts over.
+conditions is refused; ``--force`` removes the files ``run.json`` lists as written by this
+tool (and nothing else) and starts over. The folder is held by one command at a time
+(:class:`harness.store.OutputFolder`): a second command on it is refused, naming the first.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -28,7 +28,15 @@ from analysis import plots, tables
 from analysis.metrics import METRIC_COLUMNS
 from analysis.trace import Trace
 from controllers import registry
-from harness.commands import UsageError, git_commit, prepare_output
+from harness.commands import UsageError
+from harness.store import (
+    MAX_SEEDS,
+    OutputFolder,
+    atomic_path,
+    check_seed_count,
+    command_line,
+    write_atomic,
+)
 from learning.deploy.controller import RUNTIMES
 from plant.files import BETA_SCALE_RANGE, load_params, load_terrain
 from plant.interface import ESTIMATORS, PlantConfig
@@ -48,22 +56,23 @@ TERMINAL_METRICS = (
     "solver_failures",
 )
 LEARNED_DEFAULT_BASELINE = "nmpc"
-#: Most seeds per command (each seed is one run per controller).
-MAX_SEEDS = 10_000
 #: Longest run, s: two hours of robot time, 72 000 control steps, about 50 MB of trace.
 MAX_DURATION = 7200.0
 #: Runs longer than this (s of robot time) report their progress every tenth of the run.
 LONG_RUN = 600.0
-#: Files this tool writes into an output folder (what ``--force`` may remove).
-OWNED_FILES = (
-    "run.json",
+RECORD = "run.json"
+#: Figures of the first seed (left out with --no-plot).
+FIGURES = ("paths.png", "errors.png", "controls.png")
+#: Copies of the input files that make the folder reproducible.
+INPUT_COPIES = ("terrain.yaml", "params.yaml", "waypoints.csv")
+#: The files of this tool's kind (what ``--force`` without a run.json names, not touches).
+OWNED_PATTERNS = (
     "metrics.csv",
     "summary.md",
-    "paths.png",
-    "errors.png",
-    "controls.png",
+    *FIGURES,
+    *INPUT_COPIES,
+    "traces/*_seed*.csv",
 )
-OWNED_TRACES = "*_seed*.csv"
 
 
 def build_parser(scenario: str, description: str, waypoints: bool = False):
@@ -246,8 +255,7 @@ def one_torch_thread() -> None:
 def check_numbers(args) -> None:
     """Bounds on every number option, checked before any work; each message names the
     value and the allowed range."""
-    if not 1 <= args.seeds <= MAX_SEEDS:
-        raise UsageError(f"--seeds must be at least 1 and at most {MAX_SEEDS}, got {args.seeds}")
+    check_seed_count(args.seeds)
     if args.duration is not None and not 0 < args.duration <= MAX_DURATION:
         raise UsageError(
             f"--duration must be a positive number of seconds up to {MAX_DURATION:g}, "
@@ -301,51 +309,22 @@ def output_folder(scenario: str, output: Path | None) -> Path:
     return output
 
 
-def open_run_folder(out: Path, force: bool, conditions: dict) -> tuple[list[dict], dict]:
-    """Prepare ``out`` for writing; returns the metric rows already there that this
-    command keeps (same conditions and code) and their controllers' fingerprints.
-
-    A folder with this tool's ``run.json`` under the same conditions is resumed; under
-    other conditions it is refused, or, with ``force``, cleared of this tool's files.
-    """
-    record = _read_record(out)
-    if force and out.is_dir():
-        remove_owned(out)
-        record = None
-    elif record is not None and record.get("conditions") != conditions:
-        changed = sorted(
-            k
-            for k in {**conditions, **record.get("conditions", {})}
-            if record.get("conditions", {}).get(k) != conditions.get(k)
-        )
-        raise UsageError(
-            f"output {out} holds runs under other conditions (differing: "
-            f"{', '.join(changed)}); choose another --output or pass --force to replace them"
-        )
-    prepare_output(out, force=force or record is not None, subfolders=("traces",))
-    if record is None:
+def open_run_folder(store: OutputFolder, force: bool, conditions: dict) -> tuple[list, dict]:
+    """Open ``store`` for ``conditions`` (:meth:`OutputFolder.open`: resume, start, or with
+    ``force`` restart); returns the metric rows already there that this command keeps
+    (same conditions, same code, trace present) and their controllers' fingerprints."""
+    previous = store.open(conditions, force)
+    if previous is None:
         return [], {}
-    fingerprints = record.get("fingerprints", {})
+    fingerprints = previous.get("fingerprints", {})
     kept = [
         row
-        for row in _read_rows(out)
+        for row in _read_rows(store.folder)
         if _still_valid(row["controller"], fingerprints)
-        and (out / "traces" / trace_name(row["controller"], row["seed"])).is_file()
+        and store.owns(trace_path(row["controller"], row["seed"]))
+        and (store.folder / trace_path(row["controller"], row["seed"])).is_file()
     ]
     return kept, {r["controller"]: fingerprints[r["controller"]] for r in kept}
-
-
-def _read_record(out: Path) -> dict | None:
-    path = out / "run.json"
-    if not path.is_file():
-        return None
-    try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise UsageError(f"{path} is unreadable ({err}); pass --force to start over") from None
-    if not isinstance(record, dict):
-        raise UsageError(f"{path} is not a run record; pass --force to start over")
-    return record
 
 
 def _read_rows(out: Path) -> list[dict]:
@@ -365,48 +344,36 @@ def _still_valid(controller: str, fingerprints: dict) -> bool:
     return fingerprints.get(controller) == code_fingerprint(controller)
 
 
-def remove_owned(out: Path) -> None:
-    """Remove the files this tool writes (``OWNED_FILES``, terrain and parameters copies,
-    ``traces/*_seed*.csv``) from ``out``; anything else stays."""
-    for name in (*OWNED_FILES, "terrain.yaml", "params.yaml", "waypoints.csv"):
-        (out / name).unlink(missing_ok=True)
-    traces = out / "traces"
-    if traces.is_dir():
-        for path in traces.glob(OWNED_TRACES):
-            path.unlink()
-        if not any(traces.iterdir()):
-            traces.rmdir()
-
-
 def trace_name(controller: str, seed: int) -> str:
     return f"{controller}_seed{seed}.csv"
 
 
-def write_record(out: Path, conditions: dict, fingerprints: dict, files: dict) -> None:
-    """``run.json`` (conditions, code fingerprints, command, commit) and copies of the
-    terrain, parameters and waypoint files, so the folder alone can reproduce its runs."""
-    record = {
-        "command": " ".join(["python -m", *sys.argv]) if sys.argv else "",
-        "git_commit": git_commit(),
-        "conditions": conditions,
-        "fingerprints": fingerprints,
-    }
+def trace_path(controller: str, seed: int) -> str:
+    """A run's trace, relative to the output folder."""
+    return f"traces/{trace_name(controller, seed)}"
+
+
+def claim_files(store: OutputFolder, todo, files: dict, plot: bool) -> None:
+    """Claim in the record, before any run, every file this command may write: the metrics,
+    summary, figures, input copies and the traces of ``todo``; refused if one of them is
+    the user's."""
+    names = ["metrics.csv", "summary.md", *(FIGURES if plot else ()), *files]
+    store.claim([*names, *(trace_path(n, s) for n, s in todo)])
+    (store.folder / "traces").mkdir(exist_ok=True)
+
+
+def write_record(store: OutputFolder, fingerprints: dict, files: dict) -> None:
+    """Copies of the terrain, parameters and waypoint files and ``run.json`` (conditions,
+    code fingerprints, command, commit, files), so the folder alone can reproduce its runs."""
     for name, text in files.items():
-        (out / name).write_text(text)
-    _write_atomic(out / "run.json", json.dumps(record, indent=1) + "\n")
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+        write_atomic(store.folder / name, text)
+    store.save(fingerprints=fingerprints)
 
 
 def write_metrics(out: Path, rows: list[dict]) -> None:
     """``metrics.csv`` of ``rows``, replaced whole (never half-written)."""
-    tmp = out / "metrics.csv.tmp"
-    tables.write_metrics_csv(rows, tmp)
-    tmp.replace(out / "metrics.csv")
+    with atomic_path(out / "metrics.csv") as temporary:
+        tables.write_metrics_csv(rows, temporary)
 
 
 def write_summary(
@@ -475,7 +442,9 @@ def run_cli(
     ``make_reference(args)`` builds the reference; ``extras(args)``, if given, returns
     ``(extra_metrics, background)``: a ``trace -> dict`` scorer and a map-drawing callable.
     """
-    args = build_parser(scenario, description, waypoints).parse_args(argv)
+    parser = build_parser(scenario, description, waypoints)
+    args = parser.parse_args(argv)
+    command = command_line(parser.prog, sys.argv[1:] if argv is None else argv)
     try:
         names = controller_names(args)
         check_numbers(args)
@@ -486,36 +455,51 @@ def run_cli(
             files["waypoints.csv"] = args.waypoints.read_text(encoding="utf-8-sig")
         extra_metrics, background = extras(args) if extras else (None, None)
         conditions = conditions_of(scenario, args, config, length, files)
-        out = output_folder(scenario, args.output)
-        kept, fingerprints = open_run_folder(out, args.force, conditions)
         seeds = tuple(range(args.seeds))
-        done = {(r["controller"], r["seed"]) for r in kept}
-        todo = [(n, s) for n in names for s in seeds if (n, s) not in done]
-        pending = list(dict.fromkeys(n for n, _ in todo))
-        learned = [n for n in pending if n in registry.names(kind="learned", versions=True)]
-        if learned and args.runtime == "torch":
-            one_torch_thread()
-        controllers = build_controllers(
-            pending, options={n: {"runtime": args.runtime} for n in learned}
+        experiment = Experiment(
+            scenario,
+            reference,
+            config,
+            seeds=seeds,
+            duration=args.duration,
+            settle_time=args.settle_time,
+            paper_units=args.paper_units,
+            extra_metrics=extra_metrics,
         )
+        store = OutputFolder(
+            output_folder(scenario, args.output), RECORD, "scenarios", OWNED_PATTERNS, command
+        )
+        with store:  # one writer: held until the last file is written
+            kept, fingerprints = open_run_folder(store, args.force, conditions)
+            done = {(r["controller"], r["seed"]) for r in kept}
+            todo = [(n, s) for n in names for s in seeds if (n, s) not in done]
+            controllers = _build(todo, args.runtime)
+            claim_files(store, todo, files, not args.no_plot)
+            fingerprints.update({n: code_fingerprint(n) for n in names})
+            write_record(store, fingerprints, files)
+            return run_all(
+                store.folder, controllers, todo, kept, names, experiment, length, args, background
+            )
     except (UsageError, ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    fingerprints.update({n: code_fingerprint(n) for n in names})
-    write_record(out, conditions, fingerprints, files)
-    experiment = Experiment(
-        scenario,
-        reference,
-        config,
-        seeds=seeds,
-        duration=args.duration,
-        settle_time=args.settle_time,
-        paper_units=args.paper_units,
-        extra_metrics=extra_metrics,
-    )
+
+
+def _build(todo, runtime: str) -> dict:
+    """The controllers of the runs to do (learned ones on ``runtime``)."""
+    pending = list(dict.fromkeys(n for n, _ in todo))
+    learned = [n for n in pending if n in registry.names(kind="learned", versions=True)]
+    if learned and runtime == "torch":
+        one_torch_thread()
+    return build_controllers(pending, options={n: {"runtime": runtime} for n in learned})
+
+
+def run_all(out, controllers, todo, kept, names, experiment, length, args, background) -> int:
+    """Run ``todo``, then write the metrics of every run in the folder (``kept`` and the
+    new ones), the terminal table, the summary and the figures; the exit status."""
+    total = len(names) * len(experiment.seeds)
     print(
-        f"{len(names) * len(seeds)} runs: {len(names) * len(seeds) - len(todo)} already in "
-        f"{out}/, {len(todo)} to run",
+        f"{total} runs: {total - len(todo)} already in {out}/, {len(todo)} to run",
         file=sys.stderr,
     )
     rows = list(kept)

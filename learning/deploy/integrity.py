@@ -34,12 +34,12 @@ again.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import sys
 from pathlib import Path
 
+from harness.store import sha256_file, write_atomic
 from learning.config import ABLATION_DIR, AGENT_DIR, ConfigError, load_env_config, to_dict
 
 #: Environment variable that, set to ``1``, silences the trust notice in every tool.
@@ -48,32 +48,10 @@ TRUST_NOTICE = (
     "notice: loading checkpoint {path} from outside the shipped agents; checkpoints are code "
     f"(pickles), load only ones from trusted sources (silence: --trust or {TRUST_ENV}=1)"
 )
-_CHUNK = 1 << 20
 
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing, unreadable, unverified or does not match its config."""
-
-
-def sha256_file(path) -> str:
-    """Hex SHA-256 of the file's bytes (as ``sha256sum`` prints it)."""
-    digest = hashlib.sha256()
-    with Path(path).open("rb") as file:
-        while chunk := file.read(_CHUNK):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
-def write_atomic(path, data: bytes | str) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and
-    ``os.replace``: a reader (or an interrupt) sees the old file or the new one, never part."""
-    path = Path(path)
-    temporary = path.with_name(path.name + ".partial")
-    if isinstance(data, str):
-        data = data.encode()
-    temporary.write_bytes(data)
-    os.replace(temporary, path)
-    return path
 
 
 def observation_record(config_path) -> dict:
