@@ -409,6 +409,12 @@ class OutputFolder:
             self.record["files"] = sorted(owned.union(new))
         self.save()
 
+    def claim_written(self, names: Iterable[str]) -> None:
+        """Add ``names`` (relative paths this command has just written) to the record and
+        save it."""
+        self.record["files"] = sorted(set(self.record["files"]).union(names))
+        self.save()
+
     def save(self, **extra) -> None:
         """Write the record (with ``extra`` fields) atomically and durably."""
         self.record.update(extra)

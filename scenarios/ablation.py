@@ -172,7 +172,7 @@ def from_suite(folder: str, seed: int, suite: Path) -> dict | None:
     path = AGENT_DIR.parent.parent / folder
     if path.parent != AGENT_DIR:
         return None
-    settings = json.loads((suite / "suite.json").read_text())["variants"]
+    settings = json.loads((suite / "suite.json").read_text())["conditions"]["variants"]
     rows = {}
     for label, variant in _condition_variants(build_tests(quick=False)).items():
         if json.loads(json.dumps(variant.as_dict())) not in settings.get(variant.test, []):

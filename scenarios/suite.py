@@ -6,9 +6,15 @@ it. The folder's ``suite.json`` records the settings; a folder holding another s
 results (other settings) is refused. Outputs: ``metrics.csv`` (every run), ``tables/``
 (Markdown, CSV and LaTeX per test), ``figures/`` and, with ``--report``, a results report.
 
-``--backend local`` (default) runs on ``--workers`` processes of this machine; ``--backend
-ray [--address ADDR]`` runs each as a Ray task (:mod:`harness.executors`). Both write the same
-cache files, so a suite started on one resumes on the other.
+The folder is an :class:`harness.store.OutputFolder`: ``suite.json`` holds the settings and
+lists every file the suite wrote (cache entries, traces, tables, figures); ``--force``
+removes only those, one suite process writes a folder at a time, and a cache entry is read
+only if ``suite.json`` lists it and it has the shape of a metrics row; it counts by its
+content (test, variant, controller, seed), whatever its file is called.
+
+``--executor local`` (default) runs on ``--workers`` processes of this machine; ``--executor
+ray [--address ADDR]`` runs each as a Ray task (:mod:`harness.executors`). Both write the
+same cache files, so a suite started on one resumes on the other.
 """
 
 from __future__ import annotations
@@ -24,30 +30,40 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from analysis.metrics import METRIC_COLUMNS
 from controllers import registry
-from harness.commands import UsageError, git_commit, prepare_output
-from harness.executors import add_backend_arguments, make_backend
+from harness.commands import UsageError, git_commit
+from harness.executors import add_backend_arguments, backend_from_args
+from harness.store import (
+    MAX_SEEDS,
+    OutputFolder,
+    check_seed_count,
+    check_writable_folder,
+    command_line,
+    write_atomic,
+)
 from learning.deploy.integrity import AGENT_DIR
 from plant.files import load_terrain, read_mapping
 from scenarios.experiment import code_fingerprint
 from scenarios.suite_plan import Variant, build_tests, controllers_for
 
-SUITE_VERSION = 2
-MAX_SEEDS = 1_000
+SUITE_VERSION = 3
 MAX_WORKERS = 256
 _CONTROLLERS: dict = {}  # per worker process: controllers built once, reused across runs
-#: What the suite writes into its folder, relative to it (what ``--force`` may remove).
-OWNED_FILES = ("suite.json", "metrics.csv")
-OWNED_PATTERNS = (
-    "cache/*.json",
-    "cache/*.tmp",
-    "traces/*/*_seed*.csv",
+RECORD = "suite.json"
+TOOL = "scenarios.suite"
+#: What the tables step writes (after the runs), relative to the folder.
+OUTPUT_PATTERNS = (
+    "metrics.csv",
     "tables/*.md",
     "tables/*.csv",
     "tables/*.tex",
     "figures/*.png",
 )
-OWNED_FOLDERS = ("cache", "traces", "tables", "figures")
+#: Every file of the suite's kind (what ``--force`` without a suite.json names).
+OWNED_PATTERNS = ("cache/*.json", "traces/*/*_seed*.csv", *OUTPUT_PATTERNS)
+#: A cache entry: these keys with these types, every other value a number, text or None.
+ENTRY_KEYS = {"controller": str, "test": str, "variant": str, "seed": int, "fingerprint": str}
 
 
 @dataclass(frozen=True)
@@ -64,7 +80,24 @@ class Task:
     @property
     def key(self) -> str:
         v = self.variant
-        return f"{v.test}__{v.name}__{self.controller}__seed{self.seed}"
+        return run_key(v.test, v.name, self.controller, self.seed)
+
+    @property
+    def cache_file(self) -> str:
+        """Its cache entry, relative to the suite folder."""
+        return f"cache/{self.key}.json"
+
+    @property
+    def trace_file(self) -> str:
+        """Its trace (kept for seed 0 only), relative to the suite folder."""
+        return (
+            f"traces/{self.variant.test}__{self.variant.name}/{self.controller}_seed{self.seed}.csv"
+        )
+
+
+def run_key(test: str, variant: str, controller: str, seed: int) -> str:
+    """What identifies one run, from the fields of its metrics row."""
+    return f"{test}__{variant}__{controller}__seed{seed}"
 
 
 def parse_args(argv=None):
@@ -115,14 +148,15 @@ def parse_args(argv=None):
         "--report",
         type=Path,
         default=None,
-        help="also write the results report (Markdown) here, with its "
-        "figures beside it in figures/ (a file the suite did not write is kept unless --force)",
+        help="also write the results report (Markdown) here, with its figures beside it in "
+        "figures/ (a file the suite did not write is kept unless --force); checked before "
+        "any run",
     )
     parser.add_argument(
         "--force",
         action="store_true",
-        help="start over: remove the suite's own files from --output (never others) and "
-        "allow replacing a --report file the suite did not write",
+        help="start over: remove the files suite.json lists from --output (never others) "
+        "and allow replacing a --report file the suite did not write",
     )
     args = parser.parse_args(argv)
     if args.seeds is None:
@@ -149,8 +183,7 @@ def plan(args) -> tuple[list[Task], dict]:
             registry.check(name)
         except registry.UnknownControllerError as err:
             raise UsageError(str(err)) from None
-    if not 1 <= args.seeds <= MAX_SEEDS:
-        raise UsageError(f"--seeds must be at least 1 and at most {MAX_SEEDS}, got {args.seeds}")
+    check_seed_count(args.seeds)
     if not 1 <= args.workers <= MAX_WORKERS:
         raise UsageError(
             f"--workers must be at least 1 and at most {MAX_WORKERS}, got {args.workers}"
@@ -190,51 +223,57 @@ def shipped_version(name: str) -> bool:
     return (AGENT_DIR / name / "model.zip").is_file()
 
 
-def prepare_suite_output(out: Path, settings: dict, force: bool = False) -> None:
-    """Create or resume ``out``; refuse a folder that holds anything else. ``force`` first
-    removes the suite's own files (:func:`remove_owned`) and starts a new suite there."""
-    manifest = out / "suite.json"
-    if force and out.is_dir():
-        remove_owned(out)
-    resume = manifest.exists()
-    if resume and _read_json(manifest) != json.loads(json.dumps(settings)):
+def output_patterns(output: Path, report: Path | None) -> list[str]:
+    """What the tables step writes into ``output`` (relative glob patterns): the tables,
+    figures and metrics, and a ``report`` inside ``output`` with its figures."""
+    patterns = list(OUTPUT_PATTERNS)
+    if report is not None and report.resolve().is_relative_to(output.resolve()):
+        relative = report.resolve().relative_to(output.resolve())
+        patterns += [relative.as_posix(), (relative.parent / "figures" / "*.png").as_posix()]
+    return patterns
+
+
+def open_suite(store: OutputFolder, tasks: list[Task], settings: dict, args):
+    """Open the suite folder (:meth:`OutputFolder.open`: resume the same settings, refuse
+    others unless ``args.force``), then claim in ``suite.json`` the cache entries and traces of
+    the runs to do, and check that no file the tables step writes is the user's, all
+    before any run. Returns the cached rows and the tasks to run (:func:`load_cached`)."""
+    store.open(settings, args.force)
+    rows, todo = load_cached(tasks, store)
+    store.claim([t.cache_file for t in todo] + [t.trace_file for t in todo if t.save_trace])
+    (store.folder / "cache").mkdir(exist_ok=True)
+    theirs = store.unlisted(output_patterns(store.folder, args.report))
+    if theirs:
         raise UsageError(
-            f"{out} holds results of another suite (different settings, e.g. --quick or "
-            "--terrain); choose another --output, or pass --force to replace them"
+            f"output {store.folder} holds {', '.join(theirs[:8])}, which suite.json does not "
+            "list (the suite did not write them) and its tables step would replace; move "
+            "them away or choose another --output"
         )
-    refusal = "it holds no suite results; choose another --output"
-    prepare_output(out, force=resume or force, subfolders=("cache", "traces"), refusal=refusal)
-    try:
-        manifest.write_text(json.dumps(settings, indent=1) + "\n")
-    except OSError as err:
-        raise UsageError(f"cannot write to {out}: {err.strerror}") from None
+    return rows, todo
 
 
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
-def remove_owned(out: Path) -> None:
-    """Remove what the suite writes (:data:`OWNED_FILES`, :data:`OWNED_PATTERNS`) from
-    ``out``, then its folders if they are left empty; anything else stays."""
-    for name in OWNED_FILES:
-        (out / name).unlink(missing_ok=True)
-    for pattern in OWNED_PATTERNS:
-        for path in out.glob(pattern):
-            path.unlink()
-    for folder in sorted(out.glob("traces/*")) + [out / f for f in OWNED_FOLDERS]:
-        if folder.is_dir() and not any(folder.iterdir()):
-            folder.rmdir()
-
-
-def check_report(report: Path | None, force: bool) -> None:
-    """Refuse to overwrite a ``--report`` file that the suite did not write, unless ``force``."""
+def check_report(report: Path | None, output: Path, force: bool) -> None:
+    """Before any run: ``--report`` must be a file name in a folder that can be written,
+    other than ``output`` itself (whose ``figures/`` are the suite's), and a report there
+    that the suite did not write is kept unless ``force``."""
     from scenarios.suite_report import REPORT_TITLE
 
-    if report is None or force or not report.exists():
+    if report is None:
+        return
+    if report.parent.resolve() == output.resolve():
+        raise UsageError(
+            f"--report {report} is in --output {output} itself, where its figures/ would "
+            f"replace the suite's; put it in a folder of its own, e.g. {output / 'report'}/"
+        )
+    if report.is_dir():
+        raise UsageError(
+            f"--report {report} is a folder; give a file name, e.g. {report}/results.md"
+        )
+    check_writable_folder(report.parent, "--report folder")
+    figures = report.parent / "figures"
+    if figures.exists() and not figures.is_dir():
+        raise UsageError(f"--report needs the folder {figures} for its figures: it is a file")
+    if force or not report.exists():
         return
     try:
         first = report.read_text(errors="replace").split("\n", 1)[0]
@@ -270,39 +309,89 @@ def _run_task(task: Task, out: Path) -> tuple[str, dict]:
     row, trace = run_one(_CONTROLLERS[task.controller], v.experiment(task.seed), task.seed)
     row["wall_s"] = time.perf_counter() - tic
     if task.save_trace:
-        folder = out / "traces" / f"{v.test}__{v.name}"
-        folder.mkdir(parents=True, exist_ok=True)
-        trace.to_csv(folder / f"{task.controller}_seed{task.seed}.csv")
-    path = out / "cache" / f"{task.key}.json"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps({**row, "fingerprint": task.fingerprint}))
-    tmp.replace(path)  # atomic: an interrupted write never leaves a half cache entry
+        path = out / task.trace_file
+        path.parent.mkdir(parents=True, exist_ok=True)
+        trace.to_csv(path)
+    # atomic: an interrupted write never leaves a half cache entry
+    write_atomic(out / task.cache_file, json.dumps({**row, "fingerprint": task.fingerprint}))
     return task.key, row
 
 
 def read_cache_entry(path: Path) -> tuple[dict | None, str]:
     """A cache file's metrics row and the fingerprint it was computed under, or
-    ``(None, reason)`` for a file that is not a cache entry (truncated, empty, edited)."""
+    ``(None, reason)`` for a file that is not a cache entry (truncated, empty, edited):
+    one of :data:`ENTRY_KEYS` missing or of another type, a metric that is not a number,
+    or a value that is not a number, text or None."""
     try:
         entry = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, ValueError) as err:
         return None, f"unreadable JSON ({err})"
-    if not isinstance(entry, dict) or not {"controller", "seed", "test", "variant"} <= set(entry):
-        return None, "not a metrics row"
-    fingerprint = entry.pop("fingerprint", "")
+    problem = entry_problem(entry)
+    if problem:
+        return None, problem
+    fingerprint = entry.pop("fingerprint")
     return entry, fingerprint
 
 
-def load_cached(tasks: list[Task], out: Path) -> tuple[dict[str, dict], list[Task]]:
-    """Rows of the tasks already cached under their current fingerprint, and the tasks to
-    run: missing, corrupt (named on stderr) or stale (computed by other code)."""
-    rows, todo, stale = {}, [], 0
-    for task in tasks:
-        path = out / "cache" / f"{task.key}.json"
-        if not path.exists():
-            todo.append(task)
+def entry_problem(entry) -> str:
+    """Why ``entry`` is not a cache entry, or ``""`` if it is one."""
+    if not isinstance(entry, dict):
+        return "not a metrics row (not a JSON object)"
+    for key, kind in ENTRY_KEYS.items():
+        value = entry.get(key)
+        if not isinstance(value, kind) or isinstance(value, bool):
+            return f"not a metrics row ({key!r} missing or not {kind.__name__})"
+    for key, value in entry.items():
+        if key in METRIC_COLUMNS[3:] and not _is_number(value):
+            return f"metric {key!r} is {value!r}, not a number"
+        if not (value is None or isinstance(value, (str, int, float))):
+            return f"{key!r} is a {type(value).__name__}, not a number or text"
+    return ""
+
+
+def _is_number(value) -> bool:
+    """None (a metric that does not apply) or an int or float, not a bool."""
+    return value is None or (isinstance(value, (int, float)) and not isinstance(value, bool))
+
+
+def listed_entries(store: OutputFolder) -> dict[str, tuple[Path, dict | None, str]]:
+    """The cache entries ``suite.json`` lists, by run (:func:`run_key` of their content,
+    not their file name: a copy under another name is the same run): ``{key: (path, row
+    or None, fingerprint or reason)}``. Unreadable entries are keyed by file name; files in
+    ``cache/`` the record does not list are not read (and are named once)."""
+    listed = [name for name in store.record["files"] if name.startswith("cache/")]
+    unlisted = store.unlisted(["cache/*.json"])
+    if unlisted:
+        print(
+            f"note: ignoring {len(unlisted)} file(s) in {store.folder / 'cache'} that "
+            f"suite.json does not list (not written by this suite), e.g. {unlisted[0]}",
+            file=sys.stderr,
+        )
+    entries = {}
+    for name in listed:
+        path = store.folder / name
+        if not path.is_file():
             continue
         row, fingerprint = read_cache_entry(path)
+        key = (
+            Path(name).stem
+            if row is None
+            else run_key(row["test"], row["variant"], row["controller"], row["seed"])
+        )
+        entries.setdefault(key, (path, row, fingerprint))
+    return entries
+
+
+def load_cached(tasks: list[Task], store: OutputFolder) -> tuple[dict[str, dict], list[Task]]:
+    """Rows of the tasks already cached under their current fingerprint, and the tasks to
+    run: missing, corrupt (named on stderr) or stale (computed by other code)."""
+    entries = listed_entries(store)
+    rows, todo, stale = {}, [], 0
+    for task in tasks:
+        if task.key not in entries:
+            todo.append(task)
+            continue
+        path, row, fingerprint = entries[task.key]
         if row is None:
             print(
                 f"warning: cache entry {path} is corrupt ({fingerprint}); recomputing it",
@@ -321,14 +410,13 @@ def load_cached(tasks: list[Task], out: Path) -> tuple[dict[str, dict], list[Tas
     return rows, todo
 
 
-def execute(tasks: list[Task], out: Path, backend) -> dict[str, dict]:
-    """Run the tasks not yet cached on ``backend`` (:mod:`harness.executors`), with a progress
-    bar; returns all rows.
+def execute(tasks: list[Task], rows: dict, todo: list[Task], out: Path, backend) -> dict:
+    """Run ``todo`` (the tasks not yet cached) on ``backend`` (:mod:`harness.executors`),
+    with a progress bar; returns all rows (``rows``, the cached ones, and the new).
 
     Ctrl-C (KeyboardInterrupt) or a failed run stops the workers at once (queued runs are
     dropped, finished ones stay cached) and is raised again for :func:`main` to report.
     """
-    rows, todo = load_cached(tasks, out)
     print(
         f"{len(tasks)} runs: {len(rows)} cached, {len(todo)} to run on {backend.describe()}",
         file=sys.stderr,
@@ -344,16 +432,16 @@ def execute(tasks: list[Task], out: Path, backend) -> dict[str, dict]:
     return rows
 
 
-def cached_rows(out: Path, variants: dict[str, list[dict]]) -> list[dict]:
-    """Every cached run in ``out`` of the suite's ``variants`` (``suite.json``'s, by test)
-    that the current code would give (stale and corrupt entries are left out), ordered by
-    test, variant, registered controller and seed."""
+def cached_rows(store: OutputFolder, variants: dict[str, list[dict]]) -> list[dict]:
+    """Every cached run listed in ``store``'s record of the suite's ``variants``
+    (``suite.json``'s, by test) that the current code would give (stale and corrupt
+    entries are left out), once per run, ordered by test, variant, registered controller
+    and seed."""
     pairs = [(test, v["name"]) for test, vs in variants.items() for v in vs]
     order = {pair: k for k, pair in enumerate(pairs)}
     names = {n: k for k, n in enumerate(registry.names(versions=True))}
     rows = []
-    for path in sorted((out / "cache").glob("*.json")):
-        row, fingerprint = read_cache_entry(path)
+    for _, row, fingerprint in listed_entries(store).values():
         if row is None or row["controller"] not in names:
             continue
         if (row["test"], row["variant"]) in order and fingerprint == code_fingerprint(
@@ -367,43 +455,57 @@ def cached_rows(out: Path, variants: dict[str, list[dict]]) -> list[dict]:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    command = command_line("python -m scenarios.suite", sys.argv[1:] if argv is None else argv)
     try:
         tasks, settings = plan(args)
-        check_report(args.report, args.force)
-        backend = make_backend(args.backend, args.workers, args.address)
-        prepare_suite_output(args.output, settings, args.force)
+        check_report(args.report, args.output, args.force)
+        backend = backend_from_args(args, args.workers)
+        store = OutputFolder(args.output, RECORD, TOOL, OWNED_PATTERNS, command)
+        with store:  # one suite process per folder, until its tables are written
+            try:
+                rows, todo = open_suite(store, tasks, settings, args)
+            except (UsageError, ValueError) as err:
+                print(f"error: {err}", file=sys.stderr)
+                return 2
+            return run_suite(store, tasks, rows, todo, backend, settings, args)
+    except KeyboardInterrupt:  # while connecting to a cluster: nothing was run
+        print("\ninterrupted before any run", file=sys.stderr)
+        return 130
     except (UsageError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+
+
+def run_suite(store: OutputFolder, tasks, rows, todo, backend, settings, args) -> int:
+    """Run what is missing, then write the tables, figures and report from every cached run
+    the record lists, and list what was written in it; the exit status."""
+    out = store.folder
     tic = time.perf_counter()
     try:
-        execute(tasks, args.output, backend)
+        execute(tasks, rows, todo, out, backend)
     except KeyboardInterrupt:
-        cached = len(list((args.output / "cache").glob("*.json")))
+        cached = sum(
+            t.cache_file in store.record["files"] and (out / t.cache_file).is_file() for t in tasks
+        )
         print(
-            f"\ninterrupted: workers stopped; {cached} run(s) cached in {args.output}/cache/ "
+            f"\ninterrupted: workers stopped; {cached} run(s) cached in {out}/cache/ "
             "(run the same command again to resume)",
             file=sys.stderr,
         )
         return 130
     except RuntimeError as err:
-        print(f"error: {err}; finished runs stay cached in {args.output}/cache/", file=sys.stderr)
+        print(f"error: {err}; finished runs stay cached in {out}/cache/", file=sys.stderr)
         return 1
     wall = time.perf_counter() - tic
-    rows = cached_rows(args.output, settings["variants"])
+    rows = cached_rows(store, settings["variants"])
     from scenarios.suite_report import write_outputs
 
-    write_outputs(
-        rows,
-        args.output,
-        args.report,
-        wall,
-        git_commit(),
-        " ".join(["python -m scenarios.suite", *(argv if argv is not None else sys.argv[1:])]),
-    )
+    try:
+        write_outputs(rows, out, args.report, wall, git_commit(), store.command)
+    finally:  # open_suite found none of these unlisted, so each one is ours, even half-done
+        store.claim_written(store.unlisted(output_patterns(out, args.report)))
     print(
-        f"suite finished in {wall:.0f} s wall; {len(rows)} runs in the tables; results in "
-        f"{args.output}/",
+        f"suite finished in {wall:.0f} s wall; {len(rows)} runs in the tables; results in {out}/",
         file=sys.stderr,
     )
     return 0

@@ -76,7 +76,9 @@ def _suite_folder(tmp_path, agent: str, seed: int, ground: str = "", fingerprint
     """A suite folder whose cache holds ``agent``'s runs of every ablation condition, each
     with pos_rmse = 0.01 * (condition index + 1)."""
     tests = build_tests(quick=False, ground=ground)
-    settings = {"variants": {t: [v.as_dict() for v in vs] for t, vs in tests.items()}}
+    settings = {
+        "conditions": {"variants": {t: [v.as_dict() for v in vs] for t, vs in tests.items()}}
+    }
     (tmp_path / "cache").mkdir()
     (tmp_path / "suite.json").write_text(json.dumps(settings))
     for k, (_, test, name) in enumerate(ablation.CONDITIONS):
