@@ -14,7 +14,12 @@ A run writes two folders (see :mod:`learning.train`):
 
 ``--resume DIR`` loads pickles (``last.zip``, ``replay_buffer.pkl``) only from the working
 folder whose marker names ``DIR`` and the manifest's ``run_id``, and only if each file's
-sha256 is the one the run recorded in ``manifest.json`` (:func:`check_resumable`).
+sha256 is the one the run recorded in ``manifest.json`` (:func:`check_resumable`). The
+manifest stores the working folder relative to ``--out`` (:func:`workdir_of` resolves it).
+
+One writer per run: :func:`hold_output` takes the ``--out`` folder's
+:class:`harness.store.FolderLock` before anything in it is changed, and a second training
+(or sweep worker, or tuner trial) into the same folder is refused, naming the first.
 """
 
 from __future__ import annotations
@@ -23,11 +28,12 @@ import hashlib
 import json
 import os
 import shutil
+import sys
 import uuid
 from pathlib import Path
 
-from harness.commands import UsageError, prepare_output
-from learning.deploy.integrity import sha256_file, write_atomic
+from harness.commands import UsageError
+from harness.store import LOCK_NAME, FolderLock, check_writable_folder, sha256_file, write_atomic
 
 #: What the run writes to ``--out``.
 RUN_FILES = ("model.zip", "config.yaml", "manifest.json", "evaluations.csv")
@@ -60,8 +66,35 @@ def is_run_manifest(path) -> bool:
     return isinstance(manifest, dict) and {"agent", "commands"} <= set(manifest)
 
 
+_HELD: dict[str, FolderLock] = {}  # the --out folders this process trains into
+
+
+def hold_output(out) -> None:
+    """Take the lock of the output folder ``out`` for this process (once; it is kept until
+    :func:`release_output`); UsageError naming the process that holds it."""
+    out = Path(out)
+    key = str(out.resolve())
+    if key in _HELD:
+        return
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"output {out} exists and is not a folder")
+    check_writable_folder(out)
+    out.mkdir(parents=True, exist_ok=True)
+    lock = FolderLock(out, " ".join(sys.argv) or "learning.train")
+    lock.acquire()
+    _HELD[key] = lock
+
+
+def release_output(out) -> None:
+    """Drop the lock :func:`hold_output` took on ``out`` (nothing if it holds none)."""
+    lock = _HELD.pop(str(Path(out).resolve()), None)
+    if lock is not None:
+        lock.release()
+
+
 def claim_output(out, force: bool) -> Path:
-    """Prepare ``--out`` for a new run; UsageError if it holds files that are not ours.
+    """Take ``--out`` (:func:`hold_output`) and prepare it for a new run; UsageError if it
+    holds files that are not ours.
 
     A non-empty folder needs ``force``. Then the :data:`RUN_FILES` in it must come with a
     training manifest; the previous run's ``evaluations.csv`` and any half-written file are
@@ -69,7 +102,20 @@ def claim_output(out, force: bool) -> Path:
     user's other files are never touched.
     """
     out = Path(out)
-    if out.is_dir() and any(out.iterdir()):
+    existed = out.exists()
+    hold_output(out)
+    try:
+        _clear_previous_run(out, force)
+    except UsageError:
+        release_output(out)
+        if not existed:
+            out.rmdir()
+        raise
+    return out
+
+
+def _clear_previous_run(out: Path, force: bool) -> None:
+    if any(p.name != LOCK_NAME for p in out.iterdir()):
         if not force:
             raise UsageError(
                 f"output {out} is not empty; pass --force to replace the training run in it "
@@ -83,7 +129,6 @@ def claim_output(out, force: bool) -> Path:
             )
         for name in ("evaluations.csv", *(f"{name}.partial" for name in RUN_FILES)):
             (out / name).unlink(missing_ok=True)
-    return prepare_output(out, force=True)
 
 
 def read_marker(workdir) -> dict | None:
@@ -128,16 +173,32 @@ def relative_workdir(workdir, out) -> str:
     return os.path.relpath(Path(workdir).resolve(), Path(out).resolve())
 
 
+def workdir_of(out, manifest: dict) -> Path | None:
+    """The working folder the manifest of the run in ``out`` names (resolved against
+    ``out``, not the current folder), or None if it names none."""
+    relative = manifest.get("workdir")
+    return Path(out) / relative if isinstance(relative, str) and relative else None
+
+
 def resume_hashes(workdir, names=RESUME_FILES) -> dict[str, str]:
     """sha256 of each of ``names`` present in the working folder."""
     return {name: sha256_file(workdir / name) for name in names if (Path(workdir) / name).is_file()}
 
 
 def check_resumable(out, workdir, manifest: dict) -> None:
-    """UsageError unless ``workdir`` is the working folder of the run in ``out`` (marker
-    names the resolved ``out`` and ``manifest["run_id"]``) and every pickle in it has the
-    sha256 recorded in ``manifest["resume_files"]``."""
-    out, workdir = Path(out), Path(workdir)
+    """Take ``out`` (:func:`hold_output`); UsageError unless ``workdir`` is the working
+    folder of the run in ``out`` (marker names the resolved ``out`` and
+    ``manifest["run_id"]``) and every pickle in it has the sha256 recorded in
+    ``manifest["resume_files"]``."""
+    hold_output(out)
+    try:
+        _check_resumable(Path(out), Path(workdir), manifest)
+    except UsageError:
+        release_output(out)
+        raise
+
+
+def _check_resumable(out: Path, workdir: Path, manifest: dict) -> None:
     marker = read_marker(workdir)
     if marker is None:
         raise UsageError(

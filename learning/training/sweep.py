@@ -5,7 +5,7 @@ Usage::
     python -m learning.sweep --agents td3,td3_lstm --seeds 0-2
     python -m learning.sweep --agents td3,sac --seeds 0-4 --distribution flat,randomized
     python -m learning.sweep --agents td3 --seeds 0-2 --configs learning/configs/robust \\
-        --backend ray --address ray://head:10001
+        --executor ray --address ray://head:10001
 
 Each run starts from ``<configs>/<agent>.yaml`` with its seed (and, with
 ``--distribution``, ``env.randomization``; with ``--steps``, ``train.total_steps``)
@@ -16,13 +16,19 @@ learning.train`` would, into ``<out>/runs/<agent>-<distribution>-seed<N>-<hash>/
 run's full config (:func:`config_hash`), so a changed config is a new run.
 
 Resuming: a run whose manifest says ``complete`` for the same config hash is skipped; an
-unfinished one with a last checkpoint continues from it (``learning.train --resume``); any
-other leftover is deleted and trained again. ``<out>/sweep.csv`` lists every run with its
-status and the final evaluation's worst-seed pos_rmse per scenario (m).
+unfinished one with a last checkpoint (in the working folder its manifest names, relative
+to the run folder) continues from it and its replay buffer (``learning.train --resume``),
+even after a ``kill -9``; any other leftover (a run killed before its first evaluation)
+is deleted and trained again. ``<out>/sweep.csv`` lists every run with its status and the
+final evaluation's worst-seed pos_rmse per scenario (m).
 
-``--backend local`` (default, ``--workers`` processes) or ``--backend ray`` runs the
-trainings through :mod:`harness.executors`; the files are the same either way. Bad input prints
-``error: ...`` and exits with status 2.
+One sweep process writes a sweep folder at a time (:class:`harness.store.FolderLock`); a
+second is refused, naming the first, and each training holds its own run folder. Seeds
+are parsed by :func:`harness.store.parse_seeds` (at most :data:`harness.store.MAX_SEEDS`).
+
+``--executor local`` (default, ``--workers`` processes) or ``--executor ray`` runs the
+trainings through :mod:`harness.executors`; the files are the same either way. Bad input
+prints ``error: ...`` and exits with status 2.
 """
 
 from __future__ import annotations
@@ -36,10 +42,19 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from harness.commands import UsageError, prepare_output
-from harness.executors import add_backend_arguments, make_backend
+from harness.commands import UsageError
+from harness.executors import add_backend_arguments, backend_from_args
+from harness.store import (
+    LOCK_NAME,
+    FolderLock,
+    atomic_path,
+    check_writable_folder,
+    command_line,
+    parse_seeds,
+)
 from learning.algos.table import AGENTS
 from learning.config import CONFIG_DIR, ConfigError, load_run_config, parse_run_config, to_dict
+from learning.training.run_folder import workdir_of
 
 
 @dataclass(frozen=True)
@@ -67,21 +82,6 @@ def config_hash(config: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:10]
 
 
-def parse_seeds(text: str) -> list[int]:
-    """Seeds from ``"0-2"``, ``"0,3,7"`` or a mix (``"0-2,9"``), in order, without repeats."""
-    seeds: list[int] = []
-    for part in (p.strip() for p in text.split(",")):
-        low, _, high = part.partition("-")
-        try:
-            span = range(int(low), int(high or low) + 1)
-        except ValueError:
-            raise UsageError(f"--seeds: {part!r} is not N or N-M (non-negative integers)") from None
-        if not span:
-            raise UsageError(f"--seeds: empty range {part!r}")
-        seeds.extend(s for s in span if s not in seeds)
-    return seeds
-
-
 def parse_args(argv=None) -> argparse.Namespace:
     """Parse the command line (see the module docstring)."""
     parser = argparse.ArgumentParser(
@@ -99,7 +99,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--configs", type=Path, default=CONFIG_DIR, help="folder of <agent>.yaml")
     parser.add_argument("--steps", type=int, default=None, help="override train.total_steps")
     parser.add_argument("--out", type=Path, default=Path("train_runs/sweep"), help="sweep folder")
-    parser.add_argument("--workers", type=int, default=1, help="processes of --backend local")
+    parser.add_argument("--workers", type=int, default=1, help="processes of --executor local")
     add_backend_arguments(parser)
     args = parser.parse_args(argv)
     if args.steps is not None and args.steps < 1:
@@ -177,7 +177,8 @@ def train_run(run: SweepRun) -> dict:
 
     out, workdir = Path(run.out), Path(run.workdir)
     manifest = read_manifest(run)
-    if manifest and (Path(manifest.get("workdir", workdir)) / "last.zip").is_file():
+    recorded = workdir_of(out, manifest)
+    if recorded is not None and (recorded / "last.zip").is_file():
         return {"name": run.name, "action": "resumed", "exit": train(["--resume", str(out)])}
     shutil.rmtree(out, ignore_errors=True)
     shutil.rmtree(workdir, ignore_errors=True)
@@ -191,7 +192,7 @@ def write_summary(runs: list[SweepRun], path: Path) -> None:
     """``sweep.csv``: one row per run (status and worst-seed pos_rmse per scenario, m)."""
     fields = ["agent", "distribution", "seed", "hash", "status", "steps", "wall_time_s"]
     fields += ["lemniscate_worst_pos_rmse", "square_worst_pos_rmse", "folder"]
-    with path.open("w", newline="") as file:
+    with atomic_path(path) as temporary, temporary.open("w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=fields)
         writer.writeheader()
         for run in runs:
@@ -213,21 +214,44 @@ def write_summary(runs: list[SweepRun], path: Path) -> None:
             )
 
 
+def open_sweep_folder(out: Path, command: str) -> FolderLock:
+    """Lock the sweep folder ``out`` (creating it and its subfolders) and return the lock;
+    refuses a non-empty folder that holds no sweep (no ``runs/``) and a folder another
+    sweep is writing."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"output {out} exists and is not a folder")
+    check_writable_folder(out)
+    if out.is_dir() and not (out / "runs").is_dir():
+        if any(p.name != LOCK_NAME for p in out.iterdir()):
+            raise UsageError(f"output {out} is not empty; it holds no sweep; choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    lock = FolderLock(out, command)
+    lock.acquire()
+    for name in ("runs", "work", "configs"):
+        (out / name).mkdir(exist_ok=True)
+    return lock
+
+
 def main(argv=None) -> int:
     """Entry point; returns 0 when every run is complete, 1 if one failed, 2 on bad input."""
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
     try:
         runs = plan(args)
-        backend = make_backend(args.backend, args.workers, args.address)
-        prepare_output(
-            args.out,
-            force=(args.out / "runs").is_dir(),  # a sweep folder resumes; nothing else is used
-            subfolders=("runs", "work", "configs"),
-            refusal="it holds no sweep; choose another --out",
-        )
+        backend = backend_from_args(args, args.workers)
+        lock = open_sweep_folder(args.out, command_line("python -m learning.sweep", argv))
+    except KeyboardInterrupt:
+        print("interrupted before any training", file=sys.stderr)
+        return 130
     except (ConfigError, UsageError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    with lock:
+        return run_sweep(runs, backend, args.out)
+
+
+def run_sweep(runs: list[SweepRun], backend, out: Path) -> int:
+    """Train the unfinished runs, then write ``sweep.csv``; the exit status."""
     todo = [run for run in runs if not is_finished(run)]
     print(
         f"{len(runs)} runs: {len(runs) - len(todo)} finished, {len(todo)} to train on "
@@ -238,6 +262,6 @@ def main(argv=None) -> int:
     for result in backend.map_unordered(train_run, todo):
         failed += result["exit"] != 0
         print(f"{result['name']}: {result['action']}, exit {result['exit']}", file=sys.stderr)
-    write_summary(runs, args.out / "sweep.csv")
-    print(f"sweep summary: {args.out / 'sweep.csv'}", file=sys.stderr)
+    write_summary(runs, out / "sweep.csv")
+    print(f"sweep summary: {out / 'sweep.csv'}", file=sys.stderr)
     return 1 if failed else 0

@@ -12,6 +12,12 @@ beside it the same way, then ``manifest.json`` with the sha256 of both and of th
 folder's pickles (:meth:`Trainer._publish`, :meth:`Trainer._write_manifest`). Until the first
 publication nothing in ``out`` is changed, so an interrupt before it leaves the previous run
 as it was.
+
+Resuming. At every evaluation the working folder gets the last checkpoint (``last.zip``)
+and, for an off-policy agent, its replay buffer (``replay_buffer.pkl``), and the manifest
+their sha256; so a run killed at any point (even by ``kill -9``) continues from its last
+evaluation with the transitions it had collected. Each resume is recorded in the manifest's
+``resumes`` (the step count it continued from and the replay buffer's size then).
 """
 
 from __future__ import annotations
@@ -26,12 +32,19 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from harness.commands import git_commit
+from harness.store import atomic_path, write_atomic
 from learning.algos.table import get_spec
 from learning.config import RunConfig, save_run_config, to_dict
-from learning.deploy.integrity import integrity_record, write_atomic
+from learning.deploy.integrity import integrity_record
 from learning.env.single import SSMRTrackingEnv
 from learning.training.evaluation import TrackingEvalCallback, durations, evaluate_action_modes
-from learning.training.run_folder import STAGED_MODEL, relative_workdir, resume_hashes
+from learning.training.run_folder import (
+    STAGED_MODEL,
+    hold_output,
+    relative_workdir,
+    release_output,
+    resume_hashes,
+)
 
 
 class Trainer:
@@ -74,11 +87,19 @@ class Trainer:
         self._cpu_frozen: float | None = None
 
     def run(self, command: str) -> int:
-        """Train to ``train.total_steps``, then evaluate the best checkpoint; exit status."""
+        """Train to ``train.total_steps``, then evaluate the best checkpoint; exit status.
+        The output folder is held (:func:`~learning.training.run_folder.hold_output`)
+        until the run ends."""
+        hold_output(self.out)
+        try:
+            return self._run(command)
+        finally:
+            release_output(self.out)
+
+    def _run(self, command: str) -> int:
         import torch
 
         torch.set_num_threads(1)
-        self.out.mkdir(parents=True, exist_ok=True)
         self.workdir.mkdir(parents=True, exist_ok=True)
         (self.out / STAGED_MODEL).unlink(missing_ok=True)  # half-written by a killed run
         self.manifest.setdefault("commands", []).append(command)
@@ -161,13 +182,22 @@ class Trainer:
         buffer = self.workdir / "replay_buffer.pkl"
         if buffer.is_file() and hasattr(model, "load_replay_buffer"):
             model.load_replay_buffer(str(buffer))
+        replay = getattr(model, "replay_buffer", None)
+        transitions = int(replay.size()) if hasattr(replay, "size") else None
+        resume = {"steps": int(model.num_timesteps), "replay_buffer": transitions}
+        self.manifest.setdefault("resumes", []).append(resume)
         return model
 
     def _save_bulky(self, model) -> None:
         model.save(str(self.workdir / "last.zip"))
-        if hasattr(model, "save_replay_buffer"):
-            model.save_replay_buffer(str(self.workdir / "replay_buffer.pkl"))
+        self._save_replay_buffer(model)
         self._resume_hashes = resume_hashes(self.workdir)
+
+    def _save_replay_buffer(self, model) -> None:
+        """The replay buffer of an off-policy agent, replaced whole (``os.replace``)."""
+        if hasattr(model, "save_replay_buffer"):
+            with atomic_path(self.workdir / "replay_buffer.pkl") as temporary:
+                model.save_replay_buffer(str(temporary))
 
     def _publish(self) -> None:
         """Move a complete new best model into ``out/model.zip`` with the config beside it."""
@@ -184,7 +214,8 @@ class Trainer:
         model = callback.model
         self._staged_complete = True
         self._publish()
-        self._resume_hashes.update(resume_hashes(self.workdir, names=("last.zip",)))
+        self._save_replay_buffer(model)  # beside last.zip: a killed run resumes with both
+        self._resume_hashes.update(resume_hashes(self.workdir))
         with (self.workdir / "progress.log").open("a") as log:
             log.write(json.dumps(self._progress_row(callback)) + "\n")
         print(json.dumps(self._progress_row(callback)), flush=True)
@@ -241,7 +272,8 @@ class Trainer:
             config=to_dict(self.config),
             integrity=integrity_record(self.out / "model.zip", self.out / "config.yaml"),
         )
-        write_atomic(self.out / "manifest.json", json.dumps(self.manifest, indent=2) + "\n")
+        text = json.dumps(self.manifest, indent=2) + "\n"
+        write_atomic(self.out / "manifest.json", text, durable=True)
 
     def _final_evaluation(self) -> None:
         """The best checkpoint on ``final_seeds`` (full runs, pos_rmse and TVu, the mean

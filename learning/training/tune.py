@@ -11,7 +11,9 @@ Search. TPE (``optuna.samplers.TPESampler(seed=--seed)``) over the distributions
 config, e.g. ``algorithm.gamma: {type: categorical, choices: [0.9, 0.95]}``;
 :func:`load_search_space`), every other field as in ``--config``. Each trial trains the
 sampled config through :class:`learning.training.trainer.Trainer`, exactly as ``learning.train``
-would, into ``<out>/trials/trial-<N>/``.
+would, into ``<out>/<study>/trials/trial-<N>/``: each study has its own folder under
+``--out`` (default ``train_runs/tune``), so two studies never share trial folders or a
+``best.yaml``, and each trial holds its folder's lock while it trains.
 
 Objective (minimised): the worst pos_rmse (m, after 10 s) over seeds and over the two nominal
 scenarios in the trainer's final evaluation of the trial's best checkpoint
@@ -21,13 +23,14 @@ at that step; ``--pruner median`` (default, after 2 complete trials) or ``halvin
 (successive halving) stops trials that fall behind there.
 
 Distributed. The study lives in ``--storage``: by default an Optuna journal file
-``<out>/journal.log`` (a file several processes on one machine, or on a shared file
+``<out>/<study>/journal.log`` (a file several processes on one machine, or on a shared file
 system, can append to); an RDB URL (``sqlite:///tune.db``, ``postgresql://...``) works
 across machines. Several ``learning.tune`` processes with the same ``--study-name`` and
 ``--storage`` share the work, each running its own ``--trials`` (give each its own
 ``--seed`` so their first random trials differ).
 
-Outputs, rewritten from the whole study when a process finishes: ``best.yaml`` (the best
+Outputs in ``<out>/<study>/``, rewritten whole (``os.replace``) from the whole study when a
+process finishes: ``best.yaml`` (the best
 trial's full run config: ``python -m learning.train --agent NAME --config best.yaml``
 trains it), ``trials.csv`` (one row per trial: number, state, value, its parameters) and
 ``history.png`` (objective per trial and the best so far). Bad input prints ``error: ...``
@@ -47,6 +50,7 @@ from pathlib import Path
 import yaml
 
 from harness.commands import UsageError
+from harness.store import atomic_path, write_atomic
 from learning.algos.table import AGENTS
 from learning.config import CONFIG_DIR, ConfigError, load_run_config, parse_run_config, to_dict
 
@@ -175,7 +179,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--timeout", type=float, help="start no trial after this many s")
     parser.add_argument("--study-name", default=None, help="default tune-<agent>")
     parser.add_argument("--storage", default=None, help="journal file or RDB URL")
-    parser.add_argument("--out", type=Path, default=None, help="default train_runs/tune/<study>")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("train_runs/tune"),
+        help="parent folder: the study writes into <out>/<study-name>/",
+    )
     parser.add_argument("--steps", type=int, default=None, help="override train.total_steps")
     parser.add_argument("--n-envs", type=int, default=None, help="override train.n_envs")
     parser.add_argument("--pruner", choices=("median", "halving", "none"), default="median")
@@ -188,7 +197,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     if args.timeout is not None and not args.timeout > 0:
         parser.error("--timeout must be positive")
     args.study_name = args.study_name or f"tune-{args.agent}"
-    args.out = args.out or Path("train_runs/tune") / args.study_name
+    if not args.study_name.replace("-", "").replace("_", "").replace(".", "").isalnum():
+        parser.error("--study-name may hold only letters, digits, '-', '_' and '.'")
+    args.folder = args.out / args.study_name
     return args
 
 
@@ -232,7 +243,7 @@ def write_outputs(study, out: Path) -> Path | None:
 
     trials = study.get_trials(deepcopy=False)
     params = sorted({key for t in trials for key in t.params})
-    with (out / "trials.csv").open("w", newline="") as file:
+    with atomic_path(out / "trials.csv") as temporary, temporary.open("w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(["number", "state", "value", "duration_s", *params, "folder"])
         for t in trials:
@@ -250,7 +261,7 @@ def write_outputs(study, out: Path) -> Path | None:
     path = out / "best.yaml"
     header = f"# best of study {study.study_name!r}: trial {best.number}, objective "
     header += f"{best.value:.4f} m (worst pos_rmse of the final evaluation)\n"
-    path.write_text(header + yaml.safe_dump(best.user_attrs["config"], sort_keys=False))
+    write_atomic(path, header + yaml.safe_dump(best.user_attrs["config"], sort_keys=False))
     return path
 
 
@@ -287,11 +298,11 @@ def main(argv=None) -> int:
     try:
         base = base_config(args)
         space = load_search_space(args.search or CONFIG_DIR / "search" / f"{args.agent}.yaml", base)
-        for folder in ("trials", "work"):  # not prepare_output: other tuners may share out
-            (args.out / folder).mkdir(parents=True, exist_ok=True)
+        for folder in ("trials", "work"):  # not locked: the study's other tuners share it
+            (args.folder / folder).mkdir(parents=True, exist_ok=True)
         study = optuna.create_study(
             study_name=args.study_name,
-            storage=make_storage(args.storage, args.out),
+            storage=make_storage(args.storage, args.folder),
             sampler=optuna.samplers.TPESampler(seed=args.seed),
             pruner=make_pruner(args.pruner),
             direction="minimize",
@@ -303,7 +314,7 @@ def main(argv=None) -> int:
     status = 0
     try:
         study.optimize(
-            partial(objective, base=base, space=space, out=args.out),
+            partial(objective, base=base, space=space, out=args.folder),
             n_trials=args.trials,
             timeout=args.timeout,
         )
@@ -312,8 +323,11 @@ def main(argv=None) -> int:
     except ConfigError as error:  # a sampled combination the config rejects
         print(f"error: {error}; narrow the search space", file=sys.stderr)
         status = 2
-    best = write_outputs(study, args.out)
-    print(f"study {args.study_name}: {len(study.trials)} trials; outputs in {args.out}/")
+    except UsageError as error:  # a trial folder held by another process
+        print(f"error: {error}", file=sys.stderr)
+        status = 2
+    best = write_outputs(study, args.folder)
+    print(f"study {args.study_name}: {len(study.trials)} trials; outputs in {args.folder}/")
     if best is not None:
         print(f"best trial {study.best_trial.number}: {study.best_value:.4f} m -> {best}")
     return status
