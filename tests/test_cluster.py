@@ -1,7 +1,9 @@
-"""Tuning, sweeps and backends (issue 13): a 3-trial tune writes a loadable best config, two
-tuners on one journal share a study without losing a trial, the suite on a local Ray head
-gives the local backend's metrics and caches, and a killed sweep resumes without retraining
-what finished."""
+"""Tuning, sweeps and executors: a 3-trial tune writes a loadable best config, two tuners on
+one journal share a study without losing a trial while two studies on one --out keep their
+own folders, the suite on a local Ray head gives the local executor's metrics and caches, a
+dead Ray address fails in one line (and Ctrl-C ends the wait), a killed sweep resumes
+without retraining what finished and continues an unfinished training from its checkpoint
+and replay buffer, and a second sweep on the same folder is refused."""
 
 from __future__ import annotations
 
@@ -18,7 +20,8 @@ import pytest
 import yaml
 
 from harness.commands import UsageError
-from harness.executors import RAY_MISSING, make_backend
+from harness.executors import RAY_MISSING, LocalBackend, make_backend, wait_for_address
+from harness.store import MAX_SEEDS
 from learning.config import load_run_config
 from learning.training import sweep, tune
 from scenarios import suite
@@ -78,8 +81,8 @@ def _read_trials(out: Path) -> list[dict]:
 
 def test_three_trial_tune_writes_a_loadable_best_config(tiny, tmp_path):
     config, space = tiny
-    out = tmp_path / "tune"
-    assert tune.main(_tune_args(config, space, out, "--trials", "3", "--pruner", "none")) == 0
+    assert tune.main(_tune_args(config, space, tmp_path, "--trials", "3", "--pruner", "none")) == 0
+    out = tmp_path / "tune-td3"  # <out>/<study name>
     rows = _read_trials(out)
     assert [r["state"] for r in rows] == ["COMPLETE"] * 3
     best_row = min(rows, key=lambda r: float(r["value"]))
@@ -120,13 +123,31 @@ def test_two_tuners_on_one_journal_share_the_study(tiny, tmp_path):
         _, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, err[-2000:]
     storage = optuna.storages.JournalStorage(
-        optuna.storages.journal.JournalFileBackend(str(out / "journal.log"))
+        optuna.storages.journal.JournalFileBackend(str(out / "tune-td3" / "journal.log"))
     )
     trials = optuna.load_study(study_name="tune-td3", storage=storage).trials
     assert sorted(t.number for t in trials) == [0, 1, 2, 3]
     finished = {optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED}
     assert all(t.state in finished for t in trials)
     assert len({t.user_attrs["folder"] for t in trials}) == 4
+
+
+def test_two_studies_on_one_out_keep_their_own_trials_and_best_config(tiny, tmp_path):
+    config, space = tiny
+    for name in ("study-a", "study-b"):
+        argv = _tune_args(config, space, tmp_path, "--trials", "1", "--steps", "128")
+        assert tune.main([*argv, "--study-name", name, "--pruner", "none"]) == 0
+    folders = {}
+    for name in ("study-a", "study-b"):
+        (row,) = _read_trials(tmp_path / name)
+        assert (
+            row["state"] == "COMPLETE" and Path(row["folder"]).parent == tmp_path / name / "trials"
+        )
+        best = (tmp_path / name / "best.yaml").read_text()
+        assert f"best of study {name!r}: trial 0" in best
+        folders[name] = json.loads((Path(row["folder"]) / "manifest.json").read_text())
+    # each study's trial 0 trained its own sampled config in its own folder
+    assert folders["study-a"]["run_id"] != folders["study-b"]["run_id"]
 
 
 def test_search_space_errors_name_the_path(tiny, tmp_path, capsys):
@@ -159,7 +180,7 @@ def _outcome(row: dict) -> dict:
 def test_ray_backend_gives_the_local_metrics_and_caches(ray_head, tmp_path, capsys):
     local, remote = tmp_path / "local", tmp_path / "ray"
     assert suite.main([*QUICK_FEW, "--output", str(local), "--workers", "2"]) == 0
-    assert suite.main([*QUICK_FEW, "--output", str(remote), "--backend", "ray"]) == 0
+    assert suite.main([*QUICK_FEW, "--output", str(remote), "--executor", "ray"]) == 0
     a, b = _cache(local), _cache(remote)
     assert len(a) == 4 and a.keys() == b.keys()
     for key in a:
@@ -187,8 +208,77 @@ def test_missing_optuna_names_the_extra(monkeypatch, capsys):
 
 
 def test_address_needs_the_ray_backend():
-    with pytest.raises(UsageError, match="--address applies only"):
+    with pytest.raises(UsageError, match="--address applies only to --executor ray"):
         make_backend("local", 2, "ray://head:10001")
+
+
+def test_executor_is_the_option_and_backend_its_hidden_alias(capsys):
+    assert suite.parse_args(["--backend", "ray"]).executor == "ray"
+    assert sweep.parse_args(["--agents", "td3", "--executor", "ray"]).executor == "ray"
+    assert suite.parse_args([]).executor == "local"
+    with pytest.raises(SystemExit):
+        suite.parse_args(["--help"])
+    text = capsys.readouterr().out
+    assert "--executor {local,ray}" in text and "--connect-timeout S" in text
+    assert "--backend" not in text
+
+
+def test_a_dead_ray_address_fails_in_one_line_before_any_run(tmp_path, capsys):
+    pytest.importorskip("ray")
+    with pytest.raises(UsageError, match=r"no Ray cluster answered at 127\.0\.0\.1:1 within 1 s"):
+        make_backend("ray", 1, "127.0.0.1:1", connect_timeout=1)
+    out = tmp_path / "o"
+    argv = [*QUICK_FEW, "--output", str(out), "--executor", "ray", "--address", "127.0.0.1:1"]
+    assert suite.main([*argv, "--connect-timeout", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "127.0.0.1:1" in err and "ray status" in err and "Traceback" not in err
+    assert not out.exists()
+    with pytest.raises(UsageError, match="not HOST:PORT"):
+        wait_for_address("head-without-port", 1)
+    with pytest.raises(UsageError, match="--connect-timeout must be a positive"):
+        make_backend("ray", 1, "127.0.0.1:1", connect_timeout=0)
+
+
+def test_ctrl_c_ends_the_wait_for_a_ray_address(tmp_path, monkeypatch, capsys):
+    code = (
+        "from harness.executors import wait_for_address; print('waiting', flush=True); "
+        "wait_for_address('127.0.0.1:1', 120)"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    assert proc.stdout.readline().strip() == "waiting"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)  # long before the 120-s connection timeout
+    assert proc.returncode != 0 and "KeyboardInterrupt" in err
+    # the commands turn that Ctrl-C into exit status 130, before any run
+    pytest.importorskip("ray")
+
+    def interrupted(address, timeout):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("harness.executors.wait_for_address", interrupted)
+    argv = ["--output", str(tmp_path / "o"), "--executor", "ray", "--address", "127.0.0.1:1"]
+    assert suite.main([*QUICK_FEW, *argv]) == 130
+    assert "interrupted before any run" in capsys.readouterr().err
+    assert sweep.main(["--agents", "td3", "--out", str(tmp_path / "s"), *argv[2:]]) == 130
+
+
+def _threads(_) -> tuple[int, int]:
+    """Worker: (most threads of any BLAS/OpenMP pool, torch threads) in this process."""
+    import torch
+    from threadpoolctl import threadpool_info
+
+    return max(pool["num_threads"] for pool in threadpool_info()), torch.get_num_threads()
+
+
+def test_workers_sharing_the_machine_run_one_thread_each():
+    assert list(LocalBackend(2).map_unordered(_threads, [0, 1])) == [(1, 1), (1, 1)]
 
 
 def _manifest(folder: Path) -> dict:
@@ -231,6 +321,68 @@ def test_killed_sweep_resumes_without_retraining_finished_runs(tiny, tmp_path, c
     assert all(float(r["lemniscate_worst_pos_rmse"]) > 0 for r in rows)
 
 
+def test_a_killed_training_continues_from_its_checkpoint_and_replay_buffer(tmp_path, capsys):
+    """kill -9 of a sweep in the middle of a 1536-step training, after its first checkpoint
+    (512 steps): the rerun resumes it from that checkpoint with the replay buffer it had
+    collected and trains only the rest. While the
+    first sweep runs, a second one on the same folder is refused, naming it."""
+    configs = tmp_path / "configs"
+    configs.mkdir()
+    longer = json.loads(json.dumps(TINY))
+    longer["train"].update(total_steps=1536, eval_freq=512)
+    longer["algorithm"]["buffer_size"] = 5000
+    (configs / "td3.yaml").write_text(yaml.safe_dump(longer))
+    argv = ["--agents", "td3", "--seeds", "0", "--configs", str(configs)]
+    argv += ["--out", str(tmp_path / "sweep"), "--workers", "1"]
+    (run,) = sweep.plan(sweep.parse_args(argv))
+    folder = Path(run.out)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "learning.sweep", *argv],
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,  # its own process group: the pool's worker dies with it
+    )
+    try:
+        deadline = time.monotonic() + 300
+        while _manifest(folder).get("status") != "running":
+            assert proc.poll() is None and time.monotonic() < deadline, "sweep ended early"
+            time.sleep(0.05)
+        assert sweep.main(argv) == 2
+        err = capsys.readouterr().err
+        assert f"pid {proc.pid}" in err and "learning.sweep --agents td3" in err
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    _wait_for_group_to_end(proc.pid)  # its worker too: it shares the folder's lock
+    killed = _manifest(folder)
+    assert killed["status"] == "running" and killed["steps"] in (512, 1024)
+    assert sweep.main(argv) == 0
+    assert f"{run.name}: resumed, exit 0" in capsys.readouterr().err
+    manifest = _manifest(folder)
+    assert manifest["status"] == "complete" and manifest["steps"] == 1536
+    assert manifest["run_id"] == killed["run_id"]
+    # SB3 calls the evaluation callback after a step and before storing its transition, so
+    # the buffer saved at step N holds N - 1 transitions (one env)
+    resumed = {"steps": killed["steps"], "replay_buffer": killed["steps"] - 1}
+    assert manifest["resumes"] == [resumed]
+    assert manifest["commands"][1] == f"python -m learning.train --resume {folder}"
+    with (folder / "evaluations.csv").open(newline="") as file:
+        steps = [int(row["steps"]) for row in csv.DictReader(file)]
+    assert steps == sorted(set(steps)) and steps[-1] == 1536  # continued, not restarted
+
+
+def _wait_for_group_to_end(group: int, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(group, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"process group {group} still alive {timeout} s after SIGKILL")
+
+
 def test_sweep_folders_are_keyed_by_the_config_hash():
     base = ["--agents", "td3", "--seeds", "0-2,5"]  # the shipped config
     runs = sweep.plan(sweep.parse_args(base))
@@ -251,6 +403,7 @@ def test_sweep_folders_are_keyed_by_the_config_hash():
         (["--agents", "td4"], "unknown agent"),
         (["--agents", "td3", "--seeds", "a-b"], "not N or N-M"),
         (["--agents", "td3", "--seeds", "3-1"], "empty range"),
+        (["--agents", "td3", "--seeds", "0-100000"], f"names 100001 seeds; at most {MAX_SEEDS}"),
         (["--agents", "td3", "--distribution", "moon"], "unknown randomization"),
     ],
 )
