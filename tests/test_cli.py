@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 import csv
+import json
+import os
+import shlex
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from analysis.metrics import METRIC_COLUMNS
 from analysis.trace import TRACE_COLUMNS, Trace
 from scenarios import lemniscate, mine, square
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _run(module, *args, cwd=None):
@@ -158,3 +164,33 @@ def test_a_classical_run_imports_neither_torch_nor_casadi(tmp_path):
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.stdout.split()[-2:] == ["False", "False"], result.stderr
+
+
+def test_run_json_holds_the_command_as_typed_and_it_reruns(tmp_path):
+    """``python -m scenarios.lemniscate ...`` with an absolute --output inside the current
+    folder: run.json holds the module, not a file path, and the output relative to where
+    it was typed; running that text again there resumes the folder."""
+    out = tmp_path / "out"
+    typed = ["--controller", "pi", "--duration", "11", "--no-plot", "--output", str(out)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    first = subprocess.run(
+        [sys.executable, "-m", "scenarios.lemniscate", *typed],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert first.returncode == 0, first.stderr
+    text = (out / "run.json").read_text()
+    record = json.loads(text)
+    assert record["command"] == (
+        "python -m scenarios.lemniscate --controller pi --duration 11 --no-plot --output out"
+    )
+    assert str(tmp_path) not in text and str(ROOT) not in text
+    python, *rest = shlex.split(record["command"])
+    assert python == "python"
+    again = subprocess.run(
+        [sys.executable, *rest], cwd=tmp_path, env=env, capture_output=True, text=True
+    )
+    assert again.returncode == 0, again.stderr
+    assert "1 runs: 1 already in out/, 0 to run" in again.stderr

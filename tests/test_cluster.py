@@ -138,16 +138,19 @@ def test_two_studies_on_one_out_keep_their_own_trials_and_best_config(tiny, tmp_
         argv = _tune_args(config, space, tmp_path, "--trials", "1", "--steps", "128")
         assert tune.main([*argv, "--study-name", name, "--pruner", "none"]) == 0
     folders = {}
-    for name in ("study-a", "study-b"):
+    for name in ("study-a", "study-b"):  # read after both ran: study-b left study-a's alone
         (row,) = _read_trials(tmp_path / name)
         assert (
             row["state"] == "COMPLETE" and Path(row["folder"]).parent == tmp_path / name / "trials"
         )
         best = (tmp_path / name / "best.yaml").read_text()
         assert f"best of study {name!r}: trial 0" in best
-        folders[name] = json.loads((Path(row["folder"]) / "manifest.json").read_text())
-    # each study's trial 0 trained its own sampled config in its own folder
-    assert folders["study-a"]["run_id"] != folders["study-b"]["run_id"]
+        manifest = json.loads((Path(row["folder"]) / "manifest.json").read_text())
+        # the trial that wrote best.yaml is this study's own, trained once in its own folder
+        assert yaml.safe_load(best) == manifest["config"]
+        assert manifest["commands"] == ["python -m learning.tune (trial 0)"]
+        folders[name] = row["folder"]
+    assert folders["study-a"] != folders["study-b"]
 
 
 def test_search_space_errors_name_the_path(tiny, tmp_path, capsys):

@@ -111,18 +111,76 @@ def test_cli_adds_controllers_and_refuses_other_conditions(tmp_path, capsys):
     assert "other conditions (differing: terrain)" in err and "--force" in err
 
 
-def test_cli_force_removes_only_its_own_files(tmp_path):
+def test_cli_force_removes_only_the_files_its_record_lists(tmp_path, capsys):
     out = tmp_path / "run"
-    out.mkdir()
+    base = ["--duration", "11", "--no-plot", "--output", str(out)]
+    assert square.main(["--controller", "smc", "--seeds", "2", *base]) == 0
     (out / "notes.txt").write_text("mine")
-    (out / "traces").mkdir()
-    (out / "traces" / "smc_seed3.csv").write_text("stale")
-    code = square.main(
-        ["--controller", "pi", "--duration", "11", "--no-plot", "--output", str(out), "--force"]
-    )
-    assert code == 0
+    (out / "traces" / "mine_seed9.csv").write_text("my own trace")
+    assert square.main(["--controller", "pi", "--terrain", "mud", *base, "--force"]) == 0
     assert (out / "notes.txt").read_text() == "mine"
-    assert sorted(p.name for p in (out / "traces").iterdir()) == ["pi_seed0.csv"]
+    assert (out / "traces" / "mine_seed9.csv").read_text() == "my own trace"
+    assert sorted(p.name for p in (out / "traces").iterdir()) == ["mine_seed9.csv", "pi_seed0.csv"]
+    record = json.loads((out / "run.json").read_text())
+    assert record["files"] == ["metrics.csv", "summary.md", "traces/pi_seed0.csv"]
+
+
+def test_cli_force_without_a_record_refuses_and_names_what_it_would_touch(tmp_path, capsys):
+    """A folder the tool never wrote (no run.json): --force used to delete the user's
+    metrics.csv and params.yaml; now it refuses, names them and leaves every file."""
+    out = tmp_path / "mine"
+    (out / "figures").mkdir(parents=True)
+    (out / "tables").mkdir()
+    (out / "traces").mkdir()
+    files = {
+        "metrics.csv": "my metrics",
+        "params.yaml": "my params",
+        "figures/fig.png": "png",
+        "tables/t.md": "table",
+        "traces/smc_seed3.csv": "my trace",
+    }
+    for name, text in files.items():
+        (out / name).write_text(text)
+    args = ["--controller", "pi", "--duration", "11", "--no-plot", "--output", str(out)]
+    assert square.main([*args, "--force"]) == 2
+    err = capsys.readouterr().err
+    assert "metrics.csv, params.yaml, traces/smc_seed3.csv" in err and "no run.json" in err
+    assert {name: (out / name).read_text() for name in files} == files
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["figures", "tables", "traces", *[n for n in files if "/" not in n]]
+    )
+
+
+def test_cli_refuses_to_write_over_a_file_its_record_does_not_list(tmp_path, capsys):
+    out = tmp_path / "run"
+    base = ["--duration", "11", "--no-plot", "--output", str(out)]
+    assert square.main(["--controller", "pi", *base]) == 0
+    (out / "traces" / "smc_seed0.csv").write_text("the user's")
+    assert square.main(["--controller", "smc", *base]) == 2
+    assert "holds traces/smc_seed0.csv, which its run.json does not list" in capsys.readouterr().err
+    assert (out / "traces" / "smc_seed0.csv").read_text() == "the user's"
+
+
+def test_two_cli_commands_on_one_output_lose_no_run(tmp_path, capsys):
+    """pi x 12 seeds running, then smc x 12 on the same --output: the second is refused
+    while the first writes (naming its pid and command), then adds its runs to the 12."""
+    out = tmp_path / "run"
+    args = ["--seeds", "12", "--duration", "11", "--no-plot", "--output", str(out)]
+    proc = _start("scenarios.square", "--controller", "pi", *args)
+    try:
+        _wait_for_rows(out / "metrics.csv", 1)
+        assert square.main(["--controller", "smc", *args]) == 2
+        err = capsys.readouterr().err
+        assert f"pid {proc.pid}" in err and "python -m scenarios.square --controller pi" in err
+    finally:
+        _, first_err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, first_err
+    assert square.main(["--controller", "smc", *args]) == 0
+    rows = tables.read_metrics_csv(out / "metrics.csv")
+    assert sorted((r["controller"], r["seed"]) for r in rows) == sorted(
+        (c, s) for c in ("pi", "smc") for s in range(12)
+    )
+    assert not (out / ".writer.lock").exists()
 
 
 def test_cli_failed_run_keeps_the_finished_ones(tmp_path, monkeypatch, capsys):
@@ -270,20 +328,112 @@ def test_stale_cache_entry_is_recomputed(small_suite, capsys):
     assert json.loads(entry.read_text())["pos_rmse"] == pytest.approx(row["pos_rmse"])
 
 
-def test_suite_force_clears_its_own_outputs_only(small_suite, tmp_path):
-    out, _ = small_suite
-    folder = tmp_path / "forced"
+def _copy_suite(source: Path, target: Path) -> Path:
+    """A copy of a suite folder's record and cache (a folder the suite wrote)."""
+    (target / "cache").mkdir(parents=True)
+    (target / "suite.json").write_text((source / "suite.json").read_text())
+    for path in (source / "cache").glob("*.json"):
+        (target / "cache" / path.name).write_text(path.read_text())
+    return target
+
+
+def test_suite_force_clears_the_files_its_record_lists_only(small_suite, tmp_path):
+    out, argv = small_suite
+    folder = _copy_suite(out, tmp_path / "forced")
     (folder / "traces" / "old__variant").mkdir(parents=True)
-    (folder / "traces" / "old__variant" / "nmpc_seed0.csv").write_text("stale")
-    (folder / "cache").mkdir()
-    (folder / "cache" / "old.json").write_text("{}")
-    (folder / "suite.json").write_text("{}")
+    (folder / "traces" / "old__variant" / "nmpc_seed0.csv").write_text("the user's")
     (folder / "notes.txt").write_text("mine")
-    argv = ["--quick", "--tests", "square", "--controllers", "pi", "--output", str(folder)]
-    assert suite.main([*argv, "--workers", "1", "--force"]) == 0
+    forced = ["--quick", "--tests", "square", "--controllers", "smc", "--output", str(folder)]
+    assert suite.main([*forced, "--workers", "1", "--force"]) == 0
     assert (folder / "notes.txt").read_text() == "mine"
-    assert not (folder / "traces" / "old__variant").exists()
-    assert [p.name for p in (folder / "cache").iterdir()] == ["square__nominal__pi__seed0.json"]
+    assert (folder / "traces" / "old__variant" / "nmpc_seed0.csv").read_text() == "the user's"
+    assert [p.name for p in (folder / "cache").iterdir()] == ["square__nominal__smc__seed0.json"]
+
+
+def test_suite_force_without_a_record_refuses_and_names_the_files(tmp_path, capsys):
+    folder = tmp_path / "mine"
+    (folder / "figures").mkdir(parents=True)
+    (folder / "tables").mkdir()
+    files = {"metrics.csv": "m", "figures/a.png": "png", "tables/b.md": "t", "params.yaml": "p"}
+    for name, text in files.items():
+        (folder / name).write_text(text)
+    argv = ["--quick", "--tests", "square", "--controllers", "pi", "--output", str(folder)]
+    assert suite.main([*argv, "--force"]) == 2
+    err = capsys.readouterr().err
+    assert "figures/a.png, metrics.csv, tables/b.md" in err and "no suite.json" in err
+    assert {name: (folder / name).read_text() for name in files} == files
+    assert not (folder / "cache").exists()
+
+
+def test_a_copied_cache_entry_counts_once(small_suite, tmp_path, capsys):
+    """A cache entry copied under another name is the same run: read only if suite.json
+    lists it, and counted by its content, so the table shows n = 1."""
+    out, argv = small_suite
+    folder = _copy_suite(out, tmp_path / "copied")
+    (entry,) = (folder / "cache").glob("*.json")
+    (folder / "cache" / "copy.json").write_text(entry.read_text())
+    copied = [*argv[:-1], str(folder), "--workers", "1"]
+    assert suite.main(copied) == 0
+    assert "ignoring 1 file(s)" in capsys.readouterr().err
+    assert len(tables.read_metrics_csv(folder / "metrics.csv")) == 1
+    record = json.loads((folder / "suite.json").read_text())
+    record["files"].append("cache/copy.json")  # listed too: still one run
+    (folder / "suite.json").write_text(json.dumps(record))
+    assert suite.main(copied) == 0
+    assert "1 runs: 1 cached, 0 to run" in capsys.readouterr().err
+    assert len(tables.read_metrics_csv(folder / "metrics.csv")) == 1
+    assert "| pi " in (folder / "tables" / "square.md").read_text()
+
+
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        ({"pos_rmse": [0.1, 0.2]}, "metric 'pos_rmse' is [0.1, 0.2], not a number"),
+        ({"seed": "0"}, "'seed' missing or not int"),
+        ({"extra": {"a": 1}}, "'extra' is a dict"),
+    ],
+)
+def test_a_cache_entry_of_the_wrong_shape_is_named_and_recomputed(
+    small_suite, tmp_path, capsys, change, reason
+):
+    out, argv = small_suite
+    folder = _copy_suite(out, tmp_path / "shape")
+    (entry,) = (folder / "cache").glob("*.json")
+    good = json.loads(entry.read_text())
+    entry.write_text(json.dumps({**good, **change}))
+    assert suite.main([*argv[:-1], str(folder), "--workers", "1"]) == 0
+    err = capsys.readouterr().err
+    assert f"cache entry {entry} is corrupt" in err and reason in err and "1 to run" in err
+    assert json.loads(entry.read_text())["pos_rmse"] == pytest.approx(good["pos_rmse"], rel=1e-9)
+
+
+def test_suite_report_paths_are_checked_before_any_run(small_suite, tmp_path, capsys):
+    _, argv = small_suite
+    out = tmp_path / "new"
+    run = [*argv[:-1], str(out), "--workers", "1"]
+    (tmp_path / "taken").mkdir()
+    cases = [
+        (["--report", str(tmp_path / "taken"), "--force"], "is a folder; give a file name"),
+        (["--report", str(out / "results.md")], "is in --output"),
+        (["--report", str(tmp_path / "file" / "r.md")], "is not a folder"),
+    ]
+    (tmp_path / "file").write_text("")
+    if Path("/proc/self").is_dir():  # read-only even for root
+        cases.append((["--report", "/proc/ssmr-report/results.md"], "cannot write to --report"))
+    for extra, message in cases:
+        assert suite.main([*run, *extra]) == 2
+        assert message in capsys.readouterr().err, extra
+        assert not out.exists()  # refused before any run
+
+
+def test_a_second_suite_on_one_folder_is_refused(small_suite, tmp_path, capsys):
+    from harness.store import FolderLock
+
+    out, argv = small_suite
+    with FolderLock(out, "python -m scenarios.suite --quick (the first)"):
+        assert suite.main([*argv, "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert f"pid {os.getpid()}" in err and "(the first)" in err
 
 
 def test_suite_keeps_a_report_it_did_not_write(small_suite, tmp_path, capsys):
@@ -330,7 +480,7 @@ def test_speed_bounds(speed, message, tmp_path, capsys):
 
 def test_suite_seed_bound(tmp_path, capsys):
     code = suite.main(["--quick", "--seeds", "1000000000", "--output", str(tmp_path / "o")])
-    assert code == 2 and "at most 1000, got 1000000000" in capsys.readouterr().err
+    assert code == 2 and "at most 10000, got 1000000000" in capsys.readouterr().err
 
 
 def _csv(tmp_path, data: bytes) -> Path:

@@ -129,13 +129,13 @@ def test_bad_input(args, message, tmp_path, capsys):
 def test_refuses_a_folder_with_another_suite(quick_suite, capsys):
     out, _ = quick_suite
     assert suite.main(["--output", str(out), "--tests", "lemniscate"]) == 2  # not --quick
-    assert "holds results of another suite" in capsys.readouterr().err
+    assert "holds results under other conditions" in capsys.readouterr().err
 
 
 def test_refuses_a_non_suite_folder(tmp_path, capsys):
     (tmp_path / "notes.txt").write_text("mine")
     assert suite.main(["--quick", "--output", str(tmp_path)]) == 2
-    assert "holds no suite results" in capsys.readouterr().err
+    assert "holds no suite.json of this tool" in capsys.readouterr().err
 
 
 def _plan_by_test(argv: list[str]) -> dict[str, set[str]]:
