@@ -22,6 +22,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
 
 from analysis import plots, tables
@@ -445,44 +446,43 @@ def run_cli(
     parser = build_parser(scenario, description, waypoints)
     args = parser.parse_args(argv)
     command = command_line(parser.prog, sys.argv[1:] if argv is None else argv)
-    try:
-        names = controller_names(args)
-        check_numbers(args)
-        config, files = plant_config(args)
-        reference = make_reference(args)
-        length = check_run(args, reference, config)
-        if getattr(args, "waypoints", None) is not None:
-            files["waypoints.csv"] = args.waypoints.read_text(encoding="utf-8-sig")
-        extra_metrics, background = extras(args) if extras else (None, None)
-        conditions = conditions_of(scenario, args, config, length, files)
-        seeds = tuple(range(args.seeds))
-        experiment = Experiment(
-            scenario,
-            reference,
-            config,
-            seeds=seeds,
-            duration=args.duration,
-            settle_time=args.settle_time,
-            paper_units=args.paper_units,
-            extra_metrics=extra_metrics,
-        )
-        store = OutputFolder(
-            output_folder(scenario, args.output), RECORD, "scenarios", OWNED_PATTERNS, command
-        )
-        with store:  # one writer: held until the last file is written
+    with ExitStack() as held:  # the output folder's lock, until the last file is written
+        try:
+            names = controller_names(args)
+            check_numbers(args)
+            config, files = plant_config(args)
+            reference = make_reference(args)
+            length = check_run(args, reference, config)
+            if getattr(args, "waypoints", None) is not None:
+                files["waypoints.csv"] = args.waypoints.read_text(encoding="utf-8-sig")
+            extra_metrics, background = extras(args) if extras else (None, None)
+            conditions = conditions_of(scenario, args, config, length, files)
+            seeds = tuple(range(args.seeds))
+            experiment = Experiment(
+                scenario,
+                reference,
+                config,
+                seeds=seeds,
+                duration=args.duration,
+                settle_time=args.settle_time,
+                paper_units=args.paper_units,
+                extra_metrics=extra_metrics,
+            )
+            folder = output_folder(scenario, args.output)
+            store = held.enter_context(
+                OutputFolder(folder, RECORD, "scenarios", OWNED_PATTERNS, command)
+            )
             kept, fingerprints = open_run_folder(store, args.force, conditions)
             done = {(r["controller"], r["seed"]) for r in kept}
             todo = [(n, s) for n in names for s in seeds if (n, s) not in done]
             controllers = _build(todo, args.runtime)
             claim_files(store, todo, files, not args.no_plot)
-            fingerprints.update({n: code_fingerprint(n) for n in names})
-            write_record(store, fingerprints, files)
-            return run_all(
-                store.folder, controllers, todo, kept, names, experiment, length, args, background
-            )
-    except (UsageError, ValueError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        except (UsageError, ValueError, FileNotFoundError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        fingerprints.update({n: code_fingerprint(n) for n in names})
+        write_record(store, fingerprints, files)
+        return run_all(folder, controllers, todo, kept, names, experiment, length, args, background)
 
 
 def _build(todo, runtime: str) -> dict:

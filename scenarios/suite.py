@@ -24,6 +24,7 @@ import json
 import os
 import sys
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -456,24 +457,22 @@ def cached_rows(store: OutputFolder, variants: dict[str, list[dict]]) -> list[di
 def main(argv=None) -> int:
     args = parse_args(argv)
     command = command_line("python -m scenarios.suite", sys.argv[1:] if argv is None else argv)
-    try:
-        tasks, settings = plan(args)
-        check_report(args.report, args.output, args.force)
-        backend = backend_from_args(args, args.workers)
-        store = OutputFolder(args.output, RECORD, TOOL, OWNED_PATTERNS, command)
-        with store:  # one suite process per folder, until its tables are written
-            try:
-                rows, todo = open_suite(store, tasks, settings, args)
-            except (UsageError, ValueError) as err:
-                print(f"error: {err}", file=sys.stderr)
-                return 2
-            return run_suite(store, tasks, rows, todo, backend, settings, args)
-    except KeyboardInterrupt:  # while connecting to a cluster: nothing was run
-        print("\ninterrupted before any run", file=sys.stderr)
-        return 130
-    except (UsageError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    with ExitStack() as held:  # one suite process per folder, until its tables are written
+        try:
+            tasks, settings = plan(args)
+            check_report(args.report, args.output, args.force)
+            backend = backend_from_args(args, args.workers)
+            store = held.enter_context(
+                OutputFolder(args.output, RECORD, TOOL, OWNED_PATTERNS, command)
+            )
+            rows, todo = open_suite(store, tasks, settings, args)
+        except KeyboardInterrupt:  # while connecting to a cluster: nothing was run
+            print("\ninterrupted before any run", file=sys.stderr)
+            return 130
+        except (UsageError, ValueError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        return run_suite(store, tasks, rows, todo, backend, settings, args)
 
 
 def run_suite(store: OutputFolder, tasks, rows, todo, backend, settings, args) -> int:
