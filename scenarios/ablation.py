@@ -38,6 +38,7 @@ import numpy as np
 from controllers import registry
 from harness.commands import UsageError, git_commit
 from harness.executors import LocalBackend
+from harness.store import check_seed_count
 from learning.deploy.integrity import ABLATION_DIR, AGENT_DIR
 from scenarios.experiment import code_fingerprint
 from scenarios.suite import Task, read_cache_entry
@@ -122,8 +123,7 @@ def parse_args(argv=None):
         "--force", action="store_true", help="replace an --out file this tool did not write"
     )
     args = parser.parse_args(argv)
-    if not 1 <= args.seeds <= 100:
-        raise UsageError(f"--seeds must be in 1..100, got {args.seeds}")
+    check_seed_count(args.seeds)
     chosen = [a.strip() for a in args.ablations.split(",") if a.strip()]
     unknown = [a for a in chosen if a not in ABLATIONS]
     if unknown or not chosen:

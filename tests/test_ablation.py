@@ -55,7 +55,7 @@ def test_the_layout_arms_pair_the_preview_and_paper_layouts_of_one_agent():
     "args, message",
     [
         (["--ablations", "nonsense"], "unknown ablation"),
-        (["--seeds", "0"], "--seeds must be in 1..100"),
+        (["--seeds", "0"], "--seeds must be at least 1 and at most 10000, got 0"),
         (["--reuse-suite", "no/such/folder"], "holds no suite results"),
     ],
 )
