@@ -9,12 +9,14 @@ and ``b/run`` shared one working folder; ``--resume`` unpickled whatever the man
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
 import pytest
 
 from harness.commands import UsageError
+from harness.store import FolderLock
 from learning.deploy.controller import AGENT_DIR, LearnedController
 from learning.deploy.integrity import verify
 from learning.training.run_folder import (
@@ -207,3 +209,15 @@ def test_resume_refuses_an_edited_config_and_a_manifest_without_run_id(trained, 
     assert "records no run id" in capsys.readouterr().err
     assert main(["--resume", str(AGENT_DIR / "td3")]) == 2  # its working folder is not here
     assert "is not a working folder of this tool" in capsys.readouterr().err
+
+
+def test_a_second_training_into_the_same_out_is_refused_naming_the_first(tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    with FolderLock(out, "python -m learning.train --agent td3 (the first)"):
+        assert main(_args(tmp_path, out, "--force")) == 2
+        err = capsys.readouterr().err
+        assert f"pid {os.getpid()}" in err and "(the first)" in err
+        assert main(["--resume", str(out)]) == 2  # no manifest: refused before the lock
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
