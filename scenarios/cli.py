@@ -180,8 +180,10 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
     parser.add_argument(
         "--force",
         action="store_true",
-        help="start over in a non-empty --output folder: remove the files this tool wrote "
-        "there (never others); without it, the same command on the same folder resumes",
+        help="start over in a non-empty --output folder: remove the files its run.json lists "
+        "as written by this tool (never others; with no run.json it names, not removes, "
+        "files like ours); "
+        "without it, the same command on the same folder resumes",
     )
     parser.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
     return parser
