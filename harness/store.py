@@ -30,6 +30,7 @@ import json
 import os
 import shlex
 import socket
+import time
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -42,6 +43,8 @@ MAX_SEEDS = 10_000
 MAX_SEED_VALUE = 2**32 - 1
 #: The lock file every writer holds in its output folder.
 LOCK_NAME = ".writer.lock"
+#: Seconds to wait for the workers of a dead lock holder to end (they poll twice a second).
+ORPHAN_WAIT = 5.0
 #: Suffix of the temporary file of an atomic write (left only by a killed process).
 PARTIAL = ".partial"
 _CHUNK = 1 << 20
@@ -185,7 +188,10 @@ class FolderLock:
         self._fd: int | None = None
 
     def acquire(self) -> None:
-        """Take the lock; UsageError naming the holder if another process has it."""
+        """Take the lock; UsageError naming the holder if another process has it. A holder
+        that has died on this host while its worker processes (which share the lock)
+        still end is waited for, up to :data:`ORPHAN_WAIT` s."""
+        deadline = time.monotonic() + ORPHAN_WAIT
         while self._fd is None:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
             try:
@@ -193,6 +199,9 @@ class FolderLock:
             except BlockingIOError:
                 holder = _read_holder(fd)
                 os.close(fd)
+                if not _alive_here(holder) and time.monotonic() < deadline:
+                    time.sleep(0.1)
+                    continue
                 raise UsageError(
                     f"{self.path.parent} is being written by another process (pid "
                     f"{holder.get('pid', '?')} on {holder.get('host', '?')}: "
@@ -222,6 +231,19 @@ class FolderLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def _alive_here(holder: dict) -> bool:
+    """False only for a holder of this host whose process no longer exists."""
+    if holder.get("host") != socket.gethostname() or not isinstance(holder.get("pid"), int):
+        return True
+    try:
+        os.kill(holder["pid"], 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _read_holder(fd: int) -> dict:

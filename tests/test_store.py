@@ -138,6 +138,30 @@ def test_the_lock_of_a_killed_process_is_free(tmp_path):
         assert json.loads((tmp_path / LOCK_NAME).read_text())["pid"] == os.getpid()
 
 
+def test_the_workers_of_a_killed_holder_are_waited_for(tmp_path):
+    """kill -9 of a command whose worker (forked, sharing the lock) ends 1 s after it:
+    the next command waits for the worker instead of refusing, naming a dead pid."""
+    code = (
+        "import os, time; from harness.store import FolderLock; "
+        f"FolderLock({str(tmp_path)!r}, 'parent').acquire(); parent = os.getpid()\n"
+        "if os.fork() == 0:\n"
+        "    while os.getppid() == parent: time.sleep(0.05)\n"
+        "    time.sleep(1.0); os._exit(0)\n"
+        "print('held', flush=True); time.sleep(60)"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert proc.stdout.readline().strip() == "held"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    with FolderLock(tmp_path, "after the worker ended"):
+        assert json.loads((tmp_path / LOCK_NAME).read_text())["pid"] == os.getpid()
+
+
 # ---- a folder owned by record ------------------------------------------------------------
 
 
