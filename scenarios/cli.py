@@ -398,7 +398,7 @@ def write_summary(
         "",
         tables.render_markdown(groups, [*METRIC_COLUMNS[3:], *extra]),
     ]
-    (out / "summary.md").write_text("\n".join(summary) + "\n")
+    write_atomic(out / "summary.md", "\n".join(summary) + "\n")
     if plot:
         names = list(dict.fromkeys(r["controller"] for r in rows if r["seed"] == seeds[0]))
         first_seed = [Trace.from_csv(out / "traces" / trace_name(n, seeds[0])) for n in names]

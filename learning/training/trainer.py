@@ -204,8 +204,8 @@ class Trainer:
         staged = self.out / STAGED_MODEL
         if not (self._staged_complete and staged.is_file()):
             return
-        temporary = save_run_config(self.config, self.out / "config.yaml.partial")
-        os.replace(temporary, self.out / "config.yaml")
+        with atomic_path(self.out / "config.yaml") as temporary:
+            save_run_config(self.config, temporary)
         os.replace(staged, self.out / "model.zip")
         self._published, self._staged_complete = True, False
 
