@@ -242,7 +242,8 @@ def open_suite(store: OutputFolder, tasks: list[Task], settings: dict, args):
     store.open(settings, args.force)
     rows, todo = load_cached(tasks, store)
     store.claim([t.cache_file for t in todo] + [t.trace_file for t in todo if t.save_trace])
-    (store.folder / "cache").mkdir(exist_ok=True)
+    for folder in ("cache", "traces"):
+        (store.folder / folder).mkdir(exist_ok=True)
     theirs = store.unlisted(output_patterns(store.folder, args.report))
     if theirs:
         raise UsageError(

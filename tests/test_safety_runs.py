@@ -341,12 +341,12 @@ def test_suite_force_clears_the_files_its_record_lists_only(small_suite, tmp_pat
     out, argv = small_suite
     folder = _copy_suite(out, tmp_path / "forced")
     (folder / "traces" / "old__variant").mkdir(parents=True)
-    (folder / "traces" / "old__variant" / "nmpc_seed0.csv").write_text("the user's")
+    (folder / "traces" / "old__variant" / "nmpc_seed3.csv").write_text("the user's")
     (folder / "notes.txt").write_text("mine")
     forced = ["--quick", "--tests", "square", "--controllers", "smc", "--output", str(folder)]
     assert suite.main([*forced, "--workers", "1", "--force"]) == 0
     assert (folder / "notes.txt").read_text() == "mine"
-    assert (folder / "traces" / "old__variant" / "nmpc_seed0.csv").read_text() == "the user's"
+    assert (folder / "traces" / "old__variant" / "nmpc_seed3.csv").read_text() == "the user's"
     assert [p.name for p in (folder / "cache").iterdir()] == ["square__nominal__smc__seed0.json"]
 
 
