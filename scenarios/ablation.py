@@ -38,6 +38,7 @@ import numpy as np
 from controllers import registry
 from harness.commands import UsageError, git_commit
 from harness.executors import LocalBackend
+from harness.store import check_seed_count
 from harness.userfiles import read_json
 from learning.deploy.integrity import ABLATION_DIR, AGENT_DIR
 from scenarios.experiment import code_fingerprint
@@ -123,8 +124,7 @@ def parse_args(argv=None):
         "--force", action="store_true", help="replace an --out file this tool did not write"
     )
     args = parser.parse_args(argv)
-    if not 1 <= args.seeds <= 100:
-        raise UsageError(f"--seeds must be in 1..100, got {args.seeds}")
+    check_seed_count(args.seeds)
     chosen = [a.strip() for a in args.ablations.split(",") if a.strip()]
     unknown = [a for a in chosen if a not in ABLATIONS]
     if unknown or not chosen:
@@ -173,7 +173,7 @@ def from_suite(folder: str, seed: int, suite: Path) -> dict | None:
     path = AGENT_DIR.parent.parent / folder
     if path.parent != AGENT_DIR:
         return None
-    settings = read_json(suite / "suite.json")["variants"]
+    settings = read_json(suite / "suite.json")["conditions"]["variants"]
     rows = {}
     for label, variant in _condition_variants(build_tests(quick=False)).items():
         if json.loads(json.dumps(variant.as_dict())) not in settings.get(variant.test, []):

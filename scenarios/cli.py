@@ -1,6 +1,6 @@
 """The command line shared by ``python -m scenarios.square``, ``.lemniscate`` and ``.mine``.
 
-Every option is explained by ``--help``. Output (see docs/cli.md): a folder with
+Every option is explained by ``--help``. Output (see the README): a folder with
 ``metrics.csv`` (one row per controller and seed), ``summary.md`` (mean ± std over seeds),
 ``traces/<controller>_seed<k>.csv``, PNG plots of paths, errors and controls, and
 ``run.json``: the conditions, the code fingerprint of each controller and the text of any
@@ -10,26 +10,34 @@ Each run's trace and metrics row are written as soon as it finishes. Running the
 command again on the same ``--output`` resumes: runs already in the folder (same
 conditions, same code) are kept and only the missing ones are run; other controllers or
 more seeds under the same conditions are added. A folder holding runs under other
-conditions is refused; ``--force`` removes the files this tool wrote there (and nothing
-else) and starts over.
+conditions is refused; ``--force`` removes the files ``run.json`` lists as written by this
+tool (and nothing else) and starts over. The folder is held by one command at a time
+(:class:`harness.store.OutputFolder`): a second command on it is refused, naming the first.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
 
 from analysis import plots, tables
 from analysis.metrics import METRIC_COLUMNS
 from analysis.trace import Trace
 from controllers import registry
-from harness.commands import UsageError, git_commit, prepare_output
-from harness.userfiles import read_json
+from harness.commands import UsageError
+from harness.store import (
+    MAX_SEEDS,
+    OutputFolder,
+    atomic_path,
+    check_seed_count,
+    command_line,
+    write_atomic,
+)
 from learning.deploy.controller import RUNTIMES
 from learning.deploy.integrity import TRUST_HELP, TRUST_OPTION
 from plant.files import BETA_SCALE_RANGE, load_params, load_terrain
@@ -56,22 +64,23 @@ TERMINAL_METRICS = (
     "solver_failures",
 )
 LEARNED_DEFAULT_BASELINE = "nmpc"
-#: Most seeds per command (each seed is one run per controller).
-MAX_SEEDS = 10_000
 #: Longest run, s: two hours of robot time, 72 000 control steps, about 50 MB of trace.
 MAX_DURATION = 7200.0
 #: Runs longer than this (s of robot time) report their progress every tenth of the run.
 LONG_RUN = 600.0
-#: Files this tool writes into an output folder (what ``--force`` may remove).
-OWNED_FILES = (
-    "run.json",
+RECORD = "run.json"
+#: Figures of the first seed (left out with --no-plot).
+FIGURES = ("paths.png", "errors.png", "controls.png")
+#: Copies of the input files that make the folder reproducible.
+INPUT_COPIES = ("terrain.yaml", "params.yaml", "waypoints.csv")
+#: The files of this tool's kind (what ``--force`` without a run.json names, not touches).
+OWNED_PATTERNS = (
     "metrics.csv",
     "summary.md",
-    "paths.png",
-    "errors.png",
-    "controls.png",
+    *FIGURES,
+    *INPUT_COPIES,
+    "traces/*_seed*.csv",
 )
-OWNED_TRACES = "*_seed*.csv"
 
 
 def build_parser(scenario: str, description: str, waypoints: bool = False):
@@ -119,8 +128,8 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
         "--terrain",
         default="flat",
         metavar="PRESET|FILE.yaml",
-        help=f"terrain preset ({', '.join(PRESETS)}) or a terrain file (format: docs/plant.md, "
-        "'Terrain and robot files')",
+        help=f"terrain preset ({', '.join(PRESETS)}) or a terrain file (README: 'Your own "
+        "terrain and robot')",
     )
     parser.add_argument(
         "--params",
@@ -272,8 +281,7 @@ def one_torch_thread() -> None:
 def check_numbers(args) -> None:
     """Bounds on every number option, checked before any work; each message names the
     value and the allowed range."""
-    if not 1 <= args.seeds <= MAX_SEEDS:
-        raise UsageError(f"--seeds must be at least 1 and at most {MAX_SEEDS}, got {args.seeds}")
+    check_seed_count(args.seeds)
     if args.duration is not None and not 0 < args.duration <= MAX_DURATION:
         raise UsageError(
             f"--duration must be a positive number of seconds up to {MAX_DURATION:g}, "
@@ -328,53 +336,25 @@ def output_folder(scenario: str, output: Path | None) -> Path:
 
 
 def open_run_folder(
-    out: Path, force: bool, conditions: dict, specs: dict | None = None
-) -> tuple[list[dict], dict]:
-    """Prepare ``out`` for writing; returns the metric rows already there that this
-    command keeps (same conditions and code) and their controllers' fingerprints.
-
-    A folder with this tool's ``run.json`` under the same conditions is resumed; under
-    other conditions it is refused, or, with ``force``, cleared of this tool's files.
-    """
-    record = _read_record(out)
-    if force and out.is_dir():
-        remove_owned(out)
-        record = None
-    elif record is not None and record.get("conditions") != conditions:
-        changed = sorted(
-            k
-            for k in {**conditions, **record.get("conditions", {})}
-            if record.get("conditions", {}).get(k) != conditions.get(k)
-        )
-        raise UsageError(
-            f"output {out} holds runs under other conditions (differing: "
-            f"{', '.join(changed)}); choose another --output or pass --force to replace them"
-        )
-    prepare_output(out, force=force or record is not None, subfolders=("traces",))
-    if record is None:
+    store: OutputFolder, force: bool, conditions: dict, specs: dict
+) -> tuple[list, dict]:
+    """Open ``store`` for ``conditions`` (:meth:`OutputFolder.open`: resume, start, or with
+    ``force`` restart); returns the metric rows already there that this command keeps
+    (same conditions, same code, trace present) and their controllers' fingerprints.
+    ``specs`` are this command's resolved controllers, by table name."""
+    previous = store.open(conditions, force)
+    if previous is None:
         return [], {}
-    fingerprints = record.get("fingerprints", {})
-    items = {**record.get("controllers", {}), **{n: s.spec for n, s in (specs or {}).items()}}
+    fingerprints = previous.get("fingerprints", {})
+    items = {**previous.get("controllers", {}), **{n: s.spec for n, s in specs.items()}}
     kept = [
         row
-        for row in _read_rows(out)
+        for row in _read_rows(store.folder)
         if _still_valid(row["controller"], fingerprints, items.get(row["controller"]))
-        and (out / "traces" / trace_name(row["controller"], row["seed"])).is_file()
+        and store.owns(trace_path(row["controller"], row["seed"]))
+        and (store.folder / trace_path(row["controller"], row["seed"])).is_file()
     ]
     return kept, {r["controller"]: fingerprints[r["controller"]] for r in kept}
-
-
-def _read_record(out: Path) -> dict | None:
-    path = out / "run.json"
-    if not path.is_file():
-        return None
-    try:
-        record = read_json(path)
-    except (OSError, ValueError) as err:
-        raise UsageError(f"{path} is unreadable ({err}); pass --force to start over") from None
-    if not isinstance(record, dict):
-        raise UsageError(f"{path} is not a run record; pass --force to start over")
-    return record
 
 
 def _read_rows(out: Path) -> list[dict]:
@@ -399,51 +379,37 @@ def _still_valid(controller: str, fingerprints: dict, item: str | None) -> bool:
         return False  # an own controller that no longer resolves: its rows are not kept
 
 
-def remove_owned(out: Path) -> None:
-    """Remove the files this tool writes (``OWNED_FILES``, terrain and parameters copies,
-    ``traces/*_seed*.csv``) from ``out``; anything else stays."""
-    for name in (*OWNED_FILES, "terrain.yaml", "params.yaml", "waypoints.csv"):
-        (out / name).unlink(missing_ok=True)
-    traces = out / "traces"
-    if traces.is_dir():
-        for path in traces.glob(OWNED_TRACES):
-            path.unlink()
-        if not any(traces.iterdir()):
-            traces.rmdir()
-
-
 def trace_name(controller: str, seed: int) -> str:
     return f"{controller}_seed{seed}.csv"
 
 
-def write_record(
-    out: Path, conditions: dict, fingerprints: dict, files: dict, items: dict | None = None
-) -> None:
-    """``run.json`` (conditions, code fingerprints, command, commit) and copies of the
-    terrain, parameters and waypoint files, so the folder alone can reproduce its runs."""
-    record = {
-        "command": " ".join(["python -m", *sys.argv]) if sys.argv else "",
-        "git_commit": git_commit(),
-        "conditions": conditions,
-        "fingerprints": fingerprints,
-        "controllers": items or {},
-    }
+def trace_path(controller: str, seed: int) -> str:
+    """A run's trace, relative to the output folder."""
+    return f"traces/{trace_name(controller, seed)}"
+
+
+def claim_files(store: OutputFolder, todo, files: dict, plot: bool) -> None:
+    """Claim in the record, before any run, every file this command may write: the metrics,
+    summary, figures, input copies and the traces of ``todo``; refused if one of them is
+    the user's."""
+    names = ["metrics.csv", "summary.md", *(FIGURES if plot else ()), *files]
+    store.claim([*names, *(trace_path(n, s) for n, s in todo)])
+    (store.folder / "traces").mkdir(exist_ok=True)
+
+
+def write_record(store: OutputFolder, fingerprints: dict, files: dict, items: dict) -> None:
+    """Copies of the terrain, parameters and waypoint files and ``run.json`` (conditions,
+    code fingerprints, command, commit, files, and the ``--controller`` item of each own
+    controller by its table name), so the folder alone can reproduce its runs."""
     for name, text in files.items():
-        (out / name).write_text(text)
-    _write_atomic(out / "run.json", json.dumps(record, indent=1) + "\n")
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+        write_atomic(store.folder / name, text)
+    store.save(fingerprints=fingerprints, controllers=items)
 
 
 def write_metrics(out: Path, rows: list[dict]) -> None:
     """``metrics.csv`` of ``rows``, replaced whole (never half-written)."""
-    tmp = out / "metrics.csv.tmp"
-    tables.write_metrics_csv(rows, tmp)
-    tmp.replace(out / "metrics.csv")
+    with atomic_path(out / "metrics.csv") as temporary:
+        tables.write_metrics_csv(rows, temporary)
 
 
 def write_summary(
@@ -465,7 +431,7 @@ def write_summary(
         "",
         tables.render_markdown(groups, [*METRIC_COLUMNS[3:], *extra]),
     ]
-    (out / "summary.md").write_text("\n".join(summary) + "\n")
+    write_atomic(out / "summary.md", "\n".join(summary) + "\n")
     if plot:
         names = list(dict.fromkeys(r["controller"] for r in rows if r["seed"] == seeds[0]))
         first_seed = [Trace.from_csv(out / "traces" / trace_name(n, seeds[0])) for n in names]
@@ -512,51 +478,71 @@ def run_cli(
     ``make_reference(args)`` builds the reference; ``extras(args)``, if given, returns
     ``(extra_metrics, background)``: a ``trace -> dict`` scorer and a map-drawing callable.
     """
-    args = build_parser(scenario, description, waypoints).parse_args(argv)
-    try:
-        specs = {spec.name: spec for spec in controller_specs(args)}
-        names = list(specs)
-        check_numbers(args)
-        config, files = plant_config(args)
-        reference = make_reference(args)
-        length = check_run(args, reference, config)
-        if getattr(args, "waypoints", None) is not None:
-            files["waypoints.csv"] = args.waypoints.read_text(encoding="utf-8-sig")
-        extra_metrics, background = extras(args) if extras else (None, None)
-        conditions = conditions_of(scenario, args, config, length, files)
-        out = output_folder(scenario, args.output)
-        kept, fingerprints = open_run_folder(out, args.force, conditions, specs)
-        seeds = tuple(range(args.seeds))
-        done = {(r["controller"], r["seed"]) for r in kept}
-        todo = [(n, s) for n in names for s in seeds if (n, s) not in done]
-        pending = list(dict.fromkeys(n for n, _ in todo))
-        learned = [n for n in pending if specs[n].kind == "learned"]
-        if learned and args.runtime == "torch":
-            one_torch_thread()
-        options = {n: {"runtime": args.runtime, "trust": args.trust} for n in learned}
-        controllers = build_controllers([specs[n].spec for n in pending], options=options)
-    except (UsageError, ValueError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    fingerprints.update({n: code_fingerprint(specs[n]) for n in names})
-    for name in names:
-        if note := fingerprint_note(specs[name]):
-            print(f"note: {name}'s runs are always redone: {note}", file=sys.stderr)
-    own = {n: s.spec for n, s in specs.items() if s.spec != n}
-    write_record(out, conditions, fingerprints, files, own)
-    experiment = Experiment(
-        scenario,
-        reference,
-        config,
-        seeds=seeds,
-        duration=args.duration,
-        settle_time=args.settle_time,
-        paper_units=args.paper_units,
-        extra_metrics=extra_metrics,
-    )
+    parser = build_parser(scenario, description, waypoints)
+    args = parser.parse_args(argv)
+    command = command_line(parser.prog, sys.argv[1:] if argv is None else argv)
+    with ExitStack() as held:  # the output folder's lock, until the last file is written
+        try:
+            specs = {spec.name: spec for spec in controller_specs(args)}
+            names = list(specs)
+            check_numbers(args)
+            config, files = plant_config(args)
+            reference = make_reference(args)
+            length = check_run(args, reference, config)
+            if getattr(args, "waypoints", None) is not None:
+                files["waypoints.csv"] = args.waypoints.read_text(encoding="utf-8-sig")
+            extra_metrics, background = extras(args) if extras else (None, None)
+            conditions = conditions_of(scenario, args, config, length, files)
+            seeds = tuple(range(args.seeds))
+            experiment = Experiment(
+                scenario,
+                reference,
+                config,
+                seeds=seeds,
+                duration=args.duration,
+                settle_time=args.settle_time,
+                paper_units=args.paper_units,
+                extra_metrics=extra_metrics,
+            )
+            folder = output_folder(scenario, args.output)
+            store = held.enter_context(
+                OutputFolder(folder, RECORD, "scenarios", OWNED_PATTERNS, command)
+            )
+            kept, fingerprints = open_run_folder(store, args.force, conditions, specs)
+            done = {(r["controller"], r["seed"]) for r in kept}
+            todo = [(n, s) for n in names for s in seeds if (n, s) not in done]
+            controllers = _build(todo, specs, args.runtime, args.trust)
+            claim_files(store, todo, files, not args.no_plot)
+        except (UsageError, ValueError, FileNotFoundError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            return 2
+        fingerprints.update({n: code_fingerprint(specs[n]) for n in names})
+        for name in names:
+            if note := fingerprint_note(specs[name]):
+                print(f"note: {name}'s runs are always redone: {note}", file=sys.stderr)
+        write_record(
+            store, fingerprints, files, {n: s.spec for n, s in specs.items() if s.spec != n}
+        )
+        return run_all(folder, controllers, todo, kept, names, experiment, length, args, background)
+
+
+def _build(todo, specs: dict, runtime: str, trust: bool) -> dict:
+    """The controllers of the runs to do, by table name (learned ones on ``runtime``;
+    ``trust`` silences the notice for checkpoints outside the shipped folders)."""
+    pending = list(dict.fromkeys(n for n, _ in todo))
+    learned = [n for n in pending if specs[n].kind == "learned"]
+    if learned and runtime == "torch":
+        one_torch_thread()
+    options = {n: {"runtime": runtime, "trust": trust} for n in learned}
+    return build_controllers([specs[n].spec for n in pending], options=options)
+
+
+def run_all(out, controllers, todo, kept, names, experiment, length, args, background) -> int:
+    """Run ``todo``, then write the metrics of every run in the folder (``kept`` and the
+    new ones), the terminal table, the summary and the figures; the exit status."""
+    total = len(names) * len(experiment.seeds)
     print(
-        f"{len(names) * len(seeds)} runs: {len(names) * len(seeds) - len(todo)} already in "
-        f"{out}/, {len(todo)} to run",
+        f"{total} runs: {total - len(todo)} already in {out}/, {len(todo)} to run",
         file=sys.stderr,
     )
     rows = list(kept)

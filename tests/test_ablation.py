@@ -55,7 +55,7 @@ def test_the_layout_arms_pair_the_preview_and_paper_layouts_of_one_agent():
     "args, message",
     [
         (["--ablations", "nonsense"], "unknown ablation"),
-        (["--seeds", "0"], "--seeds must be in 1..100"),
+        (["--seeds", "0"], "--seeds must be at least 1 and at most 10000, got 0"),
         (["--reuse-suite", "no/such/folder"], "holds no suite results"),
     ],
 )
@@ -76,7 +76,9 @@ def _suite_folder(tmp_path, agent: str, seed: int, ground: str = "", fingerprint
     """A suite folder whose cache holds ``agent``'s runs of every ablation condition, each
     with pos_rmse = 0.01 * (condition index + 1)."""
     tests = build_tests(quick=False, ground=ground)
-    settings = {"variants": {t: [v.as_dict() for v in vs] for t, vs in tests.items()}}
+    settings = {
+        "conditions": {"variants": {t: [v.as_dict() for v in vs] for t, vs in tests.items()}}
+    }
     (tmp_path / "cache").mkdir()
     (tmp_path / "suite.json").write_text(json.dumps(settings))
     for k, (_, test, name) in enumerate(ablation.CONDITIONS):

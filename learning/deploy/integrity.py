@@ -50,6 +50,7 @@ import sys
 from pathlib import Path
 
 from harness import userfiles
+from harness.store import write_atomic
 from harness.userfiles import clip
 from learning.config import ABLATION_DIR, AGENT_DIR, ConfigError, load_env_config, to_dict
 
@@ -80,18 +81,6 @@ def sha256_file(path) -> str:
     """Hex SHA-256 of a regular file's bytes (as ``sha256sum`` prints it); CheckpointError
     for anything else or a file over :data:`harness.userfiles.HASH_LIMIT` bytes."""
     return userfiles.sha256_file(path, error=CheckpointError)
-
-
-def write_atomic(path, data: bytes | str) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and
-    ``os.replace``: a reader (or an interrupt) sees the old file or the new one, never part."""
-    path = Path(path)
-    temporary = path.with_name(path.name + ".partial")
-    if isinstance(data, str):
-        data = data.encode()
-    temporary.write_bytes(data)
-    os.replace(temporary, path)
-    return path
 
 
 def observation_record(config_path) -> dict:
