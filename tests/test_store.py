@@ -22,9 +22,9 @@ from harness.store import (
     check_seed_count,
     command_line,
     parse_seeds,
-    sha256_file,
     write_atomic,
 )
+from harness.userfiles import sha256_file
 
 ROOT = Path(__file__).resolve().parents[1]
 PATTERNS = ("metrics.csv", "params.yaml", "figures/*.png", "traces/*.csv")
