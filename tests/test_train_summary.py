@@ -9,7 +9,7 @@ from controllers import registry
 from learning.config import AGENT_DIR, TrainSettings
 from learning.training.evaluation import evaluate_metrics, score
 from learning.training.train import main, run_summary
-from tests.test_learning import _tiny_config
+from tests.conftest import write_tiny_config
 
 
 def test_the_summary_of_a_shipped_agent_s_manifest_says_its_numbers():
@@ -47,7 +47,7 @@ def test_the_final_evaluation_shows_its_progress(capsys):
 
 def test_a_training_run_ends_with_its_summary(tmp_path, capsys):
     out = tmp_path / "run"
-    config = _tiny_config(tmp_path, "td3")
+    config = write_tiny_config(tmp_path, "td3")
     assert main(["--agent", "td3", "--config", str(config), "--out", str(out)]) == 0
     printed = capsys.readouterr()
     assert "finished: td3, 256 env steps" in printed.out
