@@ -63,7 +63,7 @@ def _parsers():
     yield "evaluation", lambda: evaluation.parse_args([checkpoint, TRUST_OPTION])
 
 
-@pytest.mark.parametrize("command, parse", list(_parsers()), ids=lambda x: str(x))
+@pytest.mark.parametrize("command, parse", [pytest.param(*p, id=p[0]) for p in _parsers()])
 def test_every_command_that_loads_checkpoints_takes_the_trust_option(command, parse):
     assert parse().trust is True
 
