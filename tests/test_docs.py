@@ -10,10 +10,14 @@ copies them into ``python`` there would. A fenced block of any language whose fi
 ``# file: NAME`` is not run but written to ``NAME`` in that folder when the page reaches it
 (a controller module, a terrain file), and the folder is on ``sys.path``, as a script's
 folder is. A block opts out only by a first line ``# doctest: skip (why)``, reason given.
+
+Running a page that trains an agent takes long, so those pages (:data:`SLOW_PAGES`) run in
+the slow tier; the fast tier still parses every page's python and resolves its imports.
 """
 
 from __future__ import annotations
 
+import ast
 import importlib
 import importlib.util
 import json
@@ -33,6 +37,9 @@ PAGES = [README, ROOT / "benchmarks" / "README.md"] + sorted(
     page for page in (ROOT / "docs").glob("*.md") if page not in GENERATED
 )
 README_MAX_LINES = 250
+#: Pages whose python blocks run in the slow tier, and why: measured 10.7 s on the idle
+#: 2-core machine, over 20 s when it is shared.
+SLOW_PAGES = {ROOT / "docs" / "adding_an_agent.md": "trains A2C and evaluates it"}
 
 FENCE = re.compile(r"^```([\w+-]*)[^\n]*\n(.*?)^```[ \t]*$", re.MULTILINE | re.DOTALL)
 FILE_MARKER = re.compile(r"^#\s*file:\s*(\S+)\s*$")
@@ -100,7 +107,12 @@ def test_pages_exist_and_readme_has_runnable_code():
     assert README in RUNNABLE, "README.md has no python block to run"
 
 
-@pytest.mark.parametrize("page", RUNNABLE, ids=name)
+def tiered(pages: list[Path]) -> list:
+    """``pages`` as parameters, those of :data:`SLOW_PAGES` marked slow."""
+    return [pytest.param(p, marks=pytest.mark.slow) if p in SLOW_PAGES else p for p in pages]
+
+
+@pytest.mark.parametrize("page", tiered(RUNNABLE), ids=name)
 def test_python_blocks_run(page, tmp_path):
     path = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
     env = {**os.environ, "PYTHONPATH": path, "MPLBACKEND": "Agg"}
@@ -113,6 +125,81 @@ def test_python_blocks_run(page, tmp_path):
         env=env,
     )
     assert result.returncode == 0, result.stderr[-4000:]
+
+
+def imports(text: str) -> list[tuple[str, str | None]]:
+    """``(module, name)`` of every import in python ``text``: ``import a.b`` gives
+    ``("a.b", None)``, ``from a import b`` gives ``("a", "b")``."""
+    found = []
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, ast.Import):
+            found += [(alias.name, None) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            found += [(node.module, alias.name) for alias in node.names]
+    return found
+
+
+def top_level_names(text: str) -> set[str]:
+    """The names a module's source defines at its top level (functions, classes, assignments)."""
+    names = set()
+    for node in ast.parse(text).body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            names |= {
+                n.id for target in targets for n in ast.walk(target) if isinstance(n, ast.Name)
+            }
+    return names
+
+
+def unresolved_imports(page: Path) -> list[str]:
+    """The imports of ``page``'s python (blocks and ``.py`` file blocks) that name no module
+    or no attribute of one; a module the page writes as a file block resolves to it."""
+    steps = [s for s in page_steps(page) if s["kind"] == "python" or s["name"].endswith(".py")]
+    local = {Path(s["name"]).stem: top_level_names(s["text"]) for s in steps if s["kind"] == "file"}
+    label = name(page) if page.is_relative_to(ROOT) else page.name
+    missing = []
+    for step in steps:
+        for module_name, attr in imports(step["text"]):
+            where = f"{label}:{step['line']}: {module_name}"
+            if module_name in local:
+                if attr is not None and attr not in local[module_name]:
+                    missing.append(f"{where}.{attr}")
+            elif importlib.util.find_spec(module_name) is None:
+                missing.append(where)
+            elif attr is not None:
+                module = importlib.import_module(module_name)
+                if not hasattr(module, attr) and not (
+                    hasattr(module, "__path__")
+                    and importlib.util.find_spec(f"{module_name}.{attr}") is not None
+                ):
+                    missing.append(f"{where}.{attr}")
+    return missing
+
+
+@pytest.mark.parametrize("page", RUNNABLE, ids=name)
+def test_python_blocks_parse_and_their_imports_resolve(page):
+    """The fast tier's check of every runnable page, the slow ones included: a renamed
+    module or function fails here without running the page."""
+    assert not unresolved_imports(page), unresolved_imports(page)
+
+
+def test_import_check_sees_a_missing_name(tmp_path):
+    """The import check is only as good as its finder: a page with one good and two bad
+    imports, one of them from a module the page writes itself."""
+    page = tmp_path / "page.md"
+    page.write_text(
+        "```python\n# file: helper.py\nVALUE = 3\n```\n\n"
+        "```python\nimport json\nfrom helper import VALUE, OTHER\n"
+        "from controllers.registry import no_such_function\n```\n",
+        encoding="utf-8",
+    )
+    found = unresolved_imports(page)
+    assert [entry.rsplit(": ", 1)[1] for entry in found] == [
+        "helper.OTHER",
+        "controllers.registry.no_such_function",
+    ]
 
 
 @pytest.mark.parametrize("page", PAGES, ids=name)
