@@ -312,6 +312,7 @@ def test_killed_sweep_resumes_without_retraining_finished_runs(tiny, tmp_path, c
     assert all(float(r["lemniscate_worst_pos_rmse"]) > 0 for r in rows)
 
 
+@pytest.mark.slow  # a real kill -9 of a 1536-step training, and its rerun: about 20 s
 def test_a_killed_training_continues_from_its_checkpoint_and_replay_buffer(tmp_path, capsys):
     """kill -9 of a sweep in the middle of a 1536-step training, after its first checkpoint
     (512 steps): the rerun resumes it from that checkpoint with the replay buffer it had

@@ -156,6 +156,6 @@ def test_suite_with_a_terrain_file_is_another_suite(tmp_path, capsys):
     argv = ["--quick", "--tests", "square", "--controllers", "pi", "--workers", "1"]
     assert suite.main([*argv, "--output", str(out), "--terrain", str(TERRAIN)]) == 0
     settings = json.loads((out / "suite.json").read_text())
-    assert "slippery_uneven" in settings["variants"]["square"][0]["ground"]
+    assert "slippery_uneven" in settings["conditions"]["variants"]["square"][0]["ground"]
     assert suite.main([*argv, "--output", str(out)]) == 2
-    assert "holds results of another suite" in capsys.readouterr().err
+    assert "holds results under other conditions (differing: variants)" in capsys.readouterr().err

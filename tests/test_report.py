@@ -31,7 +31,7 @@ def headings(text: str) -> list[str]:
 def test_a_report_inside_the_output_is_written(small_suite):
     out, report = small_suite
     text = report.read_text()
-    assert "## Lemniscate, nominal (paper Table 4)" in text
+    assert "## Lemniscate, nominal (Alcayaga et al. 2025, Table 4)" in text
     for link in re.findall(r"\]\((figures/[^)]+)\)", text):
         assert (out / link).is_file(), link
 
@@ -49,7 +49,7 @@ def test_only_the_sections_of_what_ran(small_suite):
     out, report = small_suite
     shown = headings(report.read_text())
     assert shown == [
-        "## Lemniscate, nominal (paper Table 4)",
+        "## Lemniscate, nominal (Alcayaga et al. 2025, Table 4)",
         "## Compute time per control step",
     ]
     # no NMPC ran, so no scoreboard (its cells are ratios to the NMPC); no learned agent,

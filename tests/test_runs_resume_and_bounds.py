@@ -415,7 +415,8 @@ def test_suite_report_paths_are_checked_before_any_run(small_suite, tmp_path, ca
     (tmp_path / "taken").mkdir()
     cases = [
         (["--report", str(tmp_path / "taken"), "--force"], "is a folder; give a file name"),
-        (["--report", str(out / "results.md")], "is in --output"),
+        (["--report", str(out / "metrics.csv")], "would replace a file the suite writes"),
+        (["--report", str(out / "tables" / "r.md")], "would replace a file the suite writes"),
         (["--report", str(tmp_path / "file" / "r.md")], "is not a folder"),
     ]
     (tmp_path / "file").write_text("")
