@@ -261,8 +261,10 @@ def main(argv=None) -> int:
                 print(f"recorded {record(folder)}")
             else:
                 verify(folder / "model.zip", folder / "config.yaml")
-                if "policy.onnx" in recorded_hashes(folder, read_manifest(folder)):
-                    remedy = f"python -m learning.export --agent NAME --checkpoint {folder}"
+                manifest = read_manifest(folder)
+                if "policy.onnx" in recorded_hashes(folder, manifest):
+                    agent = manifest.get("agent", "NAME")
+                    remedy = f"python -m learning.export --agent {agent} --checkpoint {folder}"
                     verify_export(folder, f"re-export it: {remedy}")
                 print(f"ok {folder}")
         except (CheckpointError, OSError) as error:
