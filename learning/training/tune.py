@@ -213,7 +213,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     parser.add_argument("--agent", required=True, choices=list(AGENTS))
     parser.add_argument("--config", help="base run config (default learning/configs/<agent>.yaml)")
-    parser.add_argument("--search", help="search space (default learning/configs/search/<agent>.yaml)")
+    parser.add_argument(
+        "--search", help="search space (default learning/configs/search/<agent>.yaml)"
+    )
     parser.add_argument("--trials", type=int, default=20, help="trials this process runs")
     parser.add_argument("--timeout", type=float, help="start no trial after this many s")
     parser.add_argument("--study-name", default=None, help="default tune-<agent>")
