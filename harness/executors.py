@@ -154,7 +154,7 @@ class RayBackend:
         ray = self.ray
         started_here = not ray.is_initialized()
         if started_here:
-            ray.init(address=self.address, log_to_driver=False)
+            self._init()
         try:
             remote = ray.remote(num_cpus=1)(_call)
             pending = [remote.remote(fn, task) for task in tasks]
@@ -164,6 +164,19 @@ class RayBackend:
         finally:
             if started_here:
                 ray.shutdown()
+
+    def _init(self) -> None:
+        """``ray.init``; a RuntimeError of one line where an address answers but is no Ray
+        cluster (or refuses this client), instead of Ray's own traceback."""
+        try:
+            self.ray.init(address=self.address, log_to_driver=False)
+        except Exception as error:  # Ray raises ConnectionError, RuntimeError, ValueError...
+            first = str(error).strip().splitlines()[0] if str(error).strip() else ""
+            raise RuntimeError(
+                f"could not join the Ray cluster at {self.address or 'a local head'} "
+                f"({type(error).__name__}: {first[:160]}); check that a Ray head runs there "
+                "(ray start --head) and that this machine's Ray version matches it"
+            ) from None
 
 
 def _call(fn: Callable, task):

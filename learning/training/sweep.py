@@ -260,9 +260,13 @@ def run_sweep(runs: list[SweepRun], backend, out: Path) -> int:
         file=sys.stderr,
     )
     failed = 0
-    for result in backend.map_unordered(train_run, todo):
-        failed += result["exit"] != 0
-        print(f"{result['name']}: {result['action']}, exit {result['exit']}", file=sys.stderr)
+    try:
+        for result in backend.map_unordered(train_run, todo):
+            failed += result["exit"] != 0
+            print(f"{result['name']}: {result['action']}, exit {result['exit']}", file=sys.stderr)
+    except RuntimeError as error:  # e.g. a Ray address that is no Ray cluster
+        print(f"error: {error}; finished runs are kept in {out}", file=sys.stderr)
+        return 1
     write_summary(runs, out / "sweep.csv")
     print(f"sweep summary: {out / 'sweep.csv'}", file=sys.stderr)
     return 1 if failed else 0
