@@ -181,7 +181,7 @@ def test_verify_cli_checks_the_export_the_manifest_records(td3_copy, capsys):
     assert main(["verify", str(td3_copy)]) == 1
     err = capsys.readouterr().err
     assert "policy.onnx differs from the export manifest.json records" in err
-    assert "python -m learning.export --agent NAME --checkpoint" in err and err.count("\n") == 1
+    assert "python -m learning.export --agent td3 --checkpoint" in err and err.count("\n") == 1
 
 
 def test_record_adds_the_export_hashes_when_there_is_an_export(td3_copy):
