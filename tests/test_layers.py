@@ -197,3 +197,24 @@ def test_harness_imports_no_other_package():
         if name.split(".")[0] in LAYERS and name.split(".")[0] != "harness"
     }
     assert not used, sorted(used)
+
+
+def test_module_paths_pickled_before_the_move_resolve_to_the_moved_modules():
+    """Checkpoints trained before ``learning/`` was laid out by job pickled the recurrent
+    policies' and the privileged critic's classes under their old module paths; unpickling
+    one must give the class that lives at the new path, not a second copy of it."""
+    import importlib
+    import pickle
+
+    import learning
+
+    for old, new in learning.MOVED_MODULES.items():
+        assert importlib.import_module(old) is importlib.import_module(new)
+    from learning.algos.recurrent.policies import RecurrentTD3Policy
+
+    pickled = pickle.dumps(RecurrentTD3Policy, protocol=2).replace(  # names as text
+        b"learning.algos.recurrent.policies", b"learning.recurrent.policies"
+    )
+    assert b"learning.recurrent.policies" in pickled
+    assert pickle.loads(pickled) is RecurrentTD3Policy
+    assert learning.current_module_name("learning.recurrentish") is None
