@@ -36,6 +36,7 @@ from typing import Any
 
 import yaml
 
+from analysis.metrics import DEFAULT_SETTLE_TIME
 from harness.userfiles import CLIP, clip, read_yaml, shorten
 from learning.env.single import EnvConfig
 from sim.references import Lemniscate, Square
@@ -117,6 +118,14 @@ class TrainSettings:
             raise ValueError(f"vec_env must be one of {VEC_ENVS}, got {self.vec_env!r}")
         if not self.eval_seeds or not self.final_seeds or not self.check_seeds:
             raise ValueError("eval_seeds, final_seeds and check_seeds must not be empty")
+        # every evaluation scores the position error after the settle time: a shorter run
+        # would train to the end and then fail with no samples to score
+        for name in ("lemniscate_duration", "square_duration", "check_duration"):
+            if not getattr(self, name) > DEFAULT_SETTLE_TIME:
+                raise ValueError(
+                    f"{name} must exceed the {DEFAULT_SETTLE_TIME:g}-s settle time of the "
+                    f"tracking metrics, got {getattr(self, name)}"
+                )
 
 
 @dataclass(frozen=True)

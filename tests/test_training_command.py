@@ -142,6 +142,8 @@ def test_one_off_policy_builder_makes_each_cell_of_the_grid(agent):
         ({"agent": "td3", "train": {"n_envs": "two"}}, "expected an integer"),
         ({"agent": "td3", "env": {"observation": {"layout": "global"}}}, "layout"),
         ({"agent": "td3", "algorithm": {"gamma": 2.0}}, "gamma"),
+        ({"agent": "td3", "train": {"check_duration": 8.0}}, "check_duration must exceed the 10"),
+        ({"agent": "td3", "train": {"square_duration": 10.0}}, "square_duration must exceed"),
         ({"agent": "dqn"}, "unknown agent"),
         ({"seed": 1}, "'agent'"),
     ],
