@@ -390,7 +390,7 @@ class _MaskVelocity(gym.ObservationWrapper):
 def _pendulum_return(window: int, steps: int = 12_000) -> float:
     from stable_baselines3.common.noise import NormalActionNoise
 
-    from learning.algos.recurrent.offpolicy import RecurrentTD3
+    from learning.algos.sb3_agents import RecurrentTD3
 
     env = _MaskVelocity(gym.make("Pendulum-v1"))
     model = RecurrentTD3(
