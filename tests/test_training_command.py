@@ -18,7 +18,7 @@ from learning.algos.table import AGENTS, UnknownAgentError, get_spec
 from learning.config import ConfigError, load_run_config, parse_run_config
 from learning.deploy.controller import CheckpointError, LearnedController
 from learning.deploy.integrity import record
-from learning.training.train import main
+from learning.training.train import main, parse_args
 from sim.references import Lemniscate, initial_state
 from tests.conftest import write_tiny_config
 
@@ -182,6 +182,17 @@ def test_cli_bad_input_exits_nonzero_with_a_message(argv, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "Traceback" not in err
+
+
+def test_config_alone_names_the_agent_and_agent_with_resume_is_refused(tmp_path):
+    config = tmp_path / "sac.yaml"
+    config.write_text("agent: sac\n")
+    args = parse_args(["--config", str(config)])
+    assert args.agent is None and load_run_config(args.config).agent == "sac"
+    with pytest.raises(SystemExit):
+        parse_args(["--resume", str(tmp_path), "--agent", "td3"])
+    with pytest.raises(SystemExit):
+        parse_args([])
 
 
 def test_cli_unknown_agent_and_bad_key_in_a_subprocess(tmp_path):

@@ -4,6 +4,7 @@ Usage::
 
     python -m learning.train --agent td3                      # learning/configs/td3.yaml
     python -m learning.train --agent sac --config my.yaml --seed 3 --steps 200000
+    python -m learning.train --config my_td3.yaml               # the agent the file names
     python -m learning.train --agent td3 --config learning/configs/td3.yaml \
         --seed 0 --out runs/robust/td3-seed0    # as the shipped td3 was made
     python -m learning.train --agent ppo --n-envs 16 --vec-env batched   # one batched plant
@@ -63,7 +64,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m learning.train", description="Train a tracking agent."
     )
-    parser.add_argument("--agent", choices=list(AGENTS), help="agent to train")
+    parser.add_argument(
+        "--agent", choices=list(AGENTS), help="agent to train (default: the one --config names)"
+    )
     parser.add_argument("--config", help="run config YAML (default learning/configs/<agent>.yaml)")
     parser.add_argument("--seed", type=int, help="override the config's seed")
     parser.add_argument("--steps", type=int, help="override train.total_steps")
@@ -82,8 +85,10 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--force", action="store_true", help="replace the training run in an existing --out"
     )
     args = parser.parse_args(argv)
-    if (args.agent is None) == (args.resume is None):
-        parser.error("give exactly one of --agent NAME or --resume DIR")
+    if args.resume is None and args.agent is None and args.config is None:
+        parser.error("give --agent NAME, --config FILE (it names its agent) or --resume DIR")
+    if args.resume and args.agent:
+        parser.error("--resume takes its agent from DIR; give --agent or --resume, not both")
     if args.resume and (args.config or args.seed is not None or args.out):
         parser.error("--resume takes its config, seed and folder from DIR")
     if args.steps is not None and args.steps < 1:
@@ -99,7 +104,7 @@ def fresh_run(args) -> tuple[RunConfig, Path, Path, dict]:
     """Config, folders and initial manifest of a new run; refuses an existing output without
     --force and folders holding files this tool did not write."""
     config = load_run_config(args.config or CONFIG_DIR / f"{args.agent}.yaml")
-    if config.agent != args.agent:
+    if args.agent is not None and config.agent != args.agent:
         raise ConfigError(f"config is for agent {config.agent!r}, not {args.agent!r}")
     config = dataclasses.replace(config, seed=config.seed if args.seed is None else args.seed)
     overrides = {"n_envs": args.n_envs, "vec_env": args.vec_env}
