@@ -1,4 +1,5 @@
-"""Reference trajectories: lemniscate, square and waypoint paths (Alcayaga et al. 2025, Sec. 7.1).
+"""Reference trajectories: lemniscate, square, waypoint and tabulated paths (Alcayaga et al.
+2025, Sec. 7.1; the tabulated :class:`SampledPath` is ours, for drawn training paths).
 
 Every reference satisfies :class:`controllers.base.ReferenceLike` and more:
 
@@ -266,7 +267,7 @@ class WaypointPath(_Reference):
             )
         self.speed, self.corner_radius, self.omega_max = speed, corner_radius, omega_max
         self.name = name
-        pieces = _rounded_pieces(self.points, float(corner_radius))
+        pieces = rounded_pieces(self.points, float(corner_radius))
         x0, y0, h0, length, kappa = (np.array(column) for column in zip(*pieces, strict=True))
         rate = np.divide(
             omega_max, np.abs(kappa), out=np.full_like(kappa, np.inf), where=kappa != 0
@@ -320,6 +321,84 @@ class WaypointPath(_Reference):
             ],
             axis=-1,
         )
+
+
+class SampledPath(_Reference):
+    r"""A reference tabulated on a uniform time grid, read by linear interpolation.
+
+    Row :math:`i` holds :math:`[x_r, y_r, \psi_r, v_r, \omega_r]` at :math:`t_i = i\,dt`;
+    between rows each component is interpolated linearly, :math:`q(t) = q_i + f (q_{i+1} -
+    q_i)` with :math:`i = \lfloor t/dt \rfloor`, :math:`f = t/dt - i`. Times before 0 give
+    row 0; after ``duration`` = (rows - 1) dt the last point is held with
+    :math:`v_r = \omega_r = 0`. A heading step between two rows (a sharp corner) is spread
+    over that one interval. :meth:`retimed` builds one from a geometric path and a speed
+    profile.
+
+    Parameters
+    ----------
+    dt : float
+        Grid step, s (> 0).
+    table : array_like (n, 5)
+        Rows ``[x_r, y_r, psi_r, v_r, omega_r]`` (m, m, rad, m/s, rad/s), n >= 2, finite;
+        ``psi_r`` continuous (unwrapped).
+    name : str
+        Name of the reference.
+    """
+
+    def __init__(self, dt: float, table, name: str = "sampled"):
+        table = np.asarray(table, dtype=float)
+        if not dt > 0 or table.ndim != 2 or table.shape[1] != 5 or len(table) < 2:
+            raise ValueError(
+                f"SampledPath needs dt > 0 and a table of shape (n >= 2, 5); got dt={dt}, "
+                f"shape {table.shape}"
+            )
+        if not np.all(np.isfinite(table)):
+            raise ValueError("SampledPath table holds NaN or inf values")
+        self.dt, self.table, self.name = float(dt), table, name
+        self.duration = (len(table) - 1) * self.dt
+
+    @classmethod
+    def retimed(cls, geometry, timing, dt: float, name: str = "sampled") -> SampledPath:
+        r"""Tabulate a geometric path run by a speed profile (time re-parametrisation).
+
+        ``geometry = (s, x, y, psi, kappa)``: the path at increasing arc lengths ``s`` (m),
+        heading ``psi`` (rad, continuous) and curvature ``kappa`` (1/m), read by linear
+        interpolation in ``s``. ``timing = (t, s, v)``: arc length ``s`` (m, non-decreasing)
+        and speed ``v`` (m/s) at increasing times ``t`` (s, from 0; a stop is a repeated
+        ``s``). On the grid :math:`t_k = k\,dt` up to ``t[-1]``: :math:`s(t_k)` and
+        :math:`v_r(t_k)` by interpolation in ``t``, the pose at :math:`s(t_k)` and
+        :math:`\omega_r = \kappa(s)\,v_r`. The grid step is ``dt`` shortened so that the grid
+        ends at ``t[-1]`` exactly.
+        """
+        s_geo, x, y, psi, kappa = (np.asarray(q, dtype=float) for q in geometry)
+        t, s, v = (np.asarray(q, dtype=float) for q in timing)
+        steps = max(int(math.ceil(t[-1] / dt - 1e-9)), 1)
+        grid = np.linspace(0.0, t[-1], steps + 1)
+        along = np.interp(grid, t, s)
+        speed = np.interp(grid, t, v)
+        pose = [np.interp(along, s_geo, q) for q in (x, y, psi)]
+        omega = np.interp(along, s_geo, kappa) * speed
+        return cls(t[-1] / steps, np.stack([*pose, speed, omega], axis=-1), name)
+
+    def state_scalar(self, t: float) -> tuple[float, float, float, float, float]:
+        """``(x_r, y_r, psi_r, v_r, omega_r)`` at one time ``t`` (s); see the class formula."""
+        position = min(max(t, 0.0), self.duration) / self.dt
+        i = min(int(position), len(self.table) - 2)
+        f = position - i
+        a, b = self.table[i : i + 2].tolist()
+        x, y, psi, v, omega = (qa + f * (qb - qa) for qa, qb in zip(a, b, strict=True))
+        if t > self.duration:
+            return x, y, psi, 0.0, 0.0
+        return x, y, psi, v, omega
+
+    def _state_array(self, t: np.ndarray) -> np.ndarray:
+        position = np.clip(t, 0.0, self.duration) / self.dt
+        i = np.minimum(np.floor(position).astype(int), len(self.table) - 2)
+        f = (position - i)[..., None]
+        a, b = self.table[i], self.table[i + 1]
+        out = a + f * (b - a)
+        out[..., 3:] *= (t <= self.duration)[..., None]
+        return out
 
 
 def initial_state(
@@ -392,7 +471,7 @@ def _read_xy_csv(path: Path) -> np.ndarray:
         raise ValueError(f"non-numeric x/y value ({error})") from None
 
 
-def _rounded_pieces(points: np.ndarray, radius: float) -> list[tuple[float, ...]]:
+def rounded_pieces(points: np.ndarray, radius: float) -> list[tuple[float, ...]]:
     """Straight and arc pieces ``(x0, y0, heading0, length, curvature)`` of the polyline
     with corners rounded (see :class:`WaypointPath`); zero-length pieces are dropped."""
     delta = np.diff(points, axis=0)

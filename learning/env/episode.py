@@ -19,7 +19,10 @@ robot starts at rest at the reference pose, shifted sideways by U[-0.3, 0.3] m a
 growing with the episode index ``n`` of this environment copy (paper: pi/3600 rad per episode up to
 2 pi/3). With ``rectangle_fraction > 0`` that share of episodes runs a random square instead (side
 and speed drawn from the given ranges; ours, for the corners the paper's square test has and its
-lemniscates lack).
+lemniscates lack). With ``paths`` set (a :class:`learning.env.paths.PathFamily`), every episode
+draws its reference from that family instead: lemniscates, polygons and closed splines with
+speed profiles, as a :class:`sim.references.SampledPath` entered at its start (the family draws
+the start point along the lap), never near a held-out evaluation reference.
 
 An episode is truncated after ``episode_length`` s and terminated when the true position is
 farther than ``max_distance`` (2 m) from the reference point, with the reward's
@@ -36,6 +39,7 @@ import numpy as np
 
 from learning.env.observations import ObservationConfig, reference_sampler
 from learning.env.ops import ops_of
+from learning.env.paths import PathFamily, draw_path
 from learning.env.randomization import (
     PATCH_FIELDS,
     EpisodeConditions,
@@ -48,7 +52,7 @@ from learning.env.reward import RewardConfig
 from plant.interface import PlantConfig
 from plant.params import ModelParams
 from plant.terrain import Terrain
-from sim.references import Lemniscate, Square
+from sim.references import Lemniscate, SampledPath, Square
 
 
 @dataclass(frozen=True)
@@ -75,6 +79,9 @@ class TrainingDistribution:
         Range of its speed, m/s.
     curriculum_start_episode : int
         Episode index a seeded reset restarts the heading curriculum at (for resuming).
+    paths : PathFamily or None
+        The family of drawn paths (ours; :mod:`learning.env.paths`); None (the default)
+        draws the lemniscates and squares above, the random stream exactly as before.
     """
 
     spread: float = 0.25
@@ -86,6 +93,7 @@ class TrainingDistribution:
     rectangle_side: tuple[float, float] = (3.0, 7.0)
     rectangle_speed: tuple[float, float] = (0.3, 0.7)
     curriculum_start_episode: int = 0
+    paths: PathFamily | None = None
 
     def __post_init__(self) -> None:
         if not 0 <= self.spread < 1 or not 0 <= self.rectangle_fraction <= 1:
@@ -98,6 +106,11 @@ class TrainingDistribution:
                 raise ValueError(f"{name} must be a range 0 < low <= high, got {(low, high)}")
         if self.lateral_offset < 0 or self.curriculum_start_episode < 0:
             raise ValueError("lateral_offset and curriculum_start_episode must be >= 0")
+        if self.paths is not None and self.rectangle_fraction > 0:
+            raise ValueError(
+                "paths and rectangle_fraction exclude each other: the path family draws its "
+                "own polygons (set rectangle_fraction to 0)"
+            )
 
     def heading_offset(self, episode: int) -> float:
         """h_n = min(n * heading_offset_step, heading_offset_max), rad."""
@@ -165,6 +178,8 @@ def draw_reference(rng: np.random.Generator, config: EnvConfig):
     """
     d = config.distribution
     horizon = config.episode_length + max(config.observation.preview_times) + 1.0
+    if d.paths is not None:
+        return draw_path(rng, d.paths, horizon, d.random_phase), 0.0
     if rng.random() < d.rectangle_fraction:
         side, speed = rng.uniform(*d.rectangle_side), rng.uniform(*d.rectangle_speed)
         lap = 4.0 * side / speed
@@ -217,27 +232,32 @@ def draw_episode(
 
 
 class ReferenceTable:
-    """The training references of N robots (:class:`sim.references.Lemniscate` or
-    :class:`sim.references.Square`, what :func:`draw_reference` draws) as arrays.
+    """The training references of N robots (:class:`sim.references.Lemniscate`,
+    :class:`sim.references.Square` or :class:`sim.references.SampledPath`, what
+    :func:`draw_reference` draws) as arrays.
 
     ``state(t)`` evaluates robot k's reference at ``t[k]`` by the classes' own formulas
     (their ``state``), all robots in one call; ``references[k]`` is robot k's object.
+    Sampled paths are rows of one table (N, L, 5), padded to the longest one assigned.
     """
+
+    _KINDS = (Lemniscate, Square, SampledPath)
 
     def __init__(self, n: int):
         self.references: list = [None] * n
-        self.square = np.zeros(n, dtype=bool)
+        self.kind = np.zeros(n, dtype=int)  # index into _KINDS
         # lemniscate: a = A scale (m), f (rad/s), centre (m); square: side (m), speed (m/s),
-        # edge time (s), edges run (4 laps), first corner (m); both: duration (s)
+        # edge time (s), edges run (4 laps), first corner (m); sampled: grid step dt (s),
+        # last row index; all: duration (s)
         self._params = {
             name: np.zeros(n)
             for name in ("a", "f", "cx", "cy", "side", "speed", "edge_time", "edges", "x0", "y0")
         }
-        self._params["duration"] = np.ones(n)
+        self._params.update(duration=np.ones(n), dt=np.ones(n), last=np.ones(n, dtype=int))
+        self._samples = np.zeros((n, 2, 5))
 
     def assign(self, k: int, reference) -> None:
         """Make ``reference`` robot k's."""
-        p = self._params
         if isinstance(reference, Lemniscate):
             values = {
                 "a": reference.amplitude * reference.scale,
@@ -254,26 +274,41 @@ class ReferenceTable:
                 "x0": reference.start[0],
                 "y0": reference.start[1],
             }
+        elif isinstance(reference, SampledPath):
+            values = {"dt": reference.dt, "last": len(reference.table) - 1}
+            self._store_rows(k, reference.table)
         else:
             raise ValueError(
-                f"a training reference is a Lemniscate or a Square, got {type(reference).__name__}"
+                "a training reference is a Lemniscate or a Square or a SampledPath, got "
+                f"{type(reference).__name__}"
             )
         for name, value in values.items():
-            p[name][k] = value
-        p["duration"][k] = reference.duration
-        self.square[k] = isinstance(reference, Square)
+            self._params[name][k] = value
+        self._params["duration"][k] = reference.duration
+        self.kind[k] = next(i for i, cls in enumerate(self._KINDS) if isinstance(reference, cls))
         self.references[k] = reference
+
+    def _store_rows(self, k: int, table: np.ndarray) -> None:
+        """Robot k's sampled rows into the padded table, widening it when they are longer."""
+        if len(table) > self._samples.shape[1]:
+            wider = np.zeros((len(self._samples), len(table), 5))
+            wider[:, : self._samples.shape[1]] = self._samples
+            self._samples = wider
+        self._samples[k, : len(table)] = table
 
     def state(self, t: np.ndarray, rows=None) -> np.ndarray:
         """``[x_r, y_r, psi_r, v_r, omega_r]`` of the robots ``rows`` (indices, default
         all) at their times ``t``, (M,) or (M, K) (s); returns ``t.shape + (5,)``."""
         t = np.asarray(t, dtype=float)
-        rows = np.arange(len(self.square)) if rows is None else np.asarray(rows)
-        square = self.square[rows]
-        if not square.any():
-            return self._lemniscate(t, rows)
+        rows = np.arange(len(self.kind)) if rows is None else np.asarray(rows)
+        kind = self.kind[rows]
+        formulas = (self._lemniscate, self._square, self._sampled)
+        first = kind[0] if kind.size else 0
+        if np.all(kind == first):
+            return formulas[first](t, rows)
         out = np.empty(t.shape + (5,))
-        for subset, formula in ((~square, self._lemniscate), (square, self._square)):
+        for index, formula in enumerate(formulas):
+            subset = kind == index
             if subset.any():
                 out[subset] = formula(t[subset], rows[subset])
         return out
@@ -324,6 +359,18 @@ class ReferenceTable:
             ],
             axis=-1,
         )
+
+    def _sampled(self, t: np.ndarray, rows) -> np.ndarray:
+        """:meth:`sim.references.SampledPath.state` with per-robot rows, dt and duration."""
+        dt, duration = self._column("dt", rows, t), self._column("duration", rows, t)
+        position = np.clip(t, 0.0, duration) / dt
+        i = np.minimum(np.floor(position).astype(int), self._column("last", rows, t) - 1)
+        f = (position - i)[..., None]
+        robot = np.asarray(rows).reshape((-1,) + (1,) * (t.ndim - 1))
+        a, b = self._samples[robot, i], self._samples[robot, i + 1]
+        out = a + f * (b - a)
+        out[..., 3:] *= (t <= duration)[..., None]
+        return out
 
 
 def outcome(config: EnvConfig, state, ref, t, reward):
