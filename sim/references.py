@@ -343,9 +343,11 @@ class SampledPath(_Reference):
         ``psi_r`` continuous (unwrapped).
     name : str
         Name of the reference.
+    period : float or None
+        Time of one lap of a closed path, s (None: not closed or not known).
     """
 
-    def __init__(self, dt: float, table, name: str = "sampled"):
+    def __init__(self, dt: float, table, name: str = "sampled", period: float | None = None):
         table = np.asarray(table, dtype=float)
         if not dt > 0 or table.ndim != 2 or table.shape[1] != 5 or len(table) < 2:
             raise ValueError(
@@ -354,11 +356,11 @@ class SampledPath(_Reference):
             )
         if not np.all(np.isfinite(table)):
             raise ValueError("SampledPath table holds NaN or inf values")
-        self.dt, self.table, self.name = float(dt), table, name
+        self.dt, self.table, self.name, self.period = float(dt), table, name, period
         self.duration = (len(table) - 1) * self.dt
 
     @classmethod
-    def retimed(cls, geometry, timing, dt: float, name: str = "sampled") -> SampledPath:
+    def retimed(cls, geometry, timing, dt: float, **kwargs) -> SampledPath:
         r"""Tabulate a geometric path run by a speed profile (time re-parametrisation).
 
         ``geometry = (s, x, y, psi, kappa)``: the path at increasing arc lengths ``s`` (m),
@@ -368,7 +370,7 @@ class SampledPath(_Reference):
         ``s``). On the grid :math:`t_k = k\,dt` up to ``t[-1]``: :math:`s(t_k)` and
         :math:`v_r(t_k)` by interpolation in ``t``, the pose at :math:`s(t_k)` and
         :math:`\omega_r = \kappa(s)\,v_r`. The grid step is ``dt`` shortened so that the grid
-        ends at ``t[-1]`` exactly.
+        ends at ``t[-1]`` exactly. ``kwargs``: ``name`` and ``period``.
         """
         s_geo, x, y, psi, kappa = (np.asarray(q, dtype=float) for q in geometry)
         t, s, v = (np.asarray(q, dtype=float) for q in timing)
@@ -378,7 +380,7 @@ class SampledPath(_Reference):
         speed = np.interp(grid, t, v)
         pose = [np.interp(along, s_geo, q) for q in (x, y, psi)]
         omega = np.interp(along, s_geo, kappa) * speed
-        return cls(t[-1] / steps, np.stack([*pose, speed, omega], axis=-1), name)
+        return cls(t[-1] / steps, np.stack([*pose, speed, omega], axis=-1), **kwargs)
 
     def state_scalar(self, t: float) -> tuple[float, float, float, float, float]:
         """``(x_r, y_r, psi_r, v_r, omega_r)`` at one time ``t`` (s); see the class formula."""

@@ -55,7 +55,8 @@ MAX_REDRAWS = 1000
 """Draws of one lap before a family whose draws all lie in a held-out box is an error."""
 
 ARC_STEP = 0.05
-"""Arc-length spacing of a lap's geometry samples, m."""
+"""Arc-length spacing of a lap's geometry samples on straights, m (a quarter of it on curves,
+where a chord's direction departs from the heading by up to |kappa| x spacing / 2)."""
 
 SHAPE_POINTS = 64
 """Points per lap in the held-out shape distance."""
@@ -213,7 +214,10 @@ def draw_path(
     start = rng.uniform(0.0, timing.t[-1]) if random_phase else 0.0
     laps = int(math.ceil((start + horizon) / timing.t[-1]))
     name = ("lemniscate", "polygon", "spline")[kind]
-    return SampledPath.retimed(*_laps(lap, timing, laps, start), family.dt, name=f"drawn {name}")
+    geometry, times = _laps(lap, timing, laps, start)
+    return SampledPath.retimed(
+        geometry, times, family.dt, name=f"drawn {name}", period=float(timing.t[-1])
+    )
 
 
 def _laps(lap: Lap, timing: Timing, laps: int, start: float) -> tuple:
@@ -261,8 +265,9 @@ def _smooth_lap(p: np.ndarray, r: np.ndarray, dr: np.ndarray, ddr: np.ndarray) -
 
 
 def _samples(perimeter: float) -> np.ndarray:
-    """Parameter samples in [0, 1] for a curve about ``perimeter`` m long (4 per ARC_STEP)."""
-    return np.linspace(0.0, 1.0, int(4 * perimeter / ARC_STEP) + 2)
+    """Parameter samples in [0, 1] for a curve about ``perimeter`` m long: 8 per ARC_STEP,
+    so at most ARC_STEP / 4 apart where the curve runs up to twice its mean rate."""
+    return np.linspace(0.0, 1.0, int(8 * perimeter / ARC_STEP) + 2)
 
 
 def _lemniscate_lap(rng: np.random.Generator, family: PathFamily) -> Lap:
@@ -304,16 +309,24 @@ def _polygon_vertices(rng: np.random.Generator, family: PathFamily) -> np.ndarra
 
 
 def _polygon_lap(rng: np.random.Generator, family: PathFamily) -> Lap:
-    """A polygon lap from the middle of its first side, corners sharp or rounded."""
+    """A drawn polygon, rotated and maybe mirrored, corners sharp or rounded."""
     vertices = _polygon_vertices(rng, family) @ _rotation(rng, mirror=True).T
     rounded = rng.random() < family.rounded_share
-    radius = rng.uniform(*family.corner_radius) if rounded else 0.0
+    return polygon_lap(vertices, rng.uniform(*family.corner_radius) if rounded else 0.0)
+
+
+def polygon_lap(vertices, radius: float) -> Lap:
+    """The closed polygon through ``vertices`` (n, 2) (m) as a lap from the middle of its
+    first side, corners rounded by arcs of ``radius`` m where they fit (0: sharp corners,
+    heading steps; see :func:`sim.references.rounded_pieces`)."""
+    vertices = np.asarray(vertices, dtype=float)
     middle = 0.5 * (vertices[0] + vertices[1])
     loop = np.concatenate([[middle], vertices[1:], vertices[:1], [middle]])
     pieces = rounded_pieces(loop, radius)
     parts, start = [], 0.0
     for x0, y0, h0, length, kappa in pieces:
-        u = np.linspace(0.0, length, int(length / ARC_STEP) + 2)
+        step = ARC_STEP if kappa == 0 else 0.25 * ARC_STEP
+        u = np.linspace(0.0, length, int(length / step) + 2)
         half = 0.5 * kappa * u
         chord = u * np.sinc(half / np.pi)
         # the end of one piece and the start of the next share a point: 1 nm apart in s
