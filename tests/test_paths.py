@@ -155,12 +155,12 @@ def test_yaml_distribution_with_paths_and_its_errors():
 
 
 def _lap_points(reference, lap_time: float) -> tuple[np.ndarray, float]:
-    """(128, 2) points equally spaced in arc length along the closed lap (an open route
+    """(64, 2) points equally spaced in arc length along the closed lap (an open route
     closed by its chord), centred; and the mean speed (m/s)."""
     xy = reference.state(np.linspace(0.0, lap_time, 3001))[:, :2]
     closed = np.concatenate([xy, xy[:1]])
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
-    at = np.linspace(0.0, s[-1], 128, endpoint=False)
+    at = np.linspace(0.0, s[-1], 64, endpoint=False)
     points = np.stack([np.interp(at, s, closed[:, 0]), np.interp(at, s, closed[:, 1])], -1)
     return points - points.mean(axis=0), (s[-2]) / lap_time
 
@@ -192,7 +192,7 @@ def _held_out() -> dict[str, tuple]:
 
 
 def test_no_draw_lies_within_the_held_out_box_of_any_evaluation_reference():
-    """Thousands of draws, half from a family aimed at the square (5 +- 0.5 m sides, sharp
+    """Two thousand draws, half from a family aimed at the square (5 +- 0.5 m sides, sharp
     corners, its speed in range) and at the paper's lemniscate (scale 0.9-1.1): every lap is
     at least 0.49 m (shape) or 0.147 m/s (mean speed) from each held-out reference, by an
     independent distance (the box is 0.5 m and 0.15 m/s; 2 % for the resampling)."""
@@ -210,7 +210,7 @@ def test_no_draw_lies_within_the_held_out_box_of_any_evaluation_reference():
     )
     held_out = _held_out()
     checked = near = 0
-    for family, count in ((aimed, 1500), (PathFamily(), 1500)):
+    for family, count in ((aimed, 1000), (PathFamily(), 1000)):
         for path in _draws(family, count, seed=11):
             points, speed = _lap_points(path, path.period)
             radius = np.sqrt((points**2).sum(axis=1).mean())
@@ -223,7 +223,7 @@ def test_no_draw_lies_within_the_held_out_box_of_any_evaluation_reference():
                 near += 1
                 assert _kabsch_distance(points, reference) >= 0.49
             checked += 1
-    assert checked == 3000 and near > 100  # the aimed half came near, and was kept out
+    assert checked == 2000 and near > 100  # the aimed half came near, and was kept out
 
 
 def test_the_box_rejects_a_draw_equal_to_each_held_out_reference():

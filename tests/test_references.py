@@ -7,13 +7,24 @@ import math
 import numpy as np
 import pytest
 
-from sim.references import Lemniscate, Square, WaypointPath, initial_state
+from sim.references import Lemniscate, SampledPath, Square, WaypointPath, initial_state
 
 WAYPOINTS = np.array([[0.0, 0.0], [6.0, 0.0], [6.0, 5.0], [1.0, 7.0]])
 
 
+def tabulated_lemniscate(dt: float = 0.1, duration: float = 60.0) -> SampledPath:
+    """The default lemniscate's states every ``dt`` s, as a SampledPath."""
+    times = np.linspace(0.0, duration, round(duration / dt) + 1)
+    return SampledPath(dt, Lemniscate().state(times), name="tabulated lemniscate")
+
+
 def all_references():
-    return [Lemniscate(), Square(), WaypointPath(WAYPOINTS, 0.5, corner_radius=1.0)]
+    return [
+        Lemniscate(),
+        Square(),
+        WaypointPath(WAYPOINTS, 0.5, corner_radius=1.0),
+        tabulated_lemniscate(),
+    ]
 
 
 def unwrap_gap(a, b):
@@ -246,3 +257,66 @@ def test_initial_state_on_the_lemniscate():
     np.testing.assert_allclose(
         initial_state(Lemniscate()), [3.7, 0.0, np.pi / 2 + 0.2, 0, 0], atol=1e-12
     )
+
+
+# --- sampled path ------------------------------------------------------------------------
+
+
+def test_sampled_path_interpolates_the_lemniscate_within_the_second_derivative_bound():
+    """Linear interpolation on a grid dt errs by at most max|q''| dt^2 / 8 per component:
+    at the defaults |x''|, |y''| <= a f^2 sqrt(5) = 0.050 m/s^2, so 6.3e-5 m at dt = 0.1 s;
+    psi, v, omega by the same bound from their own second differences."""
+    dt, path = 0.1, tabulated_lemniscate()
+    t = np.random.default_rng(0).uniform(0.0, 60.0, 2000)
+    error = np.abs(path.state(t) - Lemniscate().state(t))
+    fine = Lemniscate().state(np.linspace(0.0, 60.0, 60001))
+    second = np.abs(np.diff(fine, 2, axis=0)).max(axis=0) / 1e-3**2  # per s^2
+    assert second[0] <= 4.0 * 0.075**2 * math.sqrt(5.0)
+    assert np.all(error.max(axis=0) <= second * dt**2 / 8 * 1.01 + 1e-12)
+    assert error[:, :2].max() <= 6.3e-5
+
+
+def test_sampled_path_retimed_runs_a_circle_at_its_speed():
+    """A 2-m circle at 0.5 m/s against x = R cos(vt/R), y = R sin(vt/R), psi = vt/R + pi/2,
+    omega = v/R: at the grid times to 1e-6 (geometry sampled every 1 mm), between them within
+    the chord's sagitta v^2 dt^2 / (8 R) (7.7e-5 m at dt = 0.07 s)."""
+    radius, speed = 2.0, 0.5
+    s = np.linspace(0.0, 2 * math.pi * radius, 12567)
+    angle = s / radius
+    geometry = (s, radius * np.cos(angle), radius * np.sin(angle), angle + math.pi / 2, s * 0 + 0.5)
+    lap = s[-1] / speed
+    path = SampledPath.retimed(geometry, ([0.0, lap], [0.0, s[-1]], [speed, speed]), dt=0.07)
+    assert path.duration == pytest.approx(lap, rel=1e-12) and path.dt <= 0.07
+
+    def circle(t):
+        return np.stack(
+            [
+                radius * np.cos(speed * t / radius),
+                radius * np.sin(speed * t / radius),
+                speed * t / radius + math.pi / 2,
+                np.full_like(t, speed),
+                np.full_like(t, speed / radius),
+            ],
+            axis=-1,
+        )
+
+    grid = np.arange(len(path.table)) * path.dt
+    np.testing.assert_allclose(path.state(grid), circle(grid), rtol=0, atol=1e-6)
+    t = np.linspace(0.0, lap, 333)
+    sagitta = speed**2 * path.dt**2 / (8 * radius)
+    np.testing.assert_allclose(path.state(t)[:, :2], circle(t)[:, :2], rtol=0, atol=1.01 * sagitta)
+    np.testing.assert_allclose(path.state(t)[:, 2:], circle(t)[:, 2:], rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("dt", "table", "message"),
+    [
+        (0.0, np.zeros((3, 5)), "dt > 0"),
+        (0.1, np.zeros((1, 5)), "shape"),
+        (0.1, np.zeros((3, 4)), "shape"),
+        (0.1, np.full((3, 5), np.nan), "NaN"),
+    ],
+)
+def test_sampled_path_rejects_bad_tables(dt, table, message):
+    with pytest.raises(ValueError, match=message):
+        SampledPath(dt, table)
