@@ -360,27 +360,39 @@ class SampledPath(_Reference):
         self.duration = (len(table) - 1) * self.dt
 
     @classmethod
-    def retimed(cls, geometry, timing, dt: float, **kwargs) -> SampledPath:
+    def retimed(
+        cls, geometry, timing, dt: float, laps: int = 1, start: float = 0.0, **kwargs
+    ) -> SampledPath:
         r"""Tabulate a geometric path run by a speed profile (time re-parametrisation).
 
-        ``geometry = (s, x, y, psi, kappa)``: the path at increasing arc lengths ``s`` (m),
-        heading ``psi`` (rad, continuous) and curvature ``kappa`` (1/m), read by linear
-        interpolation in ``s``. ``timing = (t, s, v)``: arc length ``s`` (m, non-decreasing)
-        and speed ``v`` (m/s) at increasing times ``t`` (s, from 0; a stop is a repeated
-        ``s``). On the grid :math:`t_k = k\,dt` up to ``t[-1]``: :math:`s(t_k)` and
-        :math:`v_r(t_k)` by interpolation in ``t``, the pose at :math:`s(t_k)` and
-        :math:`\omega_r = \kappa(s)\,v_r`. The grid step is ``dt`` shortened so that the grid
-        ends at ``t[-1]`` exactly. ``kwargs``: ``name`` and ``period``.
+        ``geometry = (s, x, y, psi, kappa)``: the path at increasing arc lengths ``s`` (m,
+        from 0), heading ``psi`` (rad, continuous) and curvature ``kappa`` (1/m), read by
+        linear interpolation in ``s``. ``timing = (t, s, v)``: arc length ``s`` (m,
+        non-decreasing) and speed ``v`` (m/s) at increasing times ``t`` (s, from 0; a stop
+        is a repeated ``s``). A closed path (last point = first) may run ``laps`` times, the
+        table starting ``start`` s into the first lap: at run time :math:`\tau`, lap
+        :math:`n = \lfloor (\tau + \mathrm{start}) / T \rfloor` (:math:`T` = ``t[-1]``) is at
+        arc length :math:`s(\tau + \mathrm{start} - nT) + nL` (:math:`L` = ``s[-1]``), its
+        heading :math:`n` lap turns :math:`\psi(L) - \psi(0)` on. On the grid
+        :math:`\tau_k = k\,dt` up to :math:`\mathrm{laps}\,T`: :math:`s` and :math:`v_r` by
+        interpolation in ``t``, the pose at :math:`s`, :math:`\omega_r = \kappa(s)\,v_r`. The
+        grid step is ``dt`` shortened so that the grid ends at ``laps T`` exactly.
+        ``kwargs``: ``name`` and ``period``.
         """
         s_geo, x, y, psi, kappa = (np.asarray(q, dtype=float) for q in geometry)
         t, s, v = (np.asarray(q, dtype=float) for q in timing)
-        steps = max(int(math.ceil(t[-1] / dt - 1e-9)), 1)
-        grid = np.linspace(0.0, t[-1], steps + 1)
-        along = np.interp(grid, t, s)
-        speed = np.interp(grid, t, v)
-        pose = [np.interp(along, s_geo, q) for q in (x, y, psi)]
-        omega = np.interp(along, s_geo, kappa) * speed
-        return cls(t[-1] / steps, np.stack([*pose, speed, omega], axis=-1), **kwargs)
+        lap_time, length, turn = t[-1], s_geo[-1], psi[-1] - psi[0]
+        steps = max(int(math.ceil(laps * lap_time / dt - 1e-9)), 1)
+        clock = np.linspace(0.0, laps * lap_time, steps + 1) + start
+        timing_lap = np.minimum(np.floor(clock / lap_time), laps + (start > 0) - 1)
+        along = np.interp(clock - timing_lap * lap_time, t, s) + timing_lap * length
+        speed = np.interp(clock - timing_lap * lap_time, t, v)
+        lap = np.minimum(np.floor(along / length), laps + (start > 0) - 1)
+        at = along - lap * length
+        pose = [np.interp(at, s_geo, q) for q in (x, y)]
+        pose.append(np.interp(at, s_geo, psi) + lap * turn)
+        omega = np.interp(at, s_geo, kappa) * speed
+        return cls(laps * lap_time / steps, np.stack([*pose, speed, omega], axis=-1), **kwargs)
 
     def state_scalar(self, t: float) -> tuple[float, float, float, float, float]:
         """``(x_r, y_r, psi_r, v_r, omega_r)`` at one time ``t`` (s); see the class formula."""

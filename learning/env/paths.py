@@ -214,35 +214,15 @@ def draw_path(
     start = rng.uniform(0.0, timing.t[-1]) if random_phase else 0.0
     laps = int(math.ceil((start + horizon) / timing.t[-1]))
     name = ("lemniscate", "polygon", "spline")[kind]
-    geometry, times = _laps(lap, timing, laps, start)
     return SampledPath.retimed(
-        geometry, times, family.dt, name=f"drawn {name}", period=float(timing.t[-1])
+        lap[:5],
+        timing,
+        family.dt,
+        laps=laps,
+        start=start,
+        name=f"drawn {name}",
+        period=float(timing.t[-1]),
     )
-
-
-def _laps(lap: Lap, timing: Timing, laps: int, start: float) -> tuple:
-    """Geometry and timing of ``laps`` laps (one more if ``start`` > 0, the heading rising by
-    the lap's turn each lap), the timing shifted to begin at time ``start``."""
-    count = laps + (start > 0)
-    length, turn, lap_time = lap.s[-1], lap.psi[-1] - lap.psi[0], timing.t[-1]
-    k = np.arange(count)[:, None]
-
-    def repeated(q, step):
-        """``q`` of one lap, ``count`` times end to end, each lap ``step`` above the last."""
-        return np.append((q[:-1] + k * step).ravel(), q[-1] + (count - 1) * step)
-
-    geometry = (
-        repeated(lap.s, length),
-        repeated(lap.x, 0.0),
-        repeated(lap.y, 0.0),
-        repeated(lap.psi, turn),
-        repeated(lap.kappa, 0.0),
-    )
-    t, s, v = repeated(timing.t, lap_time), repeated(timing.s, length), repeated(timing.v, 0.0)
-    end = start + laps * lap_time
-    inside = (t > start) & (t < end)
-    window = np.concatenate([[start], t[inside], [end]])
-    return geometry, (window - start, np.interp(window, t, s), np.interp(window, t, v))
 
 
 def _rotation(rng: np.random.Generator, mirror: bool) -> np.ndarray:
