@@ -101,7 +101,8 @@ def test_heading_is_the_direction_of_motion(kind):
         moving = np.minimum(v[1:], v[:-1]) > 1e-3
         corner = _steps(path)
         keep = moving & ~corner & ~np.roll(corner, 1) & ~np.roll(corner, -1)
-        kappa = np.maximum(np.abs(omega[1:]), np.abs(omega[:-1])) / np.maximum(v[1:], v[:-1])
+        turn_rate = np.maximum(np.abs(omega[1:]), np.abs(omega[:-1]))
+        kappa = turn_rate / np.maximum(np.maximum(v[1:], v[:-1]), 1e-9)
         middle = 0.5 * (psi[1:] + psi[:-1])
         error = np.angle(np.exp(1j * (np.arctan2(dy, dx) - middle)))
         assert np.all(np.abs(error[keep]) <= 1e-6 + 0.5 * kappa[keep] * ARC_STEP / 4)
