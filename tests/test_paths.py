@@ -192,6 +192,7 @@ def _held_out() -> dict[str, tuple]:
     }
 
 
+@pytest.mark.slow  # 2000 draws with Procrustes distances: about a minute
 def test_no_draw_lies_within_the_held_out_box_of_any_evaluation_reference():
     """Two thousand draws, half from a family aimed at the square (5 +- 0.5 m sides, sharp
     corners, its speed in range) and at the paper's lemniscate (scale 0.9-1.1): every lap is
