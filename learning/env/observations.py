@@ -28,7 +28,7 @@ Layouts (:data:`LAYOUTS`):
     depends on where the path lies or how it is rotated, so a policy trained on lemniscates
     meets the square's corners as known quantities (a large ``d_psi,k`` in the preview).
 
-Optional tails, appended in this order to either layout (both off by default, so the
+Optional tails, appended in this order to either layout (all off by default, so the
 shipped agents keep their sizes):
 
 ``ekf_correction`` (5, slip-revealing, for every agent alike)
@@ -45,11 +45,33 @@ shipped agents keep their sizes):
     first step). It is computed from what any controller receives (estimates and its own
     inputs), so a deployed agent builds it exactly as in training.
 
+``error_integral`` (3, a steady offset the current error alone hides)
+    The leaky integral of the tracking errors ``e_k = (e_s, e_n, e_psi)`` (the robot-frame
+    errors above, for either layout): ``I_k = lambda I_{k-1} + dt e_k`` with ``lambda =
+    exp(-dt / T)``, T = ``integral_time`` (s) and dt the period since the previous step, so
+    ``I_k`` is about T times the mean error of the last T seconds; ``I_0 = 0`` at an
+    episode's first step. Entries ``[I_s/J_s, I_n/J_n, I_psi/J_psi]``, J =
+    ``integral_scale`` (m s, m s, rad s).
+
+``error_rate`` (3, which way the error is heading, e.g. into a corner)
+    ``r_k = (e_k - e_{k-1}) / dt`` of the same errors (the heading difference wrapped),
+    zero at an episode's first step. Entries ``[r_s/V, r_n/V, r_psi/W]`` (m/s, m/s, rad/s).
+
+    Both are stateful (:class:`ErrorMemory`, kept by :class:`ObservationBuilder` and per
+    robot by the vector env) and computed from the EKF estimate and the reference only, so
+    a deployed agent builds them exactly as in training.
+
 ``privileged_critic`` (:data:`PRIVILEGED_SIZE`, for an asymmetric critic only)
     Entries that the environment fills with what only a simulator knows (a :class:`Truth`,
     :func:`privileged_terms`: true errors, the slip of the ground, the true model and the
     sensor noise) and that every agent's actor is masked from; without a truth (a deployed
     agent, :func:`build_observation`) they are zero.
+
+Sizes: the actor reads ``actor_size = L + 5 [ekf_correction] + 3 [error_integral] + 3
+[error_rate]`` entries, L = 11 ("paper") or ``9 + 3 K`` ("robot_preview", K =
+``len(preview_times)``); the whole vector is ``size = actor_size + 15 [privileged_critic]``.
+A dense preview of 10 points over 2 s (:func:`preview_grid`) with every tail: 39 + 11 = 50
+actor entries, 65 in all.
 """
 
 from __future__ import annotations
@@ -81,6 +103,13 @@ PRIVILEGED_SIZE = 15
 DRIFT_SCALE, ROLLING_SCALE, UNEVENNESS_SCALE = 0.1, 0.5, 0.5
 """Scales of the privileged slip entries: m/s, m/s^2, m/s^2 (beyond the randomized ranges)."""
 
+ERROR_TAIL_SIZE = 3
+INTEGRAL_TIME = 5.0
+INTEGRAL_SCALE = (1.0, 1.0, 0.5)
+"""Default T (s) and J (m s, m s, rad s) of the error integral: a steady error of 0.2 m
+(0.1 rad) fills its entry after a few T, and the 0.01-0.05 m offsets of a good controller
+read 0.05-0.25."""
+
 LAYOUTS: dict[str, str] = {
     "paper": "Alcayaga et al. 2025, Sec. 6.1: world pose, speeds and world-frame errors (11)",
     "robot_preview": "robot-frame errors, feed-forward, reference preview, previous action",
@@ -107,6 +136,14 @@ class ObservationConfig:
         Append the 5 EKF-correction terms (module docstring).
     correction_scale : tuple of 5 floats
         C: scales of the correction per control period (m, m, rad, m/s, rad/s).
+    error_integral : bool
+        Append the leaky integral of (e_s, e_n, e_psi) (3 entries, module docstring).
+    integral_time : float
+        T, s: the integral's time constant (``lambda = exp(-dt / T)``).
+    integral_scale : tuple of 3 floats
+        J: scales of the integral (m s, m s, rad s).
+    error_rate : bool
+        Append the change of (e_s, e_n, e_psi) per second over one period (3 entries).
     privileged_critic : bool
         Append the :data:`PRIVILEGED_SIZE` critic-only slots (module docstring).
     """
@@ -118,6 +155,10 @@ class ObservationConfig:
     preview_scale: float = 2.0
     ekf_correction: bool = False
     correction_scale: tuple[float, float, float, float, float] = CORRECTION_SCALE
+    error_integral: bool = False
+    integral_time: float = INTEGRAL_TIME
+    integral_scale: tuple[float, float, float] = INTEGRAL_SCALE
+    error_rate: bool = False
     privileged_critic: bool = False
 
     def __post_init__(self) -> None:
@@ -125,19 +166,30 @@ class ObservationConfig:
             raise ValueError(
                 f"unknown observation layout {self.layout!r}; layouts: {', '.join(LAYOUTS)}"
             )
-        for name in ("position_scale", "error_scale", "preview_scale"):
+        for name in ("position_scale", "error_scale", "preview_scale", "integral_time"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"observation {name} must be > 0, got {getattr(self, name)}")
         if any(not tau > 0 for tau in self.preview_times):
             raise ValueError(f"preview_times must be > 0 s, got {self.preview_times}")
-        if any(not scale > 0 for scale in self.correction_scale):
-            raise ValueError(f"correction_scale must be > 0, got {self.correction_scale}")
+        for name in ("correction_scale", "integral_scale"):
+            if any(not scale > 0 for scale in getattr(self, name)):
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+    @property
+    def error_memory(self) -> bool:
+        """Whether the observation has a tail built from the previous step's errors."""
+        return self.error_integral or self.error_rate
 
     @property
     def actor_size(self) -> int:
-        """Entries an actor reads: the layout and the EKF correction."""
+        """Entries an actor reads: the layout and the EKF-correction and error tails."""
         layout = 11 if self.layout == "paper" else 9 + 3 * len(self.preview_times)
-        return layout + (CORRECTION_SIZE if self.ekf_correction else 0)
+        tails = (
+            (CORRECTION_SIZE, self.ekf_correction),
+            (ERROR_TAIL_SIZE, self.error_integral),
+            (ERROR_TAIL_SIZE, self.error_rate),
+        )
+        return layout + sum(size for size, on in tails if on)
 
     @property
     def privileged_size(self) -> int:
@@ -148,6 +200,18 @@ class ObservationConfig:
     def size(self) -> int:
         """Length of the observation vector."""
         return self.actor_size + self.privileged_size
+
+
+def preview_grid(points: int, horizon: float) -> tuple[float, ...]:
+    """``points`` evenly spaced preview times ending at ``horizon`` (s), for
+    ``ObservationConfig.preview_times``: ``tau_k = k horizon / points``, k = 1..points, e.g.
+    ``preview_grid(10, 2.0) = (0.2, 0.4, ..., 2.0)`` (rounded to 1e-9 s, so the entry names
+    read ``d_s@0.6s``)."""
+    if isinstance(points, bool) or not isinstance(points, int) or points < 1:
+        raise ValueError(f"preview points must be a positive integer, got {points!r}")
+    if not horizon > 0:
+        raise ValueError(f"preview horizon must be > 0 s, got {horizon}")
+    return tuple(round(k * horizon / points, 9) for k in range(1, points + 1))
 
 
 def reference_sampler(reference):
@@ -190,11 +254,15 @@ class Frame:
         The EKF correction (:func:`correction_terms`), when the layout has it.
     truth : Truth, optional
         The privileged critic's inputs; None (a deployed agent) leaves those entries zero.
+
+    ``integral`` and ``rate`` (3 components each) are set by :meth:`ErrorMemory.observe`
+    when the layout has those tails.
     """
 
     def __init__(self, estimate, ref, preview, prev_action, correction=None, truth=None):
         self.estimate, self.ref, self.preview = estimate, ref, preview
         self.prev_action, self.correction, self.truth = prev_action, correction, truth
+        self.integral = self.rate = None
         self.ops = ops_of(estimate[2])
         self._heading = None
 
@@ -213,6 +281,18 @@ class Frame:
     def ekf_correction(self) -> tuple:
         """The EKF correction (c_s, c_n, c_psi, c_v, c_omega)."""
         return self.correction
+
+    def error_integral(self) -> tuple:
+        """The leaky error integral (I_s, I_n, I_psi), m s, m s, rad s."""
+        return self.integral
+
+    def error_rate(self) -> tuple:
+        """The error rate (r_s, r_n, r_psi), m/s, m/s, rad/s."""
+        return self.rate
+
+    def tracking_error(self) -> tuple:
+        """(e_s, e_n, e_psi): :meth:`robot_error` and the wrapped heading error."""
+        return (*self.robot_error(), wrap_angle(self.ref[2] - self.estimate[2]))
 
     def heading(self) -> tuple:
         """(cos psi, sin psi) of the estimate (computed once)."""
@@ -326,12 +406,17 @@ class Layout:
         return [{"name": e.name, "scale": float(e.scale), "unit": e.unit} for e in self.entries]
 
 
+AXES = ("s", "n", "psi")
+"""The tracking errors of the error tails, in order: along, left of the heading, heading."""
+
+
 @functools.lru_cache(maxsize=64)
 def layout(config: ObservationConfig, limits: InputLimits) -> Layout:
     """The observation table of ``config`` under the input limits ``limits`` (V, W).
 
     The order is the module docstring's; a preview entry's name carries its time, e.g.
-    ``d_s@0.5s``; the privileged critic's entries are named ``privileged_<quantity>``.
+    ``d_s@0.5s``; the error tails' ``int_e_s`` ... and ``rate_e_s`` ...; the privileged
+    critic's entries are named ``privileged_<quantity>``.
     """
     e, vm, wm = config.error_scale, limits.v_max, limits.omega_max
     if config.layout == "paper":
@@ -377,6 +462,18 @@ def layout(config: ObservationConfig, limits: InputLimits) -> Layout:
             Entry(name, scale, unit, Frame.ekf_correction, j)
             for j, (name, scale, unit) in enumerate(zip(names, config.correction_scale, units))
         ]
+    if config.error_integral:
+        units = ("m s", "m s", "rad s")
+        entries += [
+            Entry(f"int_e_{axis}", scale, unit, Frame.error_integral, j)
+            for j, (axis, scale, unit) in enumerate(zip(AXES, config.integral_scale, units))
+        ]
+    if config.error_rate:
+        rows = zip(AXES, (vm, vm, wm), ("m/s", "m/s", "rad/s"))
+        entries += [
+            Entry(f"rate_e_{axis}", scale, unit, Frame.error_rate, j)
+            for j, (axis, scale, unit) in enumerate(rows)
+        ]
     if config.privileged_critic:
         entries += [
             Entry(f"privileged_{name}", scale, unit, Frame.privileged, j)
@@ -411,8 +508,8 @@ def observation_entries(config: ObservationConfig, limits: InputLimits) -> list[
 
     Entry i of the observation is ``clip(q_i / scale_i, -1, 1)`` for the quantity named
     ``name`` (in ``unit``); ``config.size`` of them, the EKF-correction terms (``c_s`` ...
-    ``c_omega``) and the critic-only entries (``privileged_*``, zero in a deployed agent's
-    input) included where the config has them.
+    ``c_omega``), the error tails (``int_e_*``, ``rate_e_*``) and the critic-only entries
+    (``privileged_*``, zero in a deployed agent's input) included where the config has them.
     """
     return layout(config, limits).sidecar()
 
@@ -451,10 +548,10 @@ def build_observation(
     -------
     ndarray (config.size,), float32, in [-1, 1].
     """
-    if config.ekf_correction and correction is None:
+    if (config.ekf_correction and correction is None) or config.error_memory:
         raise ValueError(
-            "this observation has ekf_correction terms, which need the previous estimate: "
-            "build it with learning.env.observations.ObservationBuilder"
+            "this observation has ekf_correction, error_integral or error_rate terms, which "
+            "need the previous step: build it with learning.env.observations.ObservationBuilder"
         )
     return layout(config, limits).values(
         _one_robot(config, t, estimate, sample, prev_action, correction, truth)
@@ -505,8 +602,58 @@ def ekf_correction(previous, estimate, u, dt: float, params: ModelParams, subste
     return tuple(correction_terms(p, tuple(map(float, estimate[:5]))))
 
 
+class ErrorMemory:
+    """The memory of the ``error_integral`` and ``error_rate`` tails of N robots.
+
+    Per robot: ``I_k = lambda I_{k-1} + dt e_k`` with ``lambda = exp(-dt / T)`` and ``r_k =
+    (e_k - e_{k-1}) / dt`` (the heading difference wrapped) for the tracking errors ``e_k``
+    (:meth:`Frame.tracking_error`) and dt = t_k - t_{k-1} (s); both are zero at the first
+    step after :meth:`reset`. For a constant error e, ``I_k = e dt (1 - lambda^k) / (1 -
+    lambda)``.
+
+    Parameters
+    ----------
+    time_constant : float
+        T, s.
+    n : int
+        Robots (1 for :class:`ObservationBuilder`).
+    """
+
+    def __init__(self, time_constant: float, n: int = 1):
+        self.time_constant = time_constant
+        self._integral = np.zeros((n, ERROR_TAIL_SIZE))
+        self._error = np.zeros((n, ERROR_TAIL_SIZE))
+        self._time = np.zeros(n)
+        self._started = np.zeros(n, dtype=bool)
+
+    def reset(self, rows=slice(None)) -> None:
+        """Start new episodes for the robots ``rows`` (indices or a mask; default all)."""
+        self._started[rows] = False
+
+    def observe(self, frame: Frame, t, rows=slice(None)) -> None:
+        """Set ``frame.integral`` and ``frame.rate`` of the robots ``rows`` (the frame's, in
+        order) at their times ``t`` (s, one per robot), and remember their errors."""
+        error = np.array(frame.tracking_error(), dtype=float).reshape(ERROR_TAIL_SIZE, -1).T
+        t = np.asarray(t, dtype=float).reshape(-1)
+        started = self._started[rows]
+        # a robot's first step has no period before it: dt = 1 only keeps the arithmetic finite
+        dt = np.where(started, t - self._time[rows], 1.0)[:, None]
+        decay = np.exp(-dt / self.time_constant)
+        integral = np.where(started[:, None], decay * self._integral[rows] + dt * error, 0.0)
+        change = error - self._error[rows]
+        change[:, 2] = wrap_angle(change[:, 2])
+        rate = np.where(started[:, None], change / dt, 0.0)
+        self._integral[rows], self._error[rows], self._time[rows] = integral, error, t
+        self._started[rows] = True
+        if frame.ops is FLOATS:
+            frame.integral, frame.rate = integral[0].tolist(), rate[0].tolist()
+        else:
+            frame.integral, frame.rate = integral.T, rate.T
+
+
 class ObservationBuilder:
-    """:func:`build_observation` with the memory the ``ekf_correction`` terms need.
+    """:func:`build_observation` with the memory the ``ekf_correction``, ``error_integral``
+    and ``error_rate`` terms need.
 
     One per episode stream: ``reset()`` at the episode start, then one call per control
     step with the newest estimate and the action applied since the previous call.
@@ -536,10 +683,13 @@ class ObservationBuilder:
         self._layout = layout(config, self.limits)
         self._u_scale = (self.limits.v_max, self.limits.omega_max)
         self._previous: tuple[float, tuple] | None = None
+        self._errors = ErrorMemory(config.integral_time) if config.error_memory else None
 
     def reset(self) -> None:
-        """Forget the previous estimate (a new episode starts)."""
+        """Forget the previous estimate and errors (a new episode starts)."""
         self._previous = None
+        if self._errors is not None:
+            self._errors.reset()
 
     def __call__(self, t: float, estimate, sample, prev_action, truth=None) -> np.ndarray:
         """The observation at ``t`` (s); ``prev_action`` is the action applied since the
@@ -559,4 +709,6 @@ class ObservationBuilder:
                 )
             self._previous = (t, tuple(float(e) for e in estimate[:5]))
         frame = _one_robot(self.config, t, estimate, sample, prev_action, correction, truth)
+        if self._errors is not None:
+            self._errors.observe(frame, t)
         return self._layout.values(frame)

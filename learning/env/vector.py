@@ -15,7 +15,8 @@ for ``reset(seed=s)``) and its own heading curriculum; the N robots are one
 step). A step runs the episode definition of :mod:`learning.env.episode` and the observation
 table of :mod:`learning.env.observations` on arrays of all N robots: the references
 (:class:`learning.env.episode.ReferenceTable`, preview included), the EKF correction (the
-nominal one-period prediction of every robot in one batched RK4), the privileged truth, the
+nominal one-period prediction of every robot in one batched RK4), the error tails (one
+:class:`learning.env.observations.ErrorMemory` of all N robots), the privileged truth, the
 reward, termination and truncation, with no loop over robots. Only the resets of the robots
 whose episodes ended loop over those robots: each draws its next episode from its own
 generator by :func:`learning.env.episode.draw_episode`, so that env k's draws are the single
@@ -47,7 +48,7 @@ from learning.env.episode import (
     outcome,
     patch_fields,
 )
-from learning.env.observations import Frame, Truth, correction_terms, layout
+from learning.env.observations import ErrorMemory, Frame, Truth, correction_terms, layout
 from learning.env.randomization import EpisodeConditions
 from learning.env.reward import TERMS, potential, reward_terms
 from plant.batch import BatchPlant
@@ -112,6 +113,9 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         self._prev_action = np.zeros((n, 2))
         self._previous_estimate = np.zeros((n, 5))
         self._has_previous = np.zeros(n, dtype=bool)
+        self._errors = None  # the memory of the error tails, if the layout has them
+        if observation.error_memory:
+            self._errors = ErrorMemory(observation.integral_time, n)
         self._beta_ratio = np.zeros((n, 4))
         self._noise_octaves = np.zeros(n)
         self._patch_table = (None, None)  # (BatchPlant.patches, their fields)
@@ -214,6 +218,8 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         self.episode_index[mask] += 1
         self._prev_action[mask] = 0.0
         self._has_previous[mask] = False
+        if self._errors is not None:
+            self._errors.reset(mask)
         self._start_time[mask] = time.perf_counter()
         out = self._plants.reset(seeds, states, mask=mask, configs=configs)
         ref, preview = self._reference(rows, self._t0[rows])
@@ -248,6 +254,8 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
             )
         prev_action = self._prev_action[rows].T
         frame = Frame(estimate, ref, preview, prev_action, correction, truth)
+        if self._errors is not None:
+            self._errors.observe(frame, self._t0[rows] + out.t[rows], rows)
         return self._layout.values(frame)
 
     def _correction(self, rows: np.ndarray, estimate: np.ndarray) -> list:
