@@ -338,3 +338,73 @@ def test_the_cli_runs_learned_controllers_on_one_torch_thread(tmp_path):
 def test_onnxruntime_runs_on_one_thread():
     options = OnnxPolicy(AGENT_DIR / "sac" / ONNX_NAME)._session.get_session_options()
     assert options.intra_op_num_threads == 1 and options.inter_op_num_threads == 1
+
+
+# --- an agent with the error tails and a dense preview ---------------------------------------
+
+TAILED = {
+    "preview_times": [0.2, 0.4, 0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0],
+    "ekf_correction": True,
+    "error_integral": True,
+    "error_rate": True,
+    "privileged_critic": True,
+}
+
+
+class BothRuntimes:
+    """Drives the closed loop with the torch controller and asks the onnx one too, with the
+    same inputs; keeps both normalised actions of every step."""
+
+    def __init__(self, torch_controller, onnx_controller):
+        self.torch, self.onnx, self.name = torch_controller, onnx_controller, "both"
+        self.actions = []
+
+    def reset(self, seed=None):
+        self.torch.reset(seed), self.onnx.reset(seed)
+
+    def act(self, obs):
+        u_torch, u_onnx = self.torch.act(obs), self.onnx.act(obs)
+        self.actions.append((self.torch._prev_action.copy(), self.onnx._prev_action.copy()))
+        return u_torch
+
+
+@deploy
+def test_an_agent_with_the_error_tails_exports_and_acts_alike_on_both_runtimes(tmp_path):
+    """td3_lstm (a history graph: the window holds the whole observation) trained by the
+    tiny config with the dense preview, every tail and the privileged critic; exported, the
+    sidecar names the tails and the onnx controller rebuilds the training observation from
+    it, and acts as torch within 1e-5 through 15 s of the lemniscate."""
+    import yaml
+
+    from learning.deploy.export import export_checkpoint
+    from learning.training.train import main as train
+    from plant.interface import PlantConfig
+    from sim.references import Lemniscate
+    from sim.runner import run_episode
+    from tests.conftest import write_tiny_config
+
+    path = write_tiny_config(tmp_path, "td3_lstm")
+    data = yaml.safe_load(path.read_text())
+    data["env"]["observation"] = TAILED
+    path.write_text(yaml.safe_dump(data))
+    out = tmp_path / "run"
+    argv = ["--agent", "td3_lstm", "--config", str(path), "--out", str(out)]
+    assert train([*argv, "--workdir", str(tmp_path / "work")]) == 0
+    export_checkpoint(out, trust=True)
+
+    trained_on = load_run_config(out / "config.yaml").env.observation
+    assert trained_on.actor_size == 50 and trained_on.size == 65
+    meta = json.loads((out / "policy.json").read_text())
+    names = [e["name"] for e in meta["observation"]["entries"]]
+    assert names == [e["name"] for e in observation_entries(trained_on, InputLimits())]
+    assert {"int_e_s", "int_e_psi", "rate_e_n", "d_psi@2s"} <= set(names)
+    torch_controller = LearnedController.from_checkpoint(out, trust=True)
+    onnx_controller = LearnedController.from_checkpoint(out, runtime="onnx", trust=True)
+    assert onnx_controller.observation == trained_on == torch_controller.observation
+
+    both = BothRuntimes(torch_controller, onnx_controller)
+    run_episode(both, Lemniscate(), PlantConfig(), seed=0, duration=15.0)
+    torch_actions, onnx_actions = (np.array(column) for column in zip(*both.actions))
+    assert len(torch_actions) == 150 and np.abs(torch_actions).max() > 0.05
+    worst = np.abs(onnx_actions - torch_actions).max()
+    assert worst <= ACTION_ATOL, f"largest action difference {worst:.2e}"
