@@ -364,7 +364,8 @@ class BothRuntimes:
 
     def act(self, obs):
         u_torch, u_onnx = self.torch.act(obs), self.onnx.act(obs)
-        self.actions.append((self.torch._prev_action.copy(), self.onnx._prev_action.copy()))
+        scale = np.array([InputLimits().v_max, InputLimits().omega_max])
+        self.actions.append((u_torch / scale, u_onnx / scale))
         return u_torch
 
 

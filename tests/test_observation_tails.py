@@ -4,6 +4,7 @@ resets, clipping, sizes, names, and the vector env building what the single env 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -98,7 +99,7 @@ def test_sidecar_names_units_and_scales_of_the_tails_in_order():
 def test_the_tails_round_trip_through_a_config_mapping():
     """As the sidecar stores them (asdict, JSON lists) and the deployed builder reads them."""
     config = dataclasses.replace(TAILS, integral_time=3.0, integral_scale=(0.5, 0.4, 0.3))
-    data = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
+    data = json.loads(json.dumps(dataclasses.asdict(config)))  # tuples become lists
     assert from_dict(ObservationConfig, data) == config
     with pytest.raises(ConfigError, match="integral_time must be > 0"):
         from_dict(ObservationConfig, {**data, "integral_time": 0.0})

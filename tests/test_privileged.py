@@ -16,12 +16,20 @@ from controllers.base import ControllerInput
 from learning.algos.recurrent.history import to_torch
 from learning.algos.table import AGENTS, get_spec
 from learning.deploy.controller import LearnedController
-from learning.env.observations import PRIVILEGED_SIZE, ObservationConfig
+from learning.env.observations import PRIVILEGED_SIZE, ObservationConfig, preview_grid
 from learning.env.single import EnvConfig, SSMRTrackingEnv
 from learning.training.train import main
 from sim.references import Lemniscate, initial_state
+from tests.conftest import write_tiny_config
 
-OBSERVATION = ObservationConfig(ekf_correction=True, privileged_critic=True)
+#: every tail before the critic's entries, and a 10-point preview over 2 s
+OBSERVATION = ObservationConfig(
+    preview_times=preview_grid(10, 2.0),
+    ekf_correction=True,
+    error_integral=True,
+    error_rate=True,
+    privileged_critic=True,
+)
 ENV = EnvConfig(randomization="randomized", observation=OBSERVATION)
 ACTOR = OBSERVATION.actor_size
 
@@ -206,6 +214,28 @@ def test_two_thousand_steps_with_a_privileged_critic_on_randomized_ground(tmp_pa
     assert rows[0].split(",")[:4] == ["steps", "episodes", "wall_s", "mean_episode_reward"]
     assert len(rows) == 3
     controller = LearnedController.from_checkpoint(out, expect_agent=agent)
+    reference = Lemniscate()
+    controller.reset(0)
+    u = controller.act(ControllerInput(0.0, initial_state(reference), np.zeros((5, 5)), reference))
+    assert u.shape == (2,) and np.all(np.isfinite(u))
+
+
+@pytest.mark.parametrize(
+    "agent", [a if a == "ppo_lstm" else pytest.param(a, marks=pytest.mark.slow) for a in AGENTS]
+)
+def test_every_agent_trains_with_the_privileged_critic_and_every_tail(tmp_path, agent):
+    """The tiny config (tests/conftest.py) with :data:`OBSERVATION`: training, evaluation,
+    saving and loading run, and the loaded controller reads the 65-entry vector."""
+    path = write_tiny_config(tmp_path, agent)
+    data = yaml.safe_load(path.read_text())
+    data["env"]["observation"] = json.loads(json.dumps(dataclasses.asdict(OBSERVATION)))
+    path.write_text(yaml.safe_dump(data))
+    out = tmp_path / "out"
+    argv = ["--agent", agent, "--config", str(path), "--out", str(out)]
+    assert main([*argv, "--workdir", str(tmp_path / "work")]) == 0
+    controller = LearnedController.from_checkpoint(out, expect_agent=agent, trust=True)
+    assert controller.observation == OBSERVATION
+    assert controller.model.observation_space.shape == (OBSERVATION.size,) == (65,)
     reference = Lemniscate()
     controller.reset(0)
     u = controller.act(ControllerInput(0.0, initial_state(reference), np.zeros((5, 5)), reference))
