@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -20,6 +21,7 @@ from learning.env.observations import (
     ekf_correction,
     layout,
     observation_entries,
+    preview_grid,
     reference_sampler,
 )
 from learning.env.single import EnvConfig, SSMRTrackingEnv, TrainingDistribution
@@ -100,9 +102,11 @@ def test_builder_starts_at_zero_and_needs_no_memory_without_the_terms():
 
 
 @pytest.mark.parametrize("layout", ["robot_preview", "paper"])
-def test_adapter_builds_the_env_observation_bit_for_bit(layout):
+@pytest.mark.parametrize("error_tails", [False, True])
+def test_adapter_builds_the_env_observation_bit_for_bit(layout, error_tails):
     """With the EKF correction on, randomized ground and the privileged slots (zero in the
-    adapter, so compared on the actor's part)."""
+    adapter, so compared on the actor's part); with the error tails, also a 10-point
+    preview over 2 s."""
 
     class Recorder:
         def __init__(self):
@@ -113,6 +117,10 @@ def test_adapter_builds_the_env_observation_bit_for_bit(layout):
             return np.array([[0.4, -0.2]], dtype=np.float32), None
 
     observation = ObservationConfig(layout=layout, ekf_correction=True, privileged_critic=True)
+    if error_tails:
+        observation = dataclasses.replace(
+            observation, preview_times=preview_grid(10, 2.0), error_integral=True, error_rate=True
+        )
     env = SSMRTrackingEnv(
         EnvConfig(
             observation=observation,
@@ -134,7 +142,9 @@ def test_adapter_builds_the_env_observation_bit_for_bit(layout):
             env_obs.append(obs)
         seen = np.array(model.seen[-15:])[:, : observation.actor_size]
         np.testing.assert_array_equal(seen, np.array(env_obs[:15])[:, : observation.actor_size])
-        assert np.any(seen[1:, observation.actor_size - CORRECTION_SIZE :] != 0.0)
+        tails = observation.actor_size - (6 if error_tails else 0)
+        assert np.any(seen[1:, tails - CORRECTION_SIZE : tails] != 0.0)
+        assert np.all(seen[1:, tails:] != 0.0)  # the error tails, where on
 
 
 # --- one table, one robot or N ----------------------------------------------------------------
