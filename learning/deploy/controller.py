@@ -1,8 +1,8 @@
 """Learned controllers: a trained agent behind the controller contract.
 
 :class:`LearnedController` turns each :class:`controllers.base.ControllerInput` into the
-observation the agent was trained on (:func:`learning.env.observations.build_observation`, the
-same function the environment calls, with the previous action it applied), asks
+observation the agent was trained on (:class:`learning.env.observations.ObservationBuilder`, the
+builder the environment uses, with the previous action it applied), asks
 ``model.predict(obs, state, episode_start, deterministic=True)`` for a normalised action
 ``a`` in [-1, 1]^2 and returns ``u = (a_0 v_max, a_1 omega_max)``. A recurrent agent's
 memory is carried between ``act`` calls through that protocol, with ``episode_start``
@@ -83,8 +83,9 @@ class LearnedController:
         reproducible for its seed and leaves the global torch stream as it was.
 
     The observation is built by :class:`learning.env.observations.ObservationBuilder`, reset with
-    the controller, so layouts with ``ekf_correction`` terms (which need the previous
-    estimate) are built exactly as the environment builds them.
+    the controller, so layouts with ``ekf_correction``, ``error_integral`` or ``error_rate``
+    terms (which need the previous step's estimate and errors) are built exactly as the
+    environment builds them.
     """
 
     solver_failures = 0

@@ -21,7 +21,9 @@ The history window is :mod:`learning.algos.recurrent.history`'s (left-aligned st
 ``episode_start`` is 1: ``(h, c) <- (1 - episode_start) (h, c)`` before the step.
 
 Beside ``FILE.onnx`` goes ``FILE.json``: the agent, the kind, each input and output with its
-shape and meaning, the observation layout (name, scale and unit of every entry, from
+shape and meaning, the observation layout (every field of its
+:class:`learning.env.observations.ObservationConfig`, the optional tails included, and the
+name, scale and unit of every entry, from
 :func:`learning.env.observations.observation_entries`), the action scaling, the window or LSTM
 size, the control period and the SHA-256 of the ``model.zip`` and ``config.yaml`` it came
 from (:class:`learning.deploy.onnx_runtime.OnnxPolicy` refuses a stale export). The default

@@ -19,6 +19,9 @@ Before anything is parsed, :meth:`OnnxPolicy.from_checkpoint` checks ``policy.on
 ``policy.json`` against the hashes the checkpoint's ``manifest.json`` records for them
 (:func:`learning.deploy.integrity.verify_export`); the sidecar's types are checked
 (:func:`read_sidecar`) and its observation layout compared with ``config.yaml``'s.
+:attr:`OnnxPolicy.observation_config` is the layout the controller then builds, the error
+tails and the dense preview included (a sidecar from before a field existed reads as its
+default).
 
 Neither torch nor stable-baselines3 is imported: a robot needs numpy, gymnasium and
 onnxruntime (the optional extra ``[deploy]``). One intra-op and one inter-op thread: the
