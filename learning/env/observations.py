@@ -49,7 +49,8 @@ shipped agents keep their sizes):
     The leaky integral of the tracking errors ``e_k = (e_s, e_n, e_psi)`` (the robot-frame
     errors above, for either layout): ``I_k = lambda I_{k-1} + dt e_k`` with ``lambda =
     exp(-dt / T)``, T = ``integral_time`` (s) and dt the period since the previous step, so
-    ``I_k`` is about T times the mean error of the last T seconds; ``I_0 = 0`` at an
+    ``I_k`` is about T times an exponentially weighted mean of the errors over the last T
+    seconds (a steady error e settles at ``e dt / (1 - lambda) ~ e T``); ``I_0 = 0`` at an
     episode's first step. Entries ``[I_s/J_s, I_n/J_n, I_psi/J_psi]``, J =
     ``integral_scale`` (m s, m s, rad s).
 
@@ -106,9 +107,9 @@ DRIFT_SCALE, ROLLING_SCALE, UNEVENNESS_SCALE = 0.1, 0.5, 0.5
 ERROR_TAIL_SIZE = 3
 INTEGRAL_TIME = 5.0
 INTEGRAL_SCALE = (1.0, 1.0, 0.5)
-"""Default T (s) and J (m s, m s, rad s) of the error integral: a steady error of 0.2 m
-(0.1 rad) fills its entry after a few T, and the 0.01-0.05 m offsets of a good controller
-read 0.05-0.25."""
+"""Default T (s) and J (m s, m s, rad s) of the error integral, chosen (not measured): a
+steady error e settles at I = e T, so it reads e T / J, full scale for 0.2 m (0.1 rad) and
+0.05-0.25 for offsets of 0.01-0.05 m. Scale J with T when changing T."""
 
 LAYOUTS: dict[str, str] = {
     "paper": "Alcayaga et al. 2025, Sec. 6.1: world pose, speeds and world-frame errors (11)",
