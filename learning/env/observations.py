@@ -58,9 +58,9 @@ shipped agents keep their sizes):
     ``r_k = (e_k - e_{k-1}) / dt`` of the same errors (the heading difference wrapped),
     zero at an episode's first step. Entries ``[r_s/V, r_n/V, r_psi/W]`` (m/s, m/s, rad/s).
 
-    Both are stateful (:class:`ErrorMemory`, kept by :class:`ObservationBuilder` and per
-    robot by the vector env) and computed from the EKF estimate and the reference only, so
-    a deployed agent builds them exactly as in training.
+    Both are stateful (:func:`error_tails`, its memory kept by :class:`ObservationBuilder`
+    and, per robot, by the vector env's :class:`ErrorMemory`) and computed from the EKF
+    estimate and the reference only, so a deployed agent builds them exactly as in training.
 
 ``privileged_critic`` (:data:`PRIVILEGED_SIZE`, for an asymmetric critic only)
     Entries that the environment fills with what only a simulator knows (a :class:`Truth`,
@@ -256,8 +256,8 @@ class Frame:
     truth : Truth, optional
         The privileged critic's inputs; None (a deployed agent) leaves those entries zero.
 
-    ``integral`` and ``rate`` (3 components each) are set by :meth:`ErrorMemory.observe`
-    when the layout has those tails.
+    ``integral`` and ``rate`` (3 components each, :func:`error_tails`) are set by the
+    builder or :meth:`ErrorMemory.observe` when the layout has those tails.
     """
 
     def __init__(self, estimate, ref, preview, prev_action, correction=None, truth=None):
@@ -603,53 +603,61 @@ def ekf_correction(previous, estimate, u, dt: float, params: ModelParams, subste
     return tuple(correction_terms(p, tuple(map(float, estimate[:5]))))
 
 
-class ErrorMemory:
-    """The memory of the ``error_integral`` and ``error_rate`` tails of N robots.
+def error_tails(error, previous, integral, dt, time_constant: float) -> tuple[list, list]:
+    """One step of the ``error_integral`` and ``error_rate`` tails, over components.
 
-    Per robot: ``I_k = lambda I_{k-1} + dt e_k`` with ``lambda = exp(-dt / T)`` and ``r_k =
-    (e_k - e_{k-1}) / dt`` (the heading difference wrapped) for the tracking errors ``e_k``
-    (:meth:`Frame.tracking_error`) and dt = t_k - t_{k-1} (s); both are zero at the first
-    step after :meth:`reset`. For a constant error e, ``I_k = e dt (1 - lambda^k) / (1 -
-    lambda)``.
+    ``I_k = lambda I_{k-1} + dt e_k`` with ``lambda = exp(-dt / T)``, and ``r_k = (e_k -
+    e_{k-1}) / dt`` with the heading difference wrapped, for the tracking errors ``error``
+    = e_k (:meth:`Frame.tracking_error`: m, m, rad), ``previous`` = e_{k-1}, ``integral`` =
+    I_{k-1} (m s, m s, rad s), ``dt`` = t_k - t_{k-1} (s) and ``time_constant`` = T (s).
+    For a constant error e from ``I_0 = 0``: ``I_k = e dt (1 - lambda^k) / (1 - lambda)``.
+    Returns ``(I_k, r_k)``, 3 components each (floats for one robot, arrays for N).
+    """
+    decay = ops_of(dt).exp(-dt / time_constant)
+    integral = [decay * i + dt * e for i, e in zip(integral, error)]
+    change = [e - p for e, p in zip(error, previous)]
+    change[2] = wrap_angle(change[2])
+    return integral, [c / dt for c in change]
+
+
+class ErrorMemory:
+    """The memory of the ``error_integral`` and ``error_rate`` tails of N robots (arrays),
+    :func:`error_tails` per robot, both tails zero at a robot's first step after
+    :meth:`reset`; :class:`ObservationBuilder` keeps the same memory for one robot.
 
     Parameters
     ----------
     time_constant : float
         T, s.
     n : int
-        Robots (1 for :class:`ObservationBuilder`).
+        Robots.
     """
 
-    def __init__(self, time_constant: float, n: int = 1):
+    def __init__(self, time_constant: float, n: int):
         self.time_constant = time_constant
-        self._integral = np.zeros((n, ERROR_TAIL_SIZE))
-        self._error = np.zeros((n, ERROR_TAIL_SIZE))
+        self._integral = np.zeros((ERROR_TAIL_SIZE, n))
+        self._error = np.zeros((ERROR_TAIL_SIZE, n))
         self._time = np.zeros(n)
         self._started = np.zeros(n, dtype=bool)
 
-    def reset(self, rows=slice(None)) -> None:
-        """Start new episodes for the robots ``rows`` (indices or a mask; default all)."""
+    def reset(self, rows) -> None:
+        """Start new episodes for the robots ``rows`` (indices or a mask)."""
         self._started[rows] = False
 
-    def observe(self, frame: Frame, t, rows=slice(None)) -> None:
-        """Set ``frame.integral`` and ``frame.rate`` of the robots ``rows`` (the frame's, in
-        order) at their times ``t`` (s, one per robot), and remember their errors."""
-        error = np.array(frame.tracking_error(), dtype=float).reshape(ERROR_TAIL_SIZE, -1).T
-        t = np.asarray(t, dtype=float).reshape(-1)
+    def observe(self, frame: Frame, t: np.ndarray, rows: np.ndarray) -> None:
+        """Set ``frame.integral`` and ``frame.rate`` of the robots ``rows`` (indices, the
+        frame's robots in order) at their times ``t`` (s, (M,)); remember their errors."""
+        error = [np.asarray(e, dtype=float) for e in frame.tracking_error()]
         started = self._started[rows]
         # a robot's first step has no period before it: dt = 1 only keeps the arithmetic finite
-        dt = np.where(started, t - self._time[rows], 1.0)[:, None]
-        decay = np.exp(-dt / self.time_constant)
-        integral = np.where(started[:, None], decay * self._integral[rows] + dt * error, 0.0)
-        change = error - self._error[rows]
-        change[:, 2] = wrap_angle(change[:, 2])
-        rate = np.where(started[:, None], change / dt, 0.0)
-        self._integral[rows], self._error[rows], self._time[rows] = integral, error, t
-        self._started[rows] = True
-        if frame.ops is FLOATS:
-            frame.integral, frame.rate = integral[0].tolist(), rate[0].tolist()
-        else:
-            frame.integral, frame.rate = integral.T, rate.T
+        dt = np.where(started, t - self._time[rows], 1.0)
+        integral, rate = error_tails(
+            error, self._error[:, rows], self._integral[:, rows], dt, self.time_constant
+        )
+        frame.integral = [np.where(started, i, 0.0) for i in integral]
+        frame.rate = [np.where(started, r, 0.0) for r in rate]
+        self._integral[:, rows], self._error[:, rows] = frame.integral, error
+        self._time[rows], self._started[rows] = t, True
 
 
 class ObservationBuilder:
@@ -684,13 +692,11 @@ class ObservationBuilder:
         self._layout = layout(config, self.limits)
         self._u_scale = (self.limits.v_max, self.limits.omega_max)
         self._previous: tuple[float, tuple] | None = None
-        self._errors = ErrorMemory(config.integral_time) if config.error_memory else None
+        self._previous_errors: tuple[float, tuple, list] | None = None  # t, e, I
 
     def reset(self) -> None:
         """Forget the previous estimate and errors (a new episode starts)."""
-        self._previous = None
-        if self._errors is not None:
-            self._errors.reset()
+        self._previous = self._previous_errors = None
 
     def __call__(self, t: float, estimate, sample, prev_action, truth=None) -> np.ndarray:
         """The observation at ``t`` (s); ``prev_action`` is the action applied since the
@@ -710,6 +716,20 @@ class ObservationBuilder:
                 )
             self._previous = (t, tuple(float(e) for e in estimate[:5]))
         frame = _one_robot(self.config, t, estimate, sample, prev_action, correction, truth)
-        if self._errors is not None:
-            self._errors.observe(frame, t)
+        if self.config.error_memory:
+            self._error_tails(frame, float(t))
         return self._layout.values(frame)
+
+    def _error_tails(self, frame: Frame, t: float) -> None:
+        """Set ``frame.integral`` and ``frame.rate`` (:func:`error_tails`, zeros at an
+        episode's first step) and remember this step's errors."""
+        error = frame.tracking_error()
+        if self._previous_errors is None:
+            integral, rate = [0.0] * ERROR_TAIL_SIZE, [0.0] * ERROR_TAIL_SIZE
+        else:
+            t_prev, previous, last = self._previous_errors
+            integral, rate = error_tails(
+                error, previous, last, t - t_prev, self.config.integral_time
+            )
+        self._previous_errors = (t, error, integral)
+        frame.integral, frame.rate = integral, rate
