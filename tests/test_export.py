@@ -370,6 +370,7 @@ class BothRuntimes:
 
 
 @deploy
+@pytest.mark.slow  # trains td3_lstm and runs both runtimes closed loop: about a minute
 def test_an_agent_with_the_error_tails_exports_and_acts_alike_on_both_runtimes(tmp_path):
     """td3_lstm (a history graph: the window holds the whole observation) trained by the
     tiny config with the dense preview, every tail and the privileged critic; exported, the
