@@ -20,6 +20,13 @@ target noise 0.1, PPO clip 0.2, GAE 0.95, horizon 40, SAC target entropy -5). SB
 actor and critic at one learning rate; :class:`CriticLearningRate` gives the off-policy
 critics their own (Table 3). PPO trains both networks with one Adam, so it takes one rate.
 
+The off-policy classes train with SB3's losses and update rules but a faster loop
+(:class:`FastTD3Updates`, :class:`FastSACUpdates`, :class:`TensorReplayBuffer`): fused Adam,
+replay samples gathered straight into tensors, target networks averaged with one ``_foreach``
+call per network and the losses read back once per ``train`` call instead of once per update.
+``build_off_policy(..., stock=True)`` builds the same agent on SB3's own loop (the reference
+of ``tests/test_updates.py`` and ``benchmarks/bench_updates.py``).
+
 Every builder takes ``privileged_dim``: with it > 0 the last ``privileged_dim`` observation
 entries are the critic's alone (:mod:`learning.algos.privileged`); with 0 the MLP agents'
 model is SB3's ``MlpPolicy`` exactly.
@@ -33,8 +40,11 @@ from typing import ClassVar
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from stable_baselines3 import DDPG, PPO, SAC, TD3
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from controllers.agents import agent_name, algorithm_and_backbone
 from learning.algos.privileged import (
@@ -218,16 +228,214 @@ class CriticLearningRate:
             group["lr"] = self.critic_learning_rate
 
 
-class DDPGTracking(CriticLearningRate, DDPG):
+def fuse_adam(*optimizers: torch.optim.Optimizer) -> None:
+    """Run every Adam in ``optimizers`` on torch's fused kernel (one pass over all parameters).
+
+    The maths is Adam's; only the kernel changes (about 4x faster a step at these sizes on
+    one CPU thread). Set on the parameter groups at each ``train`` call rather than at
+    construction, because ``load_state_dict`` (SB3's ``load``) restores each group's saved
+    ``fused``/``foreach`` flags.
+    """
+    for optimizer in optimizers:
+        if isinstance(optimizer, torch.optim.Adam):
+            for group in optimizer.param_groups:
+                group["foreach"], group["fused"] = False, True
+
+
+def polyak(params: list[torch.Tensor], targets: list[torch.Tensor], tau: float) -> None:
+    """``target <- (1 - tau) target + tau param`` for every pair, as SB3's ``polyak_update``
+    (the same two operations, so bit for bit the same), in two ``_foreach`` calls."""
+    if not targets:
+        return
+    with torch.no_grad():
+        torch._foreach_mul_(targets, 1 - tau)
+        torch._foreach_add_(targets, params, alpha=tau)
+
+
+class TensorReplayBuffer(ReplayBuffer):
+    """SB3's replay buffer, sampled by indexing torch views of its arrays.
+
+    Same storage, same two index draws from numpy's global generator (so the same batches as
+    SB3's), but each field is one ``index_select`` into a fresh tensor instead of a numpy
+    fancy index and a copy into torch. Falls back to SB3's sampling with a ``VecNormalize``
+    env or ``optimize_memory_usage``.
+    """
+
+    def _get_samples(self, batch_inds: np.ndarray, env=None) -> ReplayBufferSamples:
+        if env is not None or self.optimize_memory_usage:
+            return super()._get_samples(batch_inds, env)
+        env_inds = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))  # noqa: NPY002
+        flat = torch.from_numpy(batch_inds * self.n_envs + env_inds)
+
+        def gather(array: np.ndarray) -> torch.Tensor:
+            rows = torch.from_numpy(array).reshape(self.buffer_size * self.n_envs, -1)
+            return rows.index_select(0, flat).to(self.device)
+
+        return ReplayBufferSamples(
+            observations=gather(self.observations),
+            actions=gather(self.actions),
+            next_observations=gather(self.next_observations),
+            dones=gather(self.dones) * (1 - gather(self.timeouts)),
+            rewards=gather(self.rewards),
+        )
+
+
+def _record_means(logger, losses: dict[str, list[torch.Tensor]]) -> None:
+    """Log the mean of each non-empty list of scalar tensors (one host read per key)."""
+    for key, values in losses.items():
+        if values:
+            logger.record(key, torch.stack(values).mean().item())
+
+
+class FastTD3Updates:
+    """SB3's TD3 ``train`` (also DDPG's: one critic, no delay, no smoothing), faster.
+
+    Per update, with ``y = r + gamma (1 - d) min_i Q'_i(s', clip(mu'(s') + clip(eps, -c, c),
+    -1, 1))``, ``eps ~ N(0, sigma^2)``: every critic regresses ``Q_i(s, a)`` on ``y`` (sum of
+    mean squared errors); every ``policy_delay``-th update the actor ascends ``Q_1(s, mu(s))``
+    and the targets move by Polyak averaging with ``tau``. Same losses, same order of random
+    draws and same logger keys as SB3; the speed comes from :func:`fuse_adam`,
+    :func:`polyak` and reading the losses back once per call.
+    """
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        fuse_adam(self.actor.optimizer, self.critic.optimizer)
+        averaged = [
+            (list(self.critic.parameters()), list(self.critic_target.parameters()), self.tau),
+            (list(self.actor.parameters()), list(self.actor_target.parameters()), self.tau),
+            (self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0),
+            (self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0),
+        ]
+        losses = {"train/actor_loss": [], "train/critic_loss": []}
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            critic_loss = self._critic_loss(data)
+            losses["train/critic_loss"].append(critic_loss.detach())
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+            if self._n_updates % self.policy_delay == 0:
+                actor_loss = -self.critic.q1_forward(
+                    data.observations, self.actor(data.observations)
+                ).mean()
+                losses["train/actor_loss"].append(actor_loss.detach())
+                self.actor.optimizer.zero_grad()
+                actor_loss.backward()
+                self.actor.optimizer.step()
+                for params, targets, tau in averaged:
+                    polyak(params, targets, tau)
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        _record_means(self.logger, losses)
+
+    def _critic_loss(self, data: ReplayBufferSamples) -> torch.Tensor:
+        """``sum_i mean (Q_i(s, a) - y)^2`` with TD3's smoothed target ``y`` (class docstring)."""
+        discounts = data.discounts if data.discounts is not None else self.gamma
+        with torch.no_grad():
+            # drawn before the target actor runs, as SB3 does, so the random stream matches
+            noise = torch.empty_like(data.actions).normal_(0, self.target_policy_noise)
+            noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+            next_actions = (self.actor_target(data.next_observations) + noise).clamp(-1, 1)
+            next_q = torch.cat(self.critic_target(data.next_observations, next_actions), dim=1)
+            next_q = next_q.min(dim=1, keepdim=True).values
+            target_q = data.rewards + (1 - data.dones) * discounts * next_q
+        current_q = self.critic(data.observations, data.actions)
+        return sum(F.mse_loss(q, target_q) for q in current_q)
+
+
+class FastSACUpdates:
+    """SB3's SAC ``train``, faster (as :class:`FastTD3Updates`).
+
+    Per update, with ``a~, log pi = actor(s)``: the entropy coefficient ``alpha = exp(log
+    alpha)`` descends ``-log alpha (log pi + H_target)``; the critics regress on ``y = r +
+    gamma (1 - d) (min_i Q'_i(s', a') - alpha log pi(a'|s'))``, ``a' ~ pi(.|s')`` (half the
+    sum of mean squared errors); the actor descends ``alpha log pi - min_i Q_i(s, a~)``; every
+    ``target_update_interval``-th update the critic targets move by Polyak averaging.
+    """
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers.append(self.ent_coef_optimizer)
+        self._update_learning_rate(optimizers)
+        fuse_adam(*optimizers)
+        averaged = [
+            (list(self.critic.parameters()), list(self.critic_target.parameters()), self.tau),
+            (self.batch_norm_stats, self.batch_norm_stats_target, 1.0),
+        ]
+        losses = {
+            "train/ent_coef": [],
+            "train/actor_loss": [],
+            "train/critic_loss": [],
+            "train/ent_coef_loss": [],
+        }
+        for gradient_step in range(gradient_steps):
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            if self.use_sde:
+                self.actor.reset_noise()
+            actions_pi, log_prob = self.actor.action_log_prob(data.observations)
+            log_prob = log_prob.reshape(-1, 1)
+            ent_coef = self._entropy_step(log_prob, losses["train/ent_coef_loss"])
+            losses["train/ent_coef"].append(ent_coef.detach().reshape(()))
+
+            critic_loss = self._critic_loss(data, ent_coef)
+            losses["train/critic_loss"].append(critic_loss.detach())
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            q_pi = torch.cat(self.critic(data.observations, actions_pi), dim=1)
+            actor_loss = (ent_coef * log_prob - q_pi.min(dim=1, keepdim=True).values).mean()
+            losses["train/actor_loss"].append(actor_loss.detach())
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor.optimizer.step()
+            if gradient_step % self.target_update_interval == 0:
+                for params, targets, tau in averaged:
+                    polyak(params, targets, tau)
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        _record_means(self.logger, losses)
+
+    def _entropy_step(self, log_prob: torch.Tensor, ent_coef_losses: list) -> torch.Tensor:
+        """The coefficient alpha for this update; with ``ent_coef="auto"``, one Adam step
+        on ``-log alpha (log pi + H_target)`` after reading it (SB3's order)."""
+        if self.ent_coef_optimizer is None or self.log_ent_coef is None:
+            return self.ent_coef_tensor
+        ent_coef = torch.exp(self.log_ent_coef.detach())
+        loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+        ent_coef_losses.append(loss.detach())
+        self.ent_coef_optimizer.zero_grad()
+        loss.backward()
+        self.ent_coef_optimizer.step()
+        return ent_coef
+
+    def _critic_loss(self, data: ReplayBufferSamples, ent_coef: torch.Tensor) -> torch.Tensor:
+        """``0.5 sum_i mean (Q_i(s, a) - y)^2`` with SAC's soft target ``y`` (class docstring)."""
+        discounts = data.discounts if data.discounts is not None else self.gamma
+        with torch.no_grad():
+            next_actions, next_log_prob = self.actor.action_log_prob(data.next_observations)
+            next_q = torch.cat(self.critic_target(data.next_observations, next_actions), dim=1)
+            next_q = next_q.min(dim=1, keepdim=True).values
+            next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
+            target_q = data.rewards + (1 - data.dones) * discounts * next_q
+        current_q = self.critic(data.observations, data.actions)
+        return 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
+
+
+class DDPGTracking(CriticLearningRate, FastTD3Updates, DDPG):
     """DDPG (Lillicrap et al., 2016; SB3's TD3 with one critic, no delay, no target
     smoothing) with separate actor and critic learning rates."""
 
 
-class TD3Tracking(CriticLearningRate, TD3):
+class TD3Tracking(CriticLearningRate, FastTD3Updates, TD3):
     """TD3 (Fujimoto et al., 2018) with separate actor and critic learning rates."""
 
 
-class SACTracking(CriticLearningRate, SAC):
+class SACTracking(CriticLearningRate, FastSACUpdates, SAC):
     """SAC (Haarnoja et al., 2018) with separate actor and critic learning rates."""
 
 
@@ -274,6 +482,20 @@ OFF_POLICY_AGENTS = {
 }
 
 
+def stock_class(name: str) -> type:
+    """The agent ``name``'s class on SB3's own ``train`` and replay sampling (without
+    :class:`FastTD3Updates`, :class:`FastSACUpdates`): the reference that the benchmark
+    times and the equivalence test compares against."""
+    algorithm, backbone = algorithm_and_backbone(name)
+    sb3_class = {"ddpg": DDPG, "td3": TD3, "sac": SAC}[algorithm]
+    bases = (CriticLearningRate, sb3_class)
+    if backbone != "mlp":
+        bases = (HistoryMixin, *bases)
+    aliases = OFF_POLICY_AGENTS[name].model_class.policy_aliases
+    namespace = {"policy_aliases": aliases, "__module__": __name__}
+    return type(f"Stock{sb3_class.__name__}_{backbone}", bases, namespace)
+
+
 def _algorithm_kwargs(algorithm: str, config: OffPolicyConfig, env) -> dict:
     """What one algorithm adds to SB3's off-policy arguments: DDPG and TD3 explore with
     Gaussian noise of std ``action_noise_std`` on the normalised action, TD3 smooths its
@@ -317,17 +539,24 @@ def build_off_policy(
     seed: int,
     tensorboard_log=None,
     privileged_dim: int = 0,
+    stock: bool = False,
 ):
-    """The off-policy agent ``algorithm`` (ddpg, td3, sac) on ``backbone`` (mlp, lstm)."""
-    agent = OFF_POLICY_AGENTS[agent_name(algorithm, backbone)]
+    """The off-policy agent ``algorithm`` (ddpg, td3, sac) on ``backbone`` (mlp, lstm);
+    with ``stock``, on SB3's own update loop (:func:`stock_class`)."""
+    name = agent_name(algorithm, backbone)
+    agent = OFF_POLICY_AGENTS[name]
+    model_class = stock_class(name) if stock else agent.model_class
+    fast_replay = backbone == "mlp" and not stock
+    replay_buffer_class = TensorReplayBuffer if fast_replay else None
     policy_kwargs = _policy_kwargs(backbone, config)
     policy = agent.policy
     if privileged_dim:
         policy_kwargs["privileged_dim"] = privileged_dim
         policy = agent.privileged_policy or policy
-    model = agent.model_class(
+    model = model_class(
         policy,
         env=env,
+        replay_buffer_class=replay_buffer_class,
         learning_rate=config.actor_learning_rate,
         buffer_size=config.buffer_size,
         learning_starts=config.learning_starts,
