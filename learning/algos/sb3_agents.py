@@ -295,13 +295,16 @@ class FastTD3Updates:
     mean squared errors); every ``policy_delay``-th update the actor ascends ``Q_1(s, mu(s))``
     and the targets move by Polyak averaging with ``tau``. Same losses, same order of random
     draws and same logger keys as SB3; the speed comes from :func:`fuse_adam`,
-    :func:`polyak` and reading the losses back once per call.
+    :func:`polyak`, reading the losses back once per call, and the actor's backward pass
+    stopping at the actor's parameters (SB3's also fills the critic's gradients, which the
+    next critic update discards unread).
     """
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
         fuse_adam(self.actor.optimizer, self.critic.optimizer)
+        actor_params = list(self.actor.parameters())
         averaged = [
             (list(self.critic.parameters()), list(self.critic_target.parameters()), self.tau),
             (list(self.actor.parameters()), list(self.actor_target.parameters()), self.tau),
@@ -323,7 +326,7 @@ class FastTD3Updates:
                 ).mean()
                 losses["train/actor_loss"].append(actor_loss.detach())
                 self.actor.optimizer.zero_grad()
-                actor_loss.backward()
+                actor_loss.backward(inputs=actor_params)
                 self.actor.optimizer.step()
                 for params, targets, tau in averaged:
                     polyak(params, targets, tau)
@@ -362,6 +365,7 @@ class FastSACUpdates:
             optimizers.append(self.ent_coef_optimizer)
         self._update_learning_rate(optimizers)
         fuse_adam(*optimizers)
+        actor_params = list(self.actor.parameters())
         averaged = [
             (list(self.critic.parameters()), list(self.critic_target.parameters()), self.tau),
             (self.batch_norm_stats, self.batch_norm_stats_target, 1.0),
@@ -391,7 +395,7 @@ class FastSACUpdates:
             actor_loss = (ent_coef * log_prob - q_pi.min(dim=1, keepdim=True).values).mean()
             losses["train/actor_loss"].append(actor_loss.detach())
             self.actor.optimizer.zero_grad()
-            actor_loss.backward()
+            actor_loss.backward(inputs=actor_params)
             self.actor.optimizer.step()
             if gradient_step % self.target_update_interval == 0:
                 for params, targets, tau in averaged:
