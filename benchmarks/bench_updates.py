@@ -12,7 +12,7 @@ buffer (random transitions, an episode every 600 rows, no env stepping in the ti
 
 * ``stock``: ``build_off_policy(..., stock=True)``, SB3's ``train`` and replay sampling;
 * ``ours``: the shipped classes (fused Adam, tensor replay gather, foreach Polyak, one loss
-  read-back per ``train`` call; the LSTM agents also gather their windows in torch).
+  read-back per ``train`` call, the actor's backward stopping at its own parameters).
 
 Each round times ``--updates`` updates of each model, as ``train(gradient_steps)`` calls of
 the config's size, stock then ours, so a change in the shared machine's load hits both;

@@ -96,26 +96,25 @@ class HistoryReplayBuffer(ReplayBuffer):
         # SB3 seeds and samples with numpy's global generator; so do we, for reproducibility
         env_inds = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))  # noqa: NPY002
         (steps, lengths), (next_steps, next_lengths) = self.windows(batch_inds, env_inds, env)
-        flat = th.from_numpy(batch_inds * self.n_envs + env_inds)
-        dones = self._rows(self.dones)[flat] * (1 - self._rows(self.timeouts)[flat])
-        rewards = self._rows(self.rewards)[flat]
-        if env is not None:
-            rewards = th.from_numpy(self._normalize_reward(rewards.numpy(), env))
+        timeouts = self.timeouts[batch_inds, env_inds]
+        data = (
+            self.actions[batch_inds, env_inds, :],
+            (self.dones[batch_inds, env_inds] * (1 - timeouts)).reshape(-1, 1),
+            self._normalize_reward(self.rewards[batch_inds, env_inds].reshape(-1, 1), env),
+        )
+        actions, dones, rewards = map(self.to_torch, data)
         return ReplayBufferSamples(
             observations=self._history(steps, lengths),
-            actions=self._rows(self.actions)[flat].to(self.device),
+            actions=actions,
             next_observations=self._history(next_steps, next_lengths),
-            dones=dones.to(self.device),
-            rewards=rewards.to(self.device),
+            dones=dones,
+            rewards=rewards,
         )
 
     def windows(
         self, rows: np.ndarray, env_inds: np.ndarray, env: VecNormalize | None = None
-    ) -> tuple[tuple[th.Tensor, th.Tensor], tuple[th.Tensor, th.Tensor]]:
+    ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
         """The windows at and after the transitions stored in ``rows`` of ``env_inds``.
-
-        Gathered in torch from views of the ring (one indexed read per field, no
-        per-field numpy copies).
 
         Parameters
         ----------
@@ -127,56 +126,44 @@ class HistoryReplayBuffer(ReplayBuffer):
         Returns
         -------
         (steps, lengths), (next_steps, next_lengths)
-            float32 (B, L, step_dim) and int64 (B,) CPU tensors each: the window ending at
-            ``o_t`` and the one ending at ``o_{t+1}`` (the stored next observation, with
+            float32 (B, L, step_dim) and int64 (B,) each: the window ending at ``o_t``
+            and the one ending at ``o_{t+1}`` (the stored next observation, with
             ``a_t`` as its previous action).
         """
-        window, batch = self.window, len(rows)
-        lengths = th.from_numpy(self._valid_lengths(rows, env_inds))  # (B,)
-        slots = th.arange(window)  # (L,)
+        window = self.window
+        lengths = self._valid_lengths(rows, env_inds)  # (B,)
+        slots = np.arange(window)  # (L,)
         valid = slots[None, :] < lengths[:, None]  # (B, L)
-        start = th.from_numpy(rows)[:, None] - lengths[:, None] + 1
-        idx = (start + slots[None, :]) % self.buffer_size  # (B, L) ring rows
-        cols = th.from_numpy(env_inds)[:, None]
-        flat = idx * self.n_envs + cols  # (B, L) rows of the (buffer_size * n_envs) views
-        obs = self._normalized(self._rows(self.observations)[flat], env)  # (B, L, obs_dim)
-        age = (self.pos - 1 - idx) % self.buffer_size
-        prev_ok = (self._rows(self.episode_steps)[flat, 0] > 0) & (age + 1 < self._size())
-        prev_flat = (idx - 1) % self.buffer_size * self.n_envs + cols
-        prev_action = self._rows(self.actions)[prev_flat] * prev_ok[..., None]
-        steps = th.cat([obs, prev_action], dim=-1) * valid[..., None]  # (B, L, step_dim)
+        idx = (rows[:, None] - lengths[:, None] + 1 + slots[None, :]) % self.buffer_size  # (B, L)
+        cols = env_inds[:, None]
+        obs = self._normalize_obs(self.observations[idx, cols], env)  # (B, L, obs_dim)
+        prev_ok = (self.episode_steps[idx, cols] > 0) & (self._age(idx) + 1 < self._size())
+        prev_action = self.actions[(idx - 1) % self.buffer_size, cols] * prev_ok[..., None]
+        steps = np.concatenate([obs, prev_action], axis=-1) * valid[..., None]  # (B, L, step_dim)
 
-        last = th.from_numpy(rows * self.n_envs + env_inds)  # (B,)
-        next_obs = self._normalized(self._rows(self.next_observations)[last], env)
-        next_step = th.cat([next_obs, self._rows(self.actions)[last]], dim=-1)  # (B, step_dim)
-        extended = th.cat([steps, th.zeros_like(steps[:, :1])], dim=1)  # (B, L + 1, step_dim)
-        batch_rows = th.arange(batch)
-        extended[batch_rows, lengths] = next_step
-        shift = (lengths == window).long()  # a full window drops its oldest step
-        next_steps = extended[batch_rows[:, None], slots[None, :] + shift[:, None]]
-        next_lengths = th.clamp(lengths + 1, max=window)
-        return (steps, lengths), (next_steps, next_lengths)
+        next_obs = self._normalize_obs(self.next_observations[rows, env_inds], env)  # (B, obs_dim)
+        next_step = np.concatenate([next_obs, self.actions[rows, env_inds]], axis=-1)
+        extended = np.concatenate([steps, np.zeros_like(steps[:, :1])], axis=1)  # (B, L+1, F)
+        extended[np.arange(len(rows)), lengths] = next_step
+        shift = (lengths == window).astype(np.int64)  # a full window drops its oldest step
+        next_steps = extended[np.arange(len(rows))[:, None], slots[None, :] + shift[:, None]]
+        next_lengths = np.minimum(lengths + 1, window)
+        return (steps.astype(np.float32), lengths), (next_steps.astype(np.float32), next_lengths)
 
-    def _rows(self, array: np.ndarray) -> th.Tensor:
-        """A (buffer_size * n_envs, width) torch view of a ring array (shares its memory)."""
-        return th.from_numpy(array).reshape(self.buffer_size * self.n_envs, -1)
-
-    def _normalized(self, obs: th.Tensor, env: VecNormalize | None) -> th.Tensor:
-        """``obs`` as float32, through the env's observation normalisation (SB3's) if any."""
-        if env is None:
-            return obs.float()
-        return th.from_numpy(self._normalize_obs(obs.numpy(), env).astype(np.float32))
-
-    def _history(self, steps: th.Tensor, lengths: th.Tensor) -> History:
+    def _history(self, steps: np.ndarray, lengths: np.ndarray) -> History:
         """Windows as a :class:`History` on the buffer's device."""
-        return History(steps.to(self.device), lengths.to(self.device))
+        return History(self.to_torch(steps), th.as_tensor(lengths, device=self.device))
 
     def _size(self) -> int:
         """Rows currently holding data."""
         return self.buffer_size if self.full else self.pos
 
+    def _age(self, rows: np.ndarray) -> np.ndarray:
+        """Steps since each row was written (0 for the newest row)."""
+        return (self.pos - 1 - rows) % self.buffer_size
+
     def _valid_lengths(self, rows: np.ndarray, env_inds: np.ndarray) -> np.ndarray:
         """Window length at each sampled row: capped by L, the episode start and overwriting."""
         in_episode = self.episode_steps[rows, env_inds] + 1
-        still_stored = self._size() - (self.pos - 1 - rows) % self.buffer_size
+        still_stored = self._size() - self._age(rows)
         return np.minimum(np.minimum(in_episode, still_stored), self.window)
