@@ -1,6 +1,7 @@
 """``python -m benchmarks``: every benchmark in one run, written as one Markdown table.
 
-Runs the plant, vector-env, training, NMPC and inference benchmarks one after the other,
+Runs the plant, vector-env, training, gradient-update, NMPC and inference benchmarks one
+after the other,
 each as its own process (``python -m benchmarks.bench_<name> ...``, so that one's threads,
 JIT caches and imports do not change another's figures), and writes ``benchmarks/results.md``
 (or ``--out``): the commit, the machine (cores, CPU model), the load average before and
@@ -30,6 +31,10 @@ BENCHMARKS = {
     "plant": ([], ["--quick"]),
     "vec_env": ([], ["--sizes", "1", "16", "--steps", "20"]),
     "training": ([], ["--agents", "ppo", "--steps", "100", "--updates", "10"]),
+    "updates": (
+        [],
+        ["--agents", "td3", "--updates", "8", "--rounds", "1", "--threads", "1"],
+    ),
     "nmpc": ([], ["--quick"]),
     "inference": ([], ["--agents", "td3_lstm", "--duration", "5", "--rounds", "1"]),
 }
