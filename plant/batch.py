@@ -242,6 +242,11 @@ class BatchPlant:
 
     def _configure(self, configs: list[PlantConfig]) -> None:
         for c in configs:
+            if c.disturbances.active:
+                raise ValueError(
+                    "the batched plant does not model disturbances (plant.disturbances); "
+                    "run them on plant.interface.Plant"
+                )
             if (c.dt, c.substeps, c.ekf.predict_substeps) != (
                 self.dt,
                 self.substeps,

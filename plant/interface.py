@@ -25,6 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from plant import kernels
+from plant.disturbances import Actuator, Disturbances, latency_substeps
 from plant.dynamics import scalar_stepper
 from plant.ekf import SSMREKF, EKFConfig
 from plant.params import ModelParams, require_real
@@ -62,6 +63,9 @@ class PlantConfig:
         Control period, s (paper: 0.1 s).
     substeps : int
         RK4 sub-steps per control period.
+    disturbances : Disturbances
+        Actuation latency, bias, noise and track fault, sensor outage, drift and noise
+        scale (:mod:`plant.disturbances`); the default is none of them.
     """
 
     params: ModelParams = field(default_factory=ModelParams)
@@ -72,6 +76,7 @@ class PlantConfig:
     ekf: EKFConfig = field(default_factory=EKFConfig)
     dt: float = 0.1
     substeps: int = 4
+    disturbances: Disturbances = field(default_factory=Disturbances)
 
     def __post_init__(self) -> None:
         for name, kind in (
@@ -80,6 +85,7 @@ class PlantConfig:
             ("terrain", Terrain),
             ("sensors", SensorConfig),
             ("ekf", EKFConfig),
+            ("disturbances", Disturbances),
         ):
             if not isinstance(getattr(self, name), kind):
                 raise ValueError(f"{name} must be a {kind.__name__}, got {getattr(self, name)!r}")
@@ -92,6 +98,7 @@ class PlantConfig:
             raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
         if self.substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {self.substeps}")
+        latency_substeps(self.disturbances.latency, self.dt, self.substeps)
 
 
 class PlantStep(NamedTuple):
@@ -100,7 +107,10 @@ class PlantStep(NamedTuple):
     t : float, s. state : true [x, y, psi, v, omega]. estimate : the estimator's state.
     covariance : (5, 5). measurements : list of Measurement delivered this period.
     wheels : per-wheel slip (WheelSlip). patch : the ground under the robot (SlipPatch).
-    u : the input applied over the period that ended (zeros after reset).
+    u : the input applied over the period that ended (zeros after reset); under an
+    actuation latency that switches within the period, the one in force at its end.
+    command : the controller's command of that period, saturated: what the estimator
+    predicts with (equal to ``u`` without actuation disturbances).
     """
 
     t: float
@@ -111,6 +121,7 @@ class PlantStep(NamedTuple):
     wheels: WheelSlip
     patch: SlipPatch
     u: np.ndarray
+    command: np.ndarray
 
 
 class Plant:
@@ -137,6 +148,7 @@ class Plant:
         self._rk4 = scalar_stepper(p.params, self.kernel)
         self._state: tuple | None = None
         self._step_index = 0
+        self._actuator: Actuator | None = None
         self._wheel_pos = wheel_positions(
             p.params.geometry.axle_offset, p.params.geometry.half_track
         )
@@ -155,41 +167,71 @@ class Plant:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
         state = _checked_vector(initial_state, 5, "initial_state")
-        terrain_rng, sensor_rng, ekf_rng = np.random.default_rng(int(seed)).spawn(3)
+        # a fourth child leaves the first three as they were without it
+        terrain_rng, sensor_rng, ekf_rng, input_rng = np.random.default_rng(int(seed)).spawn(4)
         self._unevenness = Unevenness(terrain_rng)
+        disturbances = self.config.disturbances
         self._sensors = SensorSuite(
-            self.config.sensors, self.config.params.geometry.half_track, sensor_rng
+            disturbances.sensor_config(self.config.sensors),
+            self.config.params.geometry.half_track,
+            sensor_rng,
         )
+        self._actuator = self._make_actuator(input_rng)
         self._state = tuple(float(s) for s in state)
         self._step_index = 0
         if self._ekf is not None:
             self._ekf.reset(state, ekf_rng)
         patch = self._patch()
-        measurements = self._sensors.sample(0.0, 0.0, self._state, self._ground_yaw(patch))
+        measurements = self._measure(0.0, 0.0, patch)
         if self._ekf is not None:
             self._ekf.update(measurements)
-        return self._output(measurements, patch, np.zeros(2))
+        return self._output(measurements, patch, np.zeros(2), np.zeros(2))
 
     def step(self, u) -> PlantStep:
         """Apply u = [u_v, u_omega] (saturated at the input limits) for one control period."""
         if self._state is None:
             raise RuntimeError("call reset(seed, initial_state) before step()")
-        u = self._saturate(u)
+        command = self._saturate(u)
         p = self.config
         patch = self._patch()
         noise = self._unevenness.step(patch.unevenness_bandwidth, p.dt)
         slip = patch.slip_vector(noise[0], noise[1])
         t0 = self.t
-        self._state = self._rk4(self._state, u, slip, p.dt, p.substeps)
+        if self._actuator is None:
+            applied = command
+            self._state = self._rk4(self._state, command, slip, p.dt, p.substeps)
+        else:
+            applied = self._actuate(command, slip)
         self._step_index += 1
         if not all(math.isfinite(s) for s in self._state):
             raise FloatingPointError(f"plant state diverged at t={self.t:.1f} s: {self._state}")
         patch = self._patch()
-        measurements = self._sensors.sample(t0, self.t, self._state, self._ground_yaw(patch))
+        measurements = self._measure(t0, self.t, patch)
         if self._ekf is not None:
-            self._ekf.predict(u)
+            self._ekf.predict(command)
             self._ekf.update(measurements)
-        return self._output(measurements, patch, np.array(u))
+        return self._output(measurements, patch, np.array(applied), np.array(command))
+
+    def _make_actuator(self, rng: np.random.Generator) -> Actuator | None:
+        """The disturbed actuation, or None when the command is applied as it is."""
+        p = self.config
+        if not p.disturbances.acts_on_input:
+            return None
+        limits = (p.params.limits.v_max, p.params.limits.omega_max)
+        half_track = p.params.geometry.half_track
+        return Actuator(p.disturbances, p.dt, p.substeps, half_track, limits, rng)
+
+    def _actuate(self, command, slip) -> tuple[float, float]:
+        """Integrate one period under the actuator's segments; the last segment's input."""
+        h = self.config.dt / self.config.substeps
+        for applied, n in self._actuator.step(command):
+            self._state = self._rk4(self._state, applied, slip, n * h, n)
+        return applied
+
+    def _measure(self, t0: float, t1: float, patch: SlipPatch) -> list[Measurement]:
+        """The sensors' samples in (t0, t1], heading drift added."""
+        samples = self._sensors.sample(t0, t1, self._state, self._ground_yaw(patch))
+        return self.config.disturbances.drift_headings(samples)
 
     def _patch(self) -> SlipPatch:
         x, y = self._state[0], self._state[1]
@@ -216,7 +258,7 @@ class Plant:
             min(max(u_omega, -lim.omega_max), lim.omega_max),
         )
 
-    def _output(self, measurements, patch: SlipPatch, u: np.ndarray) -> PlantStep:
+    def _output(self, measurements, patch: SlipPatch, u, command) -> PlantStep:
         state = np.array(self._state)
         if self._ekf is None:
             estimate, cov = state.copy(), np.zeros((5, 5))
@@ -226,7 +268,7 @@ class Plant:
         wheels = wheel_slip_arrays(
             self._state[3], self._state[4], ground, *self._wheel_pos, self.config.params.x_c
         )
-        return PlantStep(self.t, state, estimate, cov, measurements, wheels, patch, u)
+        return PlantStep(self.t, state, estimate, cov, measurements, wheels, patch, u, command)
 
 
 def _checked_vector(value, n: int, what: str) -> np.ndarray:
