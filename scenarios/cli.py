@@ -40,6 +40,7 @@ from harness.store import (
 )
 from learning.deploy.controller import RUNTIMES
 from learning.deploy.integrity import TRUST_HELP, TRUST_OPTION
+from plant.disturbances import TRACKS, Disturbances, latency_substeps, slip_step_terrain
 from plant.files import BETA_SCALE_RANGE, load_params, load_terrain
 from plant.interface import ESTIMATORS, PlantConfig
 from plant.params import ModelParams
@@ -147,6 +148,7 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
         f"{BETA_SCALE_RANGE[1]:g}] (paper 7.8 robustness test; controllers keep the nominal "
         "model)",
     )
+    add_disturbance_arguments(parser)
     parser.add_argument(
         "--estimator",
         default="ekf",
@@ -201,6 +203,122 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
     return parser
 
 
+def add_disturbance_arguments(parser) -> None:
+    """The disturbance options (:mod:`plant.disturbances`; docs/robustness.md), each
+    parsed and checked by :func:`disturbances_of`; their defaults are the nominal plant."""
+    group = parser.add_argument_group("disturbances (docs/robustness.md)")
+    options = (
+        (
+            "--latency",
+            "S",
+            "actuation latency, s, in [0, 0.5], a multiple of 0.025 s: the "
+            "robot applies the command issued S s ago",
+        ),
+        (
+            "--track-gain",
+            "G",
+            "one track runs at G times its commanded speed, G in [0.5, 1] (default 1: no fault)",
+        ),
+        ("--fault-track", "left|right", "the track of --track-gain (default left)"),
+        ("--input-bias", "V,W", "added to the applied speeds: V m/s, W rad/s"),
+        (
+            "--input-noise",
+            "V,W",
+            "standard deviations of white noise on the applied speeds "
+            "per 0.1-s period: V m/s, W rad/s (seeded)",
+        ),
+        (
+            "--fix-outage",
+            "START:LENGTH",
+            "no position fix from START s for LENGTH s (5 to 30 s); the EKF predicts through it",
+        ),
+        ("--heading-drift", "R", "the heading sensor drifts by R rad/s (|R| <= 0.1)"),
+        (
+            "--sensor-scale",
+            "F",
+            "every sensor's noise std times F, in [0.1, 10] (the EKF "
+            "keeps its nominal noise model)",
+        ),
+        (
+            "--slip-step",
+            "T:PRESET_OR_LEVEL",
+            "the ground switches at T s to a terrain preset "
+            "or to slip ratio LEVEL in [0, 0.95] (longitudinal and yaw)",
+        ),
+    )
+    for flag, metavar, text in options:
+        group.add_argument(flag, default=None, metavar=metavar, help=text)
+
+
+#: Each disturbance option's Disturbances field.
+DISTURBANCE_FLAGS = {
+    "--latency": "latency",
+    "--track-gain": "track_gain",
+    "--input-bias": "input_bias",
+    "--input-noise": "input_noise",
+    "--fix-outage": "fix_outage",
+    "--heading-drift": "heading_drift",
+    "--sensor-scale": "sensor_scale",
+}
+
+
+def disturbances_of(args, dt: float = 0.1, substeps: int = 4) -> Disturbances:
+    """The :class:`Disturbances` of the options; a UsageError naming the option for a bad
+    value. ``dt`` and ``substeps`` are the plant's (latency is a multiple of dt / substeps)."""
+    levels = {}
+    for flag, name in DISTURBANCE_FLAGS.items():
+        text = getattr(args, name)
+        if text is None:
+            continue
+        value = _parse_level(flag, text)
+        try:
+            Disturbances(**{name: value})
+            if name == "latency":
+                latency_substeps(value, dt, substeps)
+        except ValueError as err:
+            raise UsageError(f"{flag} {text}: {err}") from None
+        levels[name] = value
+    track = args.fault_track if args.fault_track is not None else "left"
+    if track not in TRACKS:
+        raise UsageError(f"--fault-track must be left or right, got {track!r}")
+    if args.fault_track is not None and "track_gain" not in levels:
+        raise UsageError("--fault-track needs --track-gain (the faulty track's speed factor)")
+    return Disturbances(fault_track=track, **levels)
+
+
+def _parse_level(flag: str, text: str):
+    """A number, or for the pair options two numbers (V,W or START:LENGTH)."""
+    separator = {"--input-bias": ",", "--input-noise": ",", "--fix-outage": ":"}.get(flag)
+    parts = text.split(separator) if separator else [text]
+    form = {",": "V,W", ":": "START:LENGTH", None: "a number"}[separator]
+    try:
+        numbers = [float(p) for p in parts]
+    except ValueError:
+        numbers = []
+    if len(numbers) != len(parts) or len(parts) != (2 if separator else 1):
+        raise UsageError(f"{flag} needs {form}, got {text!r}")
+    if not all(math.isfinite(x) for x in numbers):
+        raise UsageError(f"{flag} needs finite numbers, got {text!r}")
+    return tuple(numbers) if separator else numbers[0]
+
+
+def slip_step_of(args, terrain: Terrain) -> Terrain:
+    """``terrain`` with the ``--slip-step T:PRESET_OR_LEVEL`` switch added to its schedule."""
+    if args.slip_step is None:
+        return terrain
+    time, _, ground = args.slip_step.partition(":")
+    try:
+        start = float(time)
+    except ValueError:
+        start = math.nan
+    if not (ground and math.isfinite(start)):
+        raise UsageError(f"--slip-step needs T:PRESET_OR_LEVEL (T in s), got {args.slip_step!r}")
+    try:
+        return slip_step_terrain(terrain, start, ground)
+    except ValueError as err:
+        raise UsageError(f"--slip-step {args.slip_step}: {err}") from None
+
+
 def controller_specs(args) -> list[registry.ControllerSpec]:
     """The --controller items followed by the --compare baselines, resolved
     (:func:`controllers.registry.resolve`), without repeats; two items that would share a
@@ -237,8 +355,9 @@ def _split_names(text: str, option: str) -> list[str]:
 
 
 def plant_config(args) -> tuple[PlantConfig, dict[str, str]]:
-    """The true plant of ``--terrain``, ``--params``, ``--beta-scale`` and ``--estimator``,
-    and the text of the terrain and parameters files used (by output file name)."""
+    """The true plant of ``--terrain``, ``--params``, ``--beta-scale``, ``--estimator``,
+    ``--slip-step`` and the disturbance options, and the text of the terrain and
+    parameters files used (by output file name)."""
     files = {}
     if _is_file_option(args.terrain):
         terrain, files["terrain.yaml"] = load_terrain(Path(args.terrain))
@@ -260,8 +379,9 @@ def plant_config(args) -> tuple[PlantConfig, dict[str, str]]:
     scale = scale if args.beta_scale == 1.0 else args.beta_scale
     config = PlantConfig(
         params=params.scaled(scale) if scale != 1.0 else params,
-        terrain=terrain,
+        terrain=slip_step_of(args, terrain),
         estimator=args.estimator,
+        disturbances=disturbances_of(args),
     )
     return config, files
 
@@ -423,7 +543,8 @@ def write_summary(
     summary = [
         f"# {experiment.name}: {len(seeds)} seed(s), terrain "
         f"{experiment.plant.terrain.name}, true params {experiment.plant.params.name}, "
-        f"estimator {experiment.plant.estimator}",
+        f"estimator {experiment.plant.estimator}, disturbances "
+        f"{experiment.plant.disturbances.describe()}",
         "",
         "Mean ± std over seeds; SI units"
         + (" (paper units for IAE..ITSE)" if experiment.paper_units else "")
@@ -461,6 +582,8 @@ def conditions_of(scenario: str, args, config: PlantConfig, length: float, files
         "paper_units": args.paper_units,
         "speed": getattr(args, "speed", None),
         "waypoints": files.get("waypoints.csv"),
+        "disturbances": config.disturbances.as_dict(),
+        "slip_step": args.slip_step,
     }
 
 
