@@ -18,7 +18,10 @@ true parameter scale, estimator and duration. A test is a list of variants:
   lemniscate and square on slippery uneven ground with b1 and b2 at +25 %;
 - ``randomization``: the memory and terrain variants again with the flat-trained version
   of each learned agent (``td3_flat``), to set against the randomized agents' runs of the
-  ``memory`` and ``terrain`` tests.
+  ``memory`` and ``terrain`` tests;
+- ``robustness``: the lemniscate under one mid level of each disturbance a real robot
+  meets (:data:`SUITE_LEVELS`; :mod:`plant.disturbances`, docs/robustness.md);
+  ``python -m scenarios.robustness`` sweeps their levels (:data:`SWEEP_LEVELS`).
 
 A learned agent in the tests of :data:`TRAINING_SEED_TESTS` runs as each of its training
 seeds (``td3``, ``td3_seed1``, ``td3_seed2``), so their tables can be read over training
@@ -34,6 +37,7 @@ import json
 from dataclasses import asdict, dataclass, replace
 
 from controllers import registry
+from plant.disturbances import Disturbances, slip_step_terrain
 from plant.files import terrain_from_mapping
 from plant.interface import PlantConfig
 from plant.params import ModelParams
@@ -53,6 +57,33 @@ TRAINING_SEED_TESTS = ("lemniscate", "square", "terrain", "memory")
 SEED_VERSIONS = ("seed1", "seed2")
 #: The two ground types the robot meets in the terrain test, in order.
 TRANSITION_PRESETS = ("slippery_uneven", "mud")
+#: When the fix outage and the slip step of the robustness runs start, s: at the settle
+#: time, where pos_rmse starts counting.
+DISTURBANCE_START = 10.0
+#: Each disturbance's swept levels, the nominal plant first (:func:`disturbance_levels`).
+#: latency s; track_gain (left track); input_noise sigma_v m/s (sigma_omega = 2 sigma_v
+#: rad/s, the input limits' ratio); fix_outage length s; sensor_scale; slip_step level
+#: (slip ratio of a step from flat ground); input_bias v m/s (omega bias = v bias rad/s);
+#: heading_drift rad/s.
+SWEEP_LEVELS: dict[str, tuple[float, ...]] = {
+    "latency": (0.0, 0.1, 0.2, 0.3, 0.5),
+    "track_gain": (1.0, 0.9, 0.8, 0.65, 0.5),
+    "input_noise": (0.0, 0.05, 0.1, 0.2, 0.3),
+    "fix_outage": (0.0, 5.0, 10.0, 20.0, 30.0),
+    "sensor_scale": (1.0, 1.5, 2.0, 3.0, 4.0),
+    "slip_step": (0.0, 0.1, 0.2, 0.35, 0.5),
+}
+#: The suite's robustness test: one mid level of each disturbance.
+SUITE_LEVELS: dict[str, float] = {
+    "latency": 0.2,
+    "track_gain": 0.75,
+    "input_bias": 0.05,
+    "input_noise": 0.1,
+    "fix_outage": 10.0,
+    "heading_drift": 0.005,
+    "sensor_scale": 2.0,
+    "slip_step": 0.2,
+}
 
 
 @dataclass(frozen=True)
@@ -67,6 +98,8 @@ class Variant:
     estimator : "ekf" | "oracle"
     ground : JSON text of a terrain file's content (see :mod:`plant.files`) for the
         ground without transitions, or "" for flat ground
+    disturbances : ((field, value), ...) of :class:`plant.disturbances.Disturbances`
+    slip_step : (t_s, slip level or preset) a switch of the ground, or ()
     """
 
     test: str
@@ -78,6 +111,8 @@ class Variant:
     estimator: str = "ekf"
     ground: str = ""
     b46_scale: float = 1.0
+    disturbances: tuple = ()
+    slip_step: tuple = ()
 
     def labels(self) -> dict:
         """Constant columns for this variant's metric rows."""
@@ -104,10 +139,17 @@ class Variant:
             terrain = terrain_from_mapping(json.loads(self.ground))
         else:
             terrain = Terrain.from_preset("flat")
+        if self.slip_step:
+            terrain = slip_step_terrain(terrain, *self.slip_step)
         params = ModelParams().scaled(self.beta_scale)
         if self.b46_scale != 1.0:
             params = params.scaled_b46(self.b46_scale)
-        return PlantConfig(params=params, terrain=terrain, estimator=self.estimator)
+        return PlantConfig(
+            params=params,
+            terrain=terrain,
+            estimator=self.estimator,
+            disturbances=Disturbances(**dict(self.disturbances)),
+        )
 
     def experiment(self, seed: int) -> Experiment:
         """This variant as the :class:`~scenarios.experiment.Experiment` of one seed's run,
@@ -195,7 +237,42 @@ def _tests(quick: bool) -> dict[str, list[Variant]]:
             replace(v, test="randomization", name=f"{v.test}_{v.name}")
             for v in (*_memory(d), *terrain)
         ],
+        "robustness": [
+            disturbed_variant("robustness", "lemniscate", d["lemniscate"], name, level)
+            for name, level in SUITE_LEVELS.items()
+        ],
     }
+
+
+def disturbance_levels(disturbance: str, level: float) -> tuple[tuple, tuple]:
+    """The ``(disturbances, slip_step)`` fields of a :class:`Variant` for one level of one
+    disturbance (:data:`SWEEP_LEVELS` gives their meaning); the nominal level gives
+    ``((), ())``."""
+    level = float(level)
+    pairs = {
+        "latency": ("latency", level),
+        "track_gain": ("track_gain", level),
+        "input_bias": ("input_bias", (level, level)),
+        "input_noise": ("input_noise", (level, 2.0 * level)),
+        "fix_outage": ("fix_outage", (DISTURBANCE_START, level)),
+        "heading_drift": ("heading_drift", level),
+        "sensor_scale": ("sensor_scale", level),
+    }
+    if disturbance == "slip_step":
+        return (), ((DISTURBANCE_START, level) if level else ())
+    if disturbance not in pairs:
+        raise ValueError(
+            f"unknown disturbance {disturbance!r}; disturbances: {', '.join(SUITE_LEVELS)}"
+        )
+    field, value = pairs[disturbance]
+    return ((field, value),) if Disturbances(**{field: value}).active else (), ()
+
+
+def disturbed_variant(test: str, reference: str, duration: float, disturbance: str, level):
+    """The variant ``<reference>_<disturbance><level>`` of ``test``."""
+    disturbances, slip_step = disturbance_levels(disturbance, level)
+    name = f"{reference}_{disturbance}{float(level):g}"
+    return Variant(test, name, reference, duration, disturbances=disturbances, slip_step=slip_step)
 
 
 def _memory(d: dict) -> list[Variant]:
