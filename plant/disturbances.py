@@ -2,7 +2,7 @@
 outages and drift, and sudden slip.
 
 A :class:`Disturbances` is one field of :class:`plant.interface.PlantConfig`; its default
-(:data:`NONE`, every level zero) leaves the plant exactly as it is, bit for bit. The
+(``Disturbances()``, every level zero) leaves the plant exactly as it is, bit for bit. The
 scenario plant :class:`plant.interface.Plant` applies it; the batched training plant
 refuses it. What the plant does each control period with the controller's command u_cmd
 (saturated at the input limits, m/s and rad/s):
@@ -134,8 +134,14 @@ class Disturbances:
 
     @property
     def active(self) -> bool:
-        """Whether any level is non-zero (False: the nominal plant)."""
-        return self != NONE
+        """Whether any disturbance acts (False: the nominal plant, whatever the fault track
+        or the start of an outage of length 0)."""
+        return (
+            self.acts_on_input
+            or self.fix_outage[1] > 0
+            or self.heading_drift != 0.0
+            or self.sensor_scale != 1.0
+        )
 
     def as_dict(self) -> dict:
         """The levels as plain JSON values."""
@@ -144,8 +150,11 @@ class Disturbances:
     def describe(self) -> str:
         """The non-nominal levels, e.g. ``latency=0.2,track_gain=0.7@left``, or ``none``."""
         parts = []
+        nominal = Disturbances().as_dict()
         for name, value in self.as_dict().items():
-            if name == "fault_track" or value == NONE.as_dict()[name]:
+            if name == "fault_track" or value == nominal[name]:
+                continue
+            if name == "fix_outage" and value[1] == 0:
                 continue
             text = ",".join(f"{x:g}" for x in value) if isinstance(value, list) else f"{value:g}"
             if name == "track_gain":
@@ -301,7 +310,3 @@ def _pair(name: str, value) -> tuple[float, float]:
     for x in value:
         require_real(name, x)
     return (float(value[0]), float(value[1]))
-
-
-#: The nominal plant: no disturbance.
-NONE = Disturbances()
