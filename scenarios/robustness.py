@@ -214,7 +214,7 @@ def sweep_rows(rows: list[dict], quick: bool) -> list[dict]:
             order[r["disturbance"]],
             controllers[r["controller"]],
             r["reference"],
-            r["level"],
+            -r["level"] if r["disturbance"] in DESCENDING else r["level"],  # nominal first
             r["seed"],
         ),
     )
