@@ -9,6 +9,10 @@ Errors are taken on the *true* state (not the EKF estimate), reference minus act
 Integral criteria (IAE, ISE, ITAE, ITSE) are left Riemann sums over the control samples;
 see :func:`integral_errors` for the SI definition (canonical) and the "paper units" that
 the paper's published numbers fit.
+
+Safety and constraint metrics (:func:`safety_metrics`) say how close a run came to what a
+user cannot accept: inputs pinned at their limits, a lateral or corridor excursion, a
+lasting loss of the path, the mean of the worst errors.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import numpy as np
 
 from analysis.trace import Trace
 from plant.angles import wrap_angle
+from plant.params import InputLimits
 
 INTEGRAL_CRITERIA = ("iae", "ise", "itae", "itse")
 TRACKING_METRICS: tuple[str, ...] = (
@@ -27,15 +32,35 @@ TRACKING_METRICS: tuple[str, ...] = (
 ITSE of the position, heading and speed errors; total variation of the inputs) plus our
 settled position RMSE and maximum. Deterministic for a seed, so they are what regression
 tests compare."""
+SAFETY_METRICS: tuple[str, ...] = (
+    *("input_limit_frac", "lat_max", "corridor_frac", "failed", "failure_time", "pos_cvar95"),
+)
+"""The safety and constraint metrics of :func:`safety_metrics`."""
 METRIC_COLUMNS: tuple[str, ...] = (
     *("controller", "scenario", "seed"),
     *TRACKING_METRICS,
     *("step_ms_median", "step_ms_p95", "solver_failures"),
+    *SAFETY_METRICS,
 )
 """Keys of :func:`compute_metrics`, in order; callers may append extra metrics after them."""
 
 DEFAULT_SETTLE_TIME = 10.0
-"""Start (s) of the window for pos_rmse and pos_max; our default, the paper gives none."""
+"""Start (s) of the window of the settled metrics (pos_rmse, pos_max, lat_max,
+corridor_frac, pos_cvar95); our default, the paper gives none."""
+INPUT_LIMIT_TOLERANCE = 1e-3
+"""eps (m/s for u_v, rad/s for u_omega): an input within eps of its bound counts as at the
+limit, since an optimiser leaves an active bound a solver tolerance inside it."""
+CORRIDOR_HALF_WIDTH = 0.2
+"""Half-width (m) of the corridor around the reference of ``corridor_frac``."""
+FAILURE_ERROR = 0.5
+"""Position error (m) above which a lasting excursion counts as a failure."""
+FAILURE_DURATION = 2.0
+"""How long (s) the error must stay above :data:`FAILURE_ERROR` to count as a failure."""
+CVAR_LEVEL = 0.95
+"""Level alpha of ``pos_cvar95``: the mean of the worst 1 - alpha = 5 % of the error."""
+_TIME_ROUNDING = 1e-9
+"""Slack (s) on the failure duration: sample times are sums of float periods, so an
+excursion of exactly 2 s may add up to 2 s - 1e-15."""
 
 
 def position_error(x, y, x_ref, y_ref) -> np.ndarray:
@@ -158,6 +183,25 @@ def total_variation(u_v, u_omega) -> dict:
     }
 
 
+def settled(t, settle_time: float = DEFAULT_SETTLE_TIME) -> np.ndarray:
+    """Boolean mask of the samples at t_k >= ``settle_time`` (s), the window of the settled
+    metrics.
+
+    Raises
+    ------
+    ValueError
+        If no sample has t >= settle_time.
+    """
+    t = np.asarray(t, dtype=float)
+    mask = t >= settle_time
+    if not np.any(mask):
+        raise ValueError(
+            f"no samples at t >= settle_time={settle_time} s (run ends at t={t.max()} s); "
+            "lower settle_time"
+        )
+    return mask
+
+
 def settled_position_error(t, e_p, settle_time: float = DEFAULT_SETTLE_TIME) -> dict:
     """RMS and maximum position error after the transient.
 
@@ -180,13 +224,7 @@ def settled_position_error(t, e_p, settle_time: float = DEFAULT_SETTLE_TIME) -> 
     ValueError
         If no sample has t >= settle_time.
     """
-    t = np.asarray(t, dtype=float)
-    kept = np.asarray(e_p, dtype=float)[t >= settle_time]
-    if kept.size == 0:
-        raise ValueError(
-            f"no samples at t >= settle_time={settle_time} s (run ends at t={t.max()} s); "
-            "lower settle_time"
-        )
+    kept = np.asarray(e_p, dtype=float)[settled(t, settle_time)]
     return {"pos_rmse": float(np.sqrt(np.mean(kept**2))), "pos_max": float(np.max(kept))}
 
 
@@ -200,11 +238,122 @@ def step_time_stats(step_ms) -> dict:
     }
 
 
+def time_fraction(t, condition, window=None) -> float:
+    """Fraction of the time a condition holds, weighted by the sample intervals::
+
+        frac = sum_{k in W} dt_k [condition_k] / sum_{k in W} dt_k      (dimensionless)
+
+    with dt_k from :func:`sample_intervals` (sample k holds until t_{k+1}, as in the
+    integral criteria) and W the samples of the boolean ``window`` (default: all)."""
+    dt = sample_intervals(t)
+    condition = np.asarray(condition, dtype=bool)
+    window = np.ones_like(condition) if window is None else np.asarray(window, dtype=bool)
+    return float(np.sum(dt[window & condition]) / np.sum(dt[window]))
+
+
+def input_limit_fraction(
+    t, u_v, u_omega, limits: InputLimits | None = None, eps: float = INPUT_LIMIT_TOLERANCE
+) -> float:
+    """``input_limit_frac``: time fraction of the whole run with either input at its limit,
+    ``|u_v| >= v_max - eps`` or ``|u_omega| >= omega_max - eps`` (:func:`time_fraction`;
+    eps in m/s and rad/s, :data:`INPUT_LIMIT_TOLERANCE`; limits default to the plant's)."""
+    limits = limits or InputLimits()
+    pinned = (np.abs(u_v) >= limits.v_max - eps) | (np.abs(u_omega) >= limits.omega_max - eps)
+    return time_fraction(t, pinned)
+
+
+def lateral_error(x, y, x_ref, y_ref, psi_ref) -> np.ndarray:
+    """Cross-track error (m): the position error projected on the reference's left normal
+    n = (-sin psi_r, cos psi_r)::
+
+        e_n = -(x_ref - x) sin psi_r + (y_ref - y) cos psi_r
+
+    positive when the reference lies to the left of the robot, seen along psi_r."""
+    return -np.subtract(x_ref, x) * np.sin(psi_ref) + np.subtract(y_ref, y) * np.cos(psi_ref)
+
+
+def failure(t, e_p, threshold: float = FAILURE_ERROR, duration: float = FAILURE_DURATION) -> dict:
+    """Whether the position error ever stays above ``threshold`` (m) for ``duration`` (s).
+
+    An excursion is a maximal run of consecutive samples with e_p,k > threshold; it lasts
+    the sum of its samples' intervals dt_k (:func:`sample_intervals`). ``failed`` is 1 if
+    some excursion lasts at least ``duration`` (1e-9 s of slack for float time stamps), else
+    0; ``failure_time`` (s) is the start t_k of the first such excursion, NaN if none.
+    """
+    above = np.concatenate([[False], np.asarray(e_p, dtype=float) > threshold, [False]])
+    starts = np.flatnonzero(above[1:] & ~above[:-1])  # first sample of each excursion
+    ends = np.flatnonzero(above[:-1] & ~above[1:])  # one past its last sample
+    elapsed = np.concatenate([[0.0], np.cumsum(sample_intervals(t))])
+    lasting = starts[elapsed[ends] - elapsed[starts] >= duration - _TIME_ROUNDING]
+    if lasting.size == 0:
+        return {"failed": 0, "failure_time": float("nan")}
+    return {"failed": 1, "failure_time": float(np.asarray(t, dtype=float)[lasting[0]])}
+
+
+def cvar(values, weights, level: float = CVAR_LEVEL) -> float:
+    """Conditional value at risk: the mean of the worst (largest) 1 - alpha of ``values``
+    under the sample weights ``weights`` (any positive scale, normalised here).
+
+    The values are sorted from the largest down and taken with their weights w_k until the
+    tail mass 1 - alpha is filled, the sample at the boundary with the fraction that fills
+    it::
+
+        CVaR_alpha = (1 / (1 - alpha)) sum_k min(w_k, max(0, (1 - alpha) - W_{k-1})) x_(k)
+
+    with x_(1) >= x_(2) >= ... and W_k the weights summed up to x_(k): the exact upper-tail
+    mean of the weighted empirical distribution (equal to Rockafellar and Uryasev's
+    min_z z + E[(x - z)+] / (1 - alpha)). With equal weights and N (1 - alpha) whole, the
+    plain mean of the N (1 - alpha) largest values."""
+    x, w = np.asarray(values, dtype=float), np.asarray(weights, dtype=float)
+    order = np.argsort(x)[::-1]
+    x, w = x[order], w[order] / np.sum(w)
+    tail = 1.0 - level
+    before = np.cumsum(w) - w
+    taken = np.minimum(w, np.clip(tail - before, 0.0, None))
+    return float(np.sum(taken * x) / tail)
+
+
+def safety_metrics(
+    trace: Trace,
+    settle_time: float = DEFAULT_SETTLE_TIME,
+    limits: InputLimits | None = None,
+) -> dict:
+    """Safety and constraint metrics of one run (:data:`SAFETY_METRICS`), on the true state.
+
+    ::
+
+        input_limit_frac = time fraction at an input limit, whole run
+        lat_max          = max_{t_k >= T_s} |e_n,k|                    (m)
+        corridor_frac    = time fraction with e_p > 0.2 m, t >= T_s
+        failed           = 1 if e_p > 0.5 m for >= 2 s in a row, else 0
+        failure_time     = start of that first excursion (s; NaN if none)
+        pos_cvar95       = mean of the worst 5 % of e_p, t >= T_s       (m)
+
+    (:func:`input_limit_fraction`, :func:`lateral_error`, :func:`time_fraction`,
+    :func:`failure`, :func:`cvar`.)
+    The time fractions and the CVaR weigh each sample by its interval dt_k
+    (:func:`sample_intervals`), as the integral criteria do; the thresholds are
+    :data:`CORRIDOR_HALF_WIDTH`, :data:`FAILURE_ERROR`, :data:`FAILURE_DURATION` and
+    :data:`CVAR_LEVEL`. Raises ValueError if no sample has t >= settle_time.
+    """
+    e_p = tracking_errors(trace)["pos"]
+    window = settled(trace.t, settle_time)
+    e_n = lateral_error(trace.x, trace.y, trace.x_ref, trace.y_ref, trace.psi_ref)
+    return {
+        "input_limit_frac": input_limit_fraction(trace.t, trace.u_v, trace.u_omega, limits),
+        "lat_max": float(np.max(np.abs(e_n[window]))),
+        "corridor_frac": time_fraction(trace.t, e_p > CORRIDOR_HALF_WIDTH, window),
+        **failure(trace.t, e_p),
+        "pos_cvar95": cvar(e_p[window], sample_intervals(trace.t)[window]),
+    }
+
+
 def compute_metrics(
     trace: Trace,
     settle_time: float = DEFAULT_SETTLE_TIME,
     paper_units: bool = False,
     extra: dict | None = None,
+    limits: InputLimits | None = None,
 ) -> dict:
     """All metrics of one run, keyed by :data:`METRIC_COLUMNS` in that order.
 
@@ -213,7 +362,8 @@ def compute_metrics(
     trace : Trace
         The run; errors use its true state.
     settle_time : float
-        Start (s) of the pos_rmse / pos_max window.
+        Start (s) of the window of the settled metrics (pos_rmse, pos_max, lat_max,
+        corridor_frac, pos_cvar95).
     paper_units : bool
         Report the integral criteria in the paper's units (see :func:`integral_errors`),
         with the orientation and speed IAE as |sum of signed errors|, as the paper's
@@ -221,13 +371,16 @@ def compute_metrics(
     extra : dict, optional
         Further metrics (e.g. ``min_clearance`` in m, ``wall_contacts``) appended after the
         standard keys; they may not reuse a standard key.
+    limits : InputLimits, optional
+        The plant's input limits, for ``input_limit_frac`` (default: the plant's default).
 
     Returns
     -------
     dict
         ``controller, scenario, seed``, the integral criteria ``{pos,psi,v}_{iae,ise,itae,
         itse}``, ``tv_v, tv_omega, tvu``, ``pos_rmse, pos_max`` (m), ``step_ms_median,
-        step_ms_p95`` (ms), ``solver_failures``, then ``extra``.
+        step_ms_p95`` (ms), ``solver_failures``, the safety metrics of
+        :func:`safety_metrics`, then ``extra``.
     """
     errors = tracking_errors(trace)
     row = {"controller": trace.controller, "scenario": trace.scenario, "seed": trace.seed}
@@ -239,6 +392,7 @@ def compute_metrics(
     row.update(settled_position_error(trace.t, errors["pos"], settle_time))
     row.update(step_time_stats(trace.step_ms))
     row["solver_failures"] = trace.solver_failures
+    row.update(safety_metrics(trace, settle_time, limits))
     return merge_extra(row, extra or {})
 
 

@@ -49,7 +49,7 @@ REQUIRED_COLUMNS = ("t", "x", "y", "psi")
 OPTIONAL_COLUMNS = {
     ("v",): ("v_iae", "v_ise", "v_itae", "v_itse"),
     ("omega",): (),
-    ("u_v", "u_omega"): ("tv_v", "tv_omega", "tvu"),
+    ("u_v", "u_omega"): ("tv_v", "tv_omega", "tvu", "input_limit_frac"),
     ("step_ms",): ("step_ms_median", "step_ms_p95"),
 }
 #: The shipped references, as lazy entry points (see the module docstring).

@@ -95,7 +95,8 @@ def run_one(
     extra = dict(experiment.labels)
     if experiment.extra_metrics is not None:
         extra.update(experiment.extra_metrics(trace))
-    row = compute_metrics(trace, experiment.settle_time, experiment.paper_units, extra)
+    limits = experiment.plant.params.limits
+    row = compute_metrics(trace, experiment.settle_time, experiment.paper_units, extra, limits)
     return row, trace
 
 

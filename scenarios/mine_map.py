@@ -25,10 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.metrics import time_fraction
 from analysis.trace import Trace
 from sim.references import WaypointPath
 
 DEFAULT_MAP = Path(__file__).with_name("data") / "mine_map.json"
+CLEARANCE_MARGIN = 0.3
+"""Clearance (m) of the robot's centre below which ``clearance_margin_frac`` counts the
+time: 5 cm of room left beside the 0.25-m half-width at which the robot touches a wall."""
 
 
 @dataclass(frozen=True)
@@ -147,13 +151,29 @@ def shipped_map() -> MineMap:
 
 
 def clearance_scorer(mine_map: MineMap) -> Callable[[Trace], dict]:
-    """``trace -> clearance_metrics(true path, mine_map)``: the mine runs' extra metrics
-    (``Experiment.extra_metrics``), for the mine CLI and the suite alike."""
+    """``trace -> clearance metrics of its true path``: :func:`clearance_metrics` and
+    ``clearance_margin_frac`` (:func:`clearance_margin_fraction`), the mine runs' extra
+    metrics (``Experiment.extra_metrics``), for the mine CLI and the suite alike."""
 
     def score(trace: Trace) -> dict:
-        return clearance_metrics(np.column_stack([trace.x, trace.y]), mine_map)
+        xy = np.column_stack([trace.x, trace.y])
+        return {
+            **clearance_metrics(xy, mine_map),
+            "clearance_margin_frac": clearance_margin_fraction(trace.t, xy, mine_map),
+        }
 
     return score
+
+
+def clearance_margin_fraction(t, xy, mine_map: MineMap, margin: float = CLEARANCE_MARGIN) -> float:
+    """``clearance_margin_frac``: the fraction of the run's time with the centre's clearance
+    below ``margin`` (m)::
+
+        frac = sum_k dt_k [c(p_k) < margin] / sum_k dt_k
+
+    weighted by the sample intervals dt_k (:func:`analysis.metrics.time_fraction`)."""
+    clearance = mine_map.clearance(np.asarray(xy, dtype=float).reshape(-1, 2))
+    return time_fraction(t, clearance < margin)
 
 
 def clearance_metrics(xy, mine_map: MineMap, robot_half_width: float = 0.25) -> dict:
