@@ -152,9 +152,12 @@ def aggregate(
 
 def interquartile_mean(values) -> float:
     """Mean of the middle 50 % of ``values`` (25 % trimmed from each end), the aggregate
-    that Agarwal et al. (2021, rliable) recommend over few training runs; NaN if empty."""
-    values = np.asarray(values, dtype=float)
-    return float(st.trim_mean(values, 0.25)) if values.size else math.nan
+    that Agarwal et al. (2021, rliable) recommend over few training runs; NaN if empty.
+    rliable's own (:func:`analysis.statistics.iqm`)."""
+    # imported here: rliable takes seconds to import, and every command imports this module
+    from analysis.statistics import iqm
+
+    return iqm(values)
 
 
 @dataclass(frozen=True)
