@@ -9,15 +9,29 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from analysis import plots, tables
-from analysis.metrics import TRACKING_METRICS
+from analysis.metrics import (
+    CORRIDOR_HALF_WIDTH,
+    CVAR_LEVEL,
+    DEFAULT_SETTLE_TIME,
+    FAILURE_DURATION,
+    FAILURE_ERROR,
+    INPUT_LIMIT_TOLERANCE,
+    TRACKING_METRICS,
+)
 from analysis.trace import Trace
 from controllers import registry
+from scenarios.mine_map import CLEARANCE_MARGIN
 from scenarios.suite_plan import SEED_VERSIONS, TRAINING_SEED_TESTS
+
+if TYPE_CHECKING:  # rliable takes seconds to import: analysis.statistics only for a report
+    from analysis.statistics import Estimate
 
 SHORT_METRICS = ("pos_rmse", "pos_max", "pos_iae", "psi_iae", "v_iae", "tvu")
 TEST_TITLES = {
@@ -44,6 +58,14 @@ ABLATIONS_TITLES = (ABLATIONS_TITLE, "# Ablations of the robust agents (issue 11
 #: The learned agents without memory (each has an ``<name>_lstm`` version).
 MLP = tuple(n for n in registry.AGENTS if not n.endswith("_lstm"))
 CONFIDENCE = 0.95
+#: The statistics section's groups of tests: its tasks are the groups' variants.
+STATISTICS_TESTS = {"nominal": ("lemniscate", "square"), "memory": ("memory",)}
+#: The safety table's metrics (:data:`analysis.metrics.SAFETY_METRICS` less the failure
+#: time, which has no mean over runs that did not fail), and the mine's clearance metrics.
+SAFETY_SHOWN = ("input_limit_frac", "lat_max", "corridor_frac", "failed", "pos_cvar95")
+MINE_SAFETY = ("min_clearance", "wall_contacts", "clearance_margin_frac")
+#: Thresholds of a performance profile, from 0 to the largest pos_rmse of its tests.
+PROFILE_POINTS = 51
 
 
 def training_seed(name: str) -> int | None:
@@ -146,6 +168,147 @@ def randomization_table(rows_by_test: dict) -> str:
                 f"{value / g.mean:.2f} |"
             )
     return "\n".join(lines)
+
+
+# --- statistics over runs and training seeds (rliable) --------------------------------
+
+
+@dataclass(frozen=True)
+class Scores:
+    """One controller's pos_rmse (m) in a group of tests: the (runs x tasks) ``matrix`` of
+    :func:`analysis.statistics.score_matrix`, its ``tasks`` (test, variant) and its IQM with
+    the stratified-bootstrap interval."""
+
+    matrix: np.ndarray
+    tasks: list
+    iqm: Estimate
+
+
+def by_agent(rows: list[dict]) -> list[dict]:
+    """Each row with its ``agent`` (a study agent's training seeds pooled under its name,
+    any other controller under its own) and ``training_seed`` (0 for the others)."""
+    out = []
+    for row in rows:
+        seed = training_seed(row["controller"])
+        agent = registry.agent_of(row["controller"]) if seed is not None else row["controller"]
+        out.append({**row, "agent": agent, "training_seed": seed or 0})
+    return out
+
+
+def group_scores(rows: list[dict]) -> dict[str, dict[str, Scores]]:
+    """{group of :data:`STATISTICS_TESTS`: {controller: Scores}} of the groups that ran; a
+    run is one (training seed, evaluation seed) pair, a task one (test, variant)."""
+    from analysis import statistics
+
+    out = {}
+    for group, tests in STATISTICS_TESTS.items():
+        members = tables.group_rows(by_agent([r for r in rows if r["test"] in tests]), ("agent",))
+        scores = {}
+        for (agent,), agent_rows in members.items():
+            matrix, tasks = statistics.score_matrix(
+                agent_rows, ("test", "variant"), ("training_seed", "seed"), "pos_rmse"
+            )
+            if matrix.size:
+                scores[agent] = Scores(matrix, tasks, statistics.iqm_interval(matrix))
+        if scores:
+            out[group] = scores
+    return out
+
+
+def iqm_table(scores: dict[str, dict[str, Scores]]) -> str:
+    """Per group and controller: the runs and tasks, the IQM of pos_rmse and its 95 %
+    stratified-bootstrap interval."""
+    if not scores:
+        return ""
+    lines = [
+        "| tests | controller | runs x tasks | pos_rmse (m): IQM | 95 % CI |",
+        "|---|---|---|---|---|",
+    ]
+    for group, by_name in scores.items():
+        for name, s in by_name.items():
+            runs, tasks = s.matrix.shape
+            lines.append(
+                f"| {group} | {name} | {runs} x {tasks} | {s.iqm.point:.4f} | "
+                f"[{s.iqm.low:.4f}, {s.iqm.high:.4f}] |"
+            )
+    return "\n".join(lines)
+
+
+def improvement_pairs(by_name: dict[str, Scores]) -> list[tuple[str, str]]:
+    """The study's pairs present over the same tasks: each LSTM agent against its MLP
+    version, the learned agent of lowest IQM against ``nmpc`` and ``nmpc_adaptive``."""
+    pairs = [(f"{a}_lstm", a) for a in MLP]
+    learned = {a: s.iqm.point for a, s in by_name.items() if a in registry.AGENTS}
+    if learned:
+        best = min(learned, key=learned.get)
+        pairs += [(best, baseline) for baseline in ("nmpc", "nmpc_adaptive")]
+    return [
+        (x, y)
+        for x, y in pairs
+        if x in by_name and y in by_name and by_name[x].tasks == by_name[y].tasks
+    ]
+
+
+def improvement_table(scores: dict[str, dict[str, Scores]]) -> str:
+    """Per group, the probability that a run of X tracks more precisely (lower pos_rmse)
+    than a run of Y on the same task, with its 95 % bootstrap interval."""
+    from analysis import statistics
+
+    lines = []
+    for group, by_name in scores.items():
+        for x, y in improvement_pairs(by_name):
+            p = statistics.improvement_interval(by_name[x].matrix, by_name[y].matrix)
+            lines.append(f"| {group} | {x} | {y} | {p.point:.2f} | [{p.low:.2f}, {p.high:.2f}] |")
+    if not lines:
+        return ""
+    header = (
+        "| tests | X | Y | P(X more precise than Y), pos_rmse | 95 % CI |\n|---|---|---|---|---|"
+    )
+    return "\n".join([header, *lines])
+
+
+def profile_figures(scores: dict[str, dict[str, Scores]], figures: Path) -> list[Path]:
+    """One performance profile of pos_rmse per group: the fraction of runs below each
+    threshold, per controller, with 95 % bootstrap bands."""
+    from analysis import statistics
+
+    made = []
+    for group, by_name in scores.items():
+        top = max(float(s.matrix.max()) for s in by_name.values())
+        taus = np.linspace(0.0, top, PROFILE_POINTS)
+        profiles = {
+            name: statistics.performance_profile(s.matrix, taus) for name, s in by_name.items()
+        }
+        made.append(
+            statistics.plot_performance_profiles(
+                profiles,
+                taus,
+                figures / f"profile_{group}.png",
+                xlabel="threshold on pos_rmse (m)",
+                title=f"pos_rmse profile, {group} tests",
+            )
+        )
+    return made
+
+
+def statistics_text(scores: dict[str, dict[str, Scores]]) -> str:
+    """The statistics tables (IQM, probability of improvement) as one Markdown text."""
+    return "\n\n".join(part for part in (iqm_table(scores), improvement_table(scores)) if part)
+
+
+def safety_table(rows_by_test: dict) -> str:
+    """Safety and constraint metrics per controller (mean ± std over the runs) in the
+    nominal and memory tests, and the mine's clearance metrics."""
+    rows = [r for t in (*STATISTICS_TESTS["nominal"], "memory") for r in rows_by_test.get(t, [])]
+    parts = []
+    if rows:
+        g = tables.aggregate(rows, by=("test", "variant", "controller"), metrics=SAFETY_SHOWN)
+        parts.append(tables.render_markdown(g, SAFETY_SHOWN).rstrip("\n"))
+    mine = [r for r in rows_by_test.get("mine", []) if "clearance_margin_frac" in r]
+    if mine:
+        g = tables.aggregate(mine, by=("controller",), metrics=MINE_SAFETY)
+        parts.append(tables.render_markdown(g, MINE_SAFETY).rstrip("\n"))
+    return "\n\n".join(parts)
 
 
 def by_test(rows: list[dict]) -> dict[str, list[dict]]:
@@ -424,9 +587,9 @@ def _is_curve(name: str) -> bool:
 
 
 def _in_report(name: str) -> bool:
-    """The scoreboard, the curves, and the paths and errors of every variant (of the
-    parameter test only at b1, b2 x 2)."""
-    if name == "scoreboard.png" or name.startswith("curves_") or _is_curve(name):
+    """The scoreboard, the curves, the performance profiles, and the paths and errors of
+    every variant (of the parameter test only at b1, b2 x 2)."""
+    if name == "scoreboard.png" or name.startswith(("curves_", "profile_")) or _is_curve(name):
         return True
     if not name.endswith(("_paths.png", "_errors.png")):
         return False
@@ -487,11 +650,57 @@ def copy_figures(figures: list[Path], folder: Path) -> None:
             shutil.copy(fig, target)
 
 
+def _statistics_intro() -> str:
+    """The statistics section's intro, with the bootstrap's settings."""
+    from analysis.statistics import BOOTSTRAP_REPS, CONFIDENCE, SEED
+
+    return (
+        "After Agarwal et al. (2021), Deep Reinforcement Learning at the Edge of the "
+        "Statistical Precipice, with their rliable library. A run is one training seed "
+        "(learned agents: `td3`, `td3_seed1`, ... pooled) with one evaluation seed; a task is "
+        "one reference (nominal: the lemniscate and the square tests; memory: its two "
+        "references). IQM is the interquartile mean of pos_rmse over all runs and tasks (the "
+        f"mean of the middle 50 %); its {100 * CONFIDENCE:g} % interval is the percentile interval "
+        "of a stratified bootstrap (runs resampled within each task, "
+        f"{BOOTSTRAP_REPS} resamples, seed {SEED}). P(X more precise than Y) is, per task, "
+        "the chance that a run of X has a lower pos_rmse than a run of Y (ties count one "
+        "half), averaged over the tasks: 0.5 is a toss-up, 1 means every run of X beats "
+        "every run of Y; its interval resamples X's and Y's runs independently. The "
+        "profiles give the fraction of runs below each pos_rmse threshold (higher is "
+        "better), with pointwise bootstrap bands."
+    )
+
+
+SAFETY_INTRO = (
+    "Mean ± std over the runs (the shipped seed 0 of each learned agent). input_limit_frac: "
+    f"time fraction with either input within {INPUT_LIMIT_TOLERANCE:g} (m/s, rad/s) of its "
+    "limit; "
+    f"lat_max: largest cross-track error after {DEFAULT_SETTLE_TIME:g} s, m; corridor_frac: "
+    f"time fraction after {DEFAULT_SETTLE_TIME:g} s with the position error above "
+    f"{CORRIDOR_HALF_WIDTH:g} m; failed: fraction of runs whose position error stayed above "
+    f"{FAILURE_ERROR:g} m for {FAILURE_DURATION:g} s or more; pos_cvar95: mean of the worst "
+    f"{100 * (1 - CVAR_LEVEL):.0f} % of the position error after {DEFAULT_SETTLE_TIME:g} s, "
+    "m. On the mine path, clearance_margin_frac is the time fraction with the robot centre's wall "
+    f"clearance below {CLEARANCE_MARGIN:g} m."
+)
+
+
 def write_report(
-    path: Path, rows_by_test, groups, figures, wall, commit, command, rows, curves_table=""
+    path: Path,
+    rows_by_test,
+    groups,
+    figures,
+    wall,
+    commit,
+    command,
+    rows,
+    curves_table="",
+    statistics="",
+    safety="",
 ) -> None:
     """The results report, with the sections of the tests that ran only
-    (:func:`section`)."""
+    (:func:`section`); ``statistics`` and ``safety`` are :func:`statistics_text` and
+    :func:`safety_table`."""
     figures = [f for f in figures if _in_report(f.name)]
     copy_figures(figures, path.parent / "figures")
     seeds = sorted({r["seed"] for r in rows})
@@ -536,6 +745,14 @@ def write_report(
         "(Agarwal et al. 2021).",
         training_seed_table(rows),
     )
+    profiles = [f for f in figures if f.name.startswith("profile_")]
+    lines += section(
+        "Statistics over runs and training seeds",
+        _statistics_intro(),
+        statistics,
+        "\n".join(f"![{f.stem}](figures/{f.name})" for f in profiles),
+    )
+    lines += section("Safety and constraints", SAFETY_INTRO, safety)
     lines += section(
         "Flat-trained against randomized agents",
         "The shipped agents before this round were trained on flat ground with the nominal "
@@ -613,7 +830,11 @@ def write_outputs(
     write_table(folder / "oracle_ablation.md", oracle_ablation(rows_by_test))
     write_table(folder / "training_seeds.md", training_seed_table(rows))
     write_table(folder / "randomization_vs_flat.md", randomization_table(rows_by_test))
-    figures = write_figures(shown, out)
+    scores = group_scores(rows)
+    statistics, safety = statistics_text(scores), safety_table(shown)
+    write_table(folder / "statistics.md", statistics)
+    write_table(folder / "safety.md", safety)
+    figures = write_figures(shown, out) + profile_figures(scores, out / "figures")
     curves_table, curves = "", []
     if learned_agents_ran(rows):
         curves_table, curves = learning_curves(out / "figures")
@@ -629,4 +850,6 @@ def write_outputs(
             command,
             rows,
             curves_table,
+            statistics,
+            safety,
         )

@@ -3,15 +3,28 @@ that ran, the learning curves only with learned agents, titles that fit a small 
 
 from __future__ import annotations
 
+import functools
 import re
 
+import numpy as np
 import pytest
 from matplotlib.text import Text
 
-from analysis import plots
+from analysis import plots, statistics
 from analysis.plots import fit_title
+from analysis.tables import read_metrics_csv
+from controllers import registry
 from scenarios import suite
-from scenarios.suite_report import report_clash, section
+from scenarios.suite_report import (
+    group_scores,
+    improvement_pairs,
+    improvement_table,
+    iqm_table,
+    report_clash,
+    safety_table,
+    section,
+    shipped,
+)
 
 SMALL = ["--quick", "--tests", "lemniscate", "--controllers", "pi,smc", "--workers", "1"]
 
@@ -50,6 +63,8 @@ def test_only_the_sections_of_what_ran(small_suite):
     shown = headings(report.read_text())
     assert shown == [
         "## Lemniscate, nominal (Alcayaga et al. 2025, Table 4)",
+        "## Statistics over runs and training seeds",
+        "## Safety and constraints",
         "## Compute time per control step",
     ]
     # no NMPC ran, so no scoreboard (its cells are ratios to the NMPC); no learned agent,
@@ -58,7 +73,21 @@ def test_only_the_sections_of_what_ran(small_suite):
     assert "scoreboard.png" not in figures and not any(f.startswith("curves_") for f in figures)
     written = {p.name for p in (out / "tables").iterdir()}
     assert {"training_seeds.md", "oracle_ablation.md", "sample_efficiency.md"}.isdisjoint(written)
-    assert {"lemniscate.md", "compute_time.md"} <= written
+    assert {"lemniscate.md", "compute_time.md", "statistics.md", "safety.md"} <= written
+    assert "profile_nominal.png" in figures and "profile_memory.png" not in figures
+
+
+def test_the_safety_table_holds_the_runs_values(small_suite):
+    out, report = small_suite
+    rows = {r["controller"]: r for r in read_metrics_csv(out / "metrics.csv")}
+    table = (out / "tables" / "safety.md").read_text()
+    assert table in report.read_text()
+    for line in table.splitlines()[2:]:
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        row = rows[cells[2]]  # test, variant, controller, n, then the metrics
+        shown = [row[m] for m in ("input_limit_frac", "lat_max", "corridor_frac", "failed")]
+        assert [float(c) for c in cells[4:8]] == pytest.approx(shown, rel=5e-3, abs=1e-12)
+        assert float(cells[8]) == pytest.approx(row["pos_cvar95"], rel=5e-3)
 
 
 def test_the_same_command_again_rewrites_the_report(small_suite, capsys):
@@ -118,3 +147,71 @@ def test_fit_title_only_breaks_lines():
     wrapped = fit_title(title, 5.0, 10)
     assert wrapped.replace("\n", " ") == title
     assert fit_title("short", 5.0, 10) == "short"
+
+
+# --- the statistics over runs and training seeds, on made-up rows ------------------------
+
+
+def study_rows() -> list[dict]:
+    """pos_rmse of nmpc and of td3 and td3_lstm (three training seeds each), two evaluation
+    seeds, in both nominal tests and both memory variants; the three never overlap. Every
+    run of evaluation seed 1 failed."""
+    base = {"nmpc": 0.01, "td3_lstm": 0.02, "td3": 0.05}
+    tasks = [("lemniscate", "nominal"), ("square", "nominal")]
+    tasks += [("memory", "lemniscate"), ("memory", "square")]
+    rows = []
+    for test, variant in tasks:
+        for agent, value in base.items():
+            versions = [agent]
+            if agent in registry.AGENTS:
+                versions += [registry.version(agent, v) for v in ("seed1", "seed2")]
+            for k, name in enumerate(versions):
+                for seed in (0, 1):
+                    rmse = value + 1e-3 * k + 1e-4 * seed
+                    row = {"test": test, "variant": variant, "controller": name, "seed": seed}
+                    rows.append({**row, "pos_rmse": rmse, "failed": seed})
+    return rows
+
+
+@pytest.fixture
+def few_resamples(monkeypatch):
+    """The report's bootstrap with 100 resamples: the plumbing, in a fraction of the time."""
+    for name in ("iqm_interval", "improvement_interval"):
+        monkeypatch.setattr(
+            statistics, name, functools.partial(getattr(statistics, name), reps=100)
+        )
+
+
+def test_training_seeds_pool_into_one_agents_runs(few_resamples):
+    scores = group_scores(study_rows())
+    assert list(scores) == ["nominal", "memory"]
+    nominal = scores["nominal"]
+    assert nominal["td3"].matrix.shape == (6, 2)  # 3 training x 2 evaluation seeds, 2 tasks
+    assert nominal["nmpc"].matrix.shape == (2, 2)
+    assert nominal["td3"].tasks == [("lemniscate", "nominal"), ("square", "nominal")]
+    values = sorted(0.05 + 1e-3 * k + 1e-4 * s for k in range(3) for s in (0, 1)) * 2
+    assert nominal["td3"].iqm.point == pytest.approx(np.mean(sorted(values)[3:9]))
+    assert "| nominal | td3 | 6 x 2 | 0.0510 |" in iqm_table(scores)
+
+
+def test_the_study_s_pairs_and_their_probabilities(few_resamples):
+    scores = group_scores(study_rows())
+    # no nmpc_adaptive ran: its pair is left out; td3_lstm is the best learned agent
+    assert improvement_pairs(scores["memory"]) == [("td3_lstm", "td3"), ("td3_lstm", "nmpc")]
+    table = improvement_table(scores).splitlines()
+    assert "| memory | td3_lstm | td3 | 1.00 | [1.00, 1.00] |" in table
+    assert "| memory | td3_lstm | nmpc | 0.00 | [0.00, 0.00] |" in table
+
+
+def test_the_safety_table_gives_the_failure_rate():
+    same = dict.fromkeys(("input_limit_frac", "lat_max", "corridor_frac", "pos_cvar95"), 0.1)
+    rows = [{**r, **same} for r in shipped(study_rows())]  # as the report passes them
+    by_test = {}
+    for row in rows:
+        by_test.setdefault(row["test"], []).append(row)
+    table = safety_table(by_test)
+    # nmpc failed in one of its two runs (seed 1) in every test: a rate of 0.5
+    assert "td3_seed1" not in table
+    constant = "0.100 ± 0"
+    want = f"| square | nominal | nmpc | 2 | {constant} | {constant} | {constant} | 0.500 ± 0.707 |"
+    assert f"{want} {constant} |" in table
