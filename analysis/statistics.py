@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 from rliable import library, metrics
 
-from analysis.plots import DPI, controller_color, plt
+from analysis.plots import DPI, controller_color, plt  # pyplot on the headless backend
 
 BOOTSTRAP_REPS = 2000
 """Bootstrap resamples per interval: rliable's default for performance profiles, and
