@@ -6,6 +6,12 @@ versions besides itself (the randomized training, seed 0), named ``<agent>_<vers
 ``flat`` was trained on the paper's flat distribution, ``seed1`` and ``seed2`` are the
 randomized training's other seeds.
 
+Besides the paper's eight, :data:`HYBRIDS` are agents built on the NMPC: the residual agents
+(:data:`RESIDUAL_AGENTS`, a learned correction added to the NMPC's command) and the distilled
+policies (:data:`DISTILLED_AGENTS`, networks trained to imitate the NMPC). They are kept apart
+from :data:`AGENTS`, which the suite and the reports iterate as the paper's eight, and have no
+versions.
+
 Plain data, importing nothing, so that :mod:`controllers.registry` (below :mod:`learning`)
 and :mod:`learning.algos.table` share it.
 """
@@ -41,3 +47,12 @@ def algorithm_and_backbone(agent: str) -> tuple[str, str]:
         raise ValueError(f"unknown agent {agent!r}; agents: {', '.join(AGENTS)}")
     algorithm, _, backbone = agent.partition("_")
     return algorithm, backbone or "mlp"
+
+
+#: Residual agents: the NMPC's command plus a bounded learned correction, by the agent whose
+#: network and training they share (:mod:`learning.env.residual`).
+RESIDUAL_AGENTS = {"td3_residual": "td3", "td3_lstm_residual": "td3_lstm"}
+#: Distilled policies: networks trained to imitate the NMPC (:mod:`learning.distill`).
+DISTILLED_AGENTS = ("nmpc_distilled", "nmpc_distilled_lstm")
+#: The hybrid agents (learning on top of the NMPC), residual ones first.
+HYBRIDS = (*RESIDUAL_AGENTS, *DISTILLED_AGENTS)

@@ -4,9 +4,13 @@ Nothing is imported until a controller is made, so ``make("pi")`` imports neithe
 nor CasADi. A factory takes the *nominal* model parameters (what the designer knows) and
 returns an object satisfying :class:`controllers.base.Controller`.
 
-Each name has a ``kind``: ``"classical"`` (a model-based law in :mod:`controllers`) or
-``"learned"`` (a trained agent, loaded by :mod:`learning.deploy.controller`); ``names(kind=...)``
-is the one list of either. A learned agent also has *versions* (:data:`VERSIONS`), named
+Each name has a ``kind``: ``"classical"`` (a model-based law in :mod:`controllers`),
+``"learned"`` (a trained agent, loaded by :mod:`learning.deploy.controller`) or ``"hybrid"``
+(an agent built on the NMPC, :data:`controllers.agents.HYBRIDS`: a residual agent or a
+distilled policy, loaded like a learned one from ``learning/agents/<name>/`` once a checkpoint
+is shipped there); ``names(kind=...)`` is the one list of each. ``names()`` leaves the hybrids
+out unless asked for (``kind="hybrid"`` or ``hybrids=True``): the suite runs ``names()``, the
+paper's controllers. A learned agent also has *versions* (:data:`VERSIONS`), named
 ``<agent>_<version>``: ``td3_flat`` was trained on the paper's flat distribution, and
 ``td3_seed1``, ``td3_seed2`` are the randomized training's other seeds (``td3`` itself is
 seed 0). The agents and versions are :mod:`controllers.agents`' (:data:`AGENTS`,
@@ -34,10 +38,12 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from controllers.agents import AGENTS, VERSIONS
+from controllers.agents import AGENTS, HYBRIDS, VERSIONS
 from plant.params import ModelParams
 
-KINDS = ("classical", "learned")
+KINDS = ("classical", "learned", "hybrid")
+#: The kinds whose controllers load a trained checkpoint (and take a runtime and trust).
+TRAINED_KINDS = ("learned", "hybrid")
 
 
 @dataclass(frozen=True)
@@ -63,6 +69,7 @@ _REGISTRY: dict[str, Entry] = {
         for version in VERSIONS
         for agent in AGENTS
     },
+    **{hybrid: Entry(f"learning.deploy.controller:{hybrid}", "hybrid") for hybrid in HYBRIDS},
 }
 
 
@@ -84,15 +91,19 @@ def register(name: str, entry_point: str, kind: str = "classical", overwrite: bo
     _REGISTRY[name] = Entry(entry_point, kind)
 
 
-def names(kind: str | None = None, versions: bool = False) -> list[str]:
+def names(kind: str | None = None, versions: bool = False, hybrids: bool = False) -> list[str]:
     """Registered controller names of ``kind`` (all kinds if None), in registration order;
-    the versions of learned agents (``td3_flat``, ``td3_seed1``, ...) only if ``versions``."""
+    the versions of learned agents (``td3_flat``, ``td3_seed1``, ...) only if ``versions``,
+    the hybrid agents only if ``hybrids`` or ``kind == "hybrid"``."""
     if kind is not None and kind not in KINDS:
         raise ValueError(f"kind must be one of {', '.join(KINDS)}, got {kind!r}")
+    hybrids = hybrids or kind == "hybrid"
     return [
         name
         for name, entry in _REGISTRY.items()
-        if (kind is None or entry.kind == kind) and (versions or not entry.of)
+        if (kind is None or entry.kind == kind)
+        and (versions or not entry.of)
+        and (hybrids or entry.kind != "hybrid")
     ]
 
 
@@ -111,7 +122,7 @@ def version(name: str, tag: str) -> str:
 
 
 def kind(name: str) -> str:
-    """``"classical"`` or ``"learned"`` for a registered ``name``."""
+    """``"classical"``, ``"learned"`` or ``"hybrid"`` for a registered ``name``."""
     return _REGISTRY[check(name)].kind
 
 
@@ -124,9 +135,9 @@ def check(name: str) -> str:
 
 def _unknown(name: str) -> UnknownControllerError:
     return UnknownControllerError(
-        f"unknown controller {name!r}; registered controllers: {', '.join(names())} "
-        f"(and the versions {', '.join(f'<agent>_{v}' for v in VERSIONS)} of each learned "
-        "agent)"
+        f"unknown controller {name!r}; registered controllers: "
+        f"{', '.join(names(hybrids=True))} (and the versions "
+        f"{', '.join(f'<agent>_{v}' for v in VERSIONS)} of each learned agent)"
     )
 
 
@@ -170,7 +181,7 @@ class ControllerSpec:
         The item as written; :func:`resolve` of it gives this spec again (in a worker
         process too).
     kind : str
-        ``"classical"`` or ``"learned"`` (a checkpoint folder is learned).
+        ``"classical"``, ``"learned"`` (a checkpoint folder is learned) or ``"hybrid"``.
     entry_point : str
         ``"module:attr"`` or ``"/absolute/path/to/file.py:attr"`` of the factory; like
         ``checkpoint``, it resolves to this spec from any working folder.

@@ -37,6 +37,7 @@ from typing import Any
 import yaml
 
 from analysis.metrics import DEFAULT_SETTLE_TIME
+from controllers.agents import RESIDUAL_AGENTS
 from harness.userfiles import CLIP, clip, read_yaml, shorten
 from learning.env.single import EnvConfig
 from sim.references import Lemniscate, Square
@@ -259,6 +260,16 @@ def parse_run_config(data, where: str = "config") -> RunConfig:
         raise ConfigError(f"{where}: {error}") from None
     sections = {k: v for k, v in _with_new_keys(data, where).items() if k != "algorithm"}
     base = from_dict(RunConfig, sections, where)
+    if spec.residual and base.env.residual is None:
+        raise ConfigError(
+            f"{where}: {spec.name} corrects the NMPC's command; its env needs a residual "
+            "section (env.residual: {base: nmpc, bound: 0.2})"
+        )
+    if base.env.residual is not None and not spec.residual:
+        raise ConfigError(
+            f"{where}.env.residual: only the residual agents ({', '.join(RESIDUAL_AGENTS)}) "
+            f"correct the NMPC's command; {spec.name} sets the inputs itself"
+        )
     algorithm = from_dict(spec.config, data.get("algorithm") or {}, f"{where}.algorithm")
     return dataclasses.replace(base, algorithm=algorithm)
 

@@ -207,7 +207,7 @@ def controller_specs(args) -> list[registry.ControllerSpec]:
     table name are refused."""
     specs = [_resolve(item) for item in _split_names(args.controller, "--controller")]
     if args.compare is None:
-        learned = any(spec.kind == "learned" for spec in specs)
+        learned = any(spec.kind in registry.TRAINED_KINDS for spec in specs)
         compare = [LEARNED_DEFAULT_BASELINE] if learned else []
     else:
         compare = _split_names(args.compare, "--compare") if args.compare else []
@@ -530,7 +530,7 @@ def _build(todo, specs: dict, runtime: str, trust: bool) -> dict:
     """The controllers of the runs to do, by table name (learned ones on ``runtime``;
     ``trust`` silences the notice for checkpoints outside the shipped folders)."""
     pending = list(dict.fromkeys(n for n, _ in todo))
-    learned = [n for n in pending if specs[n].kind == "learned"]
+    learned = [n for n in pending if specs[n].kind in registry.TRAINED_KINDS]
     if learned and runtime == "torch":
         one_torch_thread()
     options = {n: {"runtime": runtime, "trust": trust} for n in learned}

@@ -153,7 +153,7 @@ def fingerprint_note(controller: str | registry.ControllerSpec) -> str:
 @lru_cache(maxsize=64)
 def _fingerprint(spec: registry.ControllerSpec) -> tuple[str, str]:
     folders = list(RUN_SOURCES)
-    if spec.kind == "learned":
+    if spec.kind in registry.TRAINED_KINDS:
         folders += LEARNED_SOURCES
     digest = hashlib.sha256()
     for path in _source_files(folders, spec.name):

@@ -21,10 +21,13 @@ a TensorBoard folder (or None) and how many trailing observation entries only th
 may read (``env.observation.privileged_size``, :mod:`learning.algos.privileged`; 0: none);
 ``load(path, env=None)`` reads a checkpoint zip written by ``save``.
 
-The agents' names are :data:`controllers.agents.AGENTS`, the registry's too. Their specs
-live in two modules, each with a ``SPECS`` dict by name, imported only when asked for, so
-listing the agents imports no torch: :mod:`learning.algos.recurrent.ppo_lstm` for PPO-LSTM
-(sb3-contrib's), :mod:`learning.algos.sb3_agents` for the others.
+The agents' names are :data:`controllers.agents.AGENTS`, the registry's too, and the hybrid
+agents built on the NMPC, :data:`controllers.agents.HYBRIDS`; :data:`TRAINABLE` is both. Their
+specs live in modules each with a ``SPECS`` dict by name, imported only when asked for, so
+listing the agents imports no torch (:func:`spec_module`): :mod:`learning.algos.recurrent.ppo_lstm`
+for PPO-LSTM (sb3-contrib's), :mod:`learning.algos.residual` for the residual agents,
+:mod:`learning.algos.distilled` for the distilled policies, :mod:`learning.algos.sb3_agents` for
+the others.
 """
 
 from __future__ import annotations
@@ -34,15 +37,22 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from controllers.agents import AGENTS
+from controllers.agents import AGENTS, DISTILLED_AGENTS, HYBRIDS, RESIDUAL_AGENTS
 
-__all__ = ["AGENTS", "AgentSpec", "UnknownAgentError", "get_spec", "spec_module"]
+__all__ = ["AGENTS", "TRAINABLE", "AgentSpec", "UnknownAgentError", "get_spec", "spec_module"]
+
+#: Every agent with a spec: the paper's eight, then the hybrids.
+TRAINABLE = (*AGENTS, *HYBRIDS)
 
 
 def spec_module(name: str) -> str:
     """The module whose ``SPECS`` holds the :class:`AgentSpec` of agent ``name``."""
     if name == "ppo_lstm":
         return "learning.algos.recurrent.ppo_lstm"
+    if name in RESIDUAL_AGENTS:
+        return "learning.algos.residual"
+    if name in DISTILLED_AGENTS:
+        return "learning.algos.distilled"
     return "learning.algos.sb3_agents"
 
 
@@ -57,7 +67,7 @@ class AgentSpec:
     Attributes
     ----------
     name : str
-        A name of :data:`AGENTS`.
+        A name of :data:`TRAINABLE`.
     recurrent : bool
         True if ``predict`` carries a memory state between calls.
     config : type
@@ -69,6 +79,9 @@ class AgentSpec:
     stochastic : bool
         True if the policy is a distribution (PPO, SAC): ``predict(deterministic=False)``
         samples it, ``deterministic=True`` takes its mean; False for deterministic actors.
+    residual : bool
+        True if the action corrects the NMPC's command: the run config must set
+        ``env.residual`` (:mod:`learning.env.residual`), and only such agents may.
     """
 
     name: str
@@ -77,12 +90,13 @@ class AgentSpec:
     build: Callable[..., Any]
     load: Callable[..., Any]
     stochastic: bool = False
+    residual: bool = False
 
 
 def get_spec(name: str) -> AgentSpec:
     """Import and return the :class:`AgentSpec` of agent ``name``."""
-    if name not in AGENTS:
-        raise UnknownAgentError(f"unknown agent {name!r}; agents: {', '.join(AGENTS)}")
+    if name not in TRAINABLE:
+        raise UnknownAgentError(f"unknown agent {name!r}; agents: {', '.join(TRAINABLE)}")
     try:
         module = importlib.import_module(spec_module(name))
     except ModuleNotFoundError as error:

@@ -7,7 +7,8 @@ same function the environment calls, with the previous action it applied), asks
 ``a`` in [-1, 1]^2 and returns ``u = (a_0 v_max, a_1 omega_max)``. A recurrent agent's
 memory is carried between ``act`` calls through that protocol, with ``episode_start``
 True on the first call after ``reset`` (exactly as during training), and cleared by
-``reset``.
+``reset``. A residual agent's (``env.residual`` in its config) runs the base NMPC first and
+applies its command plus the bounded correction instead (:mod:`learning.deploy.residual`).
 
 A checkpoint is a folder holding ``model.zip`` and the run's ``config.yaml`` (which names
 the agent and the observation layout), or the path of a zip with ``config.yaml`` beside it.
@@ -37,8 +38,9 @@ import numpy as np
 from controllers import registry
 from controllers.base import ControllerInput
 from learning.algos.table import UnknownAgentError, get_spec
-from learning.config import ConfigError, load_run_config
+from learning.config import ConfigError, load_env_config, load_run_config
 from learning.deploy.integrity import AGENT_DIR, CheckpointError, notify_untrusted, verify
+from learning.deploy.residual import ResidualBase
 from learning.env.observations import ObservationBuilder, reference_sampler
 
 RUNTIMES = ("torch", "onnx")
@@ -81,6 +83,10 @@ class LearnedController:
         while training. Samples come from a torch random stream of the controller's own,
         seeded by ``reset(seed)`` and swapped in only around ``predict``, so a run is
         reproducible for its seed and leaves the global torch stream as it was.
+    residual : learning.env.residual.ResidualConfig, optional
+        A residual agent's base and bound (its ``env.residual``; the observation then has
+        the ``nmpc_command`` tail): ``act`` returns the base NMPC's command plus the
+        correction (:mod:`learning.deploy.residual`).
 
     The observation is built by :class:`learning.env.observations.ObservationBuilder`, reset with
     the controller, so layouts with ``ekf_correction`` terms (which need the previous
@@ -89,10 +95,24 @@ class LearnedController:
 
     solver_failures = 0
 
-    def __init__(self, model, observation, name: str = "learned", deterministic: bool = True):
+    def __init__(
+        self,
+        model,
+        observation,
+        name: str = "learned",
+        deterministic: bool = True,
+        residual=None,
+    ):
+        if observation.nmpc_command != (residual is not None):
+            raise ValueError(
+                "a residual agent's controller needs both its residual config and the "
+                "observation's nmpc_command tail (its env config sets both)"
+            )
         self.model, self.observation, self.name = model, observation, name
         self.agent = name
         self.deterministic = deterministic
+        self.residual = residual
+        self._base = None if residual is None else ResidualBase(residual)
         self._builder = ObservationBuilder(observation)
         limits = self._builder.limits
         self._u_scale = np.array([limits.v_max, limits.omega_max])
@@ -124,7 +144,8 @@ class LearnedController:
                 f"checkpoint {path} holds a {agent!r} agent, not {expect_agent!r}"
             )
         _check_spaces(model, observation.size, model_path)
-        return cls(model, observation, agent, deterministic)
+        residual = load_env_config(config_path).residual
+        return cls(model, observation, agent, deterministic, residual)
 
     def reset(self, seed: int | None = None) -> None:
         """Forget the previous action, the memory and the previous estimate; reseed sampling."""
@@ -132,12 +153,26 @@ class LearnedController:
         self._state = None
         self._episode_start = np.ones(1, dtype=bool)
         self._builder.reset()
+        self._applied = None  # the input applied, where a residual base makes it differ
+        if self._base is not None:
+            self._base.reset(seed)
+            self.solver_failures = 0
         self._seed = int(seed or 0)
         self._torch_state = None  # drawn from the seed at the first sampled action
 
     def act(self, obs: ControllerInput) -> np.ndarray:
-        """u = (a_0 v_max, a_1 omega_max) for the agent's action a (mean or sampled)."""
-        o = self._builder(obs.t, obs.estimate, reference_sampler(obs.reference), self._prev_action)
+        """u = (a_0 v_max, a_1 omega_max) for the agent's action a (mean or sampled); for a
+        residual agent the base NMPC's command plus the correction a."""
+        command = None if self._base is None else self._base.command(obs)
+        sample = reference_sampler(obs.reference)
+        o = self._builder(
+            obs.t,
+            obs.estimate,
+            sample,
+            self._prev_action,
+            nmpc_command=command,
+            applied=self._applied,
+        )
         with self._own_torch_stream():
             action, self._state = self.model.predict(
                 o[None],
@@ -147,7 +182,11 @@ class LearnedController:
             )
         self._episode_start = np.zeros(1, dtype=bool)
         self._prev_action = np.clip(np.asarray(action, dtype=float).reshape(-1)[:2], -1.0, 1.0)
-        return self._prev_action * self._u_scale
+        if self._base is None:
+            return self._prev_action * self._u_scale
+        self._applied = self._base.apply(command, self._prev_action)
+        self.solver_failures = self._base.solver_failures
+        return self._applied
 
     @contextmanager
     def _own_torch_stream(self):
@@ -242,8 +281,14 @@ class ShippedAgent:
         ``params`` (the nominal model) is accepted for the registry contract; a learned
         policy does not use it. ``trust`` silences the notice for an outside checkpoint.
         """
+        shipped = AGENT_DIR / self.name
+        if checkpoint is None and not (shipped / "model.zip").is_file():
+            raise CheckpointError(
+                f"{self.name} has no shipped checkpoint ({shipped / 'model.zip'} is missing); "
+                f"train one with: python -m learning.train --agent {self.name} --out {shipped}"
+            )
         controller = LearnedController.from_checkpoint(
-            checkpoint if checkpoint is not None else AGENT_DIR / self.name,
+            checkpoint if checkpoint is not None else shipped,
             expect_agent=self.agent,
             runtime=runtime,
             trust=trust,
@@ -256,10 +301,11 @@ def __getattr__(name: str) -> ShippedAgent:
     """``learning.deploy.controller.<name>``: the registry factory of each learned controller and
     of each version of one.
 
-    The registry names them (``registry.names(kind="learned", versions=True)``, entry
+    The registry names them (``registry.names(kind="learned", versions=True)`` and the
+    hybrids, ``registry.names(kind="hybrid")``, entry
     points ``"learning.deploy.controller:<name>"``); this module keeps no second list.
     """
-    if name in registry.names(kind="learned", versions=True):
+    if name in registry.names(kind="learned", versions=True) + registry.names(kind="hybrid"):
         return ShippedAgent(name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 

@@ -28,6 +28,8 @@ from (:class:`learning.deploy.onnx_runtime.OnnxPolicy` refuses a stale export). 
 ``--out`` is ``policy.onnx`` in the checkpoint folder, where ``--runtime onnx`` of the
 scenario scripts looks; an export already there is replaced and the hashes of both files are
 added to the checkpoint's ``manifest.json`` (which ``--runtime onnx`` checks them against).
+A residual agent's export is its correction only (the NMPC stays CasADi): the sidecar's
+``residual`` entry names the base controller and the bound (:mod:`learning.deploy.residual`).
 An ``--out`` whose ``.onnx`` or ``.json`` would replace a file that is not an export (a
 checkpoint's ``manifest.json``, say) is refused. Needs the extra ``[deploy]``.
 """
@@ -49,7 +51,7 @@ import torch as th
 from torch import nn
 
 from harness.userfiles import read_json
-from learning.algos.table import AGENTS
+from learning.algos.table import TRAINABLE
 from learning.deploy.controller import (
     AGENT_DIR,
     CheckpointError,
@@ -64,6 +66,7 @@ from learning.deploy.integrity import (
     write_atomic,
 )
 from learning.deploy.onnx_runtime import ONNX_NAME, ExportError, require, sidecar_path
+from learning.deploy.residual import sidecar_entry as residual_sidecar
 from plant.interface import PlantConfig
 from plant.params import InputLimits
 
@@ -329,6 +332,9 @@ def sidecar(
             "episode fill slots 0..n-1 oldest first, later slots are zero; a full "
             "window drops its oldest step; length = n",
         }
+    if controller.residual is not None:
+        out["residual"] = residual_sidecar(controller.residual)
+        out["action"]["rule"] = "a corrects the base controller's command (see 'residual')"
     if graph.kind == "lstm":
         out["lstm"] = {
             "hidden": policy.lstm_actor.hidden_size,
@@ -396,7 +402,7 @@ def main(argv=None) -> int:
         description="Export a trained agent's deterministic policy to ONNX, with a sidecar "
         "JSON describing its inputs, outputs, observation layout and action scaling.",
     )
-    parser.add_argument("--agent", required=True, help=f"agent: {', '.join(AGENTS)}")
+    parser.add_argument("--agent", required=True, help=f"agent: {', '.join(TRAINABLE)}")
     parser.add_argument(
         "--checkpoint",
         type=Path,
@@ -414,8 +420,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     th.set_num_threads(1)
     try:
-        if args.agent not in AGENTS:
-            raise ExportError(f"unknown agent {args.agent!r}; agents: {', '.join(AGENTS)}")
+        if args.agent not in TRAINABLE:
+            raise ExportError(f"unknown agent {args.agent!r}; agents: {', '.join(TRAINABLE)}")
         checkpoint = args.checkpoint or AGENT_DIR / args.agent
         onnx_path, json_path = export_checkpoint(
             checkpoint, args.out, expect_agent=args.agent, trust=args.trust

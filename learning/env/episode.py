@@ -28,6 +28,7 @@ termination penalty.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -44,6 +45,7 @@ from learning.env.randomization import (
     plant_config,
     resolve,
 )
+from learning.env.residual import ResidualConfig
 from learning.env.reward import RewardConfig
 from plant.interface import PlantConfig
 from plant.params import ModelParams
@@ -126,6 +128,10 @@ class EnvConfig:
         Per-episode conditions: a name of :data:`learning.env.randomization.DISTRIBUTIONS`
         ("flat", the default and the paper's, or "randomized") or the ranges themselves
         (a mapping in YAML); stored resolved, so a saved config holds the ranges.
+    residual : ResidualConfig, optional
+        A residual agent's env (:mod:`learning.env.residual`): the action corrects the base
+        NMPC's command, within a bound, and the observation gains that command
+        (``observation.nmpc_command``, set here). None (the default): the action is the input.
     """
 
     observation: ObservationConfig = field(default_factory=ObservationConfig)
@@ -136,10 +142,19 @@ class EnvConfig:
     terrain: str = "flat"
     estimator: str = "ekf"
     randomization: str | RandomizationConfig = "flat"
+    residual: ResidualConfig | None = None
 
     def __post_init__(self) -> None:
         if not (self.episode_length > 0 and self.max_distance > 0):
             raise ValueError("episode_length (s) and max_distance (m) must be > 0")
+        if self.residual is not None and not self.observation.nmpc_command:
+            with_command = dataclasses.replace(self.observation, nmpc_command=True)
+            object.__setattr__(self, "observation", with_command)
+        if self.observation.nmpc_command and self.residual is None:
+            raise ValueError(
+                "observation.nmpc_command is the residual env's tail: set residual "
+                "(base and bound) too, or leave nmpc_command false"
+            )
         ranges = resolve(self.randomization)
         object.__setattr__(self, "randomization", ranges)
         if ranges.terrain is not None and self.terrain != "flat":

@@ -28,7 +28,7 @@ Layouts (:data:`LAYOUTS`):
     depends on where the path lies or how it is rotated, so a policy trained on lemniscates
     meets the square's corners as known quantities (a large ``d_psi,k`` in the preview).
 
-Optional tails, appended in this order to either layout (both off by default, so the
+Optional tails, appended in this order to either layout (all off by default, so the
 shipped agents keep their sizes):
 
 ``ekf_correction`` (5, slip-revealing, for every agent alike)
@@ -44,6 +44,11 @@ shipped agents keep their sizes):
     previous estimate, so it is built by :class:`ObservationBuilder` (zeros at an episode's
     first step). It is computed from what any controller receives (estimates and its own
     inputs), so a deployed agent builds it exactly as in training.
+
+``nmpc_command`` (2, the residual agents', :mod:`learning.env.residual`)
+    The base NMPC's command this step, ``[u_nmpc,v / v_max, u_nmpc,omega / omega_max]``:
+    the input a zero action applies. Set by ``EnvConfig.residual``; the env and the deployed
+    residual agent pass the command they run (:class:`Frame`'s ``nmpc_command``).
 
 ``privileged_critic`` (:data:`PRIVILEGED_SIZE`, for an asymmetric critic only)
     Entries that the environment fills with what only a simulator knows (a :class:`Truth`,
@@ -107,6 +112,9 @@ class ObservationConfig:
         Append the 5 EKF-correction terms (module docstring).
     correction_scale : tuple of 5 floats
         C: scales of the correction per control period (m, m, rad, m/s, rad/s).
+    nmpc_command : bool
+        Append the base NMPC's command (2; module docstring): a residual env's, set by
+        ``EnvConfig.residual``.
     privileged_critic : bool
         Append the :data:`PRIVILEGED_SIZE` critic-only slots (module docstring).
     """
@@ -118,6 +126,7 @@ class ObservationConfig:
     preview_scale: float = 2.0
     ekf_correction: bool = False
     correction_scale: tuple[float, float, float, float, float] = CORRECTION_SCALE
+    nmpc_command: bool = False
     privileged_critic: bool = False
 
     def __post_init__(self) -> None:
@@ -135,9 +144,10 @@ class ObservationConfig:
 
     @property
     def actor_size(self) -> int:
-        """Entries an actor reads: the layout and the EKF correction."""
+        """Entries an actor reads: the layout, the EKF correction and the NMPC command."""
         layout = 11 if self.layout == "paper" else 9 + 3 * len(self.preview_times)
-        return layout + (CORRECTION_SIZE if self.ekf_correction else 0)
+        tails = (CORRECTION_SIZE if self.ekf_correction else 0) + (2 if self.nmpc_command else 0)
+        return layout + tails
 
     @property
     def privileged_size(self) -> int:
@@ -190,11 +200,16 @@ class Frame:
         The EKF correction (:func:`correction_terms`), when the layout has it.
     truth : Truth, optional
         The privileged critic's inputs; None (a deployed agent) leaves those entries zero.
+    nmpc_command : 2 components, optional
+        The base NMPC's command (m/s, rad/s), when the layout has it.
     """
 
-    def __init__(self, estimate, ref, preview, prev_action, correction=None, truth=None):
+    def __init__(
+        self, estimate, ref, preview, prev_action, correction=None, truth=None, nmpc_command=None
+    ):
         self.estimate, self.ref, self.preview = estimate, ref, preview
         self.prev_action, self.correction, self.truth = prev_action, correction, truth
+        self.command = nmpc_command
         self.ops = ops_of(estimate[2])
         self._heading = None
 
@@ -213,6 +228,10 @@ class Frame:
     def ekf_correction(self) -> tuple:
         """The EKF correction (c_s, c_n, c_psi, c_v, c_omega)."""
         return self.correction
+
+    def nmpc_command(self) -> tuple:
+        """The base NMPC's command (u_v, u_omega), m/s and rad/s."""
+        return self.command
 
     def heading(self) -> tuple:
         """(cos psi, sin psi) of the estimate (computed once)."""
@@ -377,6 +396,11 @@ def layout(config: ObservationConfig, limits: InputLimits) -> Layout:
             Entry(name, scale, unit, Frame.ekf_correction, j)
             for j, (name, scale, unit) in enumerate(zip(names, config.correction_scale, units))
         ]
+    if config.nmpc_command:
+        entries += [
+            Entry("u_nmpc_v", vm, "m/s", Frame.nmpc_command, 0),
+            Entry("u_nmpc_omega", wm, "rad/s", Frame.nmpc_command, 1),
+        ]
     if config.privileged_critic:
         entries += [
             Entry(f"privileged_{name}", scale, unit, Frame.privileged, j)
@@ -411,8 +435,9 @@ def observation_entries(config: ObservationConfig, limits: InputLimits) -> list[
 
     Entry i of the observation is ``clip(q_i / scale_i, -1, 1)`` for the quantity named
     ``name`` (in ``unit``); ``config.size`` of them, the EKF-correction terms (``c_s`` ...
-    ``c_omega``) and the critic-only entries (``privileged_*``, zero in a deployed agent's
-    input) included where the config has them.
+    ``c_omega``), the NMPC command (``u_nmpc_v``, ``u_nmpc_omega``) and the critic-only
+    entries (``privileged_*``, zero in a deployed agent's input) included where the config
+    has them.
     """
     return layout(config, limits).sidecar()
 
@@ -426,6 +451,7 @@ def build_observation(
     prev_action,
     correction=None,
     truth: Truth | None = None,
+    nmpc_command=None,
 ) -> np.ndarray:
     """The observation at time ``t`` (s) of one robot with ``estimate`` [x, y, psi, v, omega].
 
@@ -446,6 +472,8 @@ def build_observation(
         when ``config.ekf_correction`` (:class:`ObservationBuilder` computes it).
     truth : Truth, optional
         The simulator's truth for the privileged entries (zero without it).
+    nmpc_command : sequence of 2 floats, optional
+        The base NMPC's command (m/s, rad/s); required when ``config.nmpc_command``.
 
     Returns
     -------
@@ -457,12 +485,19 @@ def build_observation(
             "build it with learning.env.observations.ObservationBuilder"
         )
     return layout(config, limits).values(
-        _one_robot(config, t, estimate, sample, prev_action, correction, truth)
+        _one_robot(config, t, estimate, sample, prev_action, correction, truth, nmpc_command)
     )
 
 
-def _one_robot(config: ObservationConfig, t, estimate, sample, prev_action, correction, truth):
+def _one_robot(
+    config: ObservationConfig, t, estimate, sample, prev_action, correction, truth, nmpc_command
+):
     """The :class:`Frame` of one robot (floats); arguments as :func:`build_observation`."""
+    if config.nmpc_command and nmpc_command is None:
+        raise ValueError(
+            "this observation has the nmpc_command tail: pass the base NMPC's command "
+            "(a residual agent runs it, learning.env.residual)"
+        )
     preview = None
     if config.layout == "robot_preview":
         preview = [sample(t + tau)[:3] for tau in config.preview_times]
@@ -473,6 +508,7 @@ def _one_robot(config: ObservationConfig, t, estimate, sample, prev_action, corr
         (float(prev_action[0]), float(prev_action[1])),
         None if correction is None else tuple(map(float, correction)),
         truth,
+        None if nmpc_command is None else (float(nmpc_command[0]), float(nmpc_command[1])),
     )
 
 
@@ -541,9 +577,14 @@ class ObservationBuilder:
         """Forget the previous estimate (a new episode starts)."""
         self._previous = None
 
-    def __call__(self, t: float, estimate, sample, prev_action, truth=None) -> np.ndarray:
+    def __call__(
+        self, t: float, estimate, sample, prev_action, truth=None, nmpc_command=None, applied=None
+    ) -> np.ndarray:
         """The observation at ``t`` (s); ``prev_action`` is the action applied since the
-        previous call (zeros after a reset); ``truth`` fills the privileged entries. Other
+        previous call (zeros after a reset); ``truth`` fills the privileged entries,
+        ``nmpc_command`` the NMPC's. ``applied`` is the input (m/s, rad/s) applied since the
+        previous call where it is not ``prev_action`` times the limits (a residual agent's:
+        the NMPC's command plus the correction); the EKF correction predicts with it. Other
         arguments as :func:`build_observation`."""
         correction = None
         if self.config.ekf_correction:
@@ -551,12 +592,18 @@ class ObservationBuilder:
             if self._previous is not None:
                 t_prev, previous = self._previous
                 u = (
-                    float(prev_action[0]) * self._u_scale[0],
-                    float(prev_action[1]) * self._u_scale[1],
+                    (
+                        float(prev_action[0]) * self._u_scale[0],
+                        float(prev_action[1]) * self._u_scale[1],
+                    )
+                    if applied is None
+                    else (float(applied[0]), float(applied[1]))
                 )
                 correction = ekf_correction(
                     previous, estimate, u, t - t_prev, self.nominal, self.predict_substeps
                 )
             self._previous = (t, tuple(float(e) for e in estimate[:5]))
-        frame = _one_robot(self.config, t, estimate, sample, prev_action, correction, truth)
+        frame = _one_robot(
+            self.config, t, estimate, sample, prev_action, correction, truth, nmpc_command
+        )
         return self._layout.values(frame)

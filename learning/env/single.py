@@ -11,7 +11,8 @@ estimate by :class:`learning.env.observations.ObservationBuilder` (the privilege
 if any, from the simulator's truth); the reward is :func:`learning.env.reward.reward_terms` of the
 true state, every term in ``info``; the episode ends by :func:`learning.env.episode.outcome`. These
 are the functions the vector env (:mod:`learning.env.vector`) applies to all its robots at once;
-here they run on one.
+here they run on one. With ``EnvConfig.residual`` the action corrects the base NMPC's command
+instead (:mod:`learning.env.residual`).
 
 ``reset(seed=...)`` restarts the random stream AND the curriculum at
 ``curriculum_start_episode``, so the same seed gives the same trajectory.
@@ -32,6 +33,7 @@ from learning.env.episode import (
 )
 from learning.env.observations import ObservationBuilder, Truth, reference_sampler
 from learning.env.randomization import EpisodeConditions
+from learning.env.residual import BaseCommands
 from learning.env.reward import potential, reward_terms
 from plant.interface import Plant
 from plant.params import ModelParams
@@ -54,6 +56,8 @@ class SSMRTrackingEnv(gym.Env):
         self._limits = ModelParams().limits
         self._observation = ObservationBuilder(self.config.observation, self._limits)
         self._u_scale = np.array([self._limits.v_max, self._limits.omega_max])
+        residual = self.config.residual
+        self._base = None if residual is None else BaseCommands(residual, 1, ModelParams())
         n = self.config.observation.size
         self.observation_space = gym.spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -72,6 +76,8 @@ class SSMRTrackingEnv(gym.Env):
         if draw.plant != self._plant.config:
             self._plant = Plant(draw.plant)
         self._observation.reset()
+        if self._base is not None:
+            self._base.reset([0])
         out = self._plant.reset(draw.plant_seed, draw.start)
         self.episode_index += 1
         self._model_terms = model_terms(self.conditions, self._base_plant.params)
@@ -85,7 +91,10 @@ class SSMRTrackingEnv(gym.Env):
     def step(self, action):
         """Apply one normalised action for 0.1 s; returns the Gymnasium 5-tuple."""
         action = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
-        out = self._plant.step(action * self._u_scale)
+        if self._base is None:
+            out = self._plant.step(action * self._u_scale)
+        else:
+            out = self._plant.step(self._base.applied(action[None])[0])
         ref = self._sample(self._t0 + out.t)
         state = out.state.tolist()
         wheels = WheelSlip(*(field.tolist() for field in out.wheels))
@@ -111,4 +120,9 @@ class SSMRTrackingEnv(gym.Env):
             ground = patch_fields([out.patch])[0]
             truth = Truth(out.state.tolist(), ground.tolist(), ratios.tolist(), octaves)
         t = self._t0 + out.t
-        return self._observation(t, out.estimate, self._sample, self._prev_action, truth)
+        if self._base is None:
+            return self._observation(t, out.estimate, self._sample, self._prev_action, truth)
+        command = self._base.solve([0], [t], [out.estimate], [out.covariance], [self.reference])
+        return self._observation(
+            t, out.estimate, self._sample, self._prev_action, truth, command[0], applied=out.u
+        )

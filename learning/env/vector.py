@@ -19,7 +19,8 @@ nominal one-period prediction of every robot in one batched RK4), the privileged
 reward, termination and truncation, with no loop over robots. Only the resets of the robots
 whose episodes ended loop over those robots: each draws its next episode from its own
 generator by :func:`learning.env.episode.draw_episode`, so that env k's draws are the single
-env's, number for number.
+env's, number for number. With ``EnvConfig.residual`` the action corrects the base NMPC's
+command (:mod:`learning.env.residual`): one NMPC per robot, solved in a loop over the robots.
 
 Autoreset is Gymnasium's ``AutoresetMode.SAME_STEP`` (as SB3's VecEnv): the step that ends
 env k's episode returns the first observation of its next episode, with the last one in
@@ -49,6 +50,7 @@ from learning.env.episode import (
 )
 from learning.env.observations import Frame, Truth, correction_terms, layout
 from learning.env.randomization import EpisodeConditions
+from learning.env.residual import BaseCommands
 from learning.env.reward import TERMS, potential, reward_terms
 from plant.batch import BatchPlant
 from plant.dynamics import NO_SLIP, model_coefficients, rk4_step_rows
@@ -87,6 +89,8 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         nominal = ModelParams()
         self._limits = nominal.limits
         self._u_scale = np.array([self._limits.v_max, self._limits.omega_max])
+        residual = self.config.residual
+        self._base = None if residual is None else BaseCommands(residual, n, nominal)
         observation = self.config.observation
         self._layout = layout(observation, self._limits)
         self._preview = observation.layout == "robot_preview"
@@ -110,6 +114,7 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         self._t0 = np.zeros(n)
         self._potential = np.zeros(n)
         self._prev_action = np.zeros((n, 2))
+        self._prev_input = np.zeros((n, 2))  # the inputs applied, m/s and rad/s
         self._previous_estimate = np.zeros((n, 5))
         self._has_previous = np.zeros(n, dtype=bool)
         self._beta_ratio = np.zeros((n, 4))
@@ -147,7 +152,8 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
                 f"got shape {actions.shape}"
             )
         actions = np.clip(actions, -1.0, 1.0)
-        out = self._plants.step(actions * self._u_scale)
+        inputs = actions * self._u_scale if self._base is None else self._base.applied(actions)
+        out = self._plants.step(inputs)
         every = np.arange(self.num_envs)
         ref, preview = self._reference(every, self._t0 + out.t)
         state = out.state.T
@@ -158,7 +164,7 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
             self.config, state, ref, out.t, terms["reward"]
         )
         info = {**terms, "distance": distance, "t": out.t}
-        self._prev_action = actions
+        self._prev_action, self._prev_input = actions, inputs
         self.plant_step = out
         obs = self._observe(out, every, ref, preview)
         self._return += reward
@@ -213,7 +219,10 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
             self._beta_ratio[k], self._noise_octaves[k] = model_terms(draw.conditions, nominal)
         self.episode_index[mask] += 1
         self._prev_action[mask] = 0.0
+        self._prev_input[mask] = 0.0
         self._has_previous[mask] = False
+        if self._base is not None:
+            self._base.reset(rows)
         self._start_time[mask] = time.perf_counter()
         out = self._plants.reset(seeds, states, mask=mask, configs=configs)
         ref, preview = self._reference(rows, self._t0[rows])
@@ -247,7 +256,13 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
                 self._noise_octaves[rows],
             )
         prev_action = self._prev_action[rows].T
-        frame = Frame(estimate, ref, preview, prev_action, correction, truth)
+        command = None
+        if self._base is not None:
+            t = self._t0[rows] + out.t[rows]
+            estimate_rows, covariance_rows = out.estimate[rows], out.covariance[rows]
+            solved = self._base.solve(rows, t, estimate_rows, covariance_rows, self.references)
+            command = solved.T
+        frame = Frame(estimate, ref, preview, prev_action, correction, truth, command)
         return self._layout.values(frame)
 
     def _correction(self, rows: np.ndarray, estimate: np.ndarray) -> list:
@@ -255,7 +270,7 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         against the nominal RK4 prediction from its previous estimate under the action
         applied since (zeros at an episode's first step); remembers the estimate."""
         m = len(rows)
-        u = (self._prev_action[rows] * self._u_scale).T.copy()
+        u = self._prev_input[rows].T.copy()
         predicted = rk4_step_rows(
             self._previous_estimate[rows].T.copy(),
             u,

@@ -186,6 +186,8 @@ class TrackingEvalCallback(BaseCallback):
         ``wall_s`` is that plus the time since training started.
     episodes : int
         Training episodes completed before this callback started (resumed runs).
+    residual : ResidualConfig, optional
+        A residual agent's base and bound (``env.residual``): evaluated with its base NMPC.
     """
 
     def __init__(
@@ -200,8 +202,10 @@ class TrackingEvalCallback(BaseCallback):
         on_checkpoint=None,
         wall_offset: float = 0.0,
         episodes: int = 0,
+        residual=None,
     ):
         super().__init__(verbose=0)
+        self.residual = residual
         self.observation, self.settings, self.name = observation, settings, name
         self.best_path, self.last_path = Path(best_path), Path(last_path)
         self.history_csv = Path(history_csv)
@@ -233,7 +237,9 @@ class TrackingEvalCallback(BaseCallback):
         """Evaluate now, log, save last/best; returns the history row."""
         self._last_eval = self.model.num_timesteps
         wall = self.wall_offset + time.perf_counter() - self._tic
-        controller = LearnedController(self.model, self.observation, name=self.name)
+        controller = LearnedController(
+            self.model, self.observation, name=self.name, residual=self.residual
+        )
         results = evaluate(controller, self.settings.eval_seeds, durations(self.settings))
         value = score(results, self.settings)
         mean_return = float(np.mean(self._returns)) if self._returns else math.nan

@@ -9,7 +9,7 @@ Usage::
     python -m learning.train --agent ppo --n-envs 16 --vec-env batched   # one batched plant
     python -m learning.train --resume runs/robust/td3-seed0 --steps 300000
 
-Works for every name of :data:`learning.algos.table.AGENTS` through its
+Works for every name of :data:`learning.algos.table.TRAINABLE` through its
 :class:`~learning.algos.table.AgentSpec` (recurrent ones included): the spec builds the
 model on a ``VecEnv`` of ``train.n_envs`` copies of ``SSMRTracking-v0`` (``--n-envs``; a
 ``DummyVecEnv``, or one batched plant with ``train.vec_env: batched``), then
@@ -46,7 +46,7 @@ import sys
 from pathlib import Path
 
 from harness.commands import UsageError
-from learning.algos.table import AGENTS
+from learning.algos.table import TRAINABLE
 from learning.config import CONFIG_DIR, VEC_ENVS, ConfigError, RunConfig, load_run_config
 from learning.deploy.integrity import CheckpointError, read_manifest, verify
 from learning.training.run_folder import (
@@ -63,7 +63,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m learning.train", description="Train a tracking agent."
     )
-    parser.add_argument("--agent", choices=list(AGENTS), help="agent to train")
+    parser.add_argument("--agent", choices=list(TRAINABLE), help="agent to train")
     parser.add_argument("--config", help="run config YAML (default learning/configs/<agent>.yaml)")
     parser.add_argument("--seed", type=int, help="override the config's seed")
     parser.add_argument("--steps", type=int, help="override train.total_steps")

@@ -115,6 +115,7 @@ class Trainer:
             on_checkpoint=self._checkpoint,
             wall_offset=self._wall_before,
             episodes=int(self.manifest.get("episodes", 0)),
+            residual=self.config.env.residual,
         )
         self._tic, self._cpu_tic = time.perf_counter(), time.process_time()
         remaining = max(self.config.train.total_steps - model.num_timesteps, 0)

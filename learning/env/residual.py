@@ -1,0 +1,125 @@
+"""The residual agents' environment: the NMPC's command plus a bounded learned correction.
+
+With ``EnvConfig.residual`` set (a :class:`ResidualConfig`), the input applied over a step is
+
+    u = clip(u_base + bound * a * u_scale, -u_scale, u_scale)        (m/s, rad/s)
+
+with ``u_base`` the base controller's command, ``a`` in [-1, 1]^2 the agent's action,
+``u_scale = (v_max, omega_max)`` the nominal input limits and ``bound`` a fraction of them:
+before the limit clip, ``|u_v - u_base,v| <= bound * v_max`` and
+``|u_omega - u_base,omega| <= bound * omega_max`` (:func:`applied_input`). A zero action
+applies the base command exactly, so a residual agent whose actor starts at zero starts as
+the NMPC.
+
+The base controller (:data:`BASES`) is the nominal NMPC (:class:`controllers.nmpc.NMPCController`
+on the env's nominal model, one real-time iteration per period, compiled C), one instance per
+robot, reset with each episode and run every step on the same EKF estimate and reference the
+observation is built from (:class:`BaseCommands`). Its command is the observation's
+``nmpc_command`` tail (:mod:`learning.env.observations`), set by the env config. The NMPC
+keeps its own previous command for its rate terms, as when it runs alone, not the corrected
+input that was applied.
+
+Cost: an NMPC solve per robot and step (about 0.8 ms each on one core), in a loop over the
+robots; building one NMPC takes about 3 s (its C code is generated and hashed, then loaded from
+the compile cache).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.base import ControllerInput
+from plant.params import InputLimits, ModelParams
+
+#: The base controllers a residual agent can correct.
+BASES = {"nmpc": "the nominal NMPC (controllers.nmpc), one real-time iteration a period"}
+
+
+@dataclass(frozen=True)
+class ResidualConfig:
+    """A residual agent's base controller and the bound of its correction.
+
+    Attributes
+    ----------
+    base : str
+        A key of :data:`BASES`.
+    bound : float
+        The correction's bound as a fraction of each input's limit, in (0, 1]: 0.2 lets the
+        agent move u_v by up to 0.2 v_max and u_omega by up to 0.2 omega_max.
+    """
+
+    base: str = "nmpc"
+    bound: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.base not in BASES:
+            raise ValueError(f"residual base must be one of {', '.join(BASES)}, got {self.base!r}")
+        bound = self.bound
+        if isinstance(bound, bool) or not isinstance(bound, (int, float)):
+            raise ValueError(f"residual bound must be a number in (0, 1], got {bound!r}")
+        if not (math.isfinite(bound) and 0.0 < bound <= 1.0):
+            raise ValueError(
+                f"residual bound must be in (0, 1] (a fraction of each input's limit), got {bound}"
+            )
+
+
+def base_controller(config: ResidualConfig, params: ModelParams):
+    """The base controller of ``config`` on the nominal model ``params``."""
+    from controllers.nmpc import NMPCController  # CasADi only where a residual runs
+
+    return NMPCController(params, scheme="rti")
+
+
+def applied_input(u_base, action, bound: float, limits: InputLimits) -> np.ndarray:
+    """``clip(u_base + bound * a * u_scale, -u_scale, u_scale)`` (module docstring), for
+    ``u_base`` (m/s, rad/s) and the action ``a`` of shape (2,) or (N, 2)."""
+    scale = np.array([limits.v_max, limits.omega_max])
+    return np.clip(np.asarray(u_base) + bound * np.asarray(action) * scale, -scale, scale)
+
+
+class BaseCommands:
+    """The base controllers of N robots and their latest commands.
+
+    Parameters
+    ----------
+    config : ResidualConfig
+    n : int
+        Robots.
+    params : ModelParams
+        The nominal model the base controllers are built on.
+    dt : float
+        Control period, s.
+
+    Attributes
+    ----------
+    command : ndarray (N, 2)
+        Each robot's latest base command ``u_base`` (m/s, rad/s), from :meth:`solve`.
+    """
+
+    def __init__(self, config: ResidualConfig, n: int, params: ModelParams, dt: float = 0.1):
+        self.config, self.limits, self.dt = config, params.limits, dt
+        self.controllers = [base_controller(config, params) for _ in range(n)]
+        self.command = np.zeros((n, 2))
+
+    def reset(self, rows) -> None:
+        """A new episode for the robots ``rows`` (indices): their base controllers forget."""
+        for k in rows:
+            self.controllers[k].reset()
+            self.command[k] = 0.0
+
+    def solve(self, rows, t, estimate, covariance, references) -> np.ndarray:
+        """The base commands (len(rows), 2) of the robots ``rows`` at their reference times
+        ``t`` (s) from their ``estimate`` (M, 5) and ``covariance`` (M, 5, 5), on their
+        ``references`` (indexed by robot); kept in :attr:`command`."""
+        for j, k in enumerate(rows):
+            obs = ControllerInput(float(t[j]), estimate[j], covariance[j], references[k], self.dt)
+            self.command[k] = self.controllers[k].act(obs)
+        return self.command[rows]
+
+    def applied(self, actions) -> np.ndarray:
+        """The inputs (N, 2) of the actions (N, 2) on the latest commands
+        (:func:`applied_input`)."""
+        return applied_input(self.command, actions, self.config.bound, self.limits)
