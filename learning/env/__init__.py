@@ -8,6 +8,7 @@
 - :mod:`learning.env.observations`: the observation table, shared with the deployed
   controller and the ONNX sidecar;
 - :mod:`learning.env.reward`: the tracking reward;
+- :mod:`learning.env.residual`: the residual agents' base NMPC and bounded correction;
 - :mod:`learning.env.randomization`: the per-episode ground, model and sensor draws;
 - :mod:`learning.env.ops`: math for one robot (floats) or N (arrays), picked by type.
 """

@@ -45,7 +45,7 @@ from scipy import stats
 
 from analysis.tables import log_t_interval
 from harness.userfiles import read_json
-from learning.algos.table import AGENTS, get_spec
+from learning.algos.table import TRAINABLE, get_spec
 
 CURVES = {
     "mean_episode_reward": "mean episode reward",
@@ -97,8 +97,10 @@ def load_run(folder) -> Run:
         agent, seed = str(manifest["agent"]), int(manifest["seed"])
     except (ValueError, KeyError, TypeError) as error:
         raise CurveError(f"{manifest_path}: not a training manifest ({error!r})") from None
-    if agent not in AGENTS:
-        raise CurveError(f"{manifest_path}: unknown agent {agent!r}; agents: {', '.join(AGENTS)}")
+    if agent not in TRAINABLE:
+        raise CurveError(
+            f"{manifest_path}: unknown agent {agent!r}; agents: {', '.join(TRAINABLE)}"
+        )
     with history_path.open(newline="") as file:
         rows = list(csv.DictReader(file))
     if not rows or "steps" not in rows[0]:

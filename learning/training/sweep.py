@@ -53,7 +53,7 @@ from harness.store import (
     parse_seeds,
 )
 from harness.userfiles import read_json
-from learning.algos.table import AGENTS
+from learning.algos.table import TRAINABLE
 from learning.config import CONFIG_DIR, ConfigError, load_run_config, parse_run_config, to_dict
 from learning.training.run_folder import workdir_of
 
@@ -111,9 +111,9 @@ def parse_args(argv=None) -> argparse.Namespace:
 def plan(args) -> list[SweepRun]:
     """Every (agent, distribution, seed) run with its config and folders."""
     agents = [a.strip() for a in args.agents.split(",") if a.strip()]
-    unknown = [a for a in agents if a not in AGENTS]
+    unknown = [a for a in agents if a not in TRAINABLE]
     if unknown or not agents:
-        raise UsageError(f"unknown agent(s) {unknown}; agents: {', '.join(AGENTS)}")
+        raise UsageError(f"unknown agent(s) {unknown}; agents: {', '.join(TRAINABLE)}")
     seeds = parse_seeds(args.seeds)
     names = args.distribution.split(",") if args.distribution else [None]
     runs = []
