@@ -62,6 +62,11 @@ shipped agents keep their sizes):
     and, per robot, by the vector env's :class:`ErrorMemory`) and computed from the EKF
     estimate and the reference only, so a deployed agent builds them exactly as in training.
 
+``nmpc_command`` (2, the residual agents', :mod:`learning.env.residual`)
+    The base NMPC's command this step, ``[u_nmpc,v / v_max, u_nmpc,omega / omega_max]``:
+    the input a zero action applies. Set by ``EnvConfig.residual``; the env and the deployed
+    residual agent pass the command they run (:class:`Frame`'s ``nmpc_command``).
+
 ``privileged_critic`` (:data:`PRIVILEGED_SIZE`, for an asymmetric critic only)
     Entries that the environment fills with what only a simulator knows (a :class:`Truth`,
     :func:`privileged_terms`: true errors, the slip of the ground, the true model and the
@@ -145,6 +150,9 @@ class ObservationConfig:
         J: scales of the integral (m s, m s, rad s).
     error_rate : bool
         Append the change of (e_s, e_n, e_psi) per second over one period (3 entries).
+    nmpc_command : bool
+        Append the base NMPC's command (2; module docstring): a residual env's, set by
+        ``EnvConfig.residual``.
     privileged_critic : bool
         Append the :data:`PRIVILEGED_SIZE` critic-only slots (module docstring).
     """
@@ -160,6 +168,7 @@ class ObservationConfig:
     integral_time: float = INTEGRAL_TIME
     integral_scale: tuple[float, float, float] = INTEGRAL_SCALE
     error_rate: bool = False
+    nmpc_command: bool = False
     privileged_critic: bool = False
 
     def __post_init__(self) -> None:
@@ -183,12 +192,14 @@ class ObservationConfig:
 
     @property
     def actor_size(self) -> int:
-        """Entries an actor reads: the layout and the EKF-correction and error tails."""
+        """Entries an actor reads: the layout, the EKF-correction and error tails and the
+        NMPC command."""
         layout = 11 if self.layout == "paper" else 9 + 3 * len(self.preview_times)
         tails = (
             (CORRECTION_SIZE, self.ekf_correction),
             (ERROR_TAIL_SIZE, self.error_integral),
             (ERROR_TAIL_SIZE, self.error_rate),
+            (2, self.nmpc_command),
         )
         return layout + sum(size for size, on in tails if on)
 
@@ -255,15 +266,20 @@ class Frame:
         The EKF correction (:func:`correction_terms`), when the layout has it.
     truth : Truth, optional
         The privileged critic's inputs; None (a deployed agent) leaves those entries zero.
+    nmpc_command : 2 components, optional
+        The base NMPC's command (m/s, rad/s), when the layout has it.
 
     ``integral`` and ``rate`` (3 components each, :func:`error_tails`) are set by the
     builder or :meth:`ErrorMemory.observe` when the layout has those tails.
     """
 
-    def __init__(self, estimate, ref, preview, prev_action, correction=None, truth=None):
+    def __init__(
+        self, estimate, ref, preview, prev_action, correction=None, truth=None, nmpc_command=None
+    ):
         self.estimate, self.ref, self.preview = estimate, ref, preview
         self.prev_action, self.correction, self.truth = prev_action, correction, truth
         self.integral = self.rate = None
+        self.command = nmpc_command
         self.ops = ops_of(estimate[2])
         self._heading = None
 
@@ -294,6 +310,10 @@ class Frame:
     def tracking_error(self) -> tuple:
         """(e_s, e_n, e_psi): :meth:`robot_error` and the wrapped heading error."""
         return (*self.robot_error(), wrap_angle(self.ref[2] - self.estimate[2]))
+
+    def nmpc_command(self) -> tuple:
+        """The base NMPC's command (u_v, u_omega), m/s and rad/s."""
+        return self.command
 
     def heading(self) -> tuple:
         """(cos psi, sin psi) of the estimate (computed once)."""
@@ -475,6 +495,11 @@ def layout(config: ObservationConfig, limits: InputLimits) -> Layout:
             Entry(f"rate_e_{axis}", scale, unit, Frame.error_rate, j)
             for j, (axis, scale, unit) in enumerate(rows)
         ]
+    if config.nmpc_command:
+        entries += [
+            Entry("u_nmpc_v", vm, "m/s", Frame.nmpc_command, 0),
+            Entry("u_nmpc_omega", wm, "rad/s", Frame.nmpc_command, 1),
+        ]
     if config.privileged_critic:
         entries += [
             Entry(f"privileged_{name}", scale, unit, Frame.privileged, j)
@@ -509,8 +534,9 @@ def observation_entries(config: ObservationConfig, limits: InputLimits) -> list[
 
     Entry i of the observation is ``clip(q_i / scale_i, -1, 1)`` for the quantity named
     ``name`` (in ``unit``); ``config.size`` of them, the EKF-correction terms (``c_s`` ...
-    ``c_omega``), the error tails (``int_e_*``, ``rate_e_*``) and the critic-only entries
-    (``privileged_*``, zero in a deployed agent's input) included where the config has them.
+    ``c_omega``), the error tails (``int_e_*``, ``rate_e_*``), the NMPC command (``u_nmpc_v``,
+    ``u_nmpc_omega``) and the critic-only entries (``privileged_*``, zero in a deployed
+    agent's input) included where the config has them.
     """
     return layout(config, limits).sidecar()
 
@@ -524,6 +550,7 @@ def build_observation(
     prev_action,
     correction=None,
     truth: Truth | None = None,
+    nmpc_command=None,
 ) -> np.ndarray:
     """The observation at time ``t`` (s) of one robot with ``estimate`` [x, y, psi, v, omega].
 
@@ -544,6 +571,8 @@ def build_observation(
         when ``config.ekf_correction`` (:class:`ObservationBuilder` computes it).
     truth : Truth, optional
         The simulator's truth for the privileged entries (zero without it).
+    nmpc_command : sequence of 2 floats, optional
+        The base NMPC's command (m/s, rad/s); required when ``config.nmpc_command``.
 
     Returns
     -------
@@ -555,12 +584,19 @@ def build_observation(
             "need the previous step: build it with learning.env.observations.ObservationBuilder"
         )
     return layout(config, limits).values(
-        _one_robot(config, t, estimate, sample, prev_action, correction, truth)
+        _one_robot(config, t, estimate, sample, prev_action, correction, truth, nmpc_command)
     )
 
 
-def _one_robot(config: ObservationConfig, t, estimate, sample, prev_action, correction, truth):
+def _one_robot(
+    config: ObservationConfig, t, estimate, sample, prev_action, correction, truth, nmpc_command
+):
     """The :class:`Frame` of one robot (floats); arguments as :func:`build_observation`."""
+    if config.nmpc_command and nmpc_command is None:
+        raise ValueError(
+            "this observation has the nmpc_command tail: pass the base NMPC's command "
+            "(a residual agent runs it, learning.env.residual)"
+        )
     preview = None
     if config.layout == "robot_preview":
         preview = [sample(t + tau)[:3] for tau in config.preview_times]
@@ -571,6 +607,7 @@ def _one_robot(config: ObservationConfig, t, estimate, sample, prev_action, corr
         (float(prev_action[0]), float(prev_action[1])),
         None if correction is None else tuple(map(float, correction)),
         truth,
+        None if nmpc_command is None else (float(nmpc_command[0]), float(nmpc_command[1])),
     )
 
 
@@ -698,9 +735,14 @@ class ObservationBuilder:
         """Forget the previous estimate and errors (a new episode starts)."""
         self._previous = self._previous_errors = None
 
-    def __call__(self, t: float, estimate, sample, prev_action, truth=None) -> np.ndarray:
+    def __call__(
+        self, t: float, estimate, sample, prev_action, truth=None, nmpc_command=None, applied=None
+    ) -> np.ndarray:
         """The observation at ``t`` (s); ``prev_action`` is the action applied since the
-        previous call (zeros after a reset); ``truth`` fills the privileged entries. Other
+        previous call (zeros after a reset); ``truth`` fills the privileged entries,
+        ``nmpc_command`` the NMPC's. ``applied`` is the input (m/s, rad/s) applied since the
+        previous call where it is not ``prev_action`` times the limits (a residual agent's:
+        the NMPC's command plus the correction); the EKF correction predicts with it. Other
         arguments as :func:`build_observation`."""
         correction = None
         if self.config.ekf_correction:
@@ -708,14 +750,20 @@ class ObservationBuilder:
             if self._previous is not None:
                 t_prev, previous = self._previous
                 u = (
-                    float(prev_action[0]) * self._u_scale[0],
-                    float(prev_action[1]) * self._u_scale[1],
+                    (
+                        float(prev_action[0]) * self._u_scale[0],
+                        float(prev_action[1]) * self._u_scale[1],
+                    )
+                    if applied is None
+                    else (float(applied[0]), float(applied[1]))
                 )
                 correction = ekf_correction(
                     previous, estimate, u, t - t_prev, self.nominal, self.predict_substeps
                 )
             self._previous = (t, tuple(float(e) for e in estimate[:5]))
-        frame = _one_robot(self.config, t, estimate, sample, prev_action, correction, truth)
+        frame = _one_robot(
+            self.config, t, estimate, sample, prev_action, correction, truth, nmpc_command
+        )
         if self.config.error_memory:
             self._error_tails(frame, float(t))
         return self._layout.values(frame)

@@ -20,7 +20,8 @@ nominal one-period prediction of every robot in one batched RK4), the error tail
 reward, termination and truncation, with no loop over robots. Only the resets of the robots
 whose episodes ended loop over those robots: each draws its next episode from its own
 generator by :func:`learning.env.episode.draw_episode`, so that env k's draws are the single
-env's, number for number.
+env's, number for number. With ``EnvConfig.residual`` the action corrects the base NMPC's
+command (:mod:`learning.env.residual`): one NMPC per robot, solved in a loop over the robots.
 
 Autoreset is Gymnasium's ``AutoresetMode.SAME_STEP`` (as SB3's VecEnv): the step that ends
 env k's episode returns the first observation of its next episode, with the last one in
@@ -50,6 +51,7 @@ from learning.env.episode import (
 )
 from learning.env.observations import ErrorMemory, Frame, Truth, correction_terms, layout
 from learning.env.randomization import EpisodeConditions
+from learning.env.residual import BaseCommands
 from learning.env.reward import TERMS, potential, reward_terms
 from plant.batch import BatchPlant
 from plant.dynamics import NO_SLIP, model_coefficients, rk4_step_rows
@@ -88,6 +90,8 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         nominal = ModelParams()
         self._limits = nominal.limits
         self._u_scale = np.array([self._limits.v_max, self._limits.omega_max])
+        residual = self.config.residual
+        self._base = None if residual is None else BaseCommands(residual, n, nominal)
         observation = self.config.observation
         self._layout = layout(observation, self._limits)
         self._preview = observation.layout == "robot_preview"
@@ -111,6 +115,7 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         self._t0 = np.zeros(n)
         self._potential = np.zeros(n)
         self._prev_action = np.zeros((n, 2))
+        self._prev_input = np.zeros((n, 2))  # the inputs applied, m/s and rad/s
         self._previous_estimate = np.zeros((n, 5))
         self._has_previous = np.zeros(n, dtype=bool)
         self._errors = None  # the memory of the error tails, if the layout has them
@@ -151,7 +156,8 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
                 f"got shape {actions.shape}"
             )
         actions = np.clip(actions, -1.0, 1.0)
-        out = self._plants.step(actions * self._u_scale)
+        inputs = actions * self._u_scale if self._base is None else self._base.applied(actions)
+        out = self._plants.step(inputs)
         every = np.arange(self.num_envs)
         ref, preview = self._reference(every, self._t0 + out.t)
         state = out.state.T
@@ -162,7 +168,7 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
             self.config, state, ref, out.t, terms["reward"]
         )
         info = {**terms, "distance": distance, "t": out.t}
-        self._prev_action = actions
+        self._prev_action, self._prev_input = actions, inputs
         self.plant_step = out
         obs = self._observe(out, every, ref, preview)
         self._return += reward
@@ -217,9 +223,12 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
             self._beta_ratio[k], self._noise_octaves[k] = model_terms(draw.conditions, nominal)
         self.episode_index[mask] += 1
         self._prev_action[mask] = 0.0
+        self._prev_input[mask] = 0.0
         self._has_previous[mask] = False
         if self._errors is not None:
             self._errors.reset(mask)
+        if self._base is not None:
+            self._base.reset(rows)
         self._start_time[mask] = time.perf_counter()
         out = self._plants.reset(seeds, states, mask=mask, configs=configs)
         ref, preview = self._reference(rows, self._t0[rows])
@@ -253,7 +262,13 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
                 self._noise_octaves[rows],
             )
         prev_action = self._prev_action[rows].T
-        frame = Frame(estimate, ref, preview, prev_action, correction, truth)
+        command = None
+        if self._base is not None:
+            t = self._t0[rows] + out.t[rows]
+            estimate_rows, covariance_rows = out.estimate[rows], out.covariance[rows]
+            solved = self._base.solve(rows, t, estimate_rows, covariance_rows, self.references)
+            command = solved.T
+        frame = Frame(estimate, ref, preview, prev_action, correction, truth, command)
         if self._errors is not None:
             self._errors.observe(frame, self._t0[rows] + out.t[rows], rows)
         return self._layout.values(frame)
@@ -263,7 +278,7 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         against the nominal RK4 prediction from its previous estimate under the action
         applied since (zeros at an episode's first step); remembers the estimate."""
         m = len(rows)
-        u = (self._prev_action[rows] * self._u_scale).T.copy()
+        u = self._prev_input[rows].T.copy()
         predicted = rk4_step_rows(
             self._previous_estimate[rows].T.copy(),
             u,
