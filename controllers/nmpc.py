@@ -236,6 +236,13 @@ class NMPCController:
         self._shift()
         return u
 
+    def applied_input(self, u) -> None:
+        """Record the input ``[u_v, u_omega]`` (m/s, rad/s) actually applied over the period
+        just ended, when another controller chose it (a DAgger student driving while this
+        controller labels): the next solve's rate limit then starts from it, and the adaptive
+        controller's slip EKF predicts with it, as they would had this controller chosen it."""
+        self._u_last = np.array(u, dtype=float).reshape(_N_INPUTS)
+
     # -- building the NLP (once) ------------------------------------------------------------
 
     #: Number of model parameters ``theta`` appended to the NLP's parameter vector (none for

@@ -156,7 +156,16 @@ def test_the_walk_finds_lazy_and_relative_imports_but_not_registry_strings():
 
 #: The rooms of ``learning/``, lowest first; the command modules at its top sit above all.
 LEARNING_ROOMS = ("env", "algos", "config", "deploy", "training")
-LEARNING_COMMANDS = ("train", "export", "tune", "sweep", "curves", "evaluation", "integrity")
+LEARNING_COMMANDS = (
+    "train",
+    "export",
+    "tune",
+    "sweep",
+    "curves",
+    "evaluation",
+    "integrity",
+    "distill",
+)
 
 
 def _learning_room(module: str) -> str:

@@ -163,6 +163,7 @@ def policy_graph(model, obs_dim: int) -> PolicyGraph:
     from stable_baselines3.sac.policies import SACPolicy
     from stable_baselines3.td3.policies import TD3Policy
 
+    from learning.algos.distilled import RecurrentStudentPolicy, StudentPolicy
     from learning.algos.recurrent.policies import RecurrentPolicy
 
     policy = model.policy
@@ -170,7 +171,7 @@ def policy_graph(model, obs_dim: int) -> PolicyGraph:
     if space.shape != (2,) or np.any(space.low != -1.0) or np.any(space.high != 1.0):
         raise ExportError(f"the export expects the action space [-1, 1]^2, got {space}")
     obs = io("obs", [1, obs_dim], "the observation (see 'observation'), in [-1, 1]")
-    if isinstance(policy, RecurrentPolicy):
+    if isinstance(policy, (RecurrentPolicy, RecurrentStudentPolicy)):
         shape = [1, policy.window, policy.step_dim]
         inputs = [
             io(
@@ -202,6 +203,7 @@ def policy_graph(model, obs_dim: int) -> PolicyGraph:
         ActorCriticPolicy: GaussianMean,
         SACPolicy: SquashedMean,
         TD3Policy: DeterministicActor,
+        StudentPolicy: DeterministicActor,  # the distilled students' actor ends in tanh too
     }
     for policy_type, head in heads.items():
         if isinstance(policy, policy_type):
