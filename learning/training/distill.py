@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import platform
 import shlex
@@ -106,12 +107,22 @@ class Teacher:
     """The teacher controller and the scale of its commands."""
 
     def __init__(self, name: str):
-        from controllers import registry
         from plant.params import ModelParams
 
-        params = ModelParams()  # the nominal model: what the designer knows
-        self.name, self.controller = name, registry.make(name, params)
-        self.u_scale = np.array([params.limits.v_max, params.limits.omega_max])
+        limits = ModelParams().limits
+        self.name, self.controller = name, teacher_controller(name)
+        self.u_scale = np.array([limits.v_max, limits.omega_max])
+
+
+@functools.cache
+def teacher_controller(name: str):
+    """The teacher on the nominal model (what the designer knows). Building it generates
+    and compiles its solver (seconds); it is reset before every episode, so one process
+    keeps one per name."""
+    from controllers import registry
+    from plant.params import ModelParams
+
+    return registry.make(name, ModelParams())
 
 
 def drive_episode(env, teacher: Teacher, student, beta_k: float, rng, seed=None):
