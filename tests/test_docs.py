@@ -332,7 +332,7 @@ def test_citation_file_is_valid_and_agrees_with_the_project():
 COMMANDS = [
     *(f"scenarios.{name}" for name in ("lemniscate", "square", "mine", "suite", "ablation")),
     *(f"learning.{name}" for name in ("train", "export", "tune", "sweep", "curves")),
-    *(f"learning.{name}" for name in ("evaluation", "integrity")),
+    *(f"learning.{name}" for name in ("evaluation", "integrity", "distill")),
 ]
 
 
