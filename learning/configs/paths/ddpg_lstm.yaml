@@ -34,12 +34,13 @@ algorithm:
   critic_learning_rate: 3.3e-4
   gamma: 0.95
   buffer_size: 1000000
-  batch_size: 256
+  batch_size: 128       # windows of 32 steps: 4096 LSTM steps a batch
   tau: 0.0095
   action_noise_std: 0.1
   learning_starts: 2000
   train_freq: 1
-  gradient_steps: 4
+  gradient_steps: 1     # a 1/16 update ratio: a 256-window update took about 40 ms on
+                        # one core, so 0.25 would need hours for 1M steps
   actor_net: [32, 32]
   critic_net: [64, 64]
   window: 32

@@ -6,14 +6,14 @@
 #    mine route held out),
 #  - a 10-point preview over 2 s and the tracking-error integral and rate terms,
 #  - the privileged critic (the actor sees only the EKF-based entries),
-#  - 5M env steps on 64 copies of one batched plant.
+#  - 1M env steps on 64 copies of one batched plant (PPO gets 5M; the LSTM one is slower).
 agent: ppo_lstm
 seed: 0
 train:
-  total_steps: 5000000
+  total_steps: 1000000      # 5M would take about 2 h here (41k env steps/min measured)
   n_envs: 64                 # 64 copies x horizon 40 = 2560 transitions per update
   vec_env: batched
-  eval_freq: 500000
+  eval_freq: 100000
 env:
   randomization: randomized
   observation:
