@@ -122,7 +122,9 @@ def test_cli_records_the_files_and_reproduces_from_the_folder(tmp_path):
     copies = ["--terrain", str(out / "terrain.yaml"), "--params", str(out / "params.yaml")]
     assert lemniscate.main([*argv, *copies, "--output", str(again)]) == 0
     first, second = (_tracking(p) for p in (out, again))
-    assert first == second  # bit for bit: the folder alone reproduces the run
+    # bit for bit: the folder alone reproduces the run (compared as JSON text, where a
+    # metric that is NaN by definition, failure_time without a failure, equals itself)
+    assert json.dumps(first, sort_keys=True) == json.dumps(second, sort_keys=True)
     flat = tmp_path / "flat"
     assert lemniscate.main([*argv, "--output", str(flat)]) == 0
     assert _tracking(flat)["pos_rmse"] != first["pos_rmse"]

@@ -10,7 +10,8 @@ Usage::
     python -m learning.train --agent ppo --n-envs 16 --vec-env batched   # one batched plant
     python -m learning.train --resume runs/robust/td3-seed0 --steps 300000
 
-Works for every name of :data:`learning.algos.table.TRAINABLE` through its
+Works for every name of :data:`RL_TRAINABLE` (the eight agents and the residual ones; the
+distilled policies learn by imitation, ``python -m learning.distill``) through its
 :class:`~learning.algos.table.AgentSpec` (recurrent ones included): the spec builds the
 model on a ``VecEnv`` of ``train.n_envs`` copies of ``SSMRTracking-v0`` (``--n-envs``; a
 ``DummyVecEnv``, or one batched plant with ``train.vec_env: batched``), then
@@ -46,6 +47,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from controllers.agents import DISTILLED_AGENTS
 from harness.commands import UsageError
 from learning.algos.table import TRAINABLE
 from learning.config import CONFIG_DIR, VEC_ENVS, ConfigError, RunConfig, load_run_config
@@ -58,6 +60,9 @@ from learning.training.run_folder import (
     is_run_manifest,
 )
 
+#: The agents trained by reinforcement learning here.
+RL_TRAINABLE = tuple(name for name in TRAINABLE if name not in DISTILLED_AGENTS)
+
 
 def parse_args(argv=None) -> argparse.Namespace:
     """Parse the command line (see the module docstring)."""
@@ -65,7 +70,9 @@ def parse_args(argv=None) -> argparse.Namespace:
         prog="python -m learning.train", description="Train a tracking agent."
     )
     parser.add_argument(
-        "--agent", choices=list(TRAINABLE), help="agent to train (default: the one --config names)"
+        "--agent",
+        choices=list(RL_TRAINABLE),
+        help="agent to train (default: the one --config names)",
     )
     parser.add_argument("--config", help="run config YAML (default learning/configs/<agent>.yaml)")
     parser.add_argument("--seed", type=int, help="override the config's seed")
@@ -106,6 +113,10 @@ def fresh_run(args) -> tuple[RunConfig, Path, Path, dict]:
     config = load_run_config(args.config or CONFIG_DIR / f"{args.agent}.yaml")
     if args.agent is not None and config.agent != args.agent:
         raise ConfigError(f"config is for agent {config.agent!r}, not {args.agent!r}")
+    if config.agent in DISTILLED_AGENTS:
+        raise ConfigError(
+            f"{config.agent} learns by imitation: train it with python -m learning.distill"
+        )
     config = dataclasses.replace(config, seed=config.seed if args.seed is None else args.seed)
     overrides = {"n_envs": args.n_envs, "vec_env": args.vec_env}
     overrides = {name: value for name, value in overrides.items() if value is not None}
