@@ -114,8 +114,10 @@ def parse_args(argv=None):
     )
     parser.add_argument(
         "--controllers",
-        default=",".join(registry.names()),
-        help="comma-separated controllers: registered names, or your own as module:attr, "
+        default=",".join(default_controllers()),
+        help="comma-separated controllers (default: the classical ones, the paper's eight "
+        "agents and the hybrids shipped in learning/agents/): registered names, or your own "
+        "as module:attr, "
         "path/to/file.py:attr or a trained checkpoint folder (as --controller of the "
         "scenario scripts)",
     )
@@ -243,6 +245,13 @@ def resolve_controllers(text: str) -> dict:
     if not specs:
         raise UsageError("--controllers needs at least one name")
     return specs
+
+
+def default_controllers() -> list[str]:
+    """The registered controllers and agents, and the hybrid agents that are shipped (a
+    ``model.zip`` in ``learning/agents/<name>/``)."""
+    hybrids = [n for n in registry.names(kind="hybrid") if (AGENT_DIR / n / "model.zip").is_file()]
+    return [*registry.names(), *hybrids]
 
 
 def shipped_version(name: str) -> bool:

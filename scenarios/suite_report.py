@@ -311,6 +311,48 @@ def safety_table(rows_by_test: dict) -> str:
     return "\n\n".join(parts)
 
 
+#: The hybrid table's tests and metrics.
+HYBRID_TESTS = ("lemniscate", "square", "memory")
+HYBRID_METRICS = ("pos_rmse", "pos_iae", "tvu", "step_ms_median")
+
+
+def best_paper_agent(rows_by_test: dict) -> str | None:
+    """The paper's agent (seed 0) with the lowest pos_rmse over the nominal references (the
+    mean of its two references' means), None if none ran."""
+    means = [_means(rows_by_test.get(ref, []), "pos_rmse") for ref in ("lemniscate", "square")]
+    scores = {
+        name: (means[0][name] + means[1][name]) / 2
+        for name in means[0]
+        if name in means[1] and name in registry.AGENTS
+    }
+    return min(scores, key=scores.get) if scores else None
+
+
+def hybrid_table(rows_by_test: dict) -> str:
+    """The hybrids next to the best paper agent and the classical controllers: pos_rmse
+    (m), pos_iae (m s), TVu and the control step's median compute time (ms), mean ± std
+    over runs, per test and variant; empty unless a hybrid ran."""
+    rows = [r for t in HYBRID_TESTS for r in rows_by_test.get(t, [])]
+    hybrids = [n for n in dict.fromkeys(r["controller"] for r in rows) if _is_hybrid(n)]
+    if not hybrids:
+        return ""
+    best = best_paper_agent(rows_by_test)
+    classical = registry.names(kind="classical")
+    shown = [*classical, *([best] if best else []), *hybrids]
+    order = {name: k for k, name in enumerate(shown)}
+    picked = sorted(
+        (r for r in rows if r["controller"] in order),
+        key=lambda r: (HYBRID_TESTS.index(r["test"]), r["variant"], order[r["controller"]]),
+    )
+    groups = tables.aggregate(picked, by=("test", "variant", "controller"), metrics=HYBRID_METRICS)
+    return tables.render_markdown(groups, HYBRID_METRICS).rstrip("\n")
+
+
+def _is_hybrid(name: str) -> bool:
+    """True for a registered hybrid agent (residual or distilled)."""
+    return name in registry.names(kind="hybrid")
+
+
 def by_test(rows: list[dict]) -> dict[str, list[dict]]:
     out: dict[str, list[dict]] = {}
     for row in rows:
@@ -754,6 +796,13 @@ def write_report(
     )
     lines += section("Safety and constraints", SAFETY_INTRO, safety)
     lines += section(
+        "Learned and classical together",
+        "The hybrid agents (residual TD3 on the NMPC's command, policies distilled from the "
+        "adaptive NMPC; docs/hybrids.md) beside the classical controllers and the paper's "
+        "agent with the lowest nominal pos_rmse: mean ± std over the runs.",
+        hybrid_table(rows_by_test),
+    )
+    lines += section(
         "Flat-trained against randomized agents",
         "The shipped agents before this round were trained on flat ground with the nominal "
         "model (now `td3_flat` and so on); the randomized agents met slip, terrain changes, "
@@ -834,6 +883,7 @@ def write_outputs(
     statistics, safety = statistics_text(scores), safety_table(shown)
     write_table(folder / "statistics.md", statistics)
     write_table(folder / "safety.md", safety)
+    write_table(folder / "hybrids.md", hybrid_table(shown))
     figures = write_figures(shown, out) + profile_figures(scores, out / "figures")
     curves_table, curves = "", []
     if learned_agents_ran(rows):
