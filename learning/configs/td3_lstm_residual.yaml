@@ -1,58 +1,46 @@
-# TD3-LSTM residual on SSMRTracking-v0: the NMPC's command plus a learned correction of at
-# most 20 % of each input's limit (learning/env/residual.py, docs/hybrids.md).
-# Everything not marked RESIDUAL is learning/configs/td3_lstm.yaml.
+# TD3-LSTM residual on SSMRTracking-v0: the nominal NMPC's command plus a learned correction
+# of at most 20 % of each input's limit (learning/env/residual.py, docs/hybrids.md), trained
+# on the fair fight's distribution: everything not marked RESIDUAL is
+# learning/configs/paths/td3_lstm.yaml.
 agent: td3_lstm_residual
 seed: 0
 train:
-  # ROBUST: 16 copies on one batched plant, 4 gradient steps per 16
-  # transitions (a 0.25 update ratio, and 256 windows a batch: an LSTM update costs
-  # 3-4 MLP ones, so the LSTM agents get about the MLP agents' wall time)
-  # (td3_lstm.yaml: 160k steps, ~10 min on one core). The flat agents took
-  # one step and one update at a time (80-120k updates, 9-17 min).
-  total_steps: 200000         # RESIDUAL: 200k steps for now
+  total_steps: 300000       # RESIDUAL: the NMPC does most of the work from step 0
   n_envs: 16
   vec_env: batched
-  eval_freq: 16000
+  eval_freq: 30000
 env:
-  # ROBUST: the randomized training distribution, drawn per episode (learning/env/randomization.py):
-  # ground with slip and yaw slip U[0, 0.35], drift U[-0.05, 0.05] m/s, rolling resistance
-  # U[0, 0.2] m/s^2, unevenness U[0, 0.4] m/s^2, in half the episodes a switch to a second
-  # draw at U[5, 55] s; true b1, b2 each x U[0.75, 1.35], b4, b6 each x U[0.85, 1.15];
-  # sensor noise x [0.5, 2] (log-uniform). The mud preset's neighbourhood is held out.
   randomization: randomized
   observation:
-    ekf_correction: true       # slip-revealing terms, for the MLP and LSTM agents alike
-    privileged_critic: true    # RESIDUAL: the critic reads the true errors and ground
+    preview_times: [0.2, 0.4, 0.6, 0.8, 1.0, 1.2, 1.4, 1.6, 1.8, 2.0]
+    ekf_correction: true
+    error_integral: true
+    error_rate: true
+    privileged_critic: true
   episode_length: 60.0
-  residual:                    # RESIDUAL: u = clip(u_nmpc + bound a (v_max, omega_max))
-    base: nmpc                 # the nominal NMPC, one real-time iteration a period
-    bound: 0.2                 # |u - u_nmpc| <= 0.2 v_max, 0.2 omega_max
+  residual:                  # RESIDUAL: u = clip(u_nmpc + bound a (v_max, omega_max))
+    base: nmpc               # the nominal NMPC, one real-time iteration a period
+    bound: 0.2               # |u - u_nmpc| <= 0.2 v_max, 0.2 omega_max
   distribution:
-    # DEVIATION: pi/3600 rad per episode would reach only ~0.05 rad in the ~17 episodes
-    # each of the 16 copies runs; the curriculum reaches 2 pi/3 after ~14 of them.
     heading_offset_step: 0.15
-    # lemniscates only, as in the paper: a trial with 30 % random squares tracked both the
-    # lemniscate and the square worse (TD3, 60k steps: 0.134/0.169 m vs 0.053/0.115 m)
-    rectangle_fraction: 0.0
+    paths:
+      lemniscate_weight: 1.0
+      polygon_weight: 2.0
+      spline_weight: 1.0
 algorithm:
   actor_learning_rate: 5.1e-4
   critic_learning_rate: 3.3e-4
   gamma: 0.95
   buffer_size: 1000000
-  batch_size: 256                # ROBUST: 256 windows a batch (4096 steps at L = 16)
+  batch_size: 128       # windows of 32 steps: 4096 LSTM steps a batch
   tau: 0.0095
   action_noise_std: 0.1
   target_noise_std: 0.1
   learning_starts: 2000
   train_freq: 1
-  gradient_steps: 4
+  gradient_steps: 1     # a 1/16 update ratio: a 256-window update took about 40 ms on
+                        # one core, so 0.25 would need hours for 1M steps
   actor_net: [32, 32]
   critic_net: [64, 64]
-  # LSTM (ours): one small LSTM in the actor, one in the critic. 16 units: with the MLP
-  # agent's dense layers kept, the shipped zip (weights, targets, Adam state) stays under
-  # 400 kB; a 32-unit LSTM with a [32] critic learned slower
-  # ROBUST: a 1.6-s window. The EKF correction's slip bias is about half its per-step
-  # noise (learning/env/observations.py), so averaging L steps gives 0.5 sqrt(L) noise stds:
-  # 1.4 at 8, 2 at 16, 2.8 at 32 steps (ablation: docs/results.md).
-  window: 16
+  window: 32
   lstm_hidden: 16
