@@ -9,6 +9,7 @@ correction to ONNX, which acts as torch does; bad settings are refused in one li
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -255,13 +256,26 @@ def test_a_residual_run_config_round_trips_with_the_nmpc_command_tail(tmp_path):
     assert load_run_config(save_run_config(config, tmp_path / "c.yaml")) == config
 
 
-def test_the_shipped_residual_configs_load(tmp_path):
+def test_the_shipped_residual_configs_are_the_fair_fight_configs_plus_the_residual():
+    """Everything but the agent, the residual section and the budget is the base agent's
+    fair-fight config (learning/configs/paths/<base>.yaml), as the files say."""
     from learning.config import CONFIG_DIR, load_run_config
 
-    for agent in RESIDUAL_AGENTS:
+    for agent, base in RESIDUAL_AGENTS.items():
         config = load_run_config(CONFIG_DIR / f"{agent}.yaml")
         assert config.agent == agent and config.env.residual == ResidualConfig()
-        assert config.env.observation.privileged_critic and config.train.total_steps == 200_000
+        assert config.env.observation.privileged_critic and config.train.total_steps == 300_000
+        fair = load_run_config(CONFIG_DIR / "paths" / f"{base}.yaml")
+        observation = dataclasses.replace(config.env.observation, nmpc_command=False)
+        assert observation == fair.env.observation
+        assert (
+            dataclasses.replace(config.env, residual=None, observation=fair.env.observation)
+            == fair.env
+        )
+        assert config.algorithm == fair.algorithm
+        assert dataclasses.replace(config.train, total_steps=1, eval_freq=1) == (
+            dataclasses.replace(fair.train, total_steps=1, eval_freq=1)
+        )
 
 
 def test_the_train_command_refuses_a_bad_residual_config_in_one_line(tmp_path, capsys):
