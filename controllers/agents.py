@@ -4,7 +4,9 @@ An agent is an algorithm on a backbone: ``<algorithm>`` on an MLP, ``<algorithm>
 an LSTM, eight in all, in the paper's order (MLP agents first). Each agent is shipped in
 versions besides itself (the randomized training, seed 0), named ``<agent>_<version>``:
 ``flat`` was trained on the paper's flat distribution, ``seed1`` and ``seed2`` are the
-randomized training's other seeds.
+randomized training's other seeds, and ``paths`` is the fair fight's training (seed 0): the
+randomized ground on many paths with corners, a dense preview, the error tails and a
+privileged critic (``learning/configs/paths/``), shipped for the agents trained so far.
 
 Besides the paper's eight, :data:`HYBRIDS` are agents built on the NMPC: the residual agents
 (:data:`RESIDUAL_AGENTS`, a learned correction added to the NMPC's command) and the distilled
@@ -23,7 +25,7 @@ ALGORITHMS = ("ppo", "ddpg", "td3", "sac")
 #: The networks an algorithm runs on: ``mlp`` reads one observation, ``lstm`` a history.
 BACKBONES = ("mlp", "lstm")
 #: Versions of every learned agent besides the shipped one (randomized training, seed 0).
-VERSIONS = ("flat", "seed1", "seed2")
+VERSIONS = ("flat", "seed1", "seed2", "paths")
 
 
 def agent_name(algorithm: str, backbone: str) -> str:

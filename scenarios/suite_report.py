@@ -311,6 +311,30 @@ def safety_table(rows_by_test: dict) -> str:
     return "\n\n".join(parts)
 
 
+#: The tests of the paths table: the nominal references, the memory test and the mine.
+PATHS_TESTS = ("lemniscate", "square", "memory", "mine")
+
+
+def paths_table(rows_by_test: dict) -> str:
+    """Each agent trained on many paths (``<agent>_paths``, seed 0) against the same agent
+    trained on lemniscates only (``<agent>``, seed 0): mean pos_rmse (m) over the runs per
+    test and variant, and their ratio; empty unless a ``_paths`` version ran."""
+    lines = [
+        "| test | variant | agent | lemniscates only | many paths | paths / lemniscates |",
+        "|---|---|---|---|---|---|",
+    ]
+    for test in PATHS_TESTS:
+        means = _means(rows_by_test.get(test, []), "pos_rmse", by_variant=True)
+        for (variant, name), value in means.items():
+            if name not in registry.AGENTS or (variant, f"{name}_paths") not in means:
+                continue
+            paths = means[(variant, f"{name}_paths")]
+            lines.append(
+                f"| {test} | {variant} | {name} | {value:.4f} | {paths:.4f} | {paths / value:.2f} |"
+            )
+    return "\n".join(lines) if len(lines) > 2 else ""
+
+
 #: The hybrid table's tests and metrics.
 HYBRID_TESTS = ("lemniscate", "square", "memory")
 HYBRID_METRICS = ("pos_rmse", "pos_iae", "tvu", "step_ms_median")
@@ -796,6 +820,14 @@ def write_report(
     )
     lines += section("Safety and constraints", SAFETY_INTRO, safety)
     lines += section(
+        "Many paths against lemniscates only",
+        "The fair fight's agents (`<agent>_paths`: randomized ground on lemniscates, "
+        "polygons with 3-8 corners and splines, a 10-point preview over 2 s, error integral "
+        "and rate terms, a privileged critic; learning/configs/paths/) against the same "
+        "agents trained on lemniscates only with a 3-point preview (seed 0 each).",
+        paths_table(rows_by_test),
+    )
+    lines += section(
         "Learned and classical together",
         "The hybrid agents (residual TD3 on the NMPC's command, policies distilled from the "
         "adaptive NMPC; docs/hybrids.md) beside the classical controllers and the paper's "
@@ -884,6 +916,7 @@ def write_outputs(
     write_table(folder / "statistics.md", statistics)
     write_table(folder / "safety.md", safety)
     write_table(folder / "hybrids.md", hybrid_table(shown))
+    write_table(folder / "paths_vs_lemniscates.md", paths_table(shown))
     figures = write_figures(shown, out) + profile_figures(scores, out / "figures")
     curves_table, curves = "", []
     if learned_agents_ran(rows):

@@ -16,13 +16,21 @@ import numpy as np
 import pytest
 
 from controllers import registry
+from controllers.agents import DISTILLED_AGENTS
 from learning.algos.table import get_spec
 from learning.config import ABLATION_DIR, CONFIG_DIR, load_run_config
 from learning.deploy.controller import AGENT_DIR
 from learning.training.evaluation import evaluate
 
-#: Every agent, each shipped in its three training seeds and its flat-trained version.
-REGISTERED = registry.names(kind="learned", versions=True)
+#: Every agent in its three training seeds and its flat-trained version: always shipped.
+REQUIRED = [n for n in registry.names(kind="learned", versions=True) if not n.endswith("_paths")]
+#: The fair fight's versions and the hybrids: shipped as their trainings are done.
+OPTIONAL = [
+    n
+    for n in (*registry.names(kind="learned", versions=True), *registry.names(kind="hybrid"))
+    if n not in REQUIRED
+]
+REGISTERED = REQUIRED + [n for n in OPTIONAL if (AGENT_DIR / n).is_dir()]
 #: The agents the targets bind: the shipped (randomized, seed 0) ones and the flat-trained.
 TARGETED = [n for n in REGISTERED if not n.endswith(("_seed1", "_seed2"))]
 TOLERANCE = {"rel": 0.02, "abs": 2e-3}  # m: 2 % or 2 mm, whichever is larger
@@ -41,8 +49,8 @@ def _manifest(name: str) -> dict:
 
 def test_the_shipped_folders_are_the_registered_learned_controllers():
     folders = {p.name for p in AGENT_DIR.iterdir() if p.is_dir()}
-    assert folders == set(REGISTERED)
-    assert len(REGISTERED) == 8 * (1 + len(registry.VERSIONS))
+    assert folders == set(REGISTERED) and set(REQUIRED) <= folders
+    assert len(REQUIRED) == 8 * len(registry.VERSIONS)  # the agents and 3 of 4 versions
 
 
 @pytest.fixture(params=REGISTERED)
@@ -57,7 +65,11 @@ def test_shipped_files_are_small_and_complete(name):
     manifest = _manifest(name)
     agent = registry.agent_of(name)
     assert manifest["status"] == "complete" and manifest["agent"] == agent
-    assert manifest["commands"][0].startswith(f"python -m learning.train --agent {agent}")
+    command = manifest["commands"][0]
+    if agent in DISTILLED_AGENTS:
+        assert command.startswith("python -m learning.distill --teacher nmpc_adaptive")
+    else:
+        assert command.startswith(f"python -m learning.train --agent {agent}")
     for key in ("seed", "steps", "wall_time_s", "git_commit", "config", "evaluation"):
         assert key in manifest
 
@@ -88,9 +100,13 @@ def test_shipped_agent_reproduces_its_full_evaluation(name):
 
 def test_each_version_was_trained_as_its_name_says(name):
     """``<agent>`` and ``<agent>_seed<N>``: the randomized distribution, seed 0 or N, from a
-    clean tree; ``<agent>_flat``: the paper's flat distribution."""
+    clean tree; ``<agent>_flat``: the paper's flat distribution; ``<agent>_paths`` and the
+    hybrids: the randomized distribution on the path family, seed 0."""
     manifest = _manifest(name)
-    randomization = load_run_config(AGENT_DIR / name / "config.yaml").env.randomization.name
+    config = load_run_config(AGENT_DIR / name / "config.yaml")
+    randomization = config.env.randomization.name
+    on_paths = name.endswith("_paths") or name in registry.names(kind="hybrid")
+    assert (config.env.distribution.paths is not None) == on_paths
     if name.endswith("_flat"):
         assert randomization == "flat"
         return
@@ -107,6 +123,8 @@ def _config_it_trains_from(folder) -> object:
     agent = registry.agent_of(folder.name)
     if folder.name.endswith("_flat"):
         return CONFIG_DIR / "flat" / f"{agent}.yaml"
+    if folder.name.endswith("_paths"):
+        return CONFIG_DIR / "paths" / f"{agent}.yaml"
     return CONFIG_DIR / f"{agent}.yaml"
 
 

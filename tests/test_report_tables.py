@@ -1,7 +1,8 @@
-"""The report's hybrid table: the hybrids beside the classical controllers and the paper's
-best agent, chosen by its nominal pos_rmse."""
+"""The report's hybrid and paths tables: the hybrids beside the classical controllers and
+the paper's best agent (chosen by its nominal pos_rmse); each agent beside its paths
+version."""
 
-from scenarios.suite_report import best_paper_agent, hybrid_table
+from scenarios.suite_report import best_paper_agent, hybrid_table, paths_table
 
 
 def _row(test, controller, pos_rmse, variant="nominal"):
@@ -46,3 +47,17 @@ def test_the_table_shows_classical_best_agent_and_hybrids_only():
 
 def test_no_table_without_a_hybrid():
     assert hybrid_table(_rows_by_test(hybrid=False)) == ""
+
+
+def test_the_paths_table_pairs_each_agent_with_its_paths_version():
+    rows = {
+        "lemniscate": [
+            _row("lemniscate", "td3", 0.05),
+            _row("lemniscate", "td3_paths", 0.02),
+            _row("lemniscate", "sac", 0.04),  # no paths version: left out
+            _row("lemniscate", "nmpc", 0.02),
+        ]
+    }
+    lines = paths_table(rows).splitlines()
+    assert len(lines) == 3 and lines[2] == "| lemniscate | nominal | td3 | 0.0500 | 0.0200 | 0.40 |"
+    assert paths_table({"lemniscate": rows["lemniscate"][2:]}) == ""
