@@ -107,8 +107,9 @@ def parse_args(argv=None):
     parser = argparse.ArgumentParser(
         prog="python -m scenarios.suite",
         description="Run the study's comparison: every registered controller over the "
-        "lemniscate, square, mine, terrain-disturbance, parameter (paper and wide), "
-        "oracle-estimator, memory and flat-vs-randomized training tests; learned agents "
+        "lemniscate, square, mine, unseen-path, terrain-disturbance, parameter (paper and "
+        "wide), oracle-estimator, memory, flat-vs-randomized training and robustness tests; "
+        "learned agents "
         "over their three training seeds where the study compares them.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -145,7 +146,7 @@ def parse_args(argv=None):
         default=None,
         metavar="FILE.yaml",
         help="a terrain file replacing the flat ground of the lemniscate, square, mine, "
-        "params and oracle tests (the terrain and memory tests keep their own ground)",
+        "unseen, params and oracle tests (the terrain and memory tests keep their own ground)",
     )
     parser.add_argument(
         "--workers", type=int, default=os.cpu_count() or 1, help="parallel worker processes"

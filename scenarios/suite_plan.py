@@ -5,6 +5,8 @@ true parameter scale, estimator and duration. A test is a list of variants:
 
 - ``lemniscate``, ``square``, ``mine``: nominal tracking (Alcayaga et al. 2025, Sec. 7.4-7.6,
   Tables 4-6);
+- ``unseen``: nominal tracking of a waypoint path no training draws (:data:`UNSEEN_PATH`,
+  an open zigzag with turns of 60-150 deg at 0.3 m/s, as the mine route runs);
 - ``terrain``: flat ground turning into low-friction uneven ground and then mud at
   t = 100.6 s and 680.4 s on the lemniscate, 12.6 s and 12.8 s on the square
   (Alcayaga et al. 2025, Sec. 7.7);
@@ -35,6 +37,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, replace
+from pathlib import Path
 
 from controllers import registry
 from plant.disturbances import Disturbances, slip_step_terrain
@@ -44,7 +47,11 @@ from plant.params import ModelParams
 from plant.terrain import Terrain
 from scenarios.experiment import Experiment
 from scenarios.mine_map import clearance_scorer, shipped_map
-from sim.references import Lemniscate, Square
+from sim.references import Lemniscate, Square, WaypointPath
+
+#: The ``unseen`` test's waypoints (x, y in m) and their speed (m/s).
+UNSEEN_PATH = Path(__file__).parent / "data" / "unseen_zigzag.csv"
+UNSEEN_SPEED = 0.3
 
 #: The params test's factors on the true b1, b2 and (with b1, b2 nominal) on b4, b6.
 BETA_SCALES = (0.5, 1.0, 1.25, 2.0)
@@ -90,7 +97,7 @@ SUITE_LEVELS: dict[str, float] = {
 class Variant:
     """One scenario variant of a test (all fields plain values, so it pickles and hashes).
 
-    reference : "lemniscate" | "square" | "mine"
+    reference : "lemniscate" | "square" | "mine" | "unseen"
     duration : run length, s
     transitions : ((t_s, preset), ...) terrain changes from flat ground
     beta_scale : factor on the true b1 and b2
@@ -129,6 +136,8 @@ class Variant:
             return Lemniscate(duration=self.duration)
         if self.reference == "square":
             return Square()
+        if self.reference == "unseen":
+            return unseen_reference()
         return shipped_map().mine_reference()
 
     def make_plant(self) -> PlantConfig:
@@ -169,12 +178,18 @@ class Variant:
         return asdict(self)
 
 
+def unseen_reference() -> WaypointPath:
+    """The ``unseen`` test's reference: :data:`UNSEEN_PATH` at :data:`UNSEEN_SPEED`."""
+    return WaypointPath.from_csv(UNSEEN_PATH, speed=UNSEEN_SPEED, name="unseen")
+
+
 def _durations(quick: bool) -> dict:
     if quick:
         return {
             "lemniscate": 30.0,
             "square": 30.0,
             "mine": 40.0,
+            "unseen": 40.0,
             "terrain_lemniscate": 30.0,
             "terrain_square": 30.0,
         }
@@ -183,13 +198,14 @@ def _durations(quick: bool) -> dict:
         "lemniscate": Lemniscate().duration,
         "square": square,
         "mine": shipped_map().mine_reference().duration,
+        "unseen": unseen_reference().duration,
         "terrain_lemniscate": 800.0,
         "terrain_square": square,
     }
 
 
 #: The tests on default (flat) ground, which ``--terrain FILE`` replaces.
-DEFAULT_GROUND_TESTS = ("lemniscate", "square", "mine", "params", "oracle")
+DEFAULT_GROUND_TESTS = ("lemniscate", "square", "mine", "unseen", "params", "oracle")
 
 
 def build_tests(quick: bool = False, ground: str = "") -> dict[str, list[Variant]]:
@@ -226,6 +242,7 @@ def _tests(quick: bool) -> dict[str, list[Variant]]:
         "lemniscate": [Variant("lemniscate", "nominal", "lemniscate", d["lemniscate"])],
         "square": [Variant("square", "nominal", "square", d["square"])],
         "mine": [Variant("mine", "nominal", "mine", d["mine"])],
+        "unseen": [Variant("unseen", "nominal", "unseen", d["unseen"])],
         "terrain": terrain,
         "params": _params(d, quick),
         "oracle": [

@@ -38,6 +38,7 @@ TEST_TITLES = {
     "lemniscate": "Lemniscate, nominal (Alcayaga et al. 2025, Table 4)",
     "square": "Square, nominal (Alcayaga et al. 2025, Table 5)",
     "mine": "Mine path A-B-C (Alcayaga et al. 2025, Table 6), with tunnel clearance",
+    "unseen": "A waypoint path no training draws (scenarios/data/unseen_zigzag.csv, 0.3 m/s)",
     "terrain": "Terrain disturbances: flat -> slippery uneven -> mud (Alcayaga et al. 2025, "
     "Sec. 7.7)",
     "params": "True b1, b2 at 0.5 to 2 times (Alcayaga et al. 2025, Sec. 7.8, go to 1.25), "
@@ -312,7 +313,7 @@ def safety_table(rows_by_test: dict) -> str:
 
 
 #: The tests of the paths table: the nominal references, the memory test and the mine.
-PATHS_TESTS = ("lemniscate", "square", "memory", "mine")
+PATHS_TESTS = ("lemniscate", "square", "memory", "mine", "unseen")
 
 
 def paths_table(rows_by_test: dict) -> str:
@@ -386,7 +387,9 @@ def by_test(rows: list[dict]) -> dict[str, list[dict]]:
 
 def grouping(test: str) -> tuple[str, ...]:
     return (
-        ("controller",) if test in ("lemniscate", "square", "mine") else ("variant", "controller")
+        ("controller",)
+        if test in ("lemniscate", "square", "mine", "unseen")
+        else ("variant", "controller")
     )
 
 

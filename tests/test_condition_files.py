@@ -146,7 +146,7 @@ def test_suite_terrain_applies_to_the_default_ground_tests_only(tmp_path):
     ground = json.dumps({"base": "mud"})
     tests = build_tests(quick=True, ground=ground)
     mud = PRESETS["mud"]
-    for name in ("lemniscate", "square", "mine", "params", "oracle"):
+    for name in ("lemniscate", "square", "mine", "unseen", "params", "oracle"):
         assert all(v.make_plant().terrain.base == mud for v in tests[name])
     plain = build_tests(quick=True)
     for name in ("terrain", "memory"):
