@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import sys
 import time
@@ -227,6 +228,24 @@ def write_csv(rows: list[dict], path: Path) -> None:
         writer = csv.DictWriter(f, columns)
         writer.writeheader()
         writer.writerows(rows)
+
+
+def read_sweep(folder: Path) -> tuple[list[dict], str]:
+    """The rows of the finished sweep in ``folder`` (its robustness.csv, values as text)
+    and the command that made it (from robustness.json); UsageError if there is none."""
+    path = Path(folder) / "robustness.csv"
+    if not path.is_file():
+        raise UsageError(
+            f"{folder}: no robustness.csv (make one with python -m scenarios.robustness "
+            f"--out {folder})"
+        )
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    try:
+        record = json.loads((Path(folder) / RECORD).read_text())
+    except (OSError, ValueError):
+        record = {}
+    return rows, record.get("command", "python -m scenarios.robustness")
 
 
 def failure_table(rows: list[dict], reference: str, threshold: float) -> str:

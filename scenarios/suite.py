@@ -167,6 +167,14 @@ def parse_args(argv=None):
         "any run",
     )
     parser.add_argument(
+        "--robustness",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="a finished python -m scenarios.robustness folder whose failure tables and "
+        "curves the report's robustness section shows",
+    )
+    parser.add_argument(
         "--force",
         action="store_true",
         help="start over: remove the files suite.json lists from --output (never others) "
@@ -504,6 +512,7 @@ def main(argv=None) -> int:
         try:
             tasks, settings = plan(args)
             check_report(args.report, args.output, args.force)
+            sweep = robustness_sweep(args.robustness)
             backend = backend_from_args(args, args.workers)
             store = held.enter_context(
                 OutputFolder(args.output, RECORD, TOOL, OWNED_PATTERNS, command)
@@ -515,10 +524,20 @@ def main(argv=None) -> int:
         except (UsageError, ValueError) as err:
             print(f"error: {err}", file=sys.stderr)
             return 2
-        return run_suite(store, tasks, rows, todo, backend, settings, args)
+        return run_suite(store, tasks, rows, todo, backend, settings, args, sweep)
 
 
-def run_suite(store: OutputFolder, tasks, rows, todo, backend, settings, args) -> int:
+def robustness_sweep(folder: Path | None):
+    """``(folder, rows, command)`` of the finished robustness sweep in ``folder`` for the
+    report (:func:`scenarios.robustness.read_sweep`), None without one."""
+    if folder is None:
+        return None
+    from scenarios.robustness import read_sweep  # it imports this module
+
+    return (folder, *read_sweep(folder))
+
+
+def run_suite(store: OutputFolder, tasks, rows, todo, backend, settings, args, sweep=None) -> int:
     """Run what is missing, then write the tables, figures and report from every cached run
     the record lists, and list what was written in it; the exit status."""
     out = store.folder
@@ -543,7 +562,7 @@ def run_suite(store: OutputFolder, tasks, rows, todo, backend, settings, args) -
     from scenarios.suite_report import write_outputs
 
     try:
-        write_outputs(rows, out, args.report, wall, git_commit(), store.command)
+        write_outputs(rows, out, args.report, wall, git_commit(), store.command, sweep)
     finally:  # open_suite found none of these unlisted, so each one is ours, even half-done
         store.claim_written(store.unlisted(output_patterns(out, args.report)))
     print(

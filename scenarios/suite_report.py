@@ -378,6 +378,26 @@ def _is_hybrid(name: str) -> bool:
     return name in registry.names(kind="hybrid")
 
 
+def robustness_text(sweep) -> tuple[str, list[Path]]:
+    """The robustness sweep's first-failure tables (per reference, at
+    :data:`scenarios.robustness.FAILURE_RMSE`) and its curve figures, from ``sweep`` =
+    ``(folder, rows, command)``; ``("", [])`` without one."""
+    if sweep is None:
+        return "", []
+    from scenarios.robustness import FAILURE_RMSE, REFERENCES, failure_table
+
+    folder, rows, command = sweep
+    parts = [
+        f"From `{command}` ({len(rows)} rows). The first level at which a controller's mean "
+        f"pos_rmse over seeds exceeds {FAILURE_RMSE:g} m (`ok`: none up to the strongest "
+        "level; `-`: not run); the curves give pos_rmse against the level, the mean over "
+        "seeds with a band from the smallest to the largest."
+    ]
+    for ref in REFERENCES:
+        parts += [f"**{ref}**", failure_table(rows, ref, FAILURE_RMSE)]
+    return "\n\n".join(parts), sorted(Path(folder, "figures").glob("robustness_*.png"))
+
+
 def by_test(rows: list[dict]) -> dict[str, list[dict]]:
     out: dict[str, list[dict]] = {}
     for row in rows:
@@ -656,9 +676,10 @@ def _is_curve(name: str) -> bool:
 
 
 def _in_report(name: str) -> bool:
-    """The scoreboard, the curves, the performance profiles, and the paths and errors of
-    every variant (of the parameter test only at b1, b2 x 2)."""
-    if name == "scoreboard.png" or name.startswith(("curves_", "profile_")) or _is_curve(name):
+    """The scoreboard, the learning and robustness curves, the performance profiles, and
+    the paths and errors of every variant (of the parameter test only at b1, b2 x 2)."""
+    prefixes = ("curves_", "profile_", "robustness_")
+    if name == "scoreboard.png" or name.startswith(prefixes) or _is_curve(name):
         return True
     if not name.endswith(("_paths.png", "_errors.png")):
         return False
@@ -766,6 +787,7 @@ def write_report(
     curves_table="",
     statistics="",
     safety="",
+    robustness=("", []),
 ) -> None:
     """The results report, with the sections of the tests that ran only
     (:func:`section`); ``statistics`` and ``safety`` are :func:`statistics_text` and
@@ -822,6 +844,13 @@ def write_report(
         "\n".join(f"![{f.stem}](figures/{f.name})" for f in profiles),
     )
     lines += section("Safety and constraints", SAFETY_INTRO, safety)
+    robustness_table, robustness_figures = robustness
+    lines += section(
+        "Robustness to disturbances: curves over levels",
+        "",
+        robustness_table,
+        "\n".join(f"![{f.stem}](figures/{f.name})" for f in robustness_figures),
+    )
     lines += section(
         "Many paths against lemniscates only",
         "The fair fight's agents (`<agent>_paths`: randomized ground on lemniscates, "
@@ -901,10 +930,11 @@ def write_table(path: Path, text: str) -> None:
 
 
 def write_outputs(
-    rows, out: Path, report: Path | None, wall: float, commit: str, command: str
+    rows, out: Path, report: Path | None, wall: float, commit: str, command: str, sweep=None
 ) -> None:
     """``metrics.csv``, ``tables/`` and ``figures/`` in ``out`` and, if ``report``, the
-    report; the shipped agents' learning curves only when some of them ran."""
+    report; the shipped agents' learning curves only when some of them ran; ``sweep``
+    (:func:`robustness_text`) adds the robustness sweep's tables and curves."""
     tables.write_metrics_csv(rows, out / "metrics.csv")
     rows_by_test = by_test(rows)
     shown = by_test(shipped(rows))
@@ -925,12 +955,13 @@ def write_outputs(
     if learned_agents_ran(rows):
         curves_table, curves = learning_curves(out / "figures")
     write_table(folder / "sample_efficiency.md", curves_table)
+    robustness = robustness_text(sweep)
     if report is not None:
         write_report(
             report,
             rows_by_test,
             groups,
-            figures + curves,
+            figures + curves + robustness[1],
             wall,
             commit,
             command,
@@ -938,4 +969,5 @@ def write_outputs(
             curves_table,
             statistics,
             safety,
+            robustness,
         )

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from analysis.robustness import first_failure, plot_robustness
-from scenarios import robustness, square
+from scenarios import robustness, square, suite
 from scenarios.cli import build_parser, disturbances_of
 from scenarios.suite_plan import (
     SUITE_LEVELS,
@@ -188,3 +188,49 @@ def test_a_quick_sweep_writes_its_files_and_resumes(tmp_path, capsys):
     capsys.readouterr()
     assert robustness.main(argv) == 0
     assert "6 runs: 6 cached, 0 to run" in capsys.readouterr().err
+
+
+def _fake_sweep(folder):
+    """A finished sweep's files: pi fails the square at latency 0.4 s (mean over 2 seeds
+    0.6 m > 0.5 m), never on the lemniscate; one curve figure."""
+    rows = []
+    for ref, failing in (("lemniscate", 0.3), ("square", 0.6)):
+        for level, value in ((0.0, 0.05), (0.2, 0.2), (0.4, failing)):
+            rows += [
+                {
+                    "controller": "pi",
+                    "reference": ref,
+                    "disturbance": "latency",
+                    "level": level,
+                    "seed": seed,
+                    "pos_rmse": value,
+                }  # fmt: skip
+                for seed in (0, 1)
+            ]
+    (folder / "figures").mkdir(parents=True)
+    robustness.write_csv(rows, folder / "robustness.csv")
+    (folder / "figures" / "robustness_latency.png").write_bytes(b"\x89PNG fake")
+    (folder / "robustness.json").write_text(json.dumps({"command": "python -m x --y"}))
+
+
+def test_the_suite_report_shows_a_finished_sweep(tmp_path):
+    _fake_sweep(tmp_path / "sweep")
+    report = tmp_path / "report" / "results.md"
+    argv = ["--quick", "--tests", "square", "--controllers", "pi", "--workers", "1"]
+    argv += ["--output", str(tmp_path / "suite"), "--report", str(report)]
+    assert suite.main([*argv, "--robustness", str(tmp_path / "sweep")]) == 0
+    text = report.read_text()
+    section = text.split("## Robustness to disturbances: curves over levels")[1]
+    assert "From `python -m x --y` (12 rows)" in section
+    lemniscate, square = section.split("**square**")
+    assert "| pi | ok |" in lemniscate and "| pi | 0.4 |" in square
+    assert "![robustness_latency](figures/robustness_latency.png)" in section
+    assert (report.parent / "figures" / "robustness_latency.png").read_bytes() == b"\x89PNG fake"
+
+
+def test_the_suite_refuses_a_robustness_folder_without_a_sweep(tmp_path, capsys):
+    argv = ["--quick", "--tests", "square", "--controllers", "pi", "--workers", "1"]
+    argv += ["--output", str(tmp_path / "suite"), "--robustness", str(tmp_path)]
+    assert suite.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "no robustness.csv" in err and err.count("\n") == 1
