@@ -33,7 +33,14 @@ from learning.deploy.integrity import sha256_file, verify, verify_export
 from learning.training.distill import FIELDS, aggregate, load_samples, main, round_folder
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = {"agent": "td3", "seed": 3, "env": {"episode_length": 3.0}}
+#: Two 3-s episodes a round; a final evaluation of one 12-s run per reference.
+EVALUATION = {"final_seeds": [0], "lemniscate_duration": 12.0, "square_duration": 12.0}
+TINY = {
+    "agent": "td3",
+    "seed": 3,
+    "env": {"episode_length": 3.0},
+    "train": {**EVALUATION, "check_duration": 12.0},
+}
 RUN = ["--teacher", "nmpc_adaptive", "--rounds", "2", "--episodes", "2"]
 
 
@@ -145,6 +152,12 @@ def check_run_folder(folder: Path, student: str) -> None:
     manifest = manifest_of(folder)
     assert manifest["agent"] == STUDENTS[student] and manifest["status"] == "finished"
     assert manifest["labelled_states"] == sum(r["samples"] for r in manifest["rounds"]) == 120
+    evaluation, check = manifest["evaluation"], manifest["check"]  # the agents' records
+    assert evaluation["seeds"] == [0] and evaluation["durations_s"] == {
+        "lemniscate": 12.0,
+        "square": 12.0,
+    }
+    assert all(len(evaluation[ref]) == 1 and evaluation[ref][0] > 0 for ref in check["durations_s"])
     verify(folder / "model.zip", folder / "config.yaml")
     verify_export(folder, "re-export")
     for relative, digest in manifest["round_files"].items():

@@ -346,12 +346,17 @@ class DistillRun:
         self._write_manifest("running")
 
     def _export(self) -> None:
-        """The ONNX export of the shipped student, its hashes added to the manifest."""
+        """The ONNX export of the shipped student, its hashes added to the manifest, then
+        the agents' final evaluation and check runs (:func:`final_evaluation`)."""
         from learning.deploy.export import export_checkpoint
+        from learning.training.trainer import final_evaluation
 
         self._write_manifest("finished")
         export_checkpoint(self.out, expect_agent=self.config.agent, trust=True)
         self.manifest = read_manifest(self.out)  # record_export added the export's hashes
+        self.manifest.update(final_evaluation(self.out, self.config.train))
+        text = json.dumps(self.manifest, indent=2) + "\n"
+        write_atomic(self.out / "manifest.json", text, durable=True)
 
     def _write_manifest(self, status: str) -> None:
         """Record the run; nothing before its first round (``out`` then holds no student)."""
@@ -445,8 +450,9 @@ def parse_args(argv) -> argparse.Namespace:
 
 
 def fresh_config(args) -> RunConfig:
-    """The run config of a new run: ``--config``'s env and seed, and its ``algorithm:``
-    section too when it is a distilled run's config; then the command line's overrides."""
+    """The run config of a new run: ``--config``'s env, seed and train sections (the latter
+    for the final evaluation's seeds and run lengths), and its ``algorithm:`` section too
+    when it is a distilled run's config; then the command line's overrides."""
     from learning.algos.distilled import STUDENTS, DistillConfig
 
     agent = STUDENTS[args.student]
@@ -456,7 +462,8 @@ def fresh_config(args) -> RunConfig:
     own = data.get("agent") == agent
     settings = from_dict(DistillConfig, (data.get("algorithm") or {}) if own else {},
                          f"{args.config}.algorithm")  # fmt: skip
-    base = from_dict(RunConfig, {"agent": agent, "env": data.get("env") or {}}, args.config)
+    sections = {"agent": agent, "env": data.get("env") or {}, "train": data.get("train") or {}}
+    base = from_dict(RunConfig, sections, args.config)
     seed = data.get("seed", 0) if args.seed is None else args.seed
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ConfigError(f"{args.config}.seed: expected an integer, got {seed!r}")

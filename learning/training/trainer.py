@@ -141,7 +141,7 @@ class Trainer:
         self._save_bulky(model)
         self._wall_frozen, self._cpu_frozen = self._wall(), self._cpu()
         self._write_manifest(model, callback, "trained")
-        self._final_evaluation()
+        self.manifest.update(final_evaluation(self.out, self.config.train))
         self._write_manifest(model, callback, "complete")
         return 0
 
@@ -276,32 +276,35 @@ class Trainer:
         text = json.dumps(self.manifest, indent=2) + "\n"
         write_atomic(self.out / "manifest.json", text, durable=True)
 
-    def _final_evaluation(self) -> None:
-        """The best checkpoint on ``final_seeds`` (full runs, pos_rmse and TVu, the mean
-        action and, for a stochastic agent, sampled actions too) and the short check runs."""
-        train = self.config.train
-        tic = time.perf_counter()
-        modes = evaluate_action_modes(
-            self.out, train.final_seeds, durations(train), trust=True, progress="final evaluation"
-        )
-        check_durations = {"lemniscate": train.check_duration, "square": train.check_duration}
-        check = evaluate_action_modes(self.out, train.check_seeds, check_durations, trust=True)[
-            "mean"
-        ]
-        self.manifest["evaluation"] = {
-            "metric": "pos_rmse after 10 s (m), nominal plant, flat ground, EKF",
-            "seeds": list(train.final_seeds),
-            "durations_s": durations(train),
-            **_summary(modes["mean"]),
-            "wall_s": round(time.perf_counter() - tic, 1),
-        }
-        if "sampled" in modes:
-            self.manifest["evaluation"]["sampled"] = _summary(modes["sampled"])
-        self.manifest["check"] = {
+
+def final_evaluation(out, train) -> dict:
+    """``{"evaluation", "check"}`` of the checkpoint in ``out`` under the settings ``train``
+    (:class:`learning.config.TrainSettings`): full runs on ``final_seeds`` (pos_rmse and TVu,
+    the mean action and, for a stochastic agent, sampled actions too) and the short check
+    runs that the shipped-agent tests replay."""
+    tic = time.perf_counter()
+    modes = evaluate_action_modes(
+        out, train.final_seeds, durations(train), trust=True, progress="final evaluation"
+    )
+    check_durations = {"lemniscate": train.check_duration, "square": train.check_duration}
+    check = evaluate_action_modes(out, train.check_seeds, check_durations, trust=True)["mean"]
+    evaluation = {
+        "metric": "pos_rmse after 10 s (m), nominal plant, flat ground, EKF",
+        "seeds": list(train.final_seeds),
+        "durations_s": durations(train),
+        **_summary(modes["mean"]),
+        "wall_s": round(time.perf_counter() - tic, 1),
+    }
+    if "sampled" in modes:
+        evaluation["sampled"] = _summary(modes["sampled"])
+    return {
+        "evaluation": evaluation,
+        "check": {
             "seeds": list(train.check_seeds),
             "durations_s": check_durations,
             **{name: values["pos_rmse"] for name, values in check.items()},
-        }
+        },
+    }
 
 
 def _summary(results: dict) -> dict:
