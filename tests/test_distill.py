@@ -150,7 +150,7 @@ def test_the_student_fits_the_teacher_on_its_training_states(run):
 def check_run_folder(folder: Path, student: str) -> None:
     """The run's manifest, hashes and export, and the export's actions equal torch's."""
     manifest = manifest_of(folder)
-    assert manifest["agent"] == STUDENTS[student] and manifest["status"] == "finished"
+    assert manifest["agent"] == STUDENTS[student] and manifest["status"] == "complete"
     assert manifest["labelled_states"] == sum(r["samples"] for r in manifest["rounds"]) == 120
     evaluation, check = manifest["evaluation"], manifest["check"]  # the agents' records
     assert evaluation["seeds"] == [0] and evaluation["durations_s"] == {
@@ -218,7 +218,7 @@ def test_resume_after_an_interrupt_gives_the_uninterrupted_run(run, tmp_path, mo
     resume = ["--teacher", "nmpc_adaptive", "--student", "lstm", "--out", str(folder)]
     assert main([*resume, "--resume"]) == 0
     manifest = manifest_of(folder)
-    assert manifest["status"] == "finished" and len(manifest["rounds"]) == 2
+    assert manifest["status"] == "complete" and len(manifest["rounds"]) == 2
     for k in range(2):
         mine, theirs = (load_samples(round_folder(f, k) / "samples.npz") for f in (folder, run))
         for name in FIELDS:

@@ -351,7 +351,7 @@ class DistillRun:
         from learning.deploy.export import export_checkpoint
         from learning.training.trainer import final_evaluation
 
-        self._write_manifest("finished")
+        self._write_manifest("complete")
         export_checkpoint(self.out, expect_agent=self.config.agent, trust=True)
         self.manifest = read_manifest(self.out)  # record_export added the export's hashes
         self.manifest.update(final_evaluation(self.out, self.config.train))
