@@ -70,7 +70,8 @@ def test_shipped_files_are_small_and_complete(name):
         assert command.startswith("python -m learning.distill --teacher nmpc_adaptive")
     else:
         assert command.startswith(f"python -m learning.train --agent {agent}")
-    for key in ("seed", "steps", "wall_time_s", "git_commit", "config", "evaluation"):
+    budget = "labelled_states" if agent in DISTILLED_AGENTS else "steps"
+    for key in ("seed", budget, "wall_time_s", "git_commit", "config", "evaluation"):
         assert key in manifest
 
 
