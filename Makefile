@@ -31,7 +31,7 @@ demo: $(STAMP)
 
 # pyproject.toml's addopts deselect the slow tier; check selects both tiers explicitly.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(WORKERS)
+	$(BIN)/python -m pytest -q -n $(WORKERS) --durations=10
 
 # The slow tier holds the longest checks, so its 20 slowest are the suite's 20 slowest.
 slow: $(STAMP)
