@@ -46,7 +46,7 @@ def test_quick_suite_writes_tables_figures_and_report(quick_suite):
     assert (report.parent / "figures" / "scoreboard.png").exists()
     rows = (out / "metrics.csv").read_text().splitlines()
     runs = sum(
-        len(variants) * len(controllers_for(test, registry.names()))
+        len(variants) * len(controllers_for(test, suite.default_controllers()))
         for test, variants in build_tests(quick=True).items()
     )
     assert len(rows) == 1 + runs
