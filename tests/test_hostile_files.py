@@ -546,8 +546,14 @@ def test_export_never_writes_over_a_checkpoints_files(target, td3_copy, capsys):
 
 
 def test_every_shipped_export_is_recorded_in_its_manifest():
-    exported = [f for f in sorted(AGENT_DIR.iterdir()) if (f / "policy.onnx").is_file()]
-    assert len(exported) == 16
+    """Every shipped folder but the extra training seeds has an export (the agents, their
+    flat and paths versions, the hybrids), and its manifest records the export's hashes."""
+    folders = [f for f in sorted(AGENT_DIR.iterdir()) if f.is_dir()]
+    exported = [f for f in folders if (f / "policy.onnx").is_file()]
+    assert [f.name for f in exported] == [
+        f.name for f in folders if not f.name.endswith(("_seed1", "_seed2"))
+    ]
+    assert len(exported) >= 16
     for folder in exported:
         hashes = json.loads((folder / "manifest.json").read_text())["integrity"]["sha256"]
         for name in ("policy.onnx", "policy.json"):
