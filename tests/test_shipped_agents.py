@@ -34,9 +34,9 @@ REGISTERED = REQUIRED + [n for n in OPTIONAL if (AGENT_DIR / n).is_dir()]
 #: The agents the targets bind: the shipped (randomized, seed 0) ones and the flat-trained.
 TARGETED = [n for n in REGISTERED if not n.endswith(("_seed1", "_seed2"))]
 TOLERANCE = {"rel": 0.02, "abs": 2e-3}  # m: 2 % or 2 mm, whichever is larger
-MAX_ZIP_BYTES = (
-    450_000  # weights, targets and Adam state; no replay buffer (the robust td3_lstm: 412 kB)
-)
+#: Weights, targets and Adam state, no replay buffer: the robust td3_lstm takes 412 kB, the
+#: fair fight's (a 67-entry critic input with the privileged entries, windows of 32) 596 kB.
+MAX_ZIP_BYTES = 700_000
 TARGETS = {"lemniscate": 0.15, "square": 0.30}
 
 
@@ -157,7 +157,7 @@ def test_every_shipped_checkpoint_loads_with_its_agent_s_loader(folder):
     if spec.recurrent and config.agent != "ppo_lstm":
         assert type(model.policy).__module__ == "learning.algos.recurrent.policies"
         assert model.replay_buffer_class.__module__ == "learning.algos.recurrent.replay"
-    if config.env.observation.privileged_critic:
+    elif config.env.observation.privileged_critic:  # the recurrent policies mask their own
         assert type(model.policy).__module__ == "learning.algos.privileged"
 
 
