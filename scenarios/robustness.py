@@ -364,7 +364,11 @@ def run_sweep(store, tasks, rows, todo, backend, settings, specs, args) -> int:
         print(f"error: {err}; finished runs stay cached in {out}/cache/", file=sys.stderr)
         return 1
     wall = time.perf_counter() - tic
-    cached = suite.cached_rows(store, {TEST: settings["variants"]}, specs)
+    cached = [  # the controllers asked for only: another's cached runs may be a part
+        row
+        for row in suite.cached_rows(store, {TEST: settings["variants"]}, specs)
+        if row["controller"] in specs
+    ]
     try:
         write_outputs(sweep_rows(cached, args.quick), out, args, store.command, wall)
     finally:  # the check before the runs found none of these unlisted: each one is ours
