@@ -558,7 +558,11 @@ def run_suite(store: OutputFolder, tasks, rows, todo, backend, settings, args, s
         print(f"error: {err}; finished runs stay cached in {out}/cache/", file=sys.stderr)
         return 1
     wall = time.perf_counter() - tic
-    rows = cached_rows(store, settings["variants"], resolve_controllers(args.controllers))
+    rows = [  # the seeds asked for: runs of more seeds cached before would skew the means
+        row
+        for row in cached_rows(store, settings["variants"], resolve_controllers(args.controllers))
+        if row["seed"] < args.seeds
+    ]
     from scenarios.suite_report import write_outputs
 
     try:

@@ -10,7 +10,7 @@ Usage::
     python -m learning.train --agent ppo --n-envs 16 --vec-env batched   # one batched plant
     python -m learning.train --resume runs/robust/td3-seed0 --steps 300000
 
-Works for every name of :data:`RL_TRAINABLE` (the eight agents and the residual ones; the
+Works for every name of :func:`rl_trainable` (the eight agents and the residual ones; the
 distilled policies learn by imitation, ``python -m learning.distill``) through its
 :class:`~learning.algos.table.AgentSpec` (recurrent ones included): the spec builds the
 model on a ``VecEnv`` of ``train.n_envs`` copies of ``SSMRTracking-v0`` (``--n-envs``; a
@@ -60,8 +60,11 @@ from learning.training.run_folder import (
     is_run_manifest,
 )
 
-#: The agents trained by reinforcement learning here.
-RL_TRAINABLE = tuple(name for name in TRAINABLE if name not in DISTILLED_AGENTS)
+
+def rl_trainable() -> list[str]:
+    """The agents trained by reinforcement learning here: :data:`TRAINABLE` (read when
+    called, so an agent added to it is offered) less the distilled policies."""
+    return [name for name in TRAINABLE if name not in DISTILLED_AGENTS]
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -71,7 +74,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--agent",
-        choices=list(RL_TRAINABLE),
+        choices=rl_trainable(),
         help="agent to train (default: the one --config names)",
     )
     parser.add_argument("--config", help="run config YAML (default learning/configs/<agent>.yaml)")
