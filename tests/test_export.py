@@ -318,8 +318,8 @@ def test_runtime_onnx_reproduces_the_torch_metrics(tmp_path):
             if key in ("controller", "scenario") or key.startswith("step_ms"):
                 continue
             assert float(o_row[key]) == pytest.approx(
-                    float(value), rel=1e-4, abs=1e-9, nan_ok=True
-                ), key
+                float(value), rel=1e-4, abs=1e-9, nan_ok=True
+            ), key
 
 
 def test_the_cli_runs_learned_controllers_on_one_torch_thread(tmp_path):
