@@ -180,7 +180,12 @@ ZERO = Disturbances(
 
 @pytest.mark.parametrize(
     "name",
-    ["pi", "smc", "nmpc", pytest.param("td3", marks=pytest.mark.slow)],  # torch: 15 s
+    [
+        "pi",
+        "smc",
+        pytest.param("nmpc", marks=pytest.mark.slow),  # 35 s of the fast tier's 316
+        pytest.param("td3", marks=pytest.mark.slow),  # torch: 15 s
+    ],
 )
 def test_zero_levels_are_the_nominal_plant_to_the_bit(name):
     controller = registry.make(name)

@@ -172,6 +172,7 @@ def tiny_residual_config(folder, agent: str = "td3_residual", **env) -> dict:
     }
 
 
+@pytest.mark.slow  # 12 s
 def test_a_tiny_training_runs_saves_loads_and_exports_the_correction(tmp_path):
     from learning.deploy.export import export_checkpoint
     from learning.deploy.onnx_runtime import OnnxPolicy
