@@ -8,6 +8,8 @@ the mean over seeds at each level with a band from the lowest to the highest see
 
 from __future__ import annotations
 
+import csv
+import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -20,6 +22,14 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from analysis.plots import DPI, GREY, controller_color  # noqa: E402
+from harness.commands import UsageError  # noqa: E402
+
+RECORD = "robustness.json"
+REFERENCES = ("lemniscate", "square")
+#: Mean pos_rmse over seeds (m) above which a controller counts as failing to track.
+FAILURE_RMSE = 0.5
+#: Disturbances that grow as their level falls.
+DESCENDING = ("track_gain",)
 
 #: Line style of each reference in a panel.
 REFERENCE_STYLES = {"lemniscate": "-", "square": "--"}
@@ -117,3 +127,48 @@ def plot_robustness(
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
+
+
+def read_sweep(folder: Path) -> tuple[list[dict], str]:
+    """The rows of the finished sweep in ``folder`` (its robustness.csv, values as text)
+    and the command that made it (from robustness.json); UsageError if there is none."""
+    path = Path(folder) / "robustness.csv"
+    if not path.is_file():
+        raise UsageError(
+            f"{folder}: no robustness.csv (make one with python -m scenarios.robustness "
+            f"--out {folder})"
+        )
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    try:
+        record = json.loads((Path(folder) / RECORD).read_text())
+    except (OSError, ValueError):
+        record = {}
+    return rows, record.get("command", "python -m scenarios.robustness")
+
+
+def failure_table(rows: list[dict], reference: str, threshold: float) -> str:
+    """Markdown: per controller (rows' order) and disturbance, the first level at which the
+    mean pos_rmse over seeds on ``reference`` exceeds ``threshold``; "ok" if none does up to
+    the strongest level run, "-" if the disturbance was not run."""
+    controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    swept = list(dict.fromkeys(r["disturbance"] for r in rows))
+    lines = [
+        "| controller | " + " | ".join(swept) + " |",
+        "|---|" + "---|" * len(swept),
+    ]
+    for name in controllers:
+        cells = []
+        for disturbance in swept:
+            picked = [
+                r for r in rows if r["disturbance"] == disturbance and r["reference"] == reference
+            ]
+            data = curves(picked).get((name, reference))
+            if data is None or len(data[0]) < 2:
+                cells.append("-")
+                continue
+            levels, means, *_ = data
+            failed = first_failure(levels, means, threshold, disturbance in DESCENDING)
+            cells.append("ok" if failed is None else f"{failed:g}")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

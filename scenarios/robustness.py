@@ -20,14 +20,20 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
 import sys
 import time
 from contextlib import ExitStack
 from pathlib import Path
 
-from analysis.robustness import curves, first_failure, plot_robustness
+from analysis.robustness import (
+    DESCENDING,
+    FAILURE_RMSE,
+    RECORD,
+    REFERENCES,
+    failure_table,
+    plot_robustness,
+)
 from controllers import registry
 from harness.commands import UsageError
 from harness.executors import add_backend_arguments, backend_from_args
@@ -37,19 +43,15 @@ from scenarios import suite
 from scenarios.experiment import code_fingerprint
 from scenarios.suite_plan import SWEEP_LEVELS, Variant, disturbed_variant
 
-RECORD = "robustness.json"
 TOOL = "scenarios.robustness"
 SWEEP_VERSION = 1
 TEST = "robustness_sweep"
-REFERENCES = ("lemniscate", "square")
 #: Run length, s: long enough for pos_rmse over t >= 10 s to see a lap of the square and
 #: most of the lemniscate's, short enough for the whole sweep in half an hour on two cores.
 DURATION = 60.0
 QUICK_DURATION = 30.0
 #: The one learned agent of ``--quick``.
 QUICK_AGENT = "td3"
-#: Mean pos_rmse over seeds (m) above which a controller counts as failing to track.
-FAILURE_RMSE = 0.5
 #: What each disturbance's level is, for axes and tables.
 LEVEL_LABELS = {
     "latency": "actuation latency (s)",
@@ -59,8 +61,6 @@ LEVEL_LABELS = {
     "sensor_scale": "sensor noise std factor",
     "slip_step": "slip ratio of a step from flat ground at 10 s",
 }
-#: Disturbances that grow as their level falls.
-DESCENDING = ("track_gain",)
 OUTPUT_PATTERNS = ("robustness.csv", "robustness.md", "figures/robustness_*.png")
 OWNED_PATTERNS = ("cache/*.json", *OUTPUT_PATTERNS)
 
@@ -228,51 +228,6 @@ def write_csv(rows: list[dict], path: Path) -> None:
         writer = csv.DictWriter(f, columns)
         writer.writeheader()
         writer.writerows(rows)
-
-
-def read_sweep(folder: Path) -> tuple[list[dict], str]:
-    """The rows of the finished sweep in ``folder`` (its robustness.csv, values as text)
-    and the command that made it (from robustness.json); UsageError if there is none."""
-    path = Path(folder) / "robustness.csv"
-    if not path.is_file():
-        raise UsageError(
-            f"{folder}: no robustness.csv (make one with python -m scenarios.robustness "
-            f"--out {folder})"
-        )
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    try:
-        record = json.loads((Path(folder) / RECORD).read_text())
-    except (OSError, ValueError):
-        record = {}
-    return rows, record.get("command", "python -m scenarios.robustness")
-
-
-def failure_table(rows: list[dict], reference: str, threshold: float) -> str:
-    """Markdown: per controller (rows' order) and disturbance, the first level at which the
-    mean pos_rmse over seeds on ``reference`` exceeds ``threshold``; "ok" if none does up to
-    the strongest level run, "-" if the disturbance was not run."""
-    controllers = list(dict.fromkeys(r["controller"] for r in rows))
-    swept = list(dict.fromkeys(r["disturbance"] for r in rows))
-    lines = [
-        "| controller | " + " | ".join(swept) + " |",
-        "|---|" + "---|" * len(swept),
-    ]
-    for name in controllers:
-        cells = []
-        for disturbance in swept:
-            picked = [
-                r for r in rows if r["disturbance"] == disturbance and r["reference"] == reference
-            ]
-            data = curves(picked).get((name, reference))
-            if data is None or len(data[0]) < 2:
-                cells.append("-")
-                continue
-            levels, means, *_ = data
-            failed = first_failure(levels, means, threshold, disturbance in DESCENDING)
-            cells.append("ok" if failed is None else f"{failed:g}")
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
 
 
 def write_outputs(rows: list[dict], out: Path, args, command: str, wall: float) -> None:

@@ -529,10 +529,10 @@ def main(argv=None) -> int:
 
 def robustness_sweep(folder: Path | None):
     """``(folder, rows, command)`` of the finished robustness sweep in ``folder`` for the
-    report (:func:`scenarios.robustness.read_sweep`), None without one."""
+    report (:func:`analysis.robustness.read_sweep`), None without one."""
     if folder is None:
         return None
-    from scenarios.robustness import read_sweep  # it imports this module
+    from analysis.robustness import read_sweep
 
     return (folder, *read_sweep(folder))
 

@@ -380,11 +380,11 @@ def _is_hybrid(name: str) -> bool:
 
 def robustness_text(sweep) -> tuple[str, list[Path]]:
     """The robustness sweep's first-failure tables (per reference, at
-    :data:`scenarios.robustness.FAILURE_RMSE`) and its curve figures, from ``sweep`` =
+    :data:`analysis.robustness.FAILURE_RMSE`) and its curve figures, from ``sweep`` =
     ``(folder, rows, command)``; ``("", [])`` without one."""
     if sweep is None:
         return "", []
-    from scenarios.robustness import FAILURE_RMSE, REFERENCES, failure_table
+    from analysis.robustness import FAILURE_RMSE, REFERENCES, failure_table
 
     folder, rows, command = sweep
     parts = [
