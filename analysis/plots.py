@@ -11,7 +11,7 @@ behind it. :func:`plot_scoreboard` condenses a whole study into one table of col
 from __future__ import annotations
 
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -451,3 +451,31 @@ def _cell(ratio: float, base: float, is_baseline: bool, limit: float) -> tuple[s
         return "n/a", {"color": "#777777"}
     text = f"{ratio:.2f}" if ratio < 9.995 else f"{ratio:.1f}"
     return text, {"color": "white" if abs(np.log2(ratio)) > 0.55 * limit else "black"}
+
+
+def plot_performance_profiles(
+    profiles: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    taus: np.ndarray,
+    path: str | Path,
+    xlabel: str,
+    title: str = "",
+) -> Path:
+    """Draw each controller's profile (``name -> (profile, band)`` of
+    :func:`analysis.statistics.performance_profile`) against ``taus`` with its band
+    shaded; returns the path."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for name, (profile, band) in profiles.items():
+        color = controller_color(name)
+        ax.plot(taus, profile, color=color, label=name, linewidth=1.5)
+        ax.fill_between(taus, band[0], band[1], color=color, alpha=0.15, linewidth=0)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("fraction of runs below the threshold")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title)
+    ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize="small", frameon=False)
+    path = Path(path)
+    fig.savefig(path, dpi=DPI, bbox_inches="tight")
+    plt.close(fig)
+    return path

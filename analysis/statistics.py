@@ -29,15 +29,12 @@ what ran before it or which other controllers are estimated beside it.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from rliable import library, metrics
-
-from analysis.plots import DPI, controller_color, plt  # pyplot on the headless backend
 
 BOOTSTRAP_REPS = 2000
 """Bootstrap resamples per interval: rliable's default for performance profiles, and
@@ -175,30 +172,3 @@ def performance_profile(
             confidence_interval_size=confidence,
         )
     return np.asarray(profiles["scores"], dtype=float), np.asarray(bands["scores"], dtype=float)
-
-
-def plot_performance_profiles(
-    profiles: Mapping[str, tuple[np.ndarray, np.ndarray]],
-    taus: np.ndarray,
-    path: str | Path,
-    xlabel: str,
-    title: str = "",
-) -> Path:
-    """Draw each controller's profile (``name -> (profile, band)`` of
-    :func:`performance_profile`) against ``taus`` with its band shaded; returns the path."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for name, (profile, band) in profiles.items():
-        color = controller_color(name)
-        ax.plot(taus, profile, color=color, label=name, linewidth=1.5)
-        ax.fill_between(taus, band[0], band[1], color=color, alpha=0.15, linewidth=0)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("fraction of runs below the threshold")
-    ax.set_ylim(-0.02, 1.02)
-    ax.grid(alpha=0.3)
-    if title:
-        ax.set_title(title)
-    ax.legend(loc="center left", bbox_to_anchor=(1.02, 0.5), fontsize="small", frameon=False)
-    path = Path(path)
-    fig.savefig(path, dpi=DPI, bbox_inches="tight")
-    plt.close(fig)
-    return path

@@ -281,7 +281,7 @@ def profile_figures(scores: dict[str, dict[str, Scores]], figures: Path) -> list
             name: statistics.performance_profile(s.matrix, taus) for name, s in by_name.items()
         }
         made.append(
-            statistics.plot_performance_profiles(
+            plots.plot_performance_profiles(
                 profiles,
                 taus,
                 figures / f"profile_{group}.png",

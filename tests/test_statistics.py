@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from analysis import statistics, tables
+from analysis.plots import plot_performance_profiles
 from analysis.statistics import (
     improvement_interval,
     iqm,
     iqm_interval,
     performance_profile,
-    plot_performance_profiles,
     probability_of_improvement,
     score_matrix,
 )
