@@ -258,6 +258,7 @@ class DistillRun:
         self.manifest.setdefault("round_files", {})
         self._wall_before = float(self.manifest.get("wall_time_s", 0.0))
         self._cpu_before = float(self.manifest.get("cpu_time_s", 0.0))
+        self._commit = git_commit()  # the code this process trains with, read at its start
 
     @property
     def rounds_done(self) -> int:
@@ -376,7 +377,7 @@ class DistillRun:
             labels_per_cpu_s=round(labels / max(collect_cpu, 1e-9), 1),
             wall_time_s=round(wall, 1),
             cpu_time_s=round(cpu, 1),
-            git_commit=git_commit(),
+            git_commit=self._commit,
             updated=datetime.now(timezone.utc).isoformat(timespec="seconds"),
             host=platform.node(),
             config=to_dict(self.config),

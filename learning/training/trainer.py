@@ -85,6 +85,7 @@ class Trainer:
         self._cpu_before = float(manifest.get("cpu_time_s", 0.0))
         self._wall_frozen: float | None = None
         self._cpu_frozen: float | None = None
+        self._commit = git_commit()  # the code this process trains with, read at its start
 
     def run(self, command: str) -> int:
         """Train to ``train.total_steps``, then evaluate the best checkpoint; exit status.
@@ -262,7 +263,7 @@ class Trainer:
             env_steps_per_s=round(model.num_timesteps / max(wall, 1e-9), 1),
             n_updates=n_updates,
             updates_per_s=None if n_updates is None else round(n_updates / max(wall, 1e-9), 1),
-            git_commit=git_commit(),
+            git_commit=self._commit,
             updated=datetime.now(timezone.utc).isoformat(timespec="seconds"),
             host=platform.node(),
             workdir=relative_workdir(self.workdir, self.out),
