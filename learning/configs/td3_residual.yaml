@@ -21,6 +21,10 @@ env:
   residual:                  # RESIDUAL: u = clip(u_nmpc + bound a (v_max, omega_max))
     base: nmpc               # the nominal NMPC, one real-time iteration a period
     bound: 0.2               # |u - u_nmpc| <= 0.2 v_max, 0.2 omega_max
+  reward:                    # RESIDUAL: tracking terms only. With the paper's turning and
+    k_omega: 0.0             # slip penalties the first run's actor went to a = (-1, -1)
+    k_s: 0.0                 # (slower, turning less one way) by 30k steps and stayed
+    k_alpha: 0.0             # there, worse than the NMPC alone (docs/hybrids.md)
   distribution:
     heading_offset_step: 0.15
     paths:
