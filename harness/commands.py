@@ -1,13 +1,17 @@
 """What the command lines of ``learning/`` and ``scenarios/`` share.
 
-One usage error (reported in one line with exit status 2, never a traceback) and one
-provenance record (the git commit a result was computed at). Output folders are
+One usage error (reported in one line with exit status 2, never a traceback), one
+provenance record (the git commit a result was computed at) and one way to stop: ``kill``
+(SIGTERM) is taken as Ctrl-C (:func:`interruptible`). Output folders are
 :mod:`harness.store`'s.
 """
 
 from __future__ import annotations
 
+import functools
+import signal
 import subprocess
+import threading
 from pathlib import Path
 
 #: The repository the code runs from (git is asked about this tree, whatever the cwd).
@@ -29,3 +33,29 @@ def git_commit() -> str:
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head.strip() + ("-dirty" if dirty.strip() else "")
+
+
+def interruptible(main):
+    """Decorate a command's ``main`` so that SIGTERM (``kill PID``) raises
+    KeyboardInterrupt, as Ctrl-C does: the command keeps what it finished (a training saves
+    its checkpoint, the suite its cached runs) and exits with its interrupted status (130).
+    This matters for a job started in the background by a script, where the shell has
+    Ctrl-C ignored and ``kill`` is the only way to stop it. The previous handler is
+    restored on return; outside the main thread (where Python cannot set handlers) ``main``
+    runs as it is."""
+
+    @functools.wraps(main)
+    def wrapped(*args, **kwargs):
+        if threading.current_thread() is not threading.main_thread():
+            return main(*args, **kwargs)
+        previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+        try:
+            return main(*args, **kwargs)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+
+    return wrapped
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")

@@ -90,10 +90,11 @@ class LocalBackend:
 
 
 def _worker_init(parent: int, shared: bool) -> None:
-    """Worker set-up: Ctrl-C is the parent's to handle, the worker exits when its parent
-    dies (even by ``kill -9``), checked twice a second, and, ``shared`` with other
-    workers, it runs on one thread."""
+    """Worker set-up: Ctrl-C and ``kill`` are the parent's to handle, the worker exits
+    when its parent dies (even by ``kill -9``), checked twice a second, and, ``shared``
+    with other workers, it runs on one thread."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handler: terminate() ends it
     threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
     if shared:
         one_thread_per_worker()

@@ -29,7 +29,7 @@ from analysis import plots, tables
 from analysis.metrics import METRIC_COLUMNS
 from analysis.trace import Trace
 from controllers import registry
-from harness.commands import UsageError
+from harness.commands import UsageError, interruptible
 from harness.store import (
     MAX_SEEDS,
     OutputFolder,
@@ -587,6 +587,7 @@ def conditions_of(scenario: str, args, config: PlantConfig, length: float, files
     }
 
 
+@interruptible
 def run_cli(
     scenario: str,
     description: str,

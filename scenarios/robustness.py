@@ -35,7 +35,7 @@ from analysis.robustness import (
     plot_robustness,
 )
 from controllers import registry
-from harness.commands import UsageError
+from harness.commands import UsageError, interruptible
 from harness.executors import add_backend_arguments, backend_from_args
 from harness.store import OutputFolder, atomic_path, command_line, parse_seeds, write_atomic
 from learning.deploy.integrity import TRUST_HELP, TRUST_OPTION
@@ -272,6 +272,7 @@ def write_outputs(rows: list[dict], out: Path, args, command: str, wall: float) 
     write_atomic(out / "robustness.md", "\n".join(lines) + "\n")
 
 
+@interruptible
 def main(argv=None) -> int:
     args = parse_args(argv)
     command = command_line("python -m scenarios.robustness", sys.argv[1:] if argv is None else argv)

@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from analysis.metrics import METRIC_COLUMNS
 from controllers import registry
-from harness.commands import UsageError, git_commit
+from harness.commands import UsageError, git_commit, interruptible
 from harness.executors import add_backend_arguments, backend_from_args
 from harness.store import (
     MAX_SEEDS,
@@ -505,6 +505,7 @@ def cached_rows(
     )
 
 
+@interruptible
 def main(argv=None) -> int:
     args = parse_args(argv)
     command = command_line("python -m scenarios.suite", sys.argv[1:] if argv is None else argv)

@@ -237,6 +237,36 @@ def test_suite_ctrl_c_stops_within_seconds_and_workers_exit(tmp_path):
     assert not [pid for pid in workers if _alive(pid)]
 
 
+def _ignore_ctrl_c() -> None:
+    """In the child before it starts: Ctrl-C ignored, as for a job a script put in the
+    background with ``&``."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def test_suite_in_the_background_stops_on_kill_and_keeps_its_runs(tmp_path):
+    # where Ctrl-C is ignored, SIGTERM (plain ``kill``) is the way to stop: the suite takes
+    # it as Ctrl-C, keeps its cached runs and says how to resume, and its workers exit
+    out = tmp_path / "suite"
+    args = ["--tests", "params", "--controllers", "pi,smc", "--seeds", "10", "--workers", "2"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "scenarios.suite", *args, "--output", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        preexec_fn=_ignore_ctrl_c,
+    )
+    _wait_for("cache/*.json", out, 1)
+    workers = _children(proc.pid)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert list((out / "cache").glob("*.json"))
+    time.sleep(1.0)
+    assert not [pid for pid in workers if _alive(pid)]
+
+
 @pytest.mark.slow
 def test_suite_workers_exit_when_the_parent_is_killed(tmp_path):
     proc, workers = _start_long_suite(tmp_path / "suite")

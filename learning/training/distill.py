@@ -62,7 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.commands import UsageError, git_commit
+from harness.commands import UsageError, git_commit, interruptible
 from harness.store import atomic_path, write_atomic
 from harness.userfiles import read_yaml, sha256_file
 from learning.config import (
@@ -535,6 +535,7 @@ def claim_fresh(out: Path, force: bool) -> None:
         release_output(out)
 
 
+@interruptible
 def main(argv=None) -> int:
     """Entry point; returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)

@@ -42,7 +42,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from harness.commands import UsageError
+from harness.commands import UsageError, interruptible
 from harness.executors import add_backend_arguments, backend_from_args
 from harness.store import (
     LOCK_NAME,
@@ -233,6 +233,7 @@ def open_sweep_folder(out: Path, command: str) -> FolderLock:
     return lock
 
 
+@interruptible
 def main(argv=None) -> int:
     """Entry point; returns 0 when every run is complete, 1 if one failed, 2 on bad input."""
     argv = sys.argv[1:] if argv is None else list(argv)

@@ -48,7 +48,7 @@ import sys
 from pathlib import Path
 
 from controllers.agents import DISTILLED_AGENTS
-from harness.commands import UsageError
+from harness.commands import UsageError, interruptible
 from learning.algos.table import TRAINABLE
 from learning.config import CONFIG_DIR, VEC_ENVS, ConfigError, RunConfig, load_run_config
 from learning.deploy.integrity import CheckpointError, read_manifest, verify
@@ -191,6 +191,7 @@ def run_summary(out: Path, workdir: Path, manifest: dict) -> str:
     return "\n".join(lines)
 
 
+@interruptible
 def main(argv=None) -> int:
     """Entry point; returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)

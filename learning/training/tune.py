@@ -49,7 +49,7 @@ from pathlib import Path
 
 import yaml
 
-from harness.commands import UsageError
+from harness.commands import UsageError, interruptible
 from harness.store import atomic_path, write_atomic
 from harness.userfiles import clip, read_json, read_yaml, require_type, shorten
 from learning.algos.table import AGENTS
@@ -355,6 +355,7 @@ def plot_history(complete: list, path: Path) -> None:
     plt.close(fig)
 
 
+@interruptible
 def main(argv=None) -> int:
     """Entry point; returns the exit status."""
     args = parse_args(argv)
