@@ -258,8 +258,9 @@ def test_a_residual_run_config_round_trips_with_the_nmpc_command_tail(tmp_path):
 
 
 def test_the_shipped_residual_configs_are_the_fair_fight_configs_plus_the_residual():
-    """Everything but the agent, the residual section and the budget is the base agent's
-    fair-fight config (learning/configs/paths/<base>.yaml), as the files say."""
+    """Everything but the agent, the residual section, the budget and the actor's start
+    (later, slower, after a longer random start) is the base agent's fair-fight config
+    (learning/configs/paths/<base>.yaml), as the files say."""
     from learning.config import CONFIG_DIR, load_run_config
 
     for agent, base in RESIDUAL_AGENTS.items():
@@ -273,7 +274,8 @@ def test_the_shipped_residual_configs_are_the_fair_fight_configs_plus_the_residu
             dataclasses.replace(config.env, residual=None, observation=fair.env.observation)
             == fair.env
         )
-        assert config.algorithm == fair.algorithm
+        start = dict(actor_learning_rate=1e-4, learning_starts=10_000, actor_start=30_000)
+        assert config.algorithm == dataclasses.replace(fair.algorithm, **start)
         assert dataclasses.replace(config.train, total_steps=1, eval_freq=1) == (
             dataclasses.replace(fair.train, total_steps=1, eval_freq=1)
         )

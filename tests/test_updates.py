@@ -188,3 +188,40 @@ def test_fuse_adam_leaves_other_optimizers_alone():
     sgd = th.optim.SGD([th.zeros(1, requires_grad=True)], lr=0.1)
     fuse_adam(sgd)
     assert "fused" not in sgd.param_groups[0] or not sgd.param_groups[0]["fused"]
+
+
+@pytest.mark.parametrize("agent", ["td3", "ddpg"])
+def test_the_actor_waits_for_actor_start_while_the_critic_learns(agent, tmp_path):
+    """Before ``actor_start`` env steps the actor keeps its weights (and its target with
+    it) while the critic moves; from then on both move. The setting survives save/load."""
+    config = dataclasses.replace(_config(agent), actor_start=100)
+    from controllers.agents import algorithm_and_backbone
+
+    model = build_off_policy(*algorithm_and_backbone(agent), _env(False), config, 0)
+    _fill(model.replay_buffer)
+    model.set_logger(Logger(folder=None, output_formats=[]))
+
+    def moved(before, prefix):
+        after = model.policy.state_dict()
+        return max(
+            float((after[k] - before[k]).abs().max()) for k in before if k.startswith(prefix)
+        )
+
+    model.num_timesteps = 99
+    before = _state(model)
+    _train_from(model, seed=3)
+    assert moved(before, "actor.") == 0.0
+    assert moved(before, "actor_target.") < 1e-6  # Polyak towards equal weights: round-off
+    assert moved(before, "critic.") > 1e-4
+    model.num_timesteps = 100
+    before = _state(model)
+    _train_from(model, seed=3)
+    assert moved(before, "actor.") > 1e-4
+    model.save(tmp_path / "model.zip")
+    assert type(model).load(tmp_path / "model.zip", device="cpu").actor_start == 100
+
+
+@pytest.mark.parametrize("value", [-1, 2.5, True])
+def test_actor_start_must_be_a_whole_number_of_steps(value):
+    with pytest.raises(ValueError, match="actor_start"):
+        dataclasses.replace(_config("td3"), actor_start=value)

@@ -112,9 +112,32 @@ class OffPolicyConfig:
 
 @dataclass(frozen=True)
 class DDPGConfig(OffPolicyConfig):
-    """DDPG: ``action_noise_std``, Gaussian exploration std of the normalised action."""
+    """DDPG (and TD3) exploration and actor start.
+
+    Attributes
+    ----------
+    action_noise_std : float
+        Gaussian exploration std of the normalised action.
+    actor_start : int
+        Environment steps before the actor's first update, the critic's burn-in (0: with the
+        first update). Until then the actor stays as built and only the critic learns, from
+        the exploration around it. A residual agent needs it: its correction changes the
+        reward little, so an early critic's slope in the action is noise of one sign, and
+        Adam moves an actor that starts at zero into tanh's saturation in about a hundred
+        updates, where it stays.
+    """
 
     action_noise_std: float = 0.1
+    actor_start: int = 0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if isinstance(self.actor_start, bool) or not isinstance(self.actor_start, int):
+            raise ValueError(
+                f"actor_start must be a whole number of steps, got {self.actor_start!r}"
+            )
+        if self.actor_start < 0:
+            raise ValueError(f"actor_start must be >= 0 steps, got {self.actor_start}")
 
 
 @dataclass(frozen=True)
@@ -293,7 +316,8 @@ class FastTD3Updates:
     Per update, with ``y = r + gamma (1 - d) min_i Q'_i(s', clip(mu'(s') + clip(eps, -c, c),
     -1, 1))``, ``eps ~ N(0, sigma^2)``: every critic regresses ``Q_i(s, a)`` on ``y`` (sum of
     mean squared errors); every ``policy_delay``-th update the actor ascends ``Q_1(s, mu(s))``
-    and the targets move by Polyak averaging with ``tau``. Same losses, same order of random
+    (once ``actor_start`` env steps are done, :class:`DDPGConfig`) and the targets move by
+    Polyak averaging with ``tau``. Same losses, same order of random
     draws and same logger keys as SB3; the speed comes from :func:`fuse_adam`,
     :func:`polyak`, reading the losses back once per call, and the actor's backward pass
     stopping at the actor's parameters (SB3's also fills the critic's gradients, which the
@@ -321,13 +345,14 @@ class FastTD3Updates:
             critic_loss.backward()
             self.critic.optimizer.step()
             if self._n_updates % self.policy_delay == 0:
-                actor_loss = -self.critic.q1_forward(
-                    data.observations, self.actor(data.observations)
-                ).mean()
-                losses["train/actor_loss"].append(actor_loss.detach())
-                self.actor.optimizer.zero_grad()
-                actor_loss.backward(inputs=actor_params)
-                self.actor.optimizer.step()
+                if self.num_timesteps >= getattr(self, "actor_start", 0):
+                    actor_loss = -self.critic.q1_forward(
+                        data.observations, self.actor(data.observations)
+                    ).mean()
+                    losses["train/actor_loss"].append(actor_loss.detach())
+                    self.actor.optimizer.zero_grad()
+                    actor_loss.backward(inputs=actor_params)
+                    self.actor.optimizer.step()
                 for params, targets, tau in averaged:
                     polyak(params, targets, tau)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
@@ -577,6 +602,8 @@ def build_off_policy(
         **_algorithm_kwargs(algorithm, config, env),
     )
     model.critic_learning_rate = config.critic_learning_rate
+    if algorithm != "sac":
+        model.actor_start = config.actor_start  # saved with the model, so a resume keeps it
     return model
 
 

@@ -21,10 +21,6 @@ env:
   residual:                  # RESIDUAL: u = clip(u_nmpc + bound a (v_max, omega_max))
     base: nmpc               # the nominal NMPC, one real-time iteration a period
     bound: 0.2               # |u - u_nmpc| <= 0.2 v_max, 0.2 omega_max
-  reward:                    # RESIDUAL: tracking terms only. With the paper's turning and
-    k_omega: 0.0             # slip penalties the first run's actor went to a = (-1, -1)
-    k_s: 0.0                 # (slower, turning less one way) by 30k steps and stayed
-    k_alpha: 0.0             # there, worse than the NMPC alone (docs/hybrids.md)
   distribution:
     heading_offset_step: 0.15
     paths:
@@ -32,7 +28,7 @@ env:
       polygon_weight: 2.0
       spline_weight: 1.0
 algorithm:
-  actor_learning_rate: 5.1e-4
+  actor_learning_rate: 1.0e-4   # RESIDUAL: a fifth of the paper's (see actor_start)
   critic_learning_rate: 3.3e-4
   gamma: 0.95
   buffer_size: 1000000
@@ -40,7 +36,10 @@ algorithm:
   tau: 0.0095
   action_noise_std: 0.1
   target_noise_std: 0.1
-  learning_starts: 2000
+  learning_starts: 10000   # RESIDUAL: uniform corrections first, so the critic sees them all
+  actor_start: 30000       # RESIDUAL: the critic's burn-in; with the actor learning from
+                           # the first update the first run's actor was at a = (-1, -1)
+                           # within 100 updates and stayed there (docs/hybrids.md)
   train_freq: 1
   gradient_steps: 4     # a 0.25 update ratio
   actor_net: [32, 32]
