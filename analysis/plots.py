@@ -82,13 +82,38 @@ def _check(traces: Sequence[Trace]) -> None:
         raise ValueError("need at least one trace to plot")
 
 
-def _save(fig: plt.Figure, path: str | Path, legend_margin: float = 0.0) -> Path:
-    """Lay out (keeping ``legend_margin`` inches free at the bottom), write and close."""
+def _save(
+    fig: plt.Figure, path: str | Path, legend_margin: float = 0.0, margins: dict | None = None
+) -> Path:
+    """Lay out, write and close. Without ``margins``, matplotlib's tight layout keeping
+    ``legend_margin`` inches free at the bottom; with them, :func:`_fixed_layout` (a small
+    multiple's tight layout measures every tick of every panel and took most of its time)."""
     path = Path(path)
-    fig.tight_layout(rect=(0.0, legend_margin / fig.get_figheight(), 1.0, 1.0))
+    if margins is None:
+        fig.tight_layout(rect=(0.0, legend_margin / fig.get_figheight(), 1.0, 1.0))
+    else:
+        _fixed_layout(fig, **{**margins, "bottom": margins["bottom"] + legend_margin})
     fig.savefig(path, dpi=DPI)
     plt.close(fig)
     return path
+
+
+def _fixed_layout(fig, left, bottom, right, top, wspace, hspace) -> None:
+    """Margins ``left``, ``bottom``, ``right``, ``top`` and gaps ``wspace`` (between
+    columns), ``hspace`` (between rows), all in inches, for a figure of one grid of panels."""
+    width, height = fig.get_size_inches()
+    grid = fig.axes[0].get_subplotspec().get_gridspec()
+    nrows, ncols = grid.get_geometry()
+    panel_w = (width - left - right - wspace * (ncols - 1)) / ncols
+    panel_h = (height - bottom - top - hspace * (nrows - 1)) / nrows
+    fig.subplots_adjust(
+        left=left / width,
+        right=1.0 - right / width,
+        bottom=bottom / height,
+        top=1.0 - top / height,
+        wspace=wspace / panel_w,
+        hspace=hspace / panel_h,
+    )
 
 
 def plot_paths(
@@ -159,7 +184,9 @@ def _paths_small_multiples(traces, path, background, title) -> Path:
     fig.set_size_inches(width * ncols, nrows * ((width - 0.5) * aspect + 0.75) + 0.8)
     if title:
         fig.suptitle(title, x=0.02, ha="left", fontsize=11)
-    return _save_with_key(fig, path, base is not None, "reference")
+    top = 0.55 if title else 0.3  # room for the figure's and the first row's titles
+    margins = dict(left=0.6, bottom=0.5, right=0.15, top=top, wspace=0.15, hspace=0.45)
+    return _save_with_key(fig, path, base is not None, "reference", margins)
 
 
 def _finish_grid(grid: np.ndarray, n: int, xlabel: str, ylabel: str) -> None:
@@ -205,21 +232,24 @@ def _series_small_multiples(traces, path, series, ylabels, zero_line: bool) -> P
     for col, ylabel in enumerate(ylabels):
         grid[0, col].set_title(ylabel, fontsize=9)
         grid[-1, col].set_xlabel("time t (s)", fontsize=9)
+    names = max(_text_width_in(_label(t, i), 9) for i, t in enumerate(traces))
+    margins = dict(left=names + 0.65, bottom=0.45, right=0.15, top=0.3, wspace=0.45, hspace=0.1)
     return _save_with_key(
-        fig, path, base is not None, "reference (zero error)" if zero_line else ""
+        fig, path, base is not None, "reference (zero error)" if zero_line else "", margins
     )
 
 
-def _save_with_key(fig, path, baseline_drawn: bool, reference: str) -> Path:
-    """Save a small-multiple figure with a key to its grey lines at the bottom."""
+def _save_with_key(fig, path, baseline_drawn: bool, reference: str, margins: dict) -> Path:
+    """Save a small-multiple figure with a key to its grey lines at the bottom, laid out
+    with ``margins`` (:func:`_fixed_layout`)."""
     handles = [Line2D([], [], color=REFERENCE_GREY, ls="--", lw=1.0, label=reference)]
     handles = handles if reference else []
     if baseline_drawn:
         handles.append(Line2D([], [], color=GREY, lw=1.5, label=f"{BASELINE}, behind each panel"))
     if not handles:
-        return _save(fig, path)
+        return _save(fig, path, margins=margins)
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=9, frameon=False)
-    return _save(fig, path, legend_margin=0.3)
+    return _save(fig, path, legend_margin=0.3, margins=margins)
 
 
 def _plot_series(
