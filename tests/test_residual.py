@@ -109,6 +109,28 @@ def test_the_env_applies_the_nmpc_command_plus_a_bounded_correction():
     assert unclipped > 10
 
 
+def test_the_reward_pays_the_correction_penalty_in_closed_form():
+    """Two envs seeded alike, penalties 0.05 and 0: same plant, same tracking terms, and
+    rewards apart by exactly -0.05 |a|^2 on every step (the vector env's robot too)."""
+    configs = [
+        dataclasses.replace(SHORT, residual=ResidualConfig(penalty=k)) for k in (0.05, 0.0)
+    ]
+    envs = [SSMRTrackingEnv(config) for config in configs]
+    vector = SSMRTrackingVectorEnv(1, configs[0])
+    for env in envs:
+        env.reset(seed=4)
+    vector.reset(seed=4)
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        action = rng.uniform(-1.0, 1.0, 2)
+        (_, paid, *_, info), (_, free, *_, info_free) = (env.step(action) for env in envs)
+        _, vector_reward, *_ = vector.step(action[None])
+        assert info["r_correction"] == pytest.approx(-0.05 * float(action @ action), abs=1e-15)
+        assert paid - free == pytest.approx(-0.05 * float(action @ action), abs=1e-12)
+        assert info_free["r_correction"] == 0.0
+        assert vector_reward[0] == pytest.approx(paid, abs=1e-9)
+
+
 @pytest.mark.parametrize("agent", list(RESIDUAL_AGENTS))
 def test_a_residual_agent_starts_at_the_zero_correction(agent):
     model = residual_model(agent)

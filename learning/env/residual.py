@@ -9,7 +9,14 @@ with ``u_base`` the base controller's command, ``a`` in [-1, 1]^2 the agent's ac
 before the limit clip, ``|u_v - u_base,v| <= bound * v_max`` and
 ``|u_omega - u_base,omega| <= bound * omega_max`` (:func:`applied_input`). A zero action
 applies the base command exactly, so a residual agent whose actor starts at zero starts as
-the NMPC.
+the NMPC. The reward adds a penalty on the correction (:func:`with_correction_penalty`),
+
+    r_correction = -penalty * (a_v^2 + a_omega^2),
+
+so that a correction the critic cannot tell from noise is not worth making: without it the
+second residual run's actor went to a = (+1, ~0), 0.2 m/s faster than the NMPC asks, where
+its critic's Q differed from the zero correction's by 0.03 in 41 (its learned noise), and
+the tracking error doubled (docs/hybrids.md).
 
 The base controller (:data:`BASES`) is the nominal NMPC (:class:`controllers.nmpc.NMPCController`
 on the env's nominal model, one real-time iteration per period, compiled C), one instance per
@@ -49,10 +56,15 @@ class ResidualConfig:
     bound : float
         The correction's bound as a fraction of each input's limit, in (0, 1]: 0.2 lets the
         agent move u_v by up to 0.2 v_max and u_omega by up to 0.2 omega_max.
+    penalty : float
+        Reward penalty per step on the squared action, >= 0 (module docstring): at 0.05 a
+        full correction on both inputs costs 0.1 per step, a thirtieth of the reward's
+        maximum of 3, and one of a tenth of the bound 0.001.
     """
 
     base: str = "nmpc"
     bound: float = 0.2
+    penalty: float = 0.05
 
     def __post_init__(self) -> None:
         if self.base not in BASES:
@@ -64,6 +76,11 @@ class ResidualConfig:
             raise ValueError(
                 f"residual bound must be in (0, 1] (a fraction of each input's limit), got {bound}"
             )
+        penalty = self.penalty
+        if isinstance(penalty, bool) or not isinstance(penalty, (int, float)):
+            raise ValueError(f"residual penalty must be a number >= 0, got {penalty!r}")
+        if not (math.isfinite(penalty) and penalty >= 0.0):
+            raise ValueError(f"residual penalty must be a finite number >= 0, got {penalty}")
 
 
 def base_controller(config: ResidualConfig, params: ModelParams):
@@ -78,6 +95,17 @@ def applied_input(u_base, action, bound: float, limits: InputLimits) -> np.ndarr
     ``u_base`` (m/s, rad/s) and the action ``a`` of shape (2,) or (N, 2)."""
     scale = np.array([limits.v_max, limits.omega_max])
     return np.clip(np.asarray(u_base) + bound * np.asarray(action) * scale, -scale, scale)
+
+
+def with_correction_penalty(terms: dict, config: ResidualConfig, action) -> dict:
+    """``terms`` (:func:`learning.env.reward.reward_terms` of one robot, or of N) with the
+    term ``r_correction = -penalty * |a|^2`` of the action ``a`` (2,) or (N, 2) added, and to
+    ``"reward"``."""
+    action = np.asarray(action, dtype=float)
+    penalty = -config.penalty * np.sum(action * action, axis=-1)
+    if penalty.ndim == 0:
+        penalty = float(penalty)
+    return {**terms, "r_correction": penalty, "reward": terms["reward"] + penalty}
 
 
 class BaseCommands:

@@ -33,7 +33,7 @@ from learning.env.episode import (
 )
 from learning.env.observations import ObservationBuilder, Truth, reference_sampler
 from learning.env.randomization import EpisodeConditions
-from learning.env.residual import BaseCommands
+from learning.env.residual import BaseCommands, with_correction_penalty
 from learning.env.reward import potential, reward_terms
 from plant.interface import Plant
 from plant.params import ModelParams
@@ -99,6 +99,8 @@ class SSMRTrackingEnv(gym.Env):
         state = out.state.tolist()
         wheels = WheelSlip(*(field.tolist() for field in out.wheels))
         info = reward_terms(self.config.reward, state, ref, out.u.tolist(), wheels, self._potential)
+        if self._base is not None:
+            info = with_correction_penalty(info, self.config.residual, action)
         self._potential = info["potential"]
         distance, terminated, truncated, reward = outcome(
             self.config, state, ref, out.t, info["reward"]

@@ -51,7 +51,7 @@ from learning.env.episode import (
 )
 from learning.env.observations import ErrorMemory, Frame, Truth, correction_terms, layout
 from learning.env.randomization import EpisodeConditions
-from learning.env.residual import BaseCommands
+from learning.env.residual import BaseCommands, with_correction_penalty
 from learning.env.reward import TERMS, potential, reward_terms
 from plant.batch import BatchPlant
 from plant.dynamics import NO_SLIP, model_coefficients, rk4_step_rows
@@ -163,6 +163,8 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         state = out.state.T
         wheels = WheelSlip(*(field.T for field in out.wheels))
         terms = reward_terms(self.config.reward, state, ref, out.u.T, wheels, self._potential)
+        if self._base is not None:
+            terms = with_correction_penalty(terms, self.config.residual, actions)
         self._potential = terms["potential"]
         distance, terminated, truncated, reward = outcome(
             self.config, state, ref, out.t, terms["reward"]
