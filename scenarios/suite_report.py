@@ -473,15 +473,30 @@ def study_checkpoints() -> list[Path]:
     return [AGENT_DIR / n for n in names if (AGENT_DIR / n / "manifest.json").is_file()]
 
 
-def learning_curves(figures: Path) -> tuple[str, list[Path]]:
-    """The sample-efficiency table and the learning-curve figures (one per family) of the
-    shipped training seeds (:mod:`learning.curves`)."""
-    from learning.training.curves import format_table, load_run, plot_families, sample_efficiency
+def learning_curves(figures: Path, folders=None, stem: str = "curves") -> tuple[str, list[Path]]:
+    """The sample-efficiency and convergence tables and the learning-curve figures (one per
+    family, ``<stem>_mlp.png`` ...) of the shipped run ``folders`` (default: the study's
+    training seeds; :mod:`learning.curves`)."""
+    from learning.training import curves
 
-    runs = [load_run(folder) for folder in study_checkpoints()]
+    runs = [curves.load_run(f) for f in (study_checkpoints() if folders is None else folders)]
     if not runs:
         return "", []
-    return format_table(sample_efficiency(runs)), plot_families(runs, figures)
+    text = "\n\n".join(
+        (
+            curves.format_table(curves.sample_efficiency(runs)),
+            curves.format_convergence(curves.convergence(runs)),
+        )
+    )
+    return text, curves.plot_families(runs, figures, stem)
+
+
+def paths_checkpoints() -> list[Path]:
+    """The shipped folders of the fair fight's agents, ``<agent>_paths``."""
+    from learning.deploy.integrity import AGENT_DIR
+
+    names = [f"{agent}_paths" for agent in registry.AGENTS]
+    return [AGENT_DIR / n for n in names if (AGENT_DIR / n / "manifest.json").is_file()]
 
 
 def action_modes_table() -> str:
@@ -775,6 +790,18 @@ SAFETY_INTRO = (
 )
 
 
+CURVES_INTRO = (
+    "Mean episode reward and the periodic evaluation's worst-seed pos_rmse (nominal "
+    "lemniscate and square) against environment steps, mean and 95 % band over the "
+    "training seeds; the first table gives the steps, episodes and wall time each agent took "
+    "to first meet both nominal targets (dashed), over the seeds that did: their geometric "
+    "mean and its 95 % interval, the t-interval of the logs, which stays above 0; the second "
+    "each agent's env steps and CPU time and the relative change of its curves over the last "
+    "20 % of training, mean over seeds (`python -m learning.curves` draws the same from any "
+    "run folders)."
+)
+
+
 def write_report(
     path: Path,
     rows_by_test,
@@ -788,10 +815,12 @@ def write_report(
     statistics="",
     safety="",
     robustness=("", []),
+    paths_curves="",
 ) -> None:
     """The results report, with the sections of the tests that ran only
     (:func:`section`); ``statistics`` and ``safety`` are :func:`statistics_text` and
-    :func:`safety_table`."""
+    :func:`safety_table`; ``curves_table`` and ``paths_curves`` the :func:`learning_curves`
+    texts of the study's training seeds and of the fair fight's agents."""
     figures = [f for f in figures if _in_report(f.name)]
     copy_figures(figures, path.parent / "figures")
     seeds = sorted({r["seed"] for r in rows})
@@ -876,14 +905,26 @@ def write_report(
     curve_figures = [f for f in figures if f.name.startswith("curves_")]
     lines += section(
         "Learning curves and sample efficiency",
-        "Mean episode reward and the periodic evaluation's worst-seed pos_rmse (nominal "
-        "lemniscate and square) against environment steps, mean and 95 % band over the "
-        "training seeds; the table gives the steps, episodes and wall time each agent took to "
-        "first meet both nominal targets (dashed), over the seeds that did: their geometric "
-        "mean and its 95 % interval, the t-interval of the logs, which stays above 0 "
-        "(`python -m learning.curves` draws the same from any run folders).",
+        CURVES_INTRO,
         curves_table,
-        "\n".join(f"![{f.stem}](figures/{f.name})" for f in curve_figures),
+        "\n".join(
+            f"![{f.stem}](figures/{f.name})"
+            for f in curve_figures
+            if not f.name.startswith("curves_paths_")
+        ),
+    )
+    lines += section(
+        "Many paths: learning curves and convergence",
+        "The fair fight's agents (`<agent>_paths`), as the section above: a curve counts as "
+        "flat where the worst-seed pos_rmse on both references changed by at most 10 % over "
+        "the last 20 % of the training steps (the least-squares line through those "
+        "evaluations).",
+        paths_curves,
+        "\n".join(
+            f"![{f.stem}](figures/{f.name})"
+            for f in curve_figures
+            if f.name.startswith("curves_paths_")
+        ),
     )
     if curves_table:  # the shipped agents' manifests: shown when learned agents ran
         lines += section(
@@ -951,17 +992,21 @@ def write_outputs(
     write_table(folder / "hybrids.md", hybrid_table(shown))
     write_table(folder / "paths_vs_lemniscates.md", paths_table(shown))
     figures = write_figures(shown, out) + profile_figures(scores, out / "figures")
-    curves_table, curves = "", []
+    (curves_table, curves), (paths_curves, more_curves) = ("", []), ("", [])
     if learned_agents_ran(rows):
         curves_table, curves = learning_curves(out / "figures")
+        paths_curves, more_curves = learning_curves(
+            out / "figures", paths_checkpoints(), "curves_paths"
+        )
     write_table(folder / "sample_efficiency.md", curves_table)
+    write_table(folder / "paths_convergence.md", paths_curves)
     robustness = robustness_text(sweep)
     if report is not None:
         write_report(
             report,
             rows_by_test,
             groups,
-            figures + curves + robustness[1],
+            figures + curves + more_curves + robustness[1],
             wall,
             commit,
             command,
@@ -970,4 +1015,5 @@ def write_outputs(
             statistics,
             safety,
             robustness,
+            paths_curves,
         )

@@ -14,6 +14,9 @@ from learning.training.curves import (
     CurveError,
     aggregate,
     band,
+    convergence,
+    final_change,
+    format_convergence,
     format_table,
     load_run,
     main,
@@ -165,3 +168,44 @@ def test_bad_run_folders_give_one_line_errors(tmp_path, capsys):
     assert "unknown agent 'dqn'" in capsys.readouterr().err
     with pytest.raises(CurveError, match="two runs of td3 seed 0"):
         sample_efficiency([load_run(_write_run(tmp_path / f"dup{i}", "td3", 0)) for i in (1, 2)])
+
+
+def test_final_change_is_the_fitted_lines_change_over_the_last_fifth(tmp_path):
+    # rows at 8k ... 80k: the last 20 % of 80k steps is 64k..80k, rows 64k, 72k, 80k; the
+    # least-squares line through three points of a/(1+s/1e4) changes by
+    # slope * 16k / mean, with slope the closed form of three equally spaced points
+    run = load_run(_write_run(tmp_path / "r", "td3", 0))
+    s = np.array([64e3, 72e3, 80e3])
+    y = _rmse(0.5, s)
+    slope = (y[2] - y[0]) / (s[2] - s[0])  # for equally spaced x the LS slope is this
+    assert final_change(run, "lemniscate_pos_rmse") == pytest.approx(slope * 16e3 / y.mean())
+    assert final_change(run, "square_pos_rmse") == pytest.approx(slope * 16e3 / y.mean())
+    flat = load_run(_write_run(tmp_path / "one", "td3", 1, steps=np.array([8000.0])))
+    assert math.isnan(final_change(flat, "lemniscate_pos_rmse"))
+
+
+def test_the_convergence_table_counts_flat_seeds_and_reads_cpu_time(tmp_path):
+    # a/(1+s/1e4) falls by about 18 % over 64k..80k, above the 10 % tolerance; a run whose
+    # errors settled at 0.05 / 0.10 m plus 1 % wiggle is flat
+    slow = _write_run(tmp_path / "slow", "td3", 0)
+    flat = _write_run(tmp_path / "flat", "td3", 1)
+    history = (flat / "evaluations.csv").read_text().splitlines()
+    header = history[0].split(",")
+    rows = [line.split(",") for line in history[1:]]
+    for k, row in enumerate(rows):
+        row[header.index("lemniscate_pos_rmse")] = str(0.05 * (1 + 0.01 * (-1) ** k))
+        row[header.index("square_pos_rmse")] = str(0.10)
+    (flat / "evaluations.csv").write_text("\n".join(",".join(r) for r in [header, *rows]))
+    manifest = json.loads((flat / "manifest.json").read_text())
+    (flat / "manifest.json").write_text(json.dumps({**manifest, "cpu_time_s": 120.0}))
+    runs = [load_run(slow), load_run(flat)]
+    changes = [final_change(run, "lemniscate_pos_rmse") for run in runs]
+    assert changes[0] < -0.10 and abs(changes[1]) < 0.03
+    assert final_change(runs[1], "square_pos_rmse") == pytest.approx(0.0, abs=1e-12)
+    (row,) = convergence(runs)
+    assert (row["agent"], row["seeds"], row["flat"]) == ("td3", 2, 1)
+    assert row["steps"] == pytest.approx(80e3)
+    assert math.isnan(row["cpu_s"])  # one run has no CPU time: the mean says so
+    assert row["lemniscate_change"] == pytest.approx(np.mean(changes))
+    text = format_convergence(convergence(runs[1:]))
+    assert "| td3 | 1 | 80000 | 2.0 | " in text and "| 1/1 |" in text

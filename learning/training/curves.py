@@ -27,6 +27,14 @@ nominal targets at its first row with ``lemniscate_pos_rmse <= target_lemniscate
 them and the mean and 95 % interval (as above) of the steps, episodes and wall time that
 took, over the seeds that did.
 
+Convergence (:func:`final_change`, :func:`convergence`): the relative change of a curve over
+the last :data:`FINAL_FRACTION` of a run's steps, ``(f(s_end) - f(s_start)) / mean(y)`` with
+``f`` the least-squares line through the evaluation rows ``y`` in that window: a curve is
+called flat where the worst-seed pos_rmse on both references changed by at most
+:data:`FLAT_TOLERANCE` of its level there. The table gives, per agent, the mean over seeds of
+the env steps and CPU time (the manifest's ``cpu_time_s``: the run's own process, periodic
+evaluations included) and of each reference's final change, and how many seeds were flat.
+
 Bad input (a folder without those files, a malformed file) prints ``error: ...`` and exits
 with status 2.
 """
@@ -56,6 +64,12 @@ CURVES = {
 
 COLUMNS = ("steps", "episodes", "wall_s", *CURVES)
 
+FINAL_FRACTION = 0.2
+"""The last part of a run, as a fraction of its steps, over which :func:`final_change` looks."""
+
+FLAT_TOLERANCE = 0.10
+"""Largest relative change over the final part for a curve to count as flat."""
+
 
 class CurveError(ValueError):
     """A run folder that cannot be read; the message says which and why."""
@@ -74,6 +88,8 @@ class Run:
         Position-RMSE targets on the lemniscate and the square, m.
     history : dict of str to ndarray
         Each column of :data:`COLUMNS` over the rows (nan where missing).
+    cpu_s : float
+        The run's CPU time, s (the manifest's ``cpu_time_s``; nan where it has none).
     """
 
     folder: Path
@@ -81,6 +97,7 @@ class Run:
     seed: int
     targets: tuple[float, float]
     history: dict[str, np.ndarray]
+    cpu_s: float = math.nan
 
 
 def load_run(folder) -> Run:
@@ -95,6 +112,7 @@ def load_run(folder) -> Run:
         train = manifest["config"]["train"]
         targets = (float(train["target_lemniscate"]), float(train["target_square"]))
         agent, seed = str(manifest["agent"]), int(manifest["seed"])
+        cpu_s = float(manifest.get("cpu_time_s", math.nan))
     except (ValueError, KeyError, TypeError) as error:
         raise CurveError(f"{manifest_path}: not a training manifest ({error!r})") from None
     if agent not in TRAINABLE:
@@ -109,7 +127,7 @@ def load_run(folder) -> Run:
         history = {c: np.array([_number(row.get(c)) for row in rows]) for c in COLUMNS}
     except ValueError as error:
         raise CurveError(f"{history_path}: {error}") from None
-    return Run(folder, agent, seed, targets, history)
+    return Run(folder, agent, seed, targets, history, cpu_s)
 
 
 def _number(text) -> float:
@@ -228,10 +246,71 @@ def _interval(value: tuple[float, float, float], spec: str) -> str:
     return f"{mean:{spec}} [{low:{spec}}, {high:{spec}}]"
 
 
-def plot_families(runs: list[Run], out_dir) -> list[Path]:
-    """One figure per family (``curves_mlp.png``, ``curves_lstm.png``) in ``out_dir``: a panel
-    per column of :data:`CURVES` against environment steps, each agent's mean and 95 % band,
-    the targets dashed; returns the paths written."""
+def final_change(run: Run, column: str, fraction: float = FINAL_FRACTION) -> float:
+    """Relative change of ``column`` over the last ``fraction`` of the run's steps
+    (module docstring); nan with fewer than two finite rows there."""
+    steps, values = run.history["steps"], run.history[column]
+    ok = np.isfinite(steps) & np.isfinite(values)
+    steps, values = steps[ok], values[ok]
+    if len(steps) < 2:
+        return math.nan
+    window = steps >= (1.0 - fraction) * steps.max() - 1e-9
+    if window.sum() < 2:
+        return math.nan
+    slope, _ = np.polyfit(steps[window], values[window], 1)
+    return float(slope * (steps[window].max() - steps[window].min()) / values[window].mean())
+
+
+def convergence(runs: list[Run]) -> list[dict]:
+    """One row per agent: seeds, mean env steps and CPU time (s), the mean final change of
+    each reference's worst-seed pos_rmse and the number of seeds flat on both (module
+    docstring)."""
+    table = []
+    for agent, group in by_agent(runs).items():
+        changes = {
+            ref: [final_change(run, f"{ref}_pos_rmse") for run in group]
+            for ref in ("lemniscate", "square")
+        }
+        flat = [
+            all(abs(changes[ref][i]) <= FLAT_TOLERANCE for ref in changes)
+            for i in range(len(group))
+        ]
+        table.append(
+            {
+                "agent": agent,
+                "seeds": len(group),
+                "steps": float(np.mean([np.nanmax(run.history["steps"]) for run in group])),
+                "cpu_s": float(np.mean([run.cpu_s for run in group])),
+                **{f"{ref}_change": float(np.mean(v)) for ref, v in changes.items()},
+                "flat": sum(flat),
+            }
+        )
+    return table
+
+
+def format_convergence(table: list[dict]) -> str:
+    """:func:`convergence` as a markdown table (CPU time in minutes, changes in %)."""
+    last = f"{FINAL_FRACTION:.0%}"
+    lines = [
+        f"| agent | seeds | env steps | CPU time (min) | lemniscate change, last {last} "
+        f"| square change, last {last} | flat (within {FLAT_TOLERANCE:.0%}) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in table:
+        changes = [row[f"{ref}_change"] for ref in ("lemniscate", "square")]
+        text = ["-" if math.isnan(c) else f"{c:+.0%}" for c in changes]
+        cpu = "-" if math.isnan(row["cpu_s"]) else f"{row['cpu_s'] / 60:.1f}"
+        lines.append(
+            f"| {row['agent']} | {row['seeds']} | {row['steps']:.0f} | {cpu} | {text[0]} "
+            f"| {text[1]} | {row['flat']}/{row['seeds']} |"
+        )
+    return "\n".join(lines)
+
+
+def plot_families(runs: list[Run], out_dir, stem: str = "curves") -> list[Path]:
+    """One figure per family (``<stem>_mlp.png``, ``<stem>_lstm.png``) in ``out_dir``: a
+    panel per column of :data:`CURVES` against environment steps, each agent's mean and 95 %
+    band, the targets dashed; returns the paths written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -262,7 +341,7 @@ def plot_families(runs: list[Run], out_dir) -> list[Path]:
         axes[0].set_title(f"{name} agents: mean and 95 % interval over training seeds")
         axes[-1].set_xlabel("environment steps")
         fig.tight_layout()
-        path = out_dir / f"curves_{name.lower()}.png"
+        path = out_dir / f"{stem}_{name.lower()}.png"
         fig.savefig(path, dpi=120)
         plt.close(fig)
         paths.append(path)
@@ -286,6 +365,8 @@ def main(argv=None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(format_table(table))
+    print()
+    print(format_convergence(convergence(runs)))
     for path in paths:
         print(f"wrote {path}")
     return 0
