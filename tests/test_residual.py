@@ -287,7 +287,7 @@ def test_the_shipped_residual_configs_are_the_fair_fight_configs_plus_the_residu
 
     for agent, base in RESIDUAL_AGENTS.items():
         config = load_run_config(CONFIG_DIR / f"{agent}.yaml")
-        assert config.agent == agent and config.env.residual == ResidualConfig()
+        assert config.agent == agent and config.env.residual == ResidualConfig(penalty=0.5)
         assert config.env.observation.privileged_critic and config.train.total_steps == 300_000
         fair = load_run_config(CONFIG_DIR / "paths" / f"{base}.yaml")
         observation = dataclasses.replace(config.env.observation, nmpc_command=False)

@@ -21,6 +21,8 @@ env:
   residual:                  # RESIDUAL: u = clip(u_nmpc + bound a (v_max, omega_max))
     base: nmpc               # the nominal NMPC, one real-time iteration a period
     bound: 0.2               # |u - u_nmpc| <= 0.2 v_max, 0.2 omega_max
+    penalty: 0.5             # r -= 0.5 |a|^2 a step: at 0.05 the actor still drifted to
+                             # a_v = +0.93, 0.19 m/s over the NMPC (docs/hybrids.md)
   distribution:
     heading_offset_step: 0.15
     paths:
