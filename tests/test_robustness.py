@@ -188,6 +188,13 @@ def test_a_quick_sweep_writes_its_files_and_resumes(tmp_path, capsys):
     capsys.readouterr()
     assert robustness.main(argv) == 0
     assert "6 runs: 6 cached, 0 to run" in capsys.readouterr().err
+    # another controller into the same folder: the outputs hold the one asked for, not the
+    # cached pi runs beside it
+    assert robustness.main([*argv[:2], "smc", *argv[3:]]) == 0
+    with open(out / "robustness.csv", newline="") as f:
+        assert {r["controller"] for r in csv.DictReader(f)} == {"smc"}
+    assert "| smc |" in (out / "robustness.md").read_text()
+    assert "| pi |" not in (out / "robustness.md").read_text()
 
 
 def _fake_sweep(folder):
