@@ -567,7 +567,9 @@ def run_suite(store: OutputFolder, tasks, rows, todo, backend, settings, args, s
     from scenarios.suite_report import write_outputs
 
     try:
-        write_outputs(rows, out, args.report, wall, git_commit(), store.command, sweep)
+        write_outputs(
+            rows, out, args.report, wall, git_commit(), store.command, sweep, args.workers
+        )
     finally:  # open_suite found none of these unlisted, so each one is ours, even half-done
         store.claim_written(store.unlisted(output_patterns(out, args.report)))
     print(

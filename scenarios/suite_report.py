@@ -534,10 +534,10 @@ def column_label(row: dict) -> str:
     return row["test"] if row["variant"] == "nominal" else f"{row['test']}/{row['variant']}"
 
 
-def write_figures(rows_by_test: dict, out: Path) -> list[Path]:
+def write_figures(rows_by_test: dict, out: Path, workers: int = 1) -> list[Path]:
     """The scoreboard; path, error and control figures per variant (seed 0), controllers in
-    the suite's order; and the robustness curves."""
-    from scenarios.mine_map import shipped_map
+    the suite's order, drawn on ``workers`` processes; and the parameter curves."""
+    from harness.executors import LocalBackend
 
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
@@ -545,24 +545,13 @@ def write_figures(rows_by_test: dict, out: Path) -> list[Path]:
     made = []
     if any(row["controller"] == plots.BASELINE for row in rows):  # cells are ratios to it
         made.append(plots.plot_scoreboard(rows, figures / "scoreboard.png", column=column_label))
-    order = {name: i for i, name in enumerate(dict.fromkeys(r["controller"] for r in rows))}
-    for folder in sorted((out / "traces").iterdir()):
-        traces = [Trace.from_csv(p) for p in folder.glob("*_seed0.csv")]
-        traces = [t for t in traces if not (training_seed(t.controller) or 0)]
-        traces.sort(key=lambda trace: (order.get(trace.controller, len(order)), trace.controller))
-        if not traces:
-            continue
-        background = shipped_map().draw if folder.name.startswith("mine") else None
-        made.append(
-            plots.plot_paths(
-                traces,
-                figures / f"{folder.name}_paths.png",
-                background=background,
-                title=folder.name,
-            )
-        )
-        made.append(plots.plot_errors(traces, figures / f"{folder.name}_errors.png"))
-        made.append(plots.plot_controls(traces, figures / f"{folder.name}_controls.png"))
+    order = tuple(dict.fromkeys(r["controller"] for r in rows))
+    tasks = [(folder, figures, order) for folder in sorted((out / "traces").iterdir())]
+    if workers > 1 and len(tasks) > 1:
+        drawn = dict(LocalBackend(min(workers, len(tasks))).map_unordered(_variant_figures, tasks))
+    else:
+        drawn = dict(map(_variant_figures, tasks))
+    made += [path for task in tasks for path in drawn[task[0]]]  # in the folders' order
     for ref in ("lemniscate", "square"):
         rows = [
             r
@@ -586,6 +575,27 @@ def write_figures(rows_by_test: dict, out: Path) -> list[Path]:
                     )
                 )
     return made
+
+
+def _variant_figures(task) -> tuple[Path, list[Path]]:
+    """``(folder, [paths, errors, controls figures])`` of one trace folder of ``task =
+    (folder, figures, order)``: its seed-0 traces of study seed 0, ``order`` first."""
+    from scenarios.mine_map import shipped_map
+
+    folder, figures, order = task
+    rank = {name: i for i, name in enumerate(order)}
+    traces = [Trace.from_csv(p) for p in folder.glob("*_seed0.csv")]
+    traces = [t for t in traces if not (training_seed(t.controller) or 0)]
+    traces.sort(key=lambda trace: (rank.get(trace.controller, len(rank)), trace.controller))
+    if not traces:
+        return folder, []
+    background = shipped_map().draw if folder.name.startswith("mine") else None
+    name = folder.name
+    return folder, [
+        plots.plot_paths(traces, figures / f"{name}_paths.png", background=background, title=name),
+        plots.plot_errors(traces, figures / f"{name}_errors.png"),
+        plots.plot_controls(traces, figures / f"{name}_controls.png"),
+    ]
 
 
 def findings(means: dict[str, dict[str, dict[str, float]]]) -> list[str]:
@@ -971,11 +981,19 @@ def write_table(path: Path, text: str) -> None:
 
 
 def write_outputs(
-    rows, out: Path, report: Path | None, wall: float, commit: str, command: str, sweep=None
+    rows,
+    out: Path,
+    report: Path | None,
+    wall: float,
+    commit: str,
+    command: str,
+    sweep=None,
+    workers: int = 1,
 ) -> None:
-    """``metrics.csv``, ``tables/`` and ``figures/`` in ``out`` and, if ``report``, the
-    report; the shipped agents' learning curves only when some of them ran; ``sweep``
-    (:func:`robustness_text`) adds the robustness sweep's tables and curves."""
+    """``metrics.csv``, ``tables/`` and ``figures/`` in ``out`` (the per-variant figures on
+    ``workers`` processes) and, if ``report``, the report; the shipped agents' learning
+    curves only when some of them ran; ``sweep`` (:func:`robustness_text`) adds the
+    robustness sweep's tables and curves."""
     tables.write_metrics_csv(rows, out / "metrics.csv")
     rows_by_test = by_test(rows)
     shown = by_test(shipped(rows))
@@ -991,7 +1009,7 @@ def write_outputs(
     write_table(folder / "safety.md", safety)
     write_table(folder / "hybrids.md", hybrid_table(shown))
     write_table(folder / "paths_vs_lemniscates.md", paths_table(shown))
-    figures = write_figures(shown, out) + profile_figures(scores, out / "figures")
+    figures = write_figures(shown, out, workers) + profile_figures(scores, out / "figures")
     (curves_table, curves), (paths_curves, more_curves) = ("", []), ("", [])
     if learned_agents_ran(rows):
         curves_table, curves = learning_curves(out / "figures")
