@@ -33,9 +33,11 @@ OPTIONAL = [
 REGISTERED = REQUIRED + [n for n in OPTIONAL if (AGENT_DIR / n).is_dir()]
 #: The agents the targets bind: the shipped (randomized, seed 0) ones and the flat-trained.
 TARGETED = [n for n in REGISTERED if not n.endswith(("_seed1", "_seed2"))]
-#: Recorded as ``-dirty``: td3_paths's run completed (its manifest's last write, which takes
-#: the commit) while the tree held uncommitted documentation edits (docs/training.md).
-RECORDED_DIRTY = {"td3_paths"}
+#: Recorded as ``-dirty``: td3_paths's run completed (its manifest's last write, which took
+#: the commit then) while the tree held uncommitted documentation edits (docs/training.md);
+#: nmpc_distilled_lstm started at 3fc252d while the residual configs' penalty edit, committed
+#: next as c6c47d5 and nothing a distillation reads, was uncommitted.
+RECORDED_DIRTY = {"td3_paths", "nmpc_distilled_lstm"}
 TOLERANCE = {"rel": 0.02, "abs": 2e-3}  # m: 2 % or 2 mm, whichever is larger
 #: Weights, targets and Adam state, no replay buffer: the robust td3_lstm takes 412 kB, the
 #: fair fight's (a 67-entry critic input with the privileged entries, windows of 32) 596 kB.
@@ -158,7 +160,9 @@ def test_every_shipped_checkpoint_loads_with_its_agent_s_loader(folder):
     obs = np.zeros((1, *model.observation_space.shape), np.float32)
     action, _ = model.predict(obs, episode_start=np.ones(1, bool), deterministic=True)
     assert action.shape == (1, 2) and np.all(np.abs(action) <= 1.0)
-    if spec.recurrent and config.agent != "ppo_lstm":
+    if config.agent in DISTILLED_AGENTS:  # a student, MLP or LSTM, is no SB3 model
+        assert type(model.policy).__module__ == "learning.algos.distilled"
+    elif spec.recurrent and config.agent != "ppo_lstm":
         assert type(model.policy).__module__ == "learning.algos.recurrent.policies"
         assert model.replay_buffer_class.__module__ == "learning.algos.recurrent.replay"
     elif config.env.observation.privileged_critic:  # the recurrent policies mask their own
