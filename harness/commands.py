@@ -9,6 +9,7 @@ provenance record (the git commit a result was computed at) and one way to stop:
 from __future__ import annotations
 
 import functools
+import multiprocessing
 import signal
 import subprocess
 import threading
@@ -41,12 +42,15 @@ def interruptible(main):
     its checkpoint, the suite its cached runs) and exits with its interrupted status (130).
     This matters for a job started in the background by a script, where the shell has
     Ctrl-C ignored and ``kill`` is the only way to stop it. The previous handler is
-    restored on return; outside the main thread (where Python cannot set handlers) ``main``
-    runs as it is."""
+    restored on return. ``main`` runs as it is outside the main thread (where Python cannot
+    set handlers) and in a child process, such as a sweep's worker: there SIGTERM is how
+    the parent's pool ends it (``Pool.terminate``), and a worker that took it as Ctrl-C
+    would save, return and keep the pool waiting for it."""
 
     @functools.wraps(main)
     def wrapped(*args, **kwargs):
-        if threading.current_thread() is not threading.main_thread():
+        child = multiprocessing.parent_process() is not None
+        if child or threading.current_thread() is not threading.main_thread():
             return main(*args, **kwargs)
         previous = signal.signal(signal.SIGTERM, _raise_interrupt)
         try:

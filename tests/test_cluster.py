@@ -374,6 +374,36 @@ def _wait_for_group_to_end(group: int, timeout: float = 30.0) -> None:
     raise AssertionError(f"process group {group} still alive {timeout} s after SIGKILL")
 
 
+def test_a_sweep_in_the_background_stops_on_kill_and_its_workers_exit(tiny, tmp_path):
+    """Started with Ctrl-C ignored (a script's ``&``), a sweep takes SIGTERM as Ctrl-C: its
+    pool's workers end (the training in a worker does not take the pool's SIGTERM as its
+    own Ctrl-C and go on), it says how to resume, exit status 130, no traceback."""
+    config, _ = tiny
+    out = tmp_path / "sweep"
+    argv = ["--agents", "td3", "--seeds", "0-3", "--configs", str(config.parent)]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "learning.sweep", *argv, "--out", str(out), "--workers", "2"],
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    deadline = time.monotonic() + 120
+    while len(list((out / "work").glob("*"))) < 2:  # both workers are training
+        assert proc.poll() is None and time.monotonic() < deadline, "sweep ended early"
+        time.sleep(0.1)
+    workers = [
+        int(p) for p in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+    ]
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted: workers stopped" in err and "Traceback" not in err
+    time.sleep(1.0)
+    assert not [pid for pid in workers if Path(f"/proc/{pid}").exists()]
+
+
 def test_sweep_folders_are_keyed_by_the_config_hash():
     base = ["--agents", "td3", "--seeds", "0-2,5"]  # the shipped config
     runs = sweep.plan(sweep.parse_args(base))

@@ -268,6 +268,13 @@ def run_sweep(runs: list[SweepRun], backend, out: Path) -> int:
     except RuntimeError as error:  # e.g. a Ray address that is no Ray cluster
         print(f"error: {error}; finished runs are kept in {out}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # Ctrl-C or kill: the workers are stopped (map_unordered)
+        print(
+            f"interrupted: workers stopped; finished runs are kept in {out}, and the same "
+            "command continues each unfinished one from its last checkpoint",
+            file=sys.stderr,
+        )
+        return 130
     write_summary(runs, out / "sweep.csv")
     print(f"sweep summary: {out / 'sweep.csv'}", file=sys.stderr)
     return 1 if failed else 0
