@@ -166,7 +166,11 @@ def test_every_shipped_checkpoint_loads_with_its_agent_s_loader(folder):
         assert type(model.policy).__module__ == "learning.algos.recurrent.policies"
         assert model.replay_buffer_class.__module__ == "learning.algos.recurrent.replay"
     elif config.env.observation.privileged_critic:  # the recurrent policies mask their own
-        assert type(model.policy).__module__ == "learning.algos.privileged"
+        mixin = "AsymmetricActorCriticMixin" if config.agent == "ppo_lstm" else None
+        if mixin:  # sb3-contrib's LSTM policy with the privileged mixin, in its own module
+            assert mixin in {cls.__name__ for cls in type(model.policy).__mro__}
+        else:
+            assert type(model.policy).__module__ == "learning.algos.privileged"
 
 
 def test_a_loaded_policy_stays_in_eval_mode_and_acts_as_plain_sb3_does():
