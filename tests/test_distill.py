@@ -110,6 +110,7 @@ def test_history_windows_are_the_windows_push_builds_step_by_step():
         state = state._replace(last_action=actions[i : i + 1])
 
 
+@pytest.mark.slow  # the tiny distillation (its teacher's NMPC compiles): about 56 s
 def test_round_k_holds_exactly_the_samples_of_rounds_0_to_k(run):
     rounds = manifest_of(run)["rounds"]
     assert [r["round"] for r in rounds] == [0, 1]
@@ -128,6 +129,7 @@ def test_round_k_holds_exactly_the_samples_of_rounds_0_to_k(run):
     assert np.array_equal(np.unique(episodes), np.arange(4))  # numbered across rounds
 
 
+@pytest.mark.slow  # the tiny distillation (its teacher's NMPC compiles): about 56 s
 def test_the_student_fits_the_teacher_on_its_training_states(run):
     """On the run's 120 teacher-labelled states (18 entries each) the MLP student must fit
     the labels to a mean absolute error below 0.02 (normalised: 0.02 m/s and 0.04 rad/s, a
@@ -174,6 +176,7 @@ def check_run_folder(folder: Path, student: str) -> None:
         np.testing.assert_allclose(a_onnx, a_torch, atol=1e-5, rtol=0)
 
 
+@pytest.mark.slow  # the tiny distillation (its teacher's NMPC compiles): about 56 s
 def test_an_lstm_run_folder_has_the_manifest_hashes_and_an_export_equal_to_torch(run):
     check_run_folder(run, "lstm")
 
@@ -260,6 +263,7 @@ def test_the_command_exits_2_with_one_line_from_a_shell(tmp_path):
     assert result.stderr == "error: --rounds must be a positive integer, got -1\n"
 
 
+@pytest.mark.slow  # the tiny distillation (its teacher's NMPC compiles): about 56 s
 def test_resume_refuses_a_folder_without_a_run_and_another_student(run, tmp_path, capsys):
     resume = ["--teacher", "nmpc_adaptive", "--resume"]
     assert main([*resume, "--student", "mlp", "--out", str(tmp_path)]) == 2
