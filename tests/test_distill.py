@@ -187,6 +187,7 @@ def test_an_mlp_run_folder_has_the_manifest_hashes_and_an_export_equal_to_torch(
     check_run_folder(tmp_path / "run", "mlp")
 
 
+@pytest.mark.slow  # the tiny distillation (its teacher's NMPC compiles): about 56 s
 def test_the_student_runs_behind_the_controller_contract(run):
     from plant.interface import PlantConfig
     from sim.references import Lemniscate
