@@ -467,9 +467,19 @@ def _means(rows: list[dict], metric: str, by_variant: bool = False) -> dict:
 def study_checkpoints() -> list[Path]:
     """The shipped folders of every training seed of the study's agents (flat-trained
     versions left out)."""
+    names = [n for a in registry.AGENTS for n in (a, *(f"{a}_{v}" for v in SEED_VERSIONS))]
+    return _shipped_folders(names)
+
+
+def paths_checkpoints() -> list[Path]:
+    """The shipped folders of the fair fight's agents, ``<agent>_paths``."""
+    return _shipped_folders([f"{agent}_paths" for agent in registry.AGENTS])
+
+
+def _shipped_folders(names) -> list[Path]:
+    """The folders ``learning/agents/<name>`` of ``names`` that hold a manifest."""
     from learning.deploy.integrity import AGENT_DIR
 
-    names = [n for a in registry.AGENTS for n in (a, *(f"{a}_{v}" for v in SEED_VERSIONS))]
     return [AGENT_DIR / n for n in names if (AGENT_DIR / n / "manifest.json").is_file()]
 
 
@@ -489,14 +499,6 @@ def learning_curves(figures: Path, folders=None, stem: str = "curves") -> tuple[
         )
     )
     return text, curves.plot_families(runs, figures, stem)
-
-
-def paths_checkpoints() -> list[Path]:
-    """The shipped folders of the fair fight's agents, ``<agent>_paths``."""
-    from learning.deploy.integrity import AGENT_DIR
-
-    names = [f"{agent}_paths" for agent in registry.AGENTS]
-    return [AGENT_DIR / n for n in names if (AGENT_DIR / n / "manifest.json").is_file()]
 
 
 def action_modes_table() -> str:
