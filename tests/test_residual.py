@@ -112,9 +112,7 @@ def test_the_env_applies_the_nmpc_command_plus_a_bounded_correction():
 def test_the_reward_pays_the_correction_penalty_in_closed_form():
     """Two envs seeded alike, penalties 0.05 and 0: same plant, same tracking terms, and
     rewards apart by exactly -0.05 |a|^2 on every step (the vector env's robot too)."""
-    configs = [
-        dataclasses.replace(SHORT, residual=ResidualConfig(penalty=k)) for k in (0.05, 0.0)
-    ]
+    configs = [dataclasses.replace(SHORT, residual=ResidualConfig(penalty=k)) for k in (0.05, 0.0)]
     envs = [SSMRTrackingEnv(config) for config in configs]
     vector = SSMRTrackingVectorEnv(1, configs[0])
     for env in envs:
