@@ -6,7 +6,13 @@ versions besides itself (the randomized training, seed 0), named ``<agent>_<vers
 ``flat`` was trained on the paper's flat distribution, ``seed1`` and ``seed2`` are the
 randomized training's other seeds, and ``paths`` is the fair fight's training (seed 0): the
 randomized ground on many paths with corners, a dense preview, the error tails and a
-privileged critic (``learning/configs/paths/``), shipped for the agents trained so far.
+privileged critic (``learning/configs/paths/``), shipped for the agents trained so far, with
+its other training seeds ``paths_seed1`` and ``paths_seed2``.
+
+A *training line* is one training recipe in its seeds: the study's line ``<agent>`` (seed 0),
+``<agent>_seed1``, ``<agent>_seed2`` and the fair fight's line ``<agent>_paths``,
+``<agent>_paths_seed1``, ``<agent>_paths_seed2`` (:func:`training_line`); the reports pool a
+line's seeds under its head's name.
 
 Besides the paper's eight, :data:`HYBRIDS` are agents built on the NMPC: the residual agents
 (:data:`RESIDUAL_AGENTS`, a learned correction added to the NMPC's command) and the distilled
@@ -24,8 +30,17 @@ from __future__ import annotations
 ALGORITHMS = ("ppo", "ddpg", "td3", "sac")
 #: The networks an algorithm runs on: ``mlp`` reads one observation, ``lstm`` a history.
 BACKBONES = ("mlp", "lstm")
+#: The other training seeds of a training line, as suffixes of its head (``td3_seed1``,
+#: ``td3_paths_seed1``).
+SEED_SUFFIXES = ("seed1", "seed2")
+#: The training lines besides the agent's own: the version tag of each line's head.
+LINES = ("paths",)
 #: Versions of every learned agent besides the shipped one (randomized training, seed 0).
-VERSIONS = ("flat", "seed1", "seed2", "paths")
+VERSIONS = (
+    "flat",
+    *SEED_SUFFIXES,
+    *(tag for line in LINES for tag in (line, *(f"{line}_{s}" for s in SEED_SUFFIXES))),
+)
 
 
 def agent_name(algorithm: str, backbone: str) -> str:
@@ -49,6 +64,33 @@ def algorithm_and_backbone(agent: str) -> tuple[str, str]:
         raise ValueError(f"unknown agent {agent!r}; agents: {', '.join(AGENTS)}")
     algorithm, _, backbone = agent.partition("_")
     return algorithm, backbone or "mlp"
+
+
+def training_line(name: str) -> tuple[str, int] | None:
+    """The training line and training seed of a learned agent's version name: ``td3`` and
+    ``td3_seed2`` are seeds 0 and 2 of line ``td3``, ``td3_paths`` and ``td3_paths_seed1``
+    seeds 0 and 1 of line ``td3_paths``; None for any other name (a flat-trained version, a
+    hybrid, a classical controller, a name of one's own)."""
+    for agent in AGENTS:
+        if name == agent:
+            return agent, 0
+        tag = name.removeprefix(f"{agent}_")
+        if tag == name or tag not in VERSIONS or tag == "flat":
+            continue
+        for suffix in SEED_SUFFIXES:  # "seed1" -> line "", "paths_seed1" -> line "paths"
+            if tag == suffix or tag.endswith(f"_{suffix}"):
+                line = tag.removesuffix(suffix).removesuffix("_")
+                return "_".join(filter(None, (agent, line))), int(suffix.removeprefix("seed"))
+        return f"{agent}_{tag}", 0
+    return None
+
+
+def line_seeds(head: str) -> list[str]:
+    """The names of every training seed of the line whose seed 0 is ``head``, in order:
+    ``td3_paths`` -> ``td3_paths``, ``td3_paths_seed1``, ``td3_paths_seed2``."""
+    if training_line(head) != (head, 0):
+        raise ValueError(f"{head!r} heads no training line (an agent or <agent>_<line>)")
+    return [head, *(f"{head}_{s}" for s in SEED_SUFFIXES)]
 
 
 #: Residual agents: the NMPC's command plus a bounded learned correction, by the agent whose

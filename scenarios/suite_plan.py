@@ -40,6 +40,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from controllers import registry
+from controllers.agents import line_seeds, training_line
 from plant.disturbances import Disturbances, slip_step_terrain
 from plant.files import terrain_from_mapping
 from plant.interface import PlantConfig
@@ -60,8 +61,6 @@ QUICK_BETA_SCALES = (1.0, 1.25, 2.0)
 QUICK_B46_SCALES = (0.7,)
 #: Tests whose learned agents run as every training seed (registry versions seed1, seed2).
 TRAINING_SEED_TESTS = ("lemniscate", "square", "terrain", "memory")
-#: Training-seed versions of a learned agent besides itself (seed 0).
-SEED_VERSIONS = ("seed1", "seed2")
 #: The two ground types the robot meets in the terrain test, in order.
 TRANSITION_PRESETS = ("slippery_uneven", "mud")
 #: When the fix outage and the slip step of the robustness runs start, s: at the settle
@@ -310,15 +309,16 @@ def _params(d: dict, quick: bool) -> list[Variant]:
 
 def controllers_for(test: str, names: list[str]) -> list[str]:
     """The controllers that run ``test`` for the suite's ``names``: in
-    :data:`TRAINING_SEED_TESTS` each of the study's learned agents with its other training
-    seeds after it; in ``randomization`` only their flat-trained versions; else ``names``."""
+    :data:`TRAINING_SEED_TESTS` the head of each training line (a study agent ``td3``, a
+    fair-fight agent ``td3_paths``) with its other training seeds after it
+    (:func:`controllers.agents.line_seeds`); in ``randomization`` only the study agents'
+    flat-trained versions; else ``names``."""
     out = []
     for name in names:
-        study_agent = name in registry.AGENTS
         if test == "randomization":
-            out += [registry.version(name, "flat")] if study_agent else []
-        elif test in TRAINING_SEED_TESTS and study_agent:
-            out += [name, *(registry.version(name, v) for v in SEED_VERSIONS)]
+            out += [registry.version(name, "flat")] if name in registry.AGENTS else []
+        elif test in TRAINING_SEED_TESTS and training_line(name) == (name, 0):
+            out += line_seeds(name)
         else:
             out.append(name)
     return list(dict.fromkeys(out))

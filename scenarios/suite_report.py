@@ -27,8 +27,9 @@ from analysis.metrics import (
 )
 from analysis.trace import Trace
 from controllers import registry
+from controllers.agents import LINES, line_seeds, training_line
 from scenarios.mine_map import CLEARANCE_MARGIN
-from scenarios.suite_plan import SEED_VERSIONS, TRAINING_SEED_TESTS
+from scenarios.suite_plan import TRAINING_SEED_TESTS
 
 if TYPE_CHECKING:  # rliable takes seconds to import: analysis.statistics only for a report
     from analysis.statistics import Estimate
@@ -69,17 +70,19 @@ MINE_SAFETY = ("min_clearance", "wall_contacts", "clearance_margin_frac")
 PROFILE_POINTS = 51
 
 
+def line_of(name: str) -> tuple[str, int] | None:
+    """The training line and seed of a registered learned name (``td3_seed2`` -> ``("td3",
+    2)``, ``td3_paths`` -> ``("td3_paths", 0)``; :func:`controllers.agents.training_line`),
+    None for anything else (classical controllers, flat-trained versions, hybrids, a
+    controller of one's own)."""
+    return training_line(name) if name in registry.names(versions=True) else None
+
+
 def training_seed(name: str) -> int | None:
-    """The training seed of a study agent's registered name (``td3`` 0, ``td3_seed2`` 2),
-    None for anything else (classical controllers, flat-trained versions)."""
-    if name in registry.AGENTS:
-        return 0
-    if name not in registry.names(versions=True):
-        return None  # a controller of one's own
-    for tag in SEED_VERSIONS:
-        if name.endswith(f"_{tag}") and registry.agent_of(name) != name:
-            return int(tag.removeprefix("seed"))
-    return None
+    """The training seed of a training line's member (``td3`` 0, ``td3_paths_seed2`` 2),
+    None for anything else."""
+    line = line_of(name)
+    return None if line is None else line[1]
 
 
 def shipped(rows: list[dict]) -> list[dict]:
@@ -88,14 +91,12 @@ def shipped(rows: list[dict]) -> list[dict]:
 
 
 def with_training_seeds(rows: list[dict]) -> list[dict]:
-    """The study agents' rows, each with its ``agent`` and ``training_seed``."""
+    """The training lines' rows, each with its ``agent`` (the line's head, ``td3`` or
+    ``td3_paths``) and ``training_seed``."""
     out = []
     for row in rows:
-        seed = training_seed(row["controller"])
-        if seed is not None:
-            out.append(
-                {**row, "agent": registry.agent_of(row["controller"]), "training_seed": seed}
-            )
+        if line := line_of(row["controller"]):
+            out.append({**row, "agent": line[0], "training_seed": line[1]})
     return out
 
 
@@ -186,13 +187,12 @@ class Scores:
 
 
 def by_agent(rows: list[dict]) -> list[dict]:
-    """Each row with its ``agent`` (a study agent's training seeds pooled under its name,
+    """Each row with its ``agent`` (a training line's seeds pooled under its head's name,
     any other controller under its own) and ``training_seed`` (0 for the others)."""
     out = []
     for row in rows:
-        seed = training_seed(row["controller"])
-        agent = registry.agent_of(row["controller"]) if seed is not None else row["controller"]
-        out.append({**row, "agent": agent, "training_seed": seed or 0})
+        agent, seed = line_of(row["controller"]) or (row["controller"], 0)
+        out.append({**row, "agent": agent, "training_seed": seed})
     return out
 
 
@@ -237,9 +237,11 @@ def iqm_table(scores: dict[str, dict[str, Scores]]) -> str:
 
 def improvement_pairs(by_name: dict[str, Scores]) -> list[tuple[str, str]]:
     """The study's pairs present over the same tasks: each LSTM agent against its MLP
-    version, the learned agent of lowest IQM against ``nmpc`` and ``nmpc_adaptive``."""
-    pairs = [(f"{a}_lstm", a) for a in MLP]
-    learned = {a: s.iqm.point for a, s in by_name.items() if a in registry.AGENTS}
+    version in each training line (``td3_lstm`` against ``td3``, ``td3_lstm_paths`` against
+    ``td3_paths``), the line of lowest IQM against ``nmpc`` and ``nmpc_adaptive``."""
+    suffixes = ("", *(f"_{line}" for line in LINES))
+    pairs = [(f"{a}_lstm{tail}", f"{a}{tail}") for tail in suffixes for a in MLP]
+    learned = {a: s.iqm.point for a, s in by_name.items() if line_of(a) == (a, 0)}
     if learned:
         best = min(learned, key=learned.get)
         pairs += [(best, baseline) for baseline in ("nmpc", "nmpc_adaptive")]
@@ -467,13 +469,13 @@ def _means(rows: list[dict], metric: str, by_variant: bool = False) -> dict:
 def study_checkpoints() -> list[Path]:
     """The shipped folders of every training seed of the study's agents (flat-trained
     versions left out)."""
-    names = [n for a in registry.AGENTS for n in (a, *(f"{a}_{v}" for v in SEED_VERSIONS))]
-    return _shipped_folders(names)
+    return _shipped_folders([n for a in registry.AGENTS for n in line_seeds(a)])
 
 
 def paths_checkpoints() -> list[Path]:
-    """The shipped folders of the fair fight's agents, ``<agent>_paths``."""
-    return _shipped_folders([f"{agent}_paths" for agent in registry.AGENTS])
+    """The shipped folders of the fair fight's agents in their training seeds
+    (``<agent>_paths``, ``<agent>_paths_seed1``, ...)."""
+    return _shipped_folders([n for a in registry.AGENTS for n in line_seeds(f"{a}_paths")])
 
 
 def _shipped_folders(names) -> list[Path]:

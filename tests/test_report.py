@@ -14,8 +14,11 @@ from analysis import plots, statistics
 from analysis.plots import fit_title
 from analysis.tables import read_metrics_csv
 from controllers import registry
+from controllers.agents import line_seeds, training_line
 from scenarios import suite
+from scenarios.suite_plan import controllers_for
 from scenarios.suite_report import (
+    by_agent,
     group_scores,
     improvement_pairs,
     improvement_table,
@@ -24,6 +27,7 @@ from scenarios.suite_report import (
     safety_table,
     section,
     shipped,
+    training_seed_table,
 )
 
 SMALL = ["--quick", "--tests", "lemniscate", "--controllers", "pi,smc", "--workers", "1"]
@@ -215,3 +219,54 @@ def test_the_safety_table_gives_the_failure_rate():
     constant = "0.100 ± 0"
     want = f"| square | nominal | nmpc | 2 | {constant} | {constant} | {constant} | 0.500 ± 0.707 |"
     assert f"{want} {constant} |" in table
+
+
+@pytest.mark.parametrize(
+    "name, line",
+    [
+        ("td3", ("td3", 0)),
+        ("td3_seed2", ("td3", 2)),
+        ("td3_lstm_seed1", ("td3_lstm", 1)),
+        ("td3_paths", ("td3_paths", 0)),
+        ("td3_lstm_paths_seed2", ("td3_lstm_paths", 2)),
+        ("td3_flat", None),
+        ("td3_lstm_flat", None),
+        ("nmpc_distilled", None),
+        ("nmpc", None),
+    ],
+)
+def test_a_name_s_training_line_and_seed(name, line):
+    assert training_line(name) == line
+    if line is not None:
+        assert name in line_seeds(line[0]) and line_seeds(line[0])[line[1]] == name
+
+
+def test_a_training_line_s_head_runs_with_its_seeds_in_the_seed_tests():
+    assert controllers_for("memory", ["ppo_paths", "nmpc"]) == [
+        "ppo_paths",
+        "ppo_paths_seed1",
+        "ppo_paths_seed2",
+        "nmpc",
+    ]
+    assert controllers_for("mine", ["ppo_paths"]) == ["ppo_paths"]
+    assert controllers_for("randomization", ["ppo_paths", "ppo"]) == ["ppo_flat"]
+    with pytest.raises(ValueError, match="heads no training line"):
+        line_seeds("ppo_paths_seed1")
+
+
+def test_the_fair_fight_s_seeds_pool_under_their_line_apart_from_the_study_s():
+    rows = [
+        {"test": "memory", "variant": "square", "controller": c, "seed": 0, "pos_rmse": v}
+        for c, v in [
+            ("ppo", 0.1),
+            ("ppo_seed1", 0.2),
+            ("ppo_paths", 0.03),
+            ("ppo_paths_seed2", 0.05),
+        ]
+    ]
+    pooled = {(r["agent"], r["training_seed"]) for r in by_agent(rows)}
+    assert pooled == {("ppo", 0), ("ppo", 1), ("ppo_paths", 0), ("ppo_paths", 2)}
+    assert [r["controller"] for r in shipped(rows)] == ["ppo", "ppo_paths"]
+    table = training_seed_table(rows)
+    assert "| memory | square | ppo_paths | 2 | 2 | 0.0400 |" in table
+    assert "| memory | square | ppo | 2 | 2 | 0.1500 |" in table

@@ -23,7 +23,7 @@ from learning.deploy.controller import AGENT_DIR
 from learning.training.evaluation import evaluate
 
 #: Every agent in its three training seeds and its flat-trained version: always shipped.
-REQUIRED = [n for n in registry.names(kind="learned", versions=True) if not n.endswith("_paths")]
+REQUIRED = [n for n in registry.names(kind="learned", versions=True) if "_paths" not in n]
 #: The fair fight's versions and the hybrids: shipped as their trainings are done.
 OPTIONAL = [
     n
@@ -55,7 +55,7 @@ def _manifest(name: str) -> dict:
 def test_the_shipped_folders_are_the_registered_learned_controllers():
     folders = {p.name for p in AGENT_DIR.iterdir() if p.is_dir()}
     assert folders == set(REGISTERED) and set(REQUIRED) <= folders
-    assert len(REQUIRED) == 8 * len(registry.VERSIONS)  # the agents and 3 of 4 versions
+    assert len(REQUIRED) == 8 * 4  # each agent, its flat-trained version, its seeds 1 and 2
 
 
 @pytest.fixture(params=REGISTERED)
@@ -106,12 +106,13 @@ def test_shipped_agent_reproduces_its_full_evaluation(name):
 
 def test_each_version_was_trained_as_its_name_says(name):
     """``<agent>`` and ``<agent>_seed<N>``: the randomized distribution, seed 0 or N, from a
-    clean tree; ``<agent>_flat``: the paper's flat distribution; ``<agent>_paths`` and the
-    hybrids: the randomized distribution on the path family, seed 0."""
+    clean tree; ``<agent>_flat``: the paper's flat distribution; ``<agent>_paths``,
+    ``<agent>_paths_seed<N>`` and the hybrids: the randomized distribution on the path
+    family, seed 0 or N."""
     manifest = _manifest(name)
     config = load_run_config(AGENT_DIR / name / "config.yaml")
     randomization = config.env.randomization.name
-    on_paths = name.endswith("_paths") or name in registry.names(kind="hybrid")
+    on_paths = "_paths" in name or name in registry.names(kind="hybrid")
     assert (config.env.distribution.paths is not None) == on_paths
     if name.endswith("_flat"):
         assert randomization == "flat"
@@ -130,7 +131,7 @@ def _config_it_trains_from(folder) -> object:
     agent = registry.agent_of(folder.name)
     if folder.name.endswith("_flat"):
         return CONFIG_DIR / "flat" / f"{agent}.yaml"
-    if folder.name.endswith("_paths"):
+    if "_paths" in folder.name:
         return CONFIG_DIR / "paths" / f"{agent}.yaml"
     return CONFIG_DIR / f"{agent}.yaml"
 
