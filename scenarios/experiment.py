@@ -113,8 +113,21 @@ RUN_SOURCES = (
     "scenarios/mine_map.py",
     "scenarios/data",
 )
-#: What a learned controller's runs depend on beyond :data:`RUN_SOURCES`.
-LEARNED_SOURCES = ("learning",)
+#: What a learned controller's runs depend on beyond :data:`RUN_SOURCES`: the modules a
+#: shipped agent loads and acts through (its algorithm's classes, the run config's parser,
+#: the deploy package, the observation builders) and the shipped agents' folders (a run
+#: hashes its own only). The training side (``learning/training``, the commands, the
+#: configs, the tuner) is left out, so a change there keeps the suite's cached runs; a
+#: test runs each kind of agent and checks that every ``learning`` module it imported is
+#: listed here.
+LEARNED_SOURCES = (
+    "learning/__init__.py",
+    "learning/config.py",
+    "learning/algos",
+    "learning/deploy",
+    "learning/env",
+    "learning/agents",
+)
 #: Suffixes of the files hashed under the sources and in a checkpoint folder.
 HASHED_SUFFIXES = (".py", ".json", ".yaml", ".zip", ".onnx")
 #: The project's own packages: an entry point in one of them is covered by the sources.
@@ -129,7 +142,8 @@ def code_fingerprint(controller: str | registry.ControllerSpec) -> str:
 
     Hashed: the relative path and bytes of each ``*.py``, ``*.json``, ``*.yaml`` and
     ``*.zip`` file under :data:`RUN_SOURCES`, plus, for a learned controller, the learning
-    package's sources and configs and its shipped agent files (``learning/agents/<name>/``;
+    package's deploy-time sources (:data:`LEARNED_SOURCES`) and its shipped agent files
+    (``learning/agents/<name>/``;
     other agents' folders and the ablation checkpoints are left out, so retraining one
     agent keeps the others' results); for a checkpoint folder, the bytes of each file in
     it (model, config, manifest, ONNX export); for a controller of one's own

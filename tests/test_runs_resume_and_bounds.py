@@ -23,7 +23,7 @@ from plant.params import ModelParams
 from plant.sensors import SensorSpec
 from plant.terrain import SlipPatch
 from scenarios import mine, square, suite
-from scenarios.experiment import code_fingerprint
+from scenarios.experiment import LEARNED_SOURCES, code_fingerprint
 from sim.references import WaypointPath
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -598,3 +598,42 @@ def test_a_failed_local_map_restores_the_ctrl_c_handler():
     with pytest.raises(ZeroDivisionError):
         list(LocalBackend(1).map_unordered(_reciprocal, [0.0]))
     assert signal.getsignal(signal.SIGINT) is before
+
+
+#: Runs one short episode of each named controller in a fresh interpreter and prints the
+#: file of every ``learning`` module that was imported.
+_IMPORTS_OF_A_RUN = """
+import sys
+from controllers import registry
+from plant.interface import PlantConfig
+from scenarios.experiment import Experiment, run_one
+from sim.references import Lemniscate
+
+short = Experiment("check", Lemniscate(), PlantConfig(), duration=0.5, settle_time=0.0)
+for name in sys.argv[1:]:
+    run_one(registry.make(name), short, 0)
+for name, module in sorted(sys.modules.items()):
+    if name.split(".")[0] == "learning" and getattr(module, "__file__", None):
+        print(module.__file__)
+"""
+
+
+def test_the_learned_fingerprint_covers_every_learning_module_a_run_imports():
+    """An MLP, a privileged MLP, the off-policy and the PPO LSTM, a distilled student: each
+    module of ``learning`` their runs import lies under LEARNED_SOURCES, and the training
+    side (the trainer, the commands, the configs) is not imported."""
+    agents = ["td3", "ppo_paths", "td3_lstm_paths", "ppo_lstm_paths", "nmpc_distilled_lstm"]
+    done = subprocess.run(
+        [sys.executable, "-c", _IMPORTS_OF_A_RUN, *agents],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        cwd=ROOT,
+        check=True,
+    )
+    imported = [Path(line).resolve() for line in done.stdout.split()]
+    assert len(imported) > 10
+    sources = [ROOT / s for s in LEARNED_SOURCES]
+    outside = [p for p in imported if not any(p == s or s in p.parents for s in sources)]
+    assert outside == []
+    assert not any("training" in p.relative_to(ROOT).parts for p in imported)
