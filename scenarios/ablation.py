@@ -14,7 +14,15 @@ and b2 at +25 %), the suite's own variants (:mod:`scenarios.suite_plan`):
 - ``window``: TD3-LSTM with an 8-, 16- (shipped) and 32-step history window (0.8, 1.6 and
   3.2 s at 10 Hz): how much history the off-policy LSTM needs to infer slip;
 - ``layout``: TD3 and TD3-LSTM with the paper's 11-entry observation (its eq. 22) against
-  the shipped reference-preview layout (both keep the EKF-correction terms).
+  the shipped reference-preview layout (both keep the EKF-correction terms);
+- the fair fight's three, each on the cheapest MLP/LSTM pair (:data:`FAIR_PAIR`) against
+  its ``<agent>_paths`` agent, one change each (``learning/configs/ablation/<agent>_paths_
+  <change>.yaml``): ``fair_paths`` trains on lemniscates of the path family only (no
+  corners), ``fair_preview`` on the earlier 3-point preview without the error integral and
+  rate, ``fair_privileged`` with the critic reading what the actor reads.
+
+An ablation whose checkpoints are only partly trained is run on those it has, and its
+section names the others; one with none is refused.
 
 The ablation checkpoints live in ``learning/ablations/<name>/``, trained from
 ``learning/configs/ablation/<name>.yaml`` (the commands are in their manifests, one
@@ -71,6 +79,22 @@ def _ablation(name: str) -> str:
     return str((ABLATION_DIR / name).relative_to(ABLATION_DIR.parent.parent))
 
 
+#: The MLP/LSTM pair of the fair fight's ablations: the cheapest to train.
+FAIR_PAIR = ("ppo", "ppo_lstm")
+
+
+def _fair(change: str, shipped: str, ablated: str) -> tuple[Arm, ...]:
+    """Each agent of :data:`FAIR_PAIR` on many paths (shipped) and with one ``change``."""
+    return tuple(
+        arm
+        for agent in FAIR_PAIR
+        for arm in (
+            Arm(f"{agent}_paths, {shipped} (shipped)", _shipped(f"{agent}_paths")),
+            Arm(f"{agent}_paths, {ablated}", _ablation(f"{agent}_paths_{change}")),
+        )
+    )
+
+
 ABLATIONS: dict[str, tuple[Arm, ...]] = {
     "privileged_critic": (
         Arm("td3, critic sees what the actor sees (shipped)", _shipped("td3")),
@@ -95,7 +119,19 @@ ABLATIONS: dict[str, tuple[Arm, ...]] = {
         Arm("td3_lstm, preview layout (shipped)", _shipped("td3_lstm")),
         Arm("td3_lstm, paper's 11-entry layout", _ablation("td3_lstm_paper")),
     ),
+    "fair_paths": _fair("lemniscates", "many paths", "lemniscates only"),
+    "fair_preview": _fair(
+        "preview3", "10-point preview, error integral and rate", "3-point preview, no error tails"
+    ),
+    "fair_privileged": _fair(
+        "no_privileged", "privileged critic", "critic reads what the actor reads"
+    ),
 }
+
+
+def trained(folder: str) -> bool:
+    """Whether ``folder`` (relative to the repository) holds a checkpoint."""
+    return (AGENT_DIR.parent.parent / folder / "model.zip").is_file()
 
 
 def parse_args(argv=None):
@@ -252,10 +288,14 @@ INTRO = (
 
 
 def section(name: str, results: dict, seeds: int, command: str) -> str:
-    """One ablation's section: its heading, provenance line and table."""
+    """One ablation's section: its heading, provenance line, table of the trained arms and
+    the arms not trained yet."""
+    arms = [arm for arm in ABLATIONS[name] if arm.folder in results]
+    untrained = [arm.folder for arm in ABLATIONS[name] if arm.folder not in results]
+    note = f"\nNot trained yet: {', '.join(f'`{f}`' for f in untrained)}.\n" if untrained else ""
     return (
         f"## {name}\n\nWritten by `{command}` at git commit `{git_commit()}`; evaluation "
-        f"seeds 0..{seeds - 1}.\n\n{table(ABLATIONS[name], results)}\n"
+        f"seeds 0..{seeds - 1}.\n\n{table(tuple(arms), results)}\n{note}"
     )
 
 
@@ -285,10 +325,15 @@ def report(new: dict[str, str], old: dict[str, str] | None = None) -> str:
 def main(argv=None) -> int:
     try:
         args = parse_args(argv)
-        folders = list(dict.fromkeys(arm.folder for n in args.ablations for arm in ABLATIONS[n]))
-        missing = [f for f in folders if not (AGENT_DIR.parent.parent / f / "model.zip").is_file()]
-        if missing:
-            raise UsageError(f"checkpoints not found: {', '.join(missing)} (train them first)")
+        untrained = [n for n in args.ablations if not any(trained(a.folder) for a in ABLATIONS[n])]
+        if untrained:
+            folders = [a.folder for n in untrained for a in ABLATIONS[n]]
+            raise UsageError(
+                f"no checkpoint of ablation(s) {', '.join(untrained)} is trained: "
+                f"{', '.join(folders)} (train them first)"
+            )
+        arms = (arm.folder for n in args.ablations for arm in ABLATIONS[n])
+        folders = [f for f in dict.fromkeys(arms) if trained(f)]
     except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import pytest
 
-from learning.config import load_run_config
+from learning.config import CONFIG_DIR, load_run_config
 from learning.deploy.integrity import AGENT_DIR
 from scenarios import ablation, suite
 from scenarios.experiment import code_fingerprint
@@ -19,10 +19,64 @@ def _config(folder: str):
     return load_run_config(AGENT_DIR.parent.parent / folder / "config.yaml")
 
 
-def test_every_arm_is_a_shipped_checkpoint_of_the_agent_its_label_names():
+def _recipe(folder: str):
+    """A trained arm's config, else the config it will be trained from."""
+    path = AGENT_DIR.parent.parent / folder
+    if (path / "config.yaml").is_file():
+        return load_run_config(path / "config.yaml")
+    return load_run_config(CONFIG_DIR / "ablation" / f"{path.name}.yaml")
+
+
+def test_every_arm_is_a_checkpoint_or_config_of_the_agent_its_label_names():
     for arms in ablation.ABLATIONS.values():
         for arm in arms:
-            assert _config(arm.folder).agent == arm.label.split(",")[0]
+            assert _recipe(arm.folder).agent == arm.label.split(",")[0].removesuffix("_paths")
+
+
+@pytest.mark.parametrize(
+    "name, change",
+    [
+        ("fair_paths", {"paths": ("polygon_weight", "spline_weight")}),
+        ("fair_preview", {"observation": ("preview_times", "error_integral", "error_rate")}),
+        ("fair_privileged", {"observation": ("privileged_critic",)}),
+    ],
+)
+def test_a_fair_fight_arm_differs_from_its_paths_agent_in_its_one_change(name, change):
+    arms = ablation.ABLATIONS[name]
+    assert [a.folder.rsplit("/", 1)[1] for a in arms[::2]] == ["ppo_paths", "ppo_lstm_paths"]
+    for ours, changed in zip(arms[::2], arms[1::2]):
+        shipped, other = _recipe(ours.folder), _recipe(changed.folder)
+        assert shipped.agent == other.agent and shipped.algorithm == other.algorithm
+        assert shipped.train == other.train
+        ((part, fields),) = change.items()
+        env = shipped.env
+        held = env.distribution.paths if part == "paths" else env.observation
+        moved = other.env.distribution.paths if part == "paths" else other.env.observation
+        assert all(getattr(held, f) != getattr(moved, f) for f in fields)
+        assert replace(moved, **{f: getattr(held, f) for f in fields}) == held
+        if part == "paths":
+            assert moved.polygon_weight == moved.spline_weight == 0.0
+            moved_env = replace(other.env, distribution=replace(other.env.distribution, paths=held))
+            assert moved_env == env
+        else:
+            assert replace(other.env, observation=held) == env
+
+
+def test_a_partly_trained_ablation_names_its_untrained_arms(monkeypatch):
+    arms = ablation.ABLATIONS["fair_privileged"]
+    rows = {label: [{"pos_rmse": 0.1, "pos_iae": 1.0}] for label, _, _ in ablation.CONDITIONS}
+    results = {arm.folder: rows for arm in arms[::2]}  # the shipped agents only
+    text = ablation.section("fair_privileged", results, seeds=1, command="cmd")
+    assert f"| {arms[0].label} |" in text and f"| {arms[1].label} |" not in text
+    assert f"Not trained yet: `{arms[1].folder}`, `{arms[3].folder}`." in text
+
+
+def test_an_ablation_with_no_trained_arm_is_refused(monkeypatch, capsys):
+    monkeypatch.setattr(ablation, "trained", lambda folder: False)
+    assert ablation.main(["--ablations", "fair_preview", "--seeds", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "no checkpoint of ablation(s) fair_preview is trained" in err
+    assert "learning/ablations/ppo_paths_preview3" in err
 
 
 def test_the_privileged_arm_differs_from_the_shipped_td3_in_its_critic_only():
