@@ -14,6 +14,11 @@ reference and seed with every metric), ``figures/robustness_<disturbance>.png`` 
 against the level, one panel per controller, a band over seeds) and ``robustness.md``: per
 reference, the first level at which each controller's mean pos_rmse over seeds exceeds the
 failure threshold (``--failure-rmse``, 0.5 m by default).
+
+With ``--training-seeds`` each training line's head among the controllers (a study agent
+``td3``, a fair-fight agent ``td3_paths``) runs with its other shipped training seeds too,
+and the curves and tables pool them under the head's name: means and bands over training x
+evaluation seeds (the rows keep each run's ``training_seed``).
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from analysis.robustness import (
     plot_robustness,
 )
 from controllers import registry
+from controllers.agents import line_seeds, training_line
 from harness.commands import UsageError, interruptible
 from harness.executors import add_backend_arguments, backend_from_args
 from harness.store import OutputFolder, atomic_path, command_line, parse_seeds, write_atomic
@@ -81,6 +87,12 @@ def parse_args(argv=None):
     )
     parser.add_argument(TRUST_OPTION, action="store_true", help=TRUST_HELP)
     parser.add_argument(
+        "--training-seeds",
+        action="store_true",
+        help="run each learned agent's other shipped training seeds (td3_seed1, ...) too and "
+        "pool them under its name: bands over training x evaluation seeds",
+    )
+    parser.add_argument(
         "--disturbances",
         default=",".join(SWEEP_LEVELS),
         help="comma-separated disturbances to sweep",
@@ -124,7 +136,32 @@ def parse_args(argv=None):
     if args.controllers is None:
         classical = registry.names(kind="classical")
         args.controllers = ",".join([*classical, QUICK_AGENT] if args.quick else registry.names())
+    if args.training_seeds:
+        args.controllers = ",".join(with_line_seeds(args.controllers.split(",")))
     return args
+
+
+def with_line_seeds(names: list[str]) -> list[str]:
+    """``names`` with each training line's head followed by its other training seeds that
+    are shipped (:func:`controllers.agents.line_seeds`)."""
+    out = []
+    for name in (n.strip() for n in names if n.strip()):
+        line = line_seeds(name) if training_line(name) == (name, 0) else [name]
+        out += [n for n in line if suite.shipped_version(n)]
+    return list(dict.fromkeys(out))
+
+
+def pool_lines(rows: list[dict]) -> list[dict]:
+    """Each row with its ``training_seed`` and, where its training line's head is among the
+    rows' controllers, the head's name as its ``controller`` (the rows of ``td3_seed1`` pool
+    under ``td3``); other rows keep their own name and training seed 0."""
+    names = {r["controller"] for r in rows}
+    out = []
+    for row in rows:
+        head, seed = training_line(row["controller"]) or (row["controller"], 0)
+        name = head if head in names else row["controller"]
+        out.append({**row, "controller": name, "training_seed": seed if name == head else 0})
+    return out
 
 
 def sweep_points(quick: bool) -> dict[str, tuple[str, str, float]]:
@@ -189,9 +226,11 @@ def plan(args) -> tuple[list[suite.Task], dict, dict]:
 
 
 def sweep_rows(rows: list[dict], quick: bool) -> list[dict]:
-    """The sweep's rows (``controller, reference, disturbance, level, seed`` first, then
-    the metrics): each disturbed run once, each nominal run once per disturbance that has
-    disturbed runs, at that disturbance's nominal level."""
+    """The sweep's rows (``controller, reference, disturbance, level, training_seed, seed``
+    first, then the metrics; training lines pooled, :func:`pool_lines`): each disturbed run
+    once, each nominal run once per disturbance that has disturbed runs, at that
+    disturbance's nominal level."""
+    rows = pool_lines(rows)
     points = sweep_points(quick)
     swept = [d for d in SWEEP_LEVELS if any(points[r["variant"]][1] == d for r in rows)]
     out = []
@@ -204,6 +243,7 @@ def sweep_rows(rows: list[dict], quick: bool) -> list[dict]:
                 "reference": ref,
                 "disturbance": name,
                 "level": nominal if disturbance == "nominal" else level,
+                "training_seed": row["training_seed"],
                 "seed": row["seed"],
             }
             out.append({**head, **{k: v for k, v in row.items() if k not in head}})
@@ -216,6 +256,7 @@ def sweep_rows(rows: list[dict], quick: bool) -> list[dict]:
             controllers[r["controller"]],
             r["reference"],
             -r["level"] if r["disturbance"] in DESCENDING else r["level"],  # nominal first
+            r["training_seed"],
             r["seed"],
         ),
     )
@@ -236,11 +277,13 @@ def write_outputs(rows: list[dict], out: Path, args, command: str, wall: float) 
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
     swept = list(dict.fromkeys(r["disturbance"] for r in rows))
+    pooled = any(r["training_seed"] for r in rows)
+    runs = "training x evaluation seeds" if pooled else "seeds"
     for disturbance in swept:
         plot_robustness(
             [r for r in rows if r["disturbance"] == disturbance],
             figures / f"robustness_{disturbance}.png",
-            f"pos_rmse under {disturbance}: mean over seeds, band min to max",
+            f"pos_rmse under {disturbance}: mean over {runs}, band min to max",
             LEVEL_LABELS[disturbance],
             args.failure_rmse,
             descending=disturbance in DESCENDING,
@@ -252,7 +295,7 @@ def write_outputs(rows: list[dict], out: Path, args, command: str, wall: float) 
         "",
         f"Command: `{command}`. {len(rows)} rows, seeds {seeds}, {duration:g}-s runs, "
         f"{wall:.0f} s wall for the runs done now. pos_rmse over t >= 10 s; a controller "
-        f"fails at the first level where its mean pos_rmse over seeds exceeds "
+        f"fails at the first level where its mean pos_rmse over {runs} exceeds "
         f"{args.failure_rmse:g} m (docs/robustness.md).",
         "",
         "Levels: " + "; ".join(f"{d}: {LEVEL_LABELS[d]}" for d in swept) + ".",

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from analysis.robustness import first_failure, plot_robustness
+from analysis.robustness import curves, first_failure, plot_robustness
 from scenarios import robustness, square, suite
 from scenarios.cli import build_parser, disturbances_of
 from scenarios.suite_plan import (
@@ -138,6 +138,39 @@ def test_sweep_rows_share_the_nominal_run_and_the_table_names_the_failing_level(
     assert robustness.failure_table(swept, "square", 0.5).splitlines()[2] == "| pi | - | - |"
     figure = plot_robustness(swept[:2], tmp_path / "latency.png", "latency", "s", 0.5)
     assert figure.stat().st_size > 1000
+
+
+def test_a_training_line_s_seeds_pool_under_its_head_in_the_curves():
+    """ppo_paths with seed 1 pools (mean over 2 runs at each level, band from both);
+    td3_seed1 without td3 among the rows keeps its own name."""
+    rows = [
+        _row("ppo_paths", "lemniscate_nominal", 0, 0.1),
+        _row("ppo_paths", "lemniscate_latency0.5", 0, 0.6),
+        _row("ppo_paths_seed1", "lemniscate_nominal", 0, 0.3),
+        _row("ppo_paths_seed1", "lemniscate_latency0.5", 0, 0.2),
+        _row("td3_seed1", "lemniscate_nominal", 0, 0.05),
+    ]
+    swept = robustness.sweep_rows(rows, quick=True)
+    assert {(r["controller"], r["training_seed"]) for r in swept} == {
+        ("ppo_paths", 0),
+        ("ppo_paths", 1),
+        ("td3_seed1", 0),
+    }
+    levels, means, low, high = curves(swept)[("ppo_paths", "lemniscate")]
+    assert list(levels) == [0.0, 0.5] and means == pytest.approx([0.2, 0.4])
+    assert list(low) == [0.1, 0.2] and list(high) == [0.3, 0.6]
+    # mean 0.4 at 0.5 s: fails at a 0.35 m threshold, not at 0.5 m
+    assert robustness.failure_table(swept, "lemniscate", 0.35).splitlines()[2] == (
+        "| ppo_paths | 0.5 |"
+    )
+
+
+def test_training_seeds_add_each_line_s_shipped_seeds_after_its_head():
+    names = robustness.with_line_seeds(["nmpc", "ppo", "ppo_paths", "ppo_flat"])
+    assert names[:4] == ["nmpc", "ppo", "ppo_seed1", "ppo_seed2"]  # the study's are shipped
+    assert names[4] == "ppo_paths" and names[-1] == "ppo_flat"
+    shipped = [n for n in ("ppo_paths_seed1", "ppo_paths_seed2") if suite.shipped_version(n)]
+    assert names[5:-1] == shipped
 
 
 def test_the_cli_page_names_every_option_of_the_sweep(capsys):
