@@ -144,15 +144,18 @@ def training_seed_table(rows: list[dict]) -> str:
 
 
 def randomization_table(rows_by_test: dict) -> str:
-    """Flat-trained (seed 0) against randomized agents (seed 0, and the mean over training
-    seeds) on the memory and terrain variants, pos_rmse in m."""
+    """Flat-trained (seed 0) against randomized agents on lemniscates (seed 0, and the
+    geometric mean over training seeds) and on many paths (the fair fight's line
+    ``<agent>_paths`` over its training seeds, where it ran) on the memory and terrain
+    variants, pos_rmse in m."""
     flat = _means(rows_by_test.get("randomization", []), "pos_rmse", by_variant=True)
     if not flat:
         return ""
     lines = [
         "| variant | agent | flat-trained | randomized, seed 0 | randomized, geometric mean "
-        "[95 % CI] over training seeds | flat / randomized (mean over seeds) |",
-        "|---|---|---|---|---|---|",
+        "[95 % CI] over training seeds | flat / randomized (mean over seeds) | many paths, "
+        "geometric mean [95 % CI] over training seeds | flat / many paths |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for test in ("memory", "terrain"):
         test_rows = rows_by_test.get(test, [])
@@ -165,9 +168,11 @@ def randomization_table(rows_by_test: dict) -> str:
             g, shipped_value = seeds.get((test, own, agent)), first.get((own, agent))
             if g is None or shipped_value is None:
                 continue
+            paths = seeds.get((test, own, f"{agent}_paths"))
+            on_paths = f"{_ci(paths)} | {value / paths.mean:.2f}" if paths else "- | -"
             lines.append(
                 f"| {variant} | {agent} | {value:.4f} | {shipped_value:.4f} | {_ci(g)} | "
-                f"{value / g.mean:.2f} |"
+                f"{value / g.mean:.2f} | {on_paths} |"
             )
     return "\n".join(lines)
 
@@ -913,7 +918,9 @@ def write_report(
         "Flat-trained against randomized agents",
         "The shipped agents before this round were trained on flat ground with the nominal "
         "model (now `td3_flat` and so on); the randomized agents met slip, terrain changes, "
-        "model changes and sensor-noise changes in training.",
+        "model changes and sensor-noise changes in training, on lemniscates; the fair "
+        "fight's agents (`td3_paths` and its seeds, where they ran) met the same on many "
+        "paths with corners, with a denser preview and a privileged critic.",
         randomization_table(rows_by_test),
     )
     curve_figures = [f for f in figures if f.name.startswith("curves_")]

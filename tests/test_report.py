@@ -23,6 +23,7 @@ from scenarios.suite_report import (
     improvement_pairs,
     improvement_table,
     iqm_table,
+    randomization_table,
     report_clash,
     safety_table,
     section,
@@ -270,3 +271,29 @@ def test_the_fair_fight_s_seeds_pool_under_their_line_apart_from_the_study_s():
     table = training_seed_table(rows)
     assert "| memory | square | ppo_paths | 2 | 2 | 0.0400 |" in table
     assert "| memory | square | ppo | 2 | 2 | 0.1500 |" in table
+
+
+def test_the_randomization_table_reads_flat_then_lemniscates_then_many_paths():
+    def row(test, variant, controller, value):
+        return {"test": test, "variant": variant, "controller": controller, "seed": 0,
+                "pos_rmse": value}  # fmt: skip
+
+    rows_by_test = {
+        "randomization": [row("randomization", "memory_square", "ppo_flat", 0.4)],
+        "memory": [
+            row("memory", "square", "ppo", 0.2),
+            row("memory", "square", "ppo_seed1", 0.3),
+            row("memory", "square", "ppo_paths", 0.1),
+            row("memory", "square", "ppo_paths_seed1", 0.15),
+            row("memory", "square", "td3", 0.3),  # no flat-trained run: no line
+        ],
+    }
+    lines = randomization_table(rows_by_test).splitlines()
+    assert len(lines) == 3
+    cells = [c.strip() for c in lines[2].split("|")[1:-1]]
+    assert cells[:4] == ["memory_square", "ppo", "0.4000", "0.2000"]
+    # geometric means sqrt(0.2 * 0.3) and sqrt(0.1 * 0.15); ratios to the seeds' means
+    assert cells[4].startswith("0.2449 [") and cells[5] == "1.60"
+    assert cells[6].startswith("0.1225 [") and cells[7] == "3.20"
+    del rows_by_test["memory"][2:4]  # no many-paths run: its cells say so
+    assert randomization_table(rows_by_test).splitlines()[2].endswith("| - | - |")
