@@ -30,6 +30,7 @@ from controllers import registry
 from controllers.agents import LINES, line_seeds, training_line
 from scenarios.mine_map import CLEARANCE_MARGIN
 from scenarios.suite_plan import TRAINING_SEED_TESTS
+from scenarios.targets import targets_table
 
 if TYPE_CHECKING:  # rliable takes seconds to import: analysis.statistics only for a report
     from analysis.statistics import Estimate
@@ -860,6 +861,16 @@ def write_report(
         "",
         "\n".join(findings(finding_means(groups, rows_by_test))),
     )
+    lines += section(
+        "Targets of the fair fight and the hybrids",
+        'Each target of the issues "a fair fight" and "learned and classical together", '
+        "checked against these runs (`scenarios/targets.py` defines each): the threshold, "
+        "the controller closest to it and its values. A learned agent's value on the "
+        "lemniscate, square and memory tests is the mean over its training seeds (the "
+        "column says how many ran), on the mine and unseen routes the mean over seed 0's "
+        "runs. A verdict over fewer training seeds than the issue asks for is provisional.",
+        targets_table(rows_by_test),
+    )
     if any(f.name == "scoreboard.png" for f in figures):
         lines += section(
             "Scoreboard",
@@ -1013,6 +1024,7 @@ def write_outputs(
     write_table(folder / "compute_time.md", compute_time_table(rows))
     write_table(folder / "oracle_ablation.md", oracle_ablation(rows_by_test))
     write_table(folder / "training_seeds.md", training_seed_table(rows))
+    write_table(folder / "targets.md", targets_table(rows_by_test))
     write_table(folder / "randomization_vs_flat.md", randomization_table(rows_by_test))
     scores = group_scores(rows)
     statistics, safety = statistics_text(scores), safety_table(shown)
