@@ -64,6 +64,7 @@ def _read_trials(out: Path) -> list[dict]:
         return list(csv.DictReader(file))
 
 
+@pytest.mark.slow  # three tiny trainings in Optuna (16 s)
 def test_three_trial_tune_writes_a_loadable_best_config(tiny, tmp_path):
     config, space = tiny
     assert tune.main(_tune_args(config, space, tmp_path, "--trials", "3", "--pruner", "none")) == 0
@@ -374,6 +375,7 @@ def _wait_for_group_to_end(group: int, timeout: float = 30.0) -> None:
     raise AssertionError(f"process group {group} still alive {timeout} s after SIGKILL")
 
 
+@pytest.mark.slow  # a sweep process and its workers (19 s)
 def test_a_sweep_in_the_background_stops_on_kill_and_its_workers_exit(tiny, tmp_path):
     """Started with Ctrl-C ignored (a script's ``&``), a sweep takes SIGTERM as Ctrl-C: its
     pool's workers end (the training in a worker does not take the pool's SIGTERM as its

@@ -243,6 +243,7 @@ def _ignore_ctrl_c() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+@pytest.mark.slow  # a suite process; its Ctrl-C twin stays in the fast tier (17 s)
 def test_suite_in_the_background_stops_on_kill_and_keeps_its_runs(tmp_path):
     # where Ctrl-C is ignored, SIGTERM (plain ``kill``) is the way to stop: the suite takes
     # it as Ctrl-C, keeps its cached runs and says how to resume, and its workers exit
