@@ -27,10 +27,10 @@ from analysis.metrics import (
 )
 from analysis.trace import Trace
 from controllers import registry
-from controllers.agents import LINES, line_seeds, training_line
+from controllers.agents import LINES, line_seeds
 from scenarios.mine_map import CLEARANCE_MARGIN
 from scenarios.suite_plan import TRAINING_SEED_TESTS
-from scenarios.targets import targets_table
+from scenarios.targets import line_of, targets_table
 
 if TYPE_CHECKING:  # rliable takes seconds to import: analysis.statistics only for a report
     from analysis.statistics import Estimate
@@ -69,14 +69,6 @@ SAFETY_SHOWN = ("input_limit_frac", "lat_max", "corridor_frac", "failed", "pos_c
 MINE_SAFETY = ("min_clearance", "wall_contacts", "clearance_margin_frac")
 #: Thresholds of a performance profile, from 0 to the largest pos_rmse of its tests.
 PROFILE_POINTS = 51
-
-
-def line_of(name: str) -> tuple[str, int] | None:
-    """The training line and seed of a registered learned name (``td3_seed2`` -> ``("td3",
-    2)``, ``td3_paths`` -> ``("td3_paths", 0)``; :func:`controllers.agents.training_line`),
-    None for anything else (classical controllers, flat-trained versions, hybrids, a
-    controller of one's own)."""
-    return training_line(name) if name in registry.names(versions=True) else None
 
 
 def training_seed(name: str) -> int | None:

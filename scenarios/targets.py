@@ -47,7 +47,11 @@ DISTILLED_FACTOR = 1.3
 LSTM_PAIRS_NEEDED = 3
 
 
-def _line(name: str) -> tuple[str, int] | None:
+def line_of(name: str) -> tuple[str, int] | None:
+    """The training line and seed of a registered learned name (``td3_seed2`` -> ``("td3",
+    2)``, ``td3_paths`` -> ``("td3_paths", 0)``; :func:`controllers.agents.training_line`),
+    None for anything else (classical controllers, flat-trained versions, hybrids, a
+    controller of one's own)."""
     return training_line(name) if name in registry.names(versions=True) else None
 
 
@@ -57,7 +61,7 @@ def line_values(rows_by_test: dict, metric: str) -> dict[tuple, tables.NestedSta
         {**row, "line": line[0], "training_seed": line[1]}
         for test in ("lemniscate", "square", "memory")
         for row in rows_by_test.get(test, [])
-        if (line := _line(row["controller"]))
+        if (line := line_of(row["controller"]))
     ]
     by = ("test", "variant", "line")
     stats = tables.aggregate_nested(rows, by, "training_seed", metric)
@@ -185,7 +189,9 @@ def _lstm_rows(iae: dict) -> list[str]:
 def _route_row(means: dict, test: str) -> str | None:
     nmpc = means.get((test, "nominal", "nmpc"))
     learned = {
-        c: v for (t, _, c), v in means.items() if t == test and (line := _line(c)) and line[1] == 0
+        c: v
+        for (t, _, c), v in means.items()
+        if t == test and (line := line_of(c)) and line[1] == 0
     }
     if nmpc is None or not learned:
         return None
