@@ -17,8 +17,9 @@ line's seeds under its head's name.
 Besides the paper's eight, :data:`HYBRIDS` are agents built on the NMPC: the residual agents
 (:data:`RESIDUAL_AGENTS`, a learned correction added to the NMPC's command) and the distilled
 policies (:data:`DISTILLED_AGENTS`, networks trained to imitate the NMPC). They are kept apart
-from :data:`AGENTS`, which the suite and the reports iterate as the paper's eight, and have no
-versions.
+from :data:`AGENTS`, which the suite and the reports iterate as the paper's eight. A hybrid's
+only versions are its training seeds, ``<hybrid>_seed1`` and ``<hybrid>_seed2``: its training
+line is ``nmpc_distilled``, ``nmpc_distilled_seed1``, ``nmpc_distilled_seed2``.
 
 Plain data, importing nothing, so that :mod:`controllers.registry` (below :mod:`learning`)
 and :mod:`learning.algos.table` share it.
@@ -67,10 +68,17 @@ def algorithm_and_backbone(agent: str) -> tuple[str, str]:
 
 
 def training_line(name: str) -> tuple[str, int] | None:
-    """The training line and training seed of a learned agent's version name: ``td3`` and
+    """The training line and training seed of a learned or hybrid agent's version name: ``td3`` and
     ``td3_seed2`` are seeds 0 and 2 of line ``td3``, ``td3_paths`` and ``td3_paths_seed1``
-    seeds 0 and 1 of line ``td3_paths``; None for any other name (a flat-trained version, a
-    hybrid, a classical controller, a name of one's own)."""
+    seeds 0 and 1 of line ``td3_paths``; a hybrid's line is itself and its seeds
+    (``nmpc_distilled_seed1`` is seed 1 of line ``nmpc_distilled``); None for any other name
+    (a flat-trained version, a classical controller, a name of one's own)."""
+    for hybrid in HYBRIDS:
+        if name == hybrid:
+            return hybrid, 0
+        for suffix in SEED_SUFFIXES:
+            if name == f"{hybrid}_{suffix}":
+                return hybrid, int(suffix.removeprefix("seed"))
     for agent in AGENTS:
         if name == agent:
             return agent, 0
@@ -87,7 +95,8 @@ def training_line(name: str) -> tuple[str, int] | None:
 
 def line_seeds(head: str) -> list[str]:
     """The names of every training seed of the line whose seed 0 is ``head``, in order:
-    ``td3_paths`` -> ``td3_paths``, ``td3_paths_seed1``, ``td3_paths_seed2``."""
+    ``td3_paths`` -> ``td3_paths``, ``td3_paths_seed1``, ``td3_paths_seed2`` (a hybrid's:
+    ``nmpc_distilled`` -> ``nmpc_distilled``, ``nmpc_distilled_seed1``, ...)."""
     if training_line(head) != (head, 0):
         raise ValueError(f"{head!r} heads no training line (an agent or <agent>_<line>)")
     return [head, *(f"{head}_{s}" for s in SEED_SUFFIXES)]

@@ -15,7 +15,8 @@ paper's controllers. A learned agent also has *versions* (:data:`VERSIONS`), nam
 ``td3_seed1``, ``td3_seed2`` are the randomized training's other seeds (``td3`` itself is
 seed 0). The agents and versions are :mod:`controllers.agents`' (:data:`AGENTS`,
 :data:`VERSIONS`), the table the agent builders read too. ``names()`` leaves versions out
-unless ``versions=True``; ``agent_of(name)`` is the agent a version belongs to. An entry
+unless ``versions=True``; ``agent_of(name)`` is the agent a version belongs to. A hybrid's
+versions are its training seeds (``nmpc_distilled_seed1``, ``nmpc_distilled_seed2``). An entry
 point is a string, not an import, so this module depends on nothing above :mod:`plant`.
 
 Add your own controller in two lines::
@@ -38,7 +39,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from controllers.agents import AGENTS, HYBRIDS, VERSIONS
+from controllers.agents import AGENTS, HYBRIDS, SEED_SUFFIXES, VERSIONS
 from plant.params import ModelParams
 
 KINDS = ("classical", "learned", "hybrid")
@@ -70,6 +71,11 @@ _REGISTRY: dict[str, Entry] = {
         for agent in AGENTS
     },
     **{hybrid: Entry(f"learning.deploy.controller:{hybrid}", "hybrid") for hybrid in HYBRIDS},
+    **{
+        f"{hybrid}_{seed}": Entry(f"learning.deploy.controller:{hybrid}_{seed}", "hybrid", hybrid)
+        for seed in SEED_SUFFIXES
+        for hybrid in HYBRIDS
+    },
 }
 
 

@@ -30,7 +30,7 @@ from controllers import registry
 from controllers.agents import LINES, line_seeds
 from scenarios.mine_map import CLEARANCE_MARGIN
 from scenarios.suite_plan import TRAINING_SEED_TESTS
-from scenarios.targets import line_of, targets_table
+from scenarios.targets import agent_line, line_of, targets_table
 
 if TYPE_CHECKING:  # rliable takes seconds to import: analysis.statistics only for a report
     from analysis.statistics import Estimate
@@ -239,7 +239,7 @@ def improvement_pairs(by_name: dict[str, Scores]) -> list[tuple[str, str]]:
     ``td3_paths``), the line of lowest IQM against ``nmpc`` and ``nmpc_adaptive``."""
     suffixes = ("", *(f"_{line}" for line in LINES))
     pairs = [(f"{a}_lstm{tail}", f"{a}{tail}") for tail in suffixes for a in MLP]
-    learned = {a: s.iqm.point for a, s in by_name.items() if line_of(a) == (a, 0)}
+    learned = {a: s.iqm.point for a, s in by_name.items() if agent_line(a) and line_of(a) == (a, 0)}
     if learned:
         best = min(learned, key=learned.get)
         pairs += [(best, baseline) for baseline in ("nmpc", "nmpc_adaptive")]

@@ -9,7 +9,8 @@ with its seeds); on the tests run over training seeds (``lemniscate``, ``square`
 ``memory``) its value is the mean over its training seeds of each seed's mean over the
 evaluation seeds, elsewhere (``mine``, ``unseen``) the mean over the runs of seed 0.
 
-Targets of the fair fight (all learned lines compete, the study's and the fair fight's):
+Targets of the fair fight (all learned lines compete, the study's and the fair fight's; the
+hybrids do not):
 
 - ``memory <= nmpc``: on the memory test (slippery uneven ground, true b1, b2 at +25 %) one
   learned agent at most the nominal NMPC's pos_rmse on both references;
@@ -24,7 +25,8 @@ Targets of the fair fight (all learned lines compete, the study's and the fair f
 Targets of the hybrids: each residual agent at most the NMPC on every test and variant run,
 and at most the adaptive NMPC on the memory test on one reference; each distilled policy
 within 1.3 times its teacher (the adaptive NMPC) on the nominal references and the memory
-test.
+test. A hybrid is a training line too (``nmpc_distilled`` with ``nmpc_distilled_seed1``, ...):
+its value on each test is the mean over its training seeds of each seed's mean.
 """
 
 from __future__ import annotations
@@ -33,7 +35,13 @@ import numpy as np
 
 from analysis import tables
 from controllers import registry
-from controllers.agents import ALGORITHMS, DISTILLED_AGENTS, RESIDUAL_AGENTS, training_line
+from controllers.agents import (
+    ALGORITHMS,
+    DISTILLED_AGENTS,
+    HYBRIDS,
+    RESIDUAL_AGENTS,
+    training_line,
+)
 
 #: The nominal references' tests and the memory test's variants, (test, variant) each.
 NOMINAL = (("lemniscate", "nominal"), ("square", "nominal"))
@@ -48,20 +56,29 @@ LSTM_PAIRS_NEEDED = 3
 
 
 def line_of(name: str) -> tuple[str, int] | None:
-    """The training line and seed of a registered learned name (``td3_seed2`` -> ``("td3",
-    2)``, ``td3_paths`` -> ``("td3_paths", 0)``; :func:`controllers.agents.training_line`),
-    None for anything else (classical controllers, flat-trained versions, hybrids, a
-    controller of one's own)."""
-    return training_line(name) if name in registry.names(versions=True) else None
+    """The training line and seed of a registered learned or hybrid name (``td3_seed2`` ->
+    ``("td3", 2)``, ``td3_paths`` -> ``("td3_paths", 0)``, ``nmpc_distilled_seed1`` ->
+    ``("nmpc_distilled", 1)``; :func:`controllers.agents.training_line`), None for anything
+    else (classical controllers, flat-trained versions, a controller of one's own)."""
+    if name not in registry.names(versions=True, hybrids=True):
+        return None
+    return training_line(name)
+
+
+def agent_line(name: str) -> bool:
+    """Whether ``name`` heads or belongs to a learned agent's training line (not a hybrid's)."""
+    line = line_of(name)
+    return line is not None and line[0] not in HYBRIDS
 
 
 def line_values(rows_by_test: dict, metric: str) -> dict[tuple, tables.NestedStats]:
-    """(test, variant, line head) -> ``metric`` over the line's training seeds."""
+    """(test, variant, line head) -> ``metric`` over the line's training seeds, for the
+    learned agents' lines (not the hybrids')."""
     rows = [
         {**row, "line": line[0], "training_seed": line[1]}
         for test in ("lemniscate", "square", "memory")
         for row in rows_by_test.get(test, [])
-        if (line := line_of(row["controller"]))
+        if agent_line(row["controller"]) and (line := line_of(row["controller"]))
     ]
     by = ("test", "variant", "line")
     stats = tables.aggregate_nested(rows, by, "training_seed", metric)
@@ -75,6 +92,16 @@ def run_means(rows_by_test: dict, metric: str = "pos_rmse") -> dict[tuple, float
         for row in rows:
             values.setdefault((test, row["variant"], row["controller"]), []).append(row[metric])
     return {key: float(np.mean(v)) for key, v in values.items()}
+
+
+def line_means(rows_by_test: dict, metric: str = "pos_rmse") -> dict[tuple, tuple[float, int]]:
+    """(test, variant, line head) -> (mean over the line's training seeds of each seed's mean
+    of ``metric``, the number of seeds); a controller outside any line under its own name."""
+    seeds: dict[tuple, list] = {}
+    for (test, variant, name), value in run_means(rows_by_test, metric).items():
+        head = (line_of(name) or (name, 0))[0]
+        seeds.setdefault((test, variant, head), []).append(value)
+    return {key: (float(np.mean(v)), len(v)) for key, v in seeds.items()}
 
 
 def _closest(candidates: dict[str, tuple], thresholds: tuple) -> tuple[str, tuple, float]:
@@ -107,8 +134,7 @@ def _best_line_row(stats, conditions, thresholds, target, label) -> str | None:
         return None
     best, values, ratio = _closest(candidates, thresholds)
     seeds = _seeds(stats, (*conditions[0], best))
-    who = f"{best} ({seeds} training seed{'s' if seeds > 1 else ''})"
-    return _row(target, label, who, _pair(values), ratio <= 1.0)
+    return _row(target, label, _who(best, seeds), _pair(values), ratio <= 1.0)
 
 
 def fair_fight_rows(rows_by_test: dict) -> list[str]:
@@ -189,9 +215,7 @@ def _lstm_rows(iae: dict) -> list[str]:
 def _route_row(means: dict, test: str) -> str | None:
     nmpc = means.get((test, "nominal", "nmpc"))
     learned = {
-        c: v
-        for (t, _, c), v in means.items()
-        if t == test and (line := line_of(c)) and line[1] == 0
+        c: v for (t, _, c), v in means.items() if t == test and agent_line(c) and line_of(c)[1] == 0
     }
     if nmpc is None or not learned:
         return None
@@ -205,13 +229,15 @@ def _route_row(means: dict, test: str) -> str | None:
 
 
 def hybrid_rows(rows_by_test: dict) -> list[str]:
-    """The hybrids' target rows for the hybrids that ran (module docstring)."""
-    means = run_means(rows_by_test)
-    ran = {c for _, _, c in means}
+    """The hybrids' target rows for the hybrids that ran (module docstring), each over its
+    training seeds (:func:`line_means`)."""
+    pooled = line_means(rows_by_test)
+    means = {key: mean for key, (mean, _) in pooled.items()}
+    seeds = {head: count for (_, _, head), (_, count) in pooled.items()}
     out = []
-    for name in (n for n in RESIDUAL_AGENTS if n in ran):
-        out += _residual_rows(means, name)
-    for name in (n for n in DISTILLED_AGENTS if n in ran):
+    for name in (n for n in RESIDUAL_AGENTS if n in seeds):
+        out += _residual_rows(means, name, _who(name, seeds[name]))
+    for name in (n for n in DISTILLED_AGENTS if n in seeds):
         conditions = [
             c for c in (*NOMINAL, *MEMORY) if (*c, name) in means and (*c, "nmpc_adaptive") in means
         ]
@@ -222,7 +248,7 @@ def hybrid_rows(rows_by_test: dict) -> list[str]:
             _row(
                 f"{name} within 1.3 nmpc_adaptive",
                 f"{DISTILLED_FACTOR:g} x the teacher",
-                name,
+                _who(name, seeds[name]),
                 ", ".join(f"{t} {v} {r:.2f}x" for (t, v), r in zip(conditions, ratios)),
                 max(ratios) <= DISTILLED_FACTOR,
             )
@@ -230,11 +256,15 @@ def hybrid_rows(rows_by_test: dict) -> list[str]:
     return out
 
 
-def _residual_rows(means: dict, name: str) -> list[str]:
+def _who(name: str, seeds: int) -> str:
+    return f"{name} ({seeds} training seed{'s' if seeds > 1 else ''})"
+
+
+def _residual_rows(means: dict, name: str, who: str) -> list[str]:
     conditions = sorted({(t, v) for t, v, c in means if c == name and (t, v, "nmpc") in means})
     worse = [f"{t} {v}" for t, v in conditions if means[(t, v, name)] > means[(t, v, "nmpc")]]
     count = f"worse on {', '.join(worse)}" if worse else f"at or below on all {len(conditions)}"
-    out = [_row(f"{name} <= nmpc, every test", "nmpc's pos_rmse", name, count, not worse)]
+    out = [_row(f"{name} <= nmpc, every test", "nmpc's pos_rmse", who, count, not worse)]
     memory = [c for c in MEMORY if (*c, name) in means and (*c, "nmpc_adaptive") in means]
     if memory:
         values = [means[(*c, name)] for c in memory]
@@ -242,7 +272,7 @@ def _residual_rows(means: dict, name: str) -> list[str]:
         met = any(v <= a for v, a in zip(values, adaptive))
         label = f"nmpc_adaptive's {_pair(adaptive)} m"
         out.append(
-            _row(f"{name} <= nmpc_adaptive, memory, one reference", label, name, _pair(values), met)
+            _row(f"{name} <= nmpc_adaptive, memory, one reference", label, who, _pair(values), met)
         )
     return out
 

@@ -232,7 +232,9 @@ def test_the_safety_table_gives_the_failure_rate():
         ("td3_lstm_paths_seed2", ("td3_lstm_paths", 2)),
         ("td3_flat", None),
         ("td3_lstm_flat", None),
-        ("nmpc_distilled", None),
+        ("nmpc_distilled", ("nmpc_distilled", 0)),
+        ("nmpc_distilled_lstm_seed2", ("nmpc_distilled_lstm", 2)),
+        ("td3_residual_seed1", ("td3_residual", 1)),
         ("nmpc", None),
     ],
 )

@@ -21,7 +21,7 @@ from controllers import registry
 from controllers.agents import AGENTS, DISTILLED_AGENTS, HYBRIDS, RESIDUAL_AGENTS
 from learning.algos.table import TRAINABLE, get_spec, spec_module
 from learning.config import ConfigError, parse_run_config
-from learning.deploy.controller import CheckpointError, LearnedController
+from learning.deploy.controller import CheckpointError, LearnedController, training_command
 from learning.env.episode import EnvConfig
 from learning.env.observations import ObservationConfig, observation_entries
 from learning.env.residual import ResidualConfig, applied_input
@@ -31,6 +31,7 @@ from plant.interface import PlantConfig
 from plant.params import ModelParams
 from sim.references import Lemniscate
 from sim.runner import run_episode
+from scenarios.suite_plan import controllers_for
 from tests.conftest import TINY_ALGORITHM, TINY_TRAIN
 
 LIMITS = ModelParams().limits
@@ -55,6 +56,12 @@ def test_the_hybrids_are_named_apart_from_the_papers_eight():
     assert not set(HYBRIDS) & set(registry.names())  # the suite's default: the paper's
     assert set(HYBRIDS) <= set(registry.names(hybrids=True))
     assert all(registry.kind(name) == "hybrid" for name in HYBRIDS)
+    seeds = [f"{h}_{s}" for s in ("seed1", "seed2") for h in HYBRIDS]
+    assert registry.names(kind="hybrid", versions=True) == [*HYBRIDS, *seeds]
+    assert all(registry.agent_of(s) == s.rsplit("_", 1)[0] for s in seeds)
+    assert controllers_for("memory", ["nmpc_distilled"]) == [
+        "nmpc_distilled", "nmpc_distilled_seed1", "nmpc_distilled_seed2"
+    ]  # fmt: skip
     assert spec_module("td3_residual") == "learning.algos.residual"
     assert {spec_module(name) for name in DISTILLED_AGENTS} == {"learning.algos.distilled"}
 
@@ -65,6 +72,23 @@ def test_a_hybrid_without_a_shipped_checkpoint_names_it_and_the_training_command
     message = str(error.value)
     assert "learning/agents/td3_lstm_residual/model.zip" in message
     assert "python -m learning.train --agent td3_lstm_residual" in message
+    with pytest.raises(CheckpointError, match="--agent td3_lstm_residual --seed 1 --out"):
+        registry.make("td3_lstm_residual_seed1")
+
+
+@pytest.mark.parametrize(
+    "name, command",
+    [
+        ("nmpc_distilled_lstm_seed2", "python -m learning.distill --teacher nmpc_adaptive "
+         "--student lstm --config learning/configs/nmpc_distilled_lstm.yaml --seed 2 --out X"),
+        ("td3_flat", "python -m learning.train --agent td3 --config "
+         "learning/configs/flat/td3.yaml --out X"),
+        ("sac_lstm_paths_seed1", "python -m learning.train --agent sac_lstm --config "
+         "learning/configs/paths/sac_lstm.yaml --seed 1 --out X"),
+    ],
+)  # fmt: skip
+def test_the_training_command_of_a_version_names_its_config_and_seed(name, command):
+    assert training_command(name, "X") == command
 
 
 def test_the_applied_input_stays_within_the_bound_of_the_nmpc_command():

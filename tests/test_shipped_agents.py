@@ -27,7 +27,10 @@ REQUIRED = [n for n in registry.names(kind="learned", versions=True) if "_paths"
 #: The fair fight's versions and the hybrids: shipped as their trainings are done.
 OPTIONAL = [
     n
-    for n in (*registry.names(kind="learned", versions=True), *registry.names(kind="hybrid"))
+    for n in (
+        *registry.names(kind="learned", versions=True),
+        *registry.names(kind="hybrid", versions=True),
+    )
     if n not in REQUIRED
 ]
 REGISTERED = REQUIRED + [n for n in OPTIONAL if (AGENT_DIR / n).is_dir()]
@@ -112,7 +115,7 @@ def test_each_version_was_trained_as_its_name_says(name):
     manifest = _manifest(name)
     config = load_run_config(AGENT_DIR / name / "config.yaml")
     randomization = config.env.randomization.name
-    on_paths = "_paths" in name or name in registry.names(kind="hybrid")
+    on_paths = "_paths" in name or name in registry.names(kind="hybrid", versions=True)
     assert (config.env.distribution.paths is not None) == on_paths
     if name.endswith("_flat"):
         assert randomization == "flat"

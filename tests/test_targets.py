@@ -112,6 +112,25 @@ def test_hybrids_against_nmpc_and_their_teacher():
     assert verdicts["nmpc_distilled within 1.3 nmpc_adaptive"] == "met"
 
 
+def test_a_distilled_policy_s_training_seeds_pool_and_stay_out_of_the_fair_fight():
+    def cells(lemniscate, square):
+        return {("lemniscate", "nominal"): [lemniscate], ("square", "nominal"): [square],
+                ("memory", "lemniscate"): [0.039], ("memory", "square"): [0.052]}  # fmt: skip
+
+    lines = {
+        "nmpc_distilled": cells(0.026, 0.026),  # 1.3 x the teacher's 0.02
+        "nmpc_distilled_seed1": cells(0.030, 0.026),  # 1.5 x: the line's mean is 1.4 x
+        "ppo_paths": cells(0.05, 0.05),
+    }
+    suite = _suite(**lines)
+    rows = hybrid_rows(suite)
+    assert len(rows) == 1 and "nmpc_distilled (2 training seeds)" in rows[0]
+    assert "lemniscate nominal 1.40x" in rows[0] and rows[0].endswith("| missed |")
+    # the students are better than ppo_paths on nominal ground but compete in no fair-fight row
+    fair = fair_fight_rows(suite)
+    assert fair and not any("distilled" in r for r in fair)
+
+
 @pytest.mark.parametrize("rows", [{}, {"lemniscate": _rows("lemniscate", "nominal", "pi", [0.1])}])
 def test_no_target_without_the_runs_it_needs(rows):
     assert targets_table(rows) == ""

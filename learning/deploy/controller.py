@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from controllers import registry
+from controllers.agents import DISTILLED_AGENTS
 from controllers.base import ControllerInput
 from learning.algos.table import UnknownAgentError, get_spec
 from learning.config import ConfigError, load_env_config, load_run_config
@@ -265,6 +266,25 @@ def _check_spaces(model, obs_size: int, path: Path) -> None:
         )
 
 
+def training_command(name: str, out: Path) -> str:
+    """The command that trains the registered agent, hybrid or version ``name`` into ``out``:
+    a version from its line's config (``td3_flat`` from ``configs/flat/td3.yaml``,
+    ``td3_paths`` from ``configs/paths/td3.yaml``), a training seed ``<...>_seed<N>`` with
+    ``--seed N``, a distilled policy by DAgger."""
+    agent = registry.agent_of(name)
+    line, _, number = name.rpartition("_seed")
+    line, seed = (line, f" --seed {number}") if number in ("1", "2") else (name, "")
+    if agent in DISTILLED_AGENTS:
+        student = "lstm" if agent.endswith("_lstm") else "mlp"
+        return (
+            f"python -m learning.distill --teacher nmpc_adaptive --student {student} "
+            f"--config learning/configs/{agent}.yaml{seed} --out {out}"
+        )
+    tag = line.removeprefix(agent).removeprefix("_")  # "", "flat" or "paths"
+    config = f" --config learning/configs/{tag}/{agent}.yaml" if tag else ""
+    return f"python -m learning.train --agent {agent}{config}{seed} --out {out}"
+
+
 class ShippedAgent:
     """Registry factory for the agent shipped in ``learning/agents/<name>/``: a learned
     agent or one of its versions (``td3_flat``, ``td3_seed1``: see
@@ -286,7 +306,7 @@ class ShippedAgent:
         if checkpoint is None and not (shipped / "model.zip").is_file():
             raise CheckpointError(
                 f"{self.name} has no shipped checkpoint ({shipped / 'model.zip'} is missing); "
-                f"train one with: python -m learning.train --agent {self.name} --out {shipped}"
+                f"train one with: {training_command(self.name, shipped)}"
             )
         controller = LearnedController.from_checkpoint(
             checkpoint if checkpoint is not None else shipped,
@@ -303,10 +323,10 @@ def __getattr__(name: str) -> ShippedAgent:
     of each version of one.
 
     The registry names them (``registry.names(kind="learned", versions=True)`` and the
-    hybrids, ``registry.names(kind="hybrid")``, entry
+    hybrids with their training seeds, ``registry.names(kind="hybrid", versions=True)``, entry
     points ``"learning.deploy.controller:<name>"``); this module keeps no second list.
     """
-    if name in registry.names(kind="learned", versions=True) + registry.names(kind="hybrid"):
+    if name in registry.names(versions=True, hybrids=True) and registry.kind(name) != "classical":
         return ShippedAgent(name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
