@@ -29,9 +29,9 @@ from learning.env.single import SSMRTrackingEnv
 from learning.env.vector import SSMRTrackingVectorEnv
 from plant.interface import PlantConfig
 from plant.params import ModelParams
+from scenarios.suite_plan import controllers_for
 from sim.references import Lemniscate
 from sim.runner import run_episode
-from scenarios.suite_plan import controllers_for
 from tests.conftest import TINY_ALGORITHM, TINY_TRAIN
 
 LIMITS = ModelParams().limits
