@@ -157,10 +157,11 @@ def build_parser(scenario: str, description: str, waypoints: bool = False):
     )
     parser.add_argument(
         "--runtime",
-        default="torch",
+        default="auto",
         choices=RUNTIMES,
         help="how learned controllers run their policy: torch (one thread), or onnxruntime "
-        "on the checkpoint's exported policy.onnx (python -m learning.export; extra [deploy])",
+        "on the checkpoint's exported policy.onnx (python -m learning.export; extra [deploy]); "
+        "auto: onnxruntime where it is installed and the export is recorded, else torch",
     )
     parser.add_argument(
         "--settle-time",
@@ -655,7 +656,7 @@ def _build(todo, specs: dict, runtime: str, trust: bool) -> dict:
     ``trust`` silences the notice for checkpoints outside the shipped folders)."""
     pending = list(dict.fromkeys(n for n, _ in todo))
     learned = [n for n in pending if specs[n].kind in registry.TRAINED_KINDS]
-    if learned and runtime == "torch":
+    if learned and runtime != "onnx":  # auto may fall back to torch
         one_torch_thread()
     options = {n: {"runtime": runtime, "trust": trust} for n in learned}
     return build_controllers([specs[n].spec for n in pending], options=options)

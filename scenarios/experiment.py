@@ -149,7 +149,9 @@ def code_fingerprint(controller: str | registry.ControllerSpec) -> str:
     it (model, config, manifest, ONNX export); for a controller of one's own
     (``module:attr``, ``file.py:attr``, or a registered entry outside the project), the
     bytes of the file of its module and of the file defining the class or factory (the
-    modules those import are not followed).
+    modules those import are not followed). A learned controller's fingerprint also says
+    whether onnxruntime is installed, which decides the runtime it is built on
+    (:func:`learning.deploy.controller.resolve_runtime`).
 
     Code without a source file (typed into ``__main__``, a C extension) gets a fingerprint
     starting with :data:`UNFINGERPRINTED` that equals no other, so its earlier results are
@@ -168,9 +170,13 @@ def fingerprint_note(controller: str | registry.ControllerSpec) -> str:
 @lru_cache(maxsize=64)
 def _fingerprint(spec: registry.ControllerSpec) -> tuple[str, str]:
     folders = list(RUN_SOURCES)
-    if spec.kind in registry.TRAINED_KINDS:
-        folders += LEARNED_SOURCES
     digest = hashlib.sha256()
+    if spec.kind in registry.TRAINED_KINDS:
+        from learning.deploy.controller import onnx_installed
+
+        folders += LEARNED_SOURCES
+        # the runtime="auto" a learned controller is built with runs onnxruntime where installed
+        digest.update(b"runtime/onnxruntime\0" if onnx_installed() else b"runtime/torch\0")
     for path in _source_files(folders, spec.name):
         digest.update(path.relative_to(ROOT).as_posix().encode() + b"\0")
         digest.update(path.read_bytes())

@@ -22,14 +22,22 @@ import sys
 import numpy as np
 import pytest
 
+from controllers import registry
 from learning.algos.table import AGENTS
 from learning.config import load_run_config
-from learning.deploy.controller import AGENT_DIR, CheckpointError, LearnedController
+from learning.deploy import controller as deploy_controller
+from learning.deploy.controller import (
+    AGENT_DIR,
+    CheckpointError,
+    LearnedController,
+    resolve_runtime,
+)
 from learning.deploy.integrity import record as record_integrity
 from learning.deploy.onnx_runtime import ONNX_NAME, ExportError, OnnxPolicy, require, sidecar_path
 from learning.env.observations import ObservationConfig, build_observation, observation_entries
 from learning.env.single import SSMRTrackingEnv
 from plant.params import InputLimits
+from scenarios import experiment
 
 SHIPPED = list(AGENTS)
 N_OBS = 1000
@@ -240,8 +248,33 @@ def test_a_missing_or_foreign_export_is_refused(tmp_path):
 
 
 def test_an_unknown_runtime_is_refused():
-    with pytest.raises(CheckpointError, match="unknown runtime 'tflite'; runtimes: torch, onnx"):
+    with pytest.raises(CheckpointError, match="unknown runtime 'tflite'; runtimes: auto, torch"):
         LearnedController.from_checkpoint(AGENT_DIR / "td3", runtime="tflite")
+
+
+@deploy
+def test_auto_runs_onnxruntime_where_the_export_is_recorded_and_torch_elsewhere(tmp_path):
+    assert registry.make("td3").runtime == "onnx"  # the factories' default is auto
+    assert registry.make("td3", runtime="torch").runtime == "torch"
+    bare = tmp_path / "td3"  # the checkpoint without its export files
+    bare.mkdir()
+    for name in ("model.zip", "config.yaml", "manifest.json"):
+        shutil.copy(AGENT_DIR / "td3" / name, bare / name)
+    assert LearnedController.from_checkpoint(bare, runtime="auto", trust=True).runtime == "torch"
+    assert resolve_runtime("auto", AGENT_DIR / "td3", deterministic=False) == "torch"
+
+
+def test_auto_is_torch_without_onnxruntime_and_the_suite_s_cache_knows_it(monkeypatch):
+    with_onnx, pi = experiment.code_fingerprint("td3"), experiment.code_fingerprint("pi")
+    monkeypatch.setattr(deploy_controller, "onnx_installed", lambda: False)
+    experiment._fingerprint.cache_clear()
+    try:
+        assert resolve_runtime("auto", AGENT_DIR / "td3") == "torch"
+        assert registry.make("td3").runtime == "torch"
+        assert experiment.code_fingerprint("td3") != with_onnx
+        assert experiment.code_fingerprint("pi") == pi  # a classical run has no runtime
+    finally:
+        experiment._fingerprint.cache_clear()
 
 
 def test_a_missing_deploy_extra_is_named(monkeypatch, capsys, tmp_path):

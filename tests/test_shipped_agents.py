@@ -180,7 +180,7 @@ def test_every_shipped_checkpoint_loads_with_its_agent_s_loader(folder):
 def test_a_loaded_policy_stays_in_eval_mode_and_acts_as_plain_sb3_does():
     from stable_baselines3 import TD3
 
-    frozen = registry.make("td3_flat").model
+    frozen = registry.make("td3_flat", runtime="torch").model
     plain = TD3.load(str(AGENT_DIR / "td3_flat" / "model.zip"))
     obs = np.random.default_rng(0).uniform(-1, 1, (16, *plain.observation_space.shape))
     np.testing.assert_array_equal(

@@ -16,7 +16,9 @@ The shipped agents live in ``learning/agents/<name>/``; the registry's factories
 (``learning.deploy.controller:ppo``, ``:td3``, ..., one per learned name of the registry) load
 them, or ``checkpoint=`` instead. torch is imported only when a checkpoint is loaded.
 ``runtime="onnx"`` runs the checkpoint's exported ``policy.onnx`` (:mod:`learning.export`)
-through onnxruntime instead, with the same ``predict`` protocol
+through onnxruntime instead (``runtime="auto"``, the registry factories' default, does so
+wherever onnxruntime is installed and the checkpoint's export is recorded:
+:func:`resolve_runtime`), with the same ``predict`` protocol
 (:class:`learning.deploy.onnx_runtime.OnnxPolicy`) and without torch; the observation layout
 then comes from the export's sidecar, whose checksums tie it to the folder's
 ``model.zip`` and ``config.yaml``.
@@ -40,11 +42,40 @@ from controllers.agents import DISTILLED_AGENTS
 from controllers.base import ControllerInput
 from learning.algos.table import UnknownAgentError, get_spec
 from learning.config import ConfigError, load_env_config, load_run_config
-from learning.deploy.integrity import AGENT_DIR, CheckpointError, notify_untrusted, verify
+from learning.deploy.integrity import (
+    AGENT_DIR,
+    CheckpointError,
+    notify_untrusted,
+    read_manifest,
+    recorded_hashes,
+    verify,
+)
 from learning.deploy.residual import ResidualBase
 from learning.env.observations import ObservationBuilder, reference_sampler
 
-RUNTIMES = ("torch", "onnx")
+#: How a learned controller runs its policy: ``auto`` (the default of the registry's factories
+#: and the scenario commands) is ``onnx`` where onnxruntime is installed and the checkpoint has
+#: a recorded export, else ``torch`` (:func:`resolve_runtime`).
+RUNTIMES = ("auto", "torch", "onnx")
+
+
+def onnx_installed() -> bool:
+    """Whether onnxruntime (the optional extra ``[deploy]``) can be imported."""
+    import importlib.util
+
+    return importlib.util.find_spec("onnxruntime") is not None
+
+
+def resolve_runtime(runtime: str, folder: Path, deterministic: bool = True) -> str:
+    """``runtime`` itself unless it is ``auto``; ``auto`` is ``onnx`` for a deterministic
+    controller when onnxruntime is installed and ``folder``'s manifest records a
+    ``policy.onnx`` (``python -m learning.export``), else ``torch``. The two give the same
+    actions within 1e-5 (docs/deployment.md); onnxruntime takes about half torch's step."""
+    if runtime != "auto":
+        return runtime
+    if not (deterministic and onnx_installed() and (folder / "policy.onnx").is_file()):
+        return "torch"
+    return "onnx" if "policy.onnx" in recorded_hashes(folder, read_manifest(folder)) else "torch"
 
 
 def checkpoint_files(path) -> tuple[Path, Path]:
@@ -111,6 +142,7 @@ class LearnedController:
                 "observation's nmpc_command tail (its env config sets both)"
             )
         self.model, self.observation, self.name = model, observation, name
+        self.runtime = getattr(model, "runtime", "torch")  # OnnxPolicy says "onnx"
         self.agent = name
         self.deterministic = deterministic
         self.residual = residual
@@ -137,6 +169,7 @@ class LearnedController:
         model_path, config_path = checkpoint_files(path)
         verify(model_path, config_path)
         notify_untrusted(path, trust)
+        runtime = resolve_runtime(runtime, model_path.parent, deterministic)
         if runtime == "onnx":
             model, observation, agent = _load_onnx(model_path.parent, expect_agent)
         else:
@@ -295,7 +328,7 @@ class ShippedAgent:
         self.agent = registry.agent_of(name)
 
     def __call__(
-        self, params=None, checkpoint=None, runtime: str = "torch", trust: bool = False
+        self, params=None, checkpoint=None, runtime: str = "auto", trust: bool = False
     ) -> LearnedController:
         """Load the shipped agent, or ``checkpoint`` (a folder or zip) instead, on ``runtime``.
 
@@ -332,7 +365,7 @@ def __getattr__(name: str) -> ShippedAgent:
 
 
 def checkpoint_controller(
-    params=None, checkpoint=None, name: str = "", runtime: str = "torch", trust: bool = False
+    params=None, checkpoint=None, name: str = "", runtime: str = "auto", trust: bool = False
 ) -> LearnedController:
     """Registry factory of a checkpoint folder named on a command line
     (``--controller path/to/run_folder``, :func:`controllers.registry.resolve`): the folder's

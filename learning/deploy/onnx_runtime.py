@@ -116,6 +116,9 @@ class OnnxPolicy:
         (obs_dim,) and (2,), both in [-1, 1].
     """
 
+    #: The runtime a :class:`learning.deploy.controller.LearnedController` on it reports.
+    runtime = "onnx"
+
     def __init__(self, onnx_path: str | Path):
         ort = require("onnxruntime", "the onnx runtime")
         onnx_path = Path(onnx_path)
