@@ -30,7 +30,7 @@ from controllers import registry
 from controllers.agents import LINES, line_seeds
 from scenarios.mine_map import CLEARANCE_MARGIN
 from scenarios.suite_plan import TRAINING_SEED_TESTS
-from scenarios.targets import agent_line, line_of, targets_table
+from scenarios.targets import agent_line, line_of, summary_table, targets_table
 
 if TYPE_CHECKING:  # rliable takes seconds to import: analysis.statistics only for a report
     from analysis.statistics import Estimate
@@ -862,6 +862,10 @@ def write_report(
         "column says how many ran), on the mine and unseen routes the mean over seed 0's "
         "runs. A verdict over fewer training seeds than the issue asks for is provisional.",
         targets_table(rows_by_test),
+        "The fair fight in one table: pos_rmse (m) on the nominal references, under hidden "
+        "slip (the memory test) and on the two routes; a line with several training seeds "
+        "shows their mean on the first four columns and seed 0 on the routes.",
+        summary_table(rows_by_test),
     )
     if any(f.name == "scoreboard.png" for f in figures):
         lines += section(
@@ -1017,6 +1021,7 @@ def write_outputs(
     write_table(folder / "oracle_ablation.md", oracle_ablation(rows_by_test))
     write_table(folder / "training_seeds.md", training_seed_table(rows))
     write_table(folder / "targets.md", targets_table(rows_by_test))
+    write_table(folder / "fair_fight.md", summary_table(rows_by_test))
     write_table(folder / "randomization_vs_flat.md", randomization_table(rows_by_test))
     scores = group_scores(rows)
     statistics, safety = statistics_text(scores), safety_table(shown)

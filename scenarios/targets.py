@@ -277,6 +277,46 @@ def _residual_rows(means: dict, name: str, who: str) -> list[str]:
     return out
 
 
+#: The fair fight's summary table's columns: (test, variant, header).
+SUMMARY_COLUMNS = (
+    ("lemniscate", "nominal", "lemniscate"),
+    ("square", "nominal", "square"),
+    ("memory", "lemniscate", "lemniscate, hidden slip"),
+    ("memory", "square", "square, hidden slip"),
+    ("mine", "nominal", "mine"),
+    ("unseen", "nominal", "unseen zigzag"),
+)
+#: The classical controllers the summary shows, in order, where they ran.
+SUMMARY_CLASSICAL = ("pi", "smc", "nmpc", "nmpc_adaptive")
+
+
+def summary_table(rows_by_test: dict) -> str:
+    """Markdown: pos_rmse (m) of the classical controllers, the fair fight's agents
+    (``<agent>_paths``) and the hybrids on the nominal references, the memory test and
+    the two routes; a line's value is :func:`line_means` (the mean over its training seeds
+    where they ran, seed 0's runs elsewhere), its seed count beside its name. Empty if
+    none of the columns ran."""
+    means = line_means(rows_by_test)
+    columns = [c for c in SUMMARY_COLUMNS if any(k[:2] == c[:2] for k in means)]
+    heads = {k[2] for k in means}
+    fair = [f"{a}_paths" for a in (*ALGORITHMS, *(f"{a}_lstm" for a in ALGORITHMS))]
+    shown = [n for n in (*SUMMARY_CLASSICAL, *fair, *HYBRIDS) if n in heads]
+    if not columns or not shown:
+        return ""
+    lines = [
+        "| controller | " + " | ".join(c[2] for c in columns) + " |",
+        "|---|" + "--:|" * len(columns),
+    ]
+    for name in shown:
+        seeds = means.get(("lemniscate", "nominal", name), (0.0, 1))[1]
+        label = f"`{name}`" + (f" ({seeds} seeds)" if seeds > 1 else "")
+        cells = [means.get((*c[:2], name)) for c in columns]
+        lines.append(
+            f"| {label} | " + " | ".join(f"{v[0]:.4f}" if v else "-" for v in cells) + " |"
+        )
+    return "\n".join(lines)
+
+
 def targets_table(rows_by_test: dict) -> str:
     """Markdown: every target the runs allow, its threshold, the closest controller, its
     values and the verdict; empty if none."""

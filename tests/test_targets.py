@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from scenarios.targets import fair_fight_rows, hybrid_rows, targets_table
+from scenarios.targets import fair_fight_rows, hybrid_rows, summary_table, targets_table
 
 
 def _rows(test, variant, controller, values, metric="pos_rmse"):
@@ -129,6 +129,24 @@ def test_a_distilled_policy_s_training_seeds_pool_and_stay_out_of_the_fair_fight
     # the students are better than ppo_paths on nominal ground but compete in no fair-fight row
     fair = fair_fight_rows(suite)
     assert fair and not any("distilled" in r for r in fair)
+
+
+def test_the_summary_table_shows_each_line_over_the_training_seeds_that_ran():
+    lines = {
+        "ppo_paths": {("lemniscate", "nominal"): [0.02, 0.04], ("mine", "nominal"): [0.03]},
+        "ppo_paths_seed1": {("lemniscate", "nominal"): [0.06], ("mine", "nominal"): [0.5]},
+        "ppo": {("lemniscate", "nominal"): [0.09]},  # the study's line: not in the summary
+    }
+    table = summary_table(_suite(**lines)).splitlines()
+    assert table[0] == (
+        "| controller | lemniscate | square | lemniscate, hidden slip | square, hidden slip "
+        "| mine | unseen zigzag |"
+    )
+    rows = {line.split("|")[1].strip(): line for line in table[2:]}
+    assert list(rows) == ["`nmpc`", "`nmpc_adaptive`", "`ppo_paths` (2 seeds)"]
+    # seed 0 0.03, seed 1 0.06: 0.045; on the mine 0.03 and 0.5 (the suite runs seed 0 there)
+    assert rows["`ppo_paths` (2 seeds)"] == "| `ppo_paths` (2 seeds) | 0.0450 | - | - | - | 0.2650 | - |"
+    assert "| 0.0200 | 0.0300 | 0.0800 | 0.1200 | 0.0200 | 0.0200 |" in rows["`nmpc`"]
 
 
 @pytest.mark.parametrize("rows", [{}, {"lemniscate": _rows("lemniscate", "nominal", "pi", [0.1])}])
