@@ -729,6 +729,18 @@ def ablations_section(path: Path) -> list[str]:
     ]
 
 
+def summary_text(rows_by_test: dict) -> list[str]:
+    """The fair fight's summary table (:func:`scenarios.targets.summary_table`) with its
+    caption, or nothing if it is empty."""
+    table = summary_table(rows_by_test)
+    caption = (
+        "The fair fight in one table: pos_rmse (m) on the nominal references, under hidden "
+        "slip (the memory test) and on the two routes; a line with several training seeds "
+        "shows their mean on the first four columns and seed 0 on the routes."
+    )
+    return [caption, table] if table else []
+
+
 def section(title: str, intro: str, *body: str) -> list[str]:
     """A report section's lines, or none when its body is empty (a test that did not run)."""
     body = [part for part in body if part]
@@ -862,10 +874,7 @@ def write_report(
         "column says how many ran), on the mine and unseen routes the mean over seed 0's "
         "runs. A verdict over fewer training seeds than the issue asks for is provisional.",
         targets_table(rows_by_test),
-        "The fair fight in one table: pos_rmse (m) on the nominal references, under hidden "
-        "slip (the memory test) and on the two routes; a line with several training seeds "
-        "shows their mean on the first four columns and seed 0 on the routes.",
-        summary_table(rows_by_test),
+        *summary_text(rows_by_test),
     )
     if any(f.name == "scoreboard.png" for f in figures):
         lines += section(

@@ -294,15 +294,16 @@ def summary_table(rows_by_test: dict) -> str:
     """Markdown: pos_rmse (m) of the classical controllers, the fair fight's agents
     (``<agent>_paths``) and the hybrids on the nominal references, the memory test and
     the two routes; a line's value is :func:`line_means` (the mean over its training seeds
-    where they ran, seed 0's runs elsewhere), its seed count beside its name. Empty if
-    none of the columns ran."""
+    where they ran, seed 0's runs elsewhere), its seed count beside its name. Empty unless
+    a fair-fight agent or a hybrid ran one of the columns."""
     means = line_means(rows_by_test)
     columns = [c for c in SUMMARY_COLUMNS if any(k[:2] == c[:2] for k in means)]
     heads = {k[2] for k in means}
     fair = [f"{a}_paths" for a in (*ALGORITHMS, *(f"{a}_lstm" for a in ALGORITHMS))]
-    shown = [n for n in (*SUMMARY_CLASSICAL, *fair, *HYBRIDS) if n in heads]
-    if not columns or not shown:
+    learned = [n for n in (*fair, *HYBRIDS) if n in heads]
+    if not columns or not learned:
         return ""
+    shown = [n for n in SUMMARY_CLASSICAL if n in heads] + learned
     lines = [
         "| controller | " + " | ".join(c[2] for c in columns) + " |",
         "|---|" + "--:|" * len(columns),

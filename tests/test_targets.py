@@ -145,8 +145,13 @@ def test_the_summary_table_shows_each_line_over_the_training_seeds_that_ran():
     rows = {line.split("|")[1].strip(): line for line in table[2:]}
     assert list(rows) == ["`nmpc`", "`nmpc_adaptive`", "`ppo_paths` (2 seeds)"]
     # seed 0 0.03, seed 1 0.06: 0.045; on the mine 0.03 and 0.5 (the suite runs seed 0 there)
-    assert rows["`ppo_paths` (2 seeds)"] == "| `ppo_paths` (2 seeds) | 0.0450 | - | - | - | 0.2650 | - |"
+    want = "| `ppo_paths` (2 seeds) | 0.0450 | - | - | - | 0.2650 | - |"
+    assert rows["`ppo_paths` (2 seeds)"] == want
     assert "| 0.0200 | 0.0300 | 0.0800 | 0.1200 | 0.0200 | 0.0200 |" in rows["`nmpc`"]
+
+
+def test_no_summary_without_a_fair_fight_agent_or_a_hybrid():
+    assert summary_table(_suite(ppo={("lemniscate", "nominal"): [0.09]})) == ""
 
 
 @pytest.mark.parametrize("rows", [{}, {"lemniscate": _rows("lemniscate", "nominal", "pi", [0.1])}])
