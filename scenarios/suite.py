@@ -167,6 +167,12 @@ def parse_args(argv=None):
         "any run",
     )
     parser.add_argument(
+        "--no-plot",
+        action="store_true",
+        help="tables and the report without figures (the per-variant figures take longer "
+        "than the runs of the quick suite)",
+    )
+    parser.add_argument(
         "--robustness",
         type=Path,
         default=None,
@@ -568,7 +574,15 @@ def run_suite(store: OutputFolder, tasks, rows, todo, backend, settings, args, s
 
     try:
         write_outputs(
-            rows, out, args.report, wall, git_commit(), store.command, sweep, args.workers
+            rows,
+            out,
+            args.report,
+            wall,
+            git_commit(),
+            store.command,
+            sweep,
+            args.workers,
+            plot=not args.no_plot,
         )
     finally:  # open_suite found none of these unlisted, so each one is ours, even half-done
         store.claim_written(store.unlisted(output_patterns(out, args.report)))

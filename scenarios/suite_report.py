@@ -1016,11 +1016,12 @@ def write_outputs(
     command: str,
     sweep=None,
     workers: int = 1,
+    plot: bool = True,
 ) -> None:
-    """``metrics.csv``, ``tables/`` and ``figures/`` in ``out`` (the per-variant figures on
-    ``workers`` processes) and, if ``report``, the report; the shipped agents' learning
-    curves only when some of them ran; ``sweep`` (:func:`robustness_text`) adds the
-    robustness sweep's tables and curves."""
+    """``metrics.csv``, ``tables/`` and (if ``plot``) ``figures/`` in ``out`` (the
+    per-variant figures on ``workers`` processes) and, if ``report``, the report; the
+    shipped agents' learning curves only when some of them ran; ``sweep``
+    (:func:`robustness_text`) adds the robustness sweep's tables and curves."""
     tables.write_metrics_csv(rows, out / "metrics.csv")
     rows_by_test = by_test(rows)
     shown = by_test(shipped(rows))
@@ -1038,9 +1039,11 @@ def write_outputs(
     write_table(folder / "safety.md", safety)
     write_table(folder / "hybrids.md", hybrid_table(shown))
     write_table(folder / "paths_vs_lemniscates.md", paths_table(shown))
-    figures = write_figures(shown, out, workers) + profile_figures(scores, out / "figures")
+    figures = []
+    if plot:
+        figures = write_figures(shown, out, workers) + profile_figures(scores, out / "figures")
     (curves_table, curves), (paths_curves, more_curves) = ("", []), ("", [])
-    if learned_agents_ran(rows):
+    if plot and learned_agents_ran(rows):
         curves_table, curves = learning_curves(out / "figures")
         paths_curves, more_curves = learning_curves(
             out / "figures", paths_checkpoints(), "curves_paths"

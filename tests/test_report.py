@@ -63,6 +63,21 @@ def test_every_heading_has_a_body(small_suite):
     assert not lines[-1].startswith("## ")
 
 
+def test_no_plot_writes_the_tables_and_the_report_without_figures(tmp_path, small_suite):
+    out, report = tmp_path / "small", tmp_path / "report.md"
+    assert suite.main([*SMALL, "--no-plot", "--output", str(out), "--report", str(report)]) == 0
+    assert not list(out.glob("figures/*.png"))
+    text = report.read_text()
+    assert "![" not in text and headings(text) == headings(small_suite[1].read_text())
+    # the same runs as with the figures, timings aside
+    timing = ("step_ms_median", "step_ms_p95", "wall_s")
+    plain, plotted = (read_metrics_csv(o / "metrics.csv") for o in (out, small_suite[0]))
+    for mine, theirs in zip(plain, plotted, strict=True):
+        assert {k: repr(v) for k, v in mine.items() if k not in timing} == {
+            k: repr(v) for k, v in theirs.items() if k not in timing
+        }  # repr: nan equals nan
+
+
 def test_only_the_sections_of_what_ran(small_suite):
     out, report = small_suite
     shown = headings(report.read_text())

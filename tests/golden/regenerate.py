@@ -30,7 +30,7 @@ def quick_suite(controllers: str | None = None) -> tuple[dict, Path]:
     path = Path(__file__).with_name("suite_quick.json")
     selection = ["--controllers", controllers] if controllers else []
     with tempfile.TemporaryDirectory() as tmp:
-        assert suite.main(["--quick", "--output", tmp, *selection]) == 0
+        assert suite.main(["--quick", "--no-plot", "--output", tmp, *selection]) == 0
         rows = {p.stem: json.loads(p.read_text()) for p in Path(tmp, "cache").glob("*.json")}
     golden = json.loads(path.read_text()) if controllers else {}
     golden.update({key: {m: row[m] for m in CHECKED} for key, row in rows.items()})
