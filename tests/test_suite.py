@@ -58,8 +58,9 @@ def test_quick_suite_reports_learned_agents_over_their_training_seeds(quick_suit
     out, report = quick_suite
     table = (out / "tables" / "training_seeds.md").read_text().splitlines()[2:]
     agents = registry.names(kind="learned")
+    hybrids = [h for h in registry.names(kind="hybrid") if h in suite.default_controllers()]
     variants = sum(len(build_tests(quick=True)[t]) for t in TRAINING_SEED_TESTS)
-    assert len(table) == variants * len(agents)
+    assert len(table) == variants * (len(agents) + len(hybrids))  # the shipped hybrids' lines
     for line in table:
         assert line.split("|")[4].strip() == "3", line  # seeds 0, 1 and 2
     flat = (out / "tables" / "randomization_vs_flat.md").read_text().splitlines()[2:]
