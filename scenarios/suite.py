@@ -498,7 +498,8 @@ def cached_rows(
     pairs = [(test, v["name"]) for test, vs in variants.items() for v in vs]
     order = {pair: k for k, pair in enumerate(pairs)}
     specs = specs or {}
-    names = {n: k for k, n in enumerate([*registry.names(versions=True), *specs])}
+    registered = registry.names(versions=True, hybrids=True)  # a hybrid's seeds included
+    names = {n: k for k, n in enumerate([*registered, *specs])}
     rows = []
     for _, row, fingerprint in listed_entries(store).values():
         if row is None or row["controller"] not in names:

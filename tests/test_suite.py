@@ -169,3 +169,13 @@ def test_plan_leaves_out_an_unshipped_training_seed_and_says_so(monkeypatch, tmp
     assert _plan_by_test(argv) == {"memory": {"td3"}}
     err = capsys.readouterr().err
     assert "left out the agent versions not shipped" in err and "td3_seed1, td3_seed2" in err
+
+
+def test_a_hybrid_s_training_seeds_run_and_reach_the_tables(tmp_path):
+    out = tmp_path / "distilled"
+    argv = ["--quick", "--tests", "lemniscate", "--controllers", "nmpc_distilled"]
+    assert suite.main([*argv, "--no-plot", "--workers", "1", "--output", str(out)]) == 0
+    ran = {line.split(",")[0] for line in (out / "metrics.csv").read_text().splitlines()[1:]}
+    assert ran == {"nmpc_distilled", "nmpc_distilled_seed1", "nmpc_distilled_seed2"}
+    table = (out / "tables" / "training_seeds.md").read_text()
+    assert "| nmpc_distilled | 3 |" in table.replace("| lemniscate | nominal ", "")
