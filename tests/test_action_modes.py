@@ -33,7 +33,7 @@ def test_stochastic_agents_are_the_gaussian_ones():
 @pytest.mark.parametrize("agent", ["sac", "td3_lstm", "ppo_lstm"])
 def test_the_mean_mode_is_the_shipped_adapter_exactly(agent):
     ours = evaluate(LearnedController.from_checkpoint(AGENT_DIR / agent), [0], SHORT)
-    assert ours == evaluate(registry.make(agent), [0], SHORT)
+    assert ours == evaluate(registry.make(agent, runtime="torch"), [0], SHORT)
 
 
 @pytest.mark.parametrize("agent", ["sac", "ppo_lstm"])
