@@ -78,7 +78,7 @@ def line_values(rows_by_test: dict, metric: str) -> dict[tuple, tables.NestedSta
         {**row, "line": line[0], "training_seed": line[1]}
         for test in ("lemniscate", "square", "memory")
         for row in rows_by_test.get(test, [])
-        if agent_line(row["controller"]) and (line := line_of(row["controller"]))
+        if (line := line_of(row["controller"])) and line[0] not in HYBRIDS
     ]
     by = ("test", "variant", "line")
     stats = tables.aggregate_nested(rows, by, "training_seed", metric)

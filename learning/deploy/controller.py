@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from controllers import registry
-from controllers.agents import DISTILLED_AGENTS
+from controllers.agents import DISTILLED_AGENTS, training_line
 from controllers.base import ControllerInput
 from learning.algos.table import UnknownAgentError, get_spec
 from learning.config import ConfigError, load_env_config, load_run_config
@@ -305,8 +305,8 @@ def training_command(name: str, out: Path) -> str:
     ``td3_paths`` from ``configs/paths/td3.yaml``), a training seed ``<...>_seed<N>`` with
     ``--seed N``, a distilled policy by DAgger."""
     agent = registry.agent_of(name)
-    line, _, number = name.rpartition("_seed")
-    line, seed = (line, f" --seed {number}") if number in ("1", "2") else (name, "")
+    line, number = training_line(name) or (name, 0)  # td3_flat is no line: (td3_flat, 0)
+    seed = f" --seed {number}" if number else ""
     if agent in DISTILLED_AGENTS:
         student = "lstm" if agent.endswith("_lstm") else "mlp"
         return (
