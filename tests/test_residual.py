@@ -1,8 +1,10 @@
 """The residual agents: the NMPC's command plus a bounded learned correction.
 
 Checked here: a zero correction is the NMPC exactly (closed loop, the deployed controller
-against the registry's ``nmpc``); the applied input never leaves the bound around the
-NMPC's command; the vector env's robot k is the single env seeded alike; both residual
+against the registry's ``nmpc``, in both modes); the applied input never leaves the bound
+around the NMPC's command; the integrated mode's correction is the clipped running sum of
+the actions, in the env and in the deployed controller, and the observation carries it;
+the vector env's robot k is the single env seeded alike (both modes); both residual
 agents start at the zero correction; a tiny training runs, saves, loads, and exports its
 correction to ONNX, which acts as torch does; bad settings are refused in one line.
 """
@@ -22,6 +24,7 @@ from controllers.agents import AGENTS, DISTILLED_AGENTS, HYBRIDS, RESIDUAL_AGENT
 from learning.algos.table import TRAINABLE, get_spec, spec_module
 from learning.config import ConfigError, parse_run_config
 from learning.deploy.controller import CheckpointError, LearnedController, training_command
+from learning.deploy.residual import sidecar_entry
 from learning.env.episode import EnvConfig
 from learning.env.observations import ObservationConfig, observation_entries
 from learning.env.residual import ResidualConfig, applied_input
@@ -38,6 +41,8 @@ LIMITS = ModelParams().limits
 SCALE = np.array([LIMITS.v_max, LIMITS.omega_max])
 #: A short residual env: 3-s episodes, so that a 40-step run crosses an autoreset.
 SHORT = EnvConfig(episode_length=3.0, residual=ResidualConfig())
+#: The same with the integrated correction.
+SHORT_INTEGRATED = EnvConfig(episode_length=3.0, residual=ResidualConfig(mode="integrated"))
 
 
 def residual_model(agent: str, config: EnvConfig = SHORT, seed: int = 0):
@@ -133,6 +138,72 @@ def test_the_env_applies_the_nmpc_command_plus_a_bounded_correction():
     assert unclipped > 10
 
 
+def held_tail(config: EnvConfig) -> list[int]:
+    """Indices of the observation's held correction (c_held_v, c_held_omega)."""
+    names = [entry["name"] for entry in observation_entries(config.observation, LIMITS)]
+    return [names.index("c_held_v"), names.index("c_held_omega")]
+
+
+def test_the_integrated_correction_is_the_clipped_running_sum_of_the_actions():
+    """c_k = clip(c_{k-1} + rate a_k, -1, 1) from c_0 = 0: the observation shows c_{k-1}, the
+    input applied is the NMPC's command plus bound c_k (v_max, omega_max) off the limits, and
+    the penalty is -penalty |c_k|^2; actions of one sign drive c onto its bound and hold it."""
+    residual = ResidualConfig(mode="integrated", rate=0.1, bound=0.25, penalty=0.3)
+    config = EnvConfig(episode_length=5.0, residual=residual)
+    env = SSMRTrackingEnv(config)
+    obs, _ = env.reset(seed=3)
+    tail = held_tail(config)
+    rng = np.random.default_rng(1)
+    held, unclipped, at_bound = np.zeros(2), 0, 0
+    for k in range(40):
+        np.testing.assert_allclose(obs[tail], held, atol=1e-6)
+        command = env._base.command[0].copy()
+        action = rng.uniform(-1.0, 1.0, 2) if k % 2 else np.array([1.0, -1.0])
+        held = np.clip(held + 0.1 * action, -1.0, 1.0)
+        obs, _, _, _, info = env.step(action)
+        u = env.plant_step.u
+        assert np.all(np.abs(u - command) <= 0.25 * SCALE + 1e-12)
+        if np.all(np.abs(command + 0.25 * held * SCALE) < SCALE):
+            np.testing.assert_allclose(u - command, 0.25 * held * SCALE, atol=1e-12)
+            unclipped += 1
+        assert info["r_correction"] == pytest.approx(-0.3 * float(held @ held), abs=1e-15)
+        at_bound += bool(np.any(np.abs(held) == 1.0))
+    assert unclipped > 10 and at_bound > 5  # both the sum and its clip were exercised
+
+
+def test_the_deployed_integrated_residual_holds_its_correction_as_the_env_does():
+    """Behind the controller contract, a policy that always asks a = (0.3, -0.5): the k-th
+    observation's held tail is clip(k rate a) and the base keeps that correction."""
+
+    class Constant:
+        def __init__(self):
+            self.seen = []
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            self.seen.append(obs[0].copy())
+            return np.array([[0.3, -0.5]]), None
+
+    model, config = Constant(), SHORT_INTEGRATED
+    controller = LearnedController(
+        model, config.observation, "td3_residual", residual=config.residual
+    )
+    run_episode(controller, Lemniscate(), PlantConfig(), seed=2, duration=3.0)
+    tail = held_tail(config)
+    for k, obs in enumerate(model.seen):
+        expected = np.clip(k * 0.1 * np.array([0.3, -0.5]), -1.0, 1.0)
+        np.testing.assert_allclose(obs[tail], expected, atol=1e-6)
+    assert len(model.seen) >= 30 and model.seen[-1][tail][1] == pytest.approx(-1.0)
+    controller.reset()
+    assert np.array_equal(controller._base.held, np.zeros(2))
+
+
+def test_the_integrated_sidecar_states_its_rule():
+    entry = sidecar_entry(ResidualConfig(mode="integrated", rate=0.2))
+    assert entry["mode"] == "integrated" and entry["rate"] == 0.2
+    assert "c = clip(c_prev + rate * a, -1, 1)" in entry["rule"]
+    assert "c = a;" in sidecar_entry(ResidualConfig())["rule"]
+
+
 def test_the_reward_pays_the_correction_penalty_in_closed_form():
     """Two envs seeded alike, penalties 0.05 and 0: same plant, same tracking terms, and
     rewards apart by exactly -0.05 |a|^2 on every step (the vector env's robot too)."""
@@ -166,10 +237,11 @@ def test_a_residual_agent_starts_at_the_zero_correction(agent):
         start = np.zeros(1, dtype=bool)
 
 
-def test_a_zero_correction_is_the_nmpc_exactly_in_a_closed_loop_run():
-    model = residual_model("td3_residual")
+@pytest.mark.parametrize("config", [SHORT, SHORT_INTEGRATED], ids=["direct", "integrated"])
+def test_a_zero_correction_is_the_nmpc_exactly_in_a_closed_loop_run(config):
+    model = residual_model("td3_residual", config)
     controller = LearnedController(
-        model, SHORT.observation, "td3_residual", residual=SHORT.residual
+        model, config.observation, "td3_residual", residual=config.residual
     )
     nmpc = registry.make("nmpc")
     runs = [
@@ -181,10 +253,11 @@ def test_a_zero_correction_is_the_nmpc_exactly_in_a_closed_loop_run():
     assert np.ptp(runs[1].column("u_omega")) > 0.5  # the NMPC steered: not a trivial trace
 
 
-def test_the_vector_envs_robot_k_is_the_single_env_seeded_alike():
+@pytest.mark.parametrize("config", [SHORT, SHORT_INTEGRATED], ids=["direct", "integrated"])
+def test_the_vector_envs_robot_k_is_the_single_env_seeded_alike(config):
     n, seed = 2, 5
-    envs = SSMRTrackingVectorEnv(n, SHORT)
-    singles = [SSMRTrackingEnv(SHORT) for _ in range(n)]
+    envs = SSMRTrackingVectorEnv(n, config)
+    singles = [SSMRTrackingEnv(config) for _ in range(n)]
     obs, _ = envs.reset(seed=seed)
     single_obs = [env.reset(seed=seed + k)[0] for k, env in enumerate(singles)]
     np.testing.assert_allclose(obs, single_obs, rtol=0, atol=1e-6)
@@ -203,6 +276,7 @@ def test_the_vector_envs_robot_k_is_the_single_env_seeded_alike():
                 o, _ = env.reset()
             np.testing.assert_allclose(obs[k], o, rtol=0, atol=1e-6)
             np.testing.assert_allclose(envs._base.command[k], env._base.command[0], atol=1e-9)
+            np.testing.assert_allclose(envs._base.held[k], env._base.held[0], atol=1e-12)
     assert ends >= n  # every robot crossed an autoreset
 
 
@@ -260,6 +334,10 @@ def test_a_tiny_training_runs_saves_loads_and_exports_the_correction(tmp_path):
         ({"bound": float("nan")}, "residual bound must be in (0, 1]"),
         ({"bound": True}, "residual bound must be a number"),
         ({"base": "pi"}, "residual base must be one of nmpc, got 'pi'"),
+        ({"mode": "hold"}, "residual mode must be one of direct, integrated, got 'hold'"),
+        ({"rate": 0.0}, "residual rate must be in (0, 1]"),
+        ({"rate": 1.5}, "residual rate must be in (0, 1]"),
+        ({"rate": "fast"}, "residual rate must be a number in (0, 1]"),
     ],
 )
 def test_bad_residual_settings_are_refused(settings, message):
@@ -281,6 +359,11 @@ def test_bad_residual_settings_are_refused(settings, message):
             {"residual": None, "observation": {"nmpc_command": True}},
             "observation.nmpc_command is the residual env's tail",
         ),
+        (
+            "td3_residual",
+            {"observation": {"held_correction": True}},
+            "observation.held_correction is the integrated residual env's tail",
+        ),
     ],
 )
 def test_bad_residual_run_configs_are_refused_with_their_location(tmp_path, agent, env, message):
@@ -299,6 +382,11 @@ def test_a_residual_run_config_round_trips_with_the_nmpc_command_tail(tmp_path):
     assert config.env.observation.nmpc_command
     assert config.env.observation.size == ObservationConfig().size + 2
     assert load_run_config(save_run_config(config, tmp_path / "c.yaml")) == config
+    data = tiny_residual_config(tmp_path, residual={"mode": "integrated", "rate": 0.2})
+    integrated = parse_run_config(data, "run.yaml")
+    assert integrated.env.observation.held_correction
+    assert integrated.env.observation.size == ObservationConfig().size + 4
+    assert load_run_config(save_run_config(integrated, tmp_path / "i.yaml")) == integrated
 
 
 def test_the_shipped_residual_configs_are_the_fair_fight_configs_plus_the_residual():

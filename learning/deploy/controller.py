@@ -207,6 +207,7 @@ class LearnedController:
             self._prev_action,
             nmpc_command=command,
             applied=self._applied,
+            held=None if self._base is None else self._base.held,
         )
         with self._own_torch_stream():
             action, self._state = self.model.predict(

@@ -144,7 +144,9 @@ class EnvConfig:
     residual : ResidualConfig, optional
         A residual agent's env (:mod:`learning.env.residual`): the action corrects the base
         NMPC's command, within a bound, and the observation gains that command
-        (``observation.nmpc_command``, set here). None (the default): the action is the input.
+        (``observation.nmpc_command``, set here) and, in the integrated mode, the held
+        correction (``observation.held_correction``, set here). None (the default): the
+        action is the input.
     """
 
     observation: ObservationConfig = field(default_factory=ObservationConfig)
@@ -160,9 +162,17 @@ class EnvConfig:
     def __post_init__(self) -> None:
         if not (self.episode_length > 0 and self.max_distance > 0):
             raise ValueError("episode_length (s) and max_distance (m) must be > 0")
-        if self.residual is not None and not self.observation.nmpc_command:
-            with_command = dataclasses.replace(self.observation, nmpc_command=True)
-            object.__setattr__(self, "observation", with_command)
+        integrated = self.residual is not None and self.residual.integrated
+        if self.observation.held_correction and not integrated:
+            raise ValueError(
+                "observation.held_correction is the integrated residual env's tail: set "
+                "residual.mode to integrated too, or leave held_correction false"
+            )
+        if self.residual is not None:
+            with_tails = dataclasses.replace(
+                self.observation, nmpc_command=True, held_correction=integrated
+            )
+            object.__setattr__(self, "observation", with_tails)
         if self.observation.nmpc_command and self.residual is None:
             raise ValueError(
                 "observation.nmpc_command is the residual env's tail: set residual "

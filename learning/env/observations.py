@@ -67,6 +67,12 @@ shipped agents keep their sizes):
     the input a zero action applies. Set by ``EnvConfig.residual``; the env and the deployed
     residual agent pass the command they run (:class:`Frame`'s ``nmpc_command``).
 
+``held_correction`` (2, the integrated residual agents', :mod:`learning.env.residual`)
+    The correction held since the previous step, ``[c_v, c_omega]`` in [-1, 1] (fractions
+    of the bound): the state an integrated residual's action moves. Set by
+    ``EnvConfig.residual`` in the integrated mode; the env and the deployed agent pass the
+    correction they hold (:class:`Frame`'s ``held``).
+
 ``privileged_critic`` (:data:`PRIVILEGED_SIZE`, for an asymmetric critic only)
     Entries that the environment fills with what only a simulator knows (a :class:`Truth`,
     :func:`privileged_terms`: true errors, the slip of the ground, the true model and the
@@ -153,6 +159,9 @@ class ObservationConfig:
     nmpc_command : bool
         Append the base NMPC's command (2; module docstring): a residual env's, set by
         ``EnvConfig.residual``.
+    held_correction : bool
+        Append the held correction (2; module docstring): an integrated residual env's, set
+        by ``EnvConfig.residual``.
     privileged_critic : bool
         Append the :data:`PRIVILEGED_SIZE` critic-only slots (module docstring).
     """
@@ -169,6 +178,7 @@ class ObservationConfig:
     integral_scale: tuple[float, float, float] = INTEGRAL_SCALE
     error_rate: bool = False
     nmpc_command: bool = False
+    held_correction: bool = False
     privileged_critic: bool = False
 
     def __post_init__(self) -> None:
@@ -192,14 +202,15 @@ class ObservationConfig:
 
     @property
     def actor_size(self) -> int:
-        """Entries an actor reads: the layout, the EKF-correction and error tails and the
-        NMPC command."""
+        """Entries an actor reads: the layout, the EKF-correction and error tails, the
+        NMPC command and the held correction."""
         layout = 11 if self.layout == "paper" else 9 + 3 * len(self.preview_times)
         tails = (
             (CORRECTION_SIZE, self.ekf_correction),
             (ERROR_TAIL_SIZE, self.error_integral),
             (ERROR_TAIL_SIZE, self.error_rate),
             (2, self.nmpc_command),
+            (2, self.held_correction),
         )
         return layout + sum(size for size, on in tails if on)
 
@@ -270,7 +281,8 @@ class Frame:
         The base NMPC's command (m/s, rad/s), when the layout has it.
 
     ``integral`` and ``rate`` (3 components each, :func:`error_tails`) are set by the
-    builder or :meth:`ErrorMemory.observe` when the layout has those tails.
+    builder or :meth:`ErrorMemory.observe` when the layout has those tails; ``held`` (2
+    components, the held correction) by the builder or the env when it has that tail.
     """
 
     def __init__(
@@ -278,7 +290,7 @@ class Frame:
     ):
         self.estimate, self.ref, self.preview = estimate, ref, preview
         self.prev_action, self.correction, self.truth = prev_action, correction, truth
-        self.integral = self.rate = None
+        self.integral = self.rate = self.held = None
         self.command = nmpc_command
         self.ops = ops_of(estimate[2])
         self._heading = None
@@ -314,6 +326,10 @@ class Frame:
     def nmpc_command(self) -> tuple:
         """The base NMPC's command (u_v, u_omega), m/s and rad/s."""
         return self.command
+
+    def held_correction(self) -> tuple:
+        """The correction held since the previous step (c_v, c_omega), fractions of the bound."""
+        return self.held
 
     def heading(self) -> tuple:
         """(cos psi, sin psi) of the estimate (computed once)."""
@@ -500,6 +516,11 @@ def layout(config: ObservationConfig, limits: InputLimits) -> Layout:
             Entry("u_nmpc_v", vm, "m/s", Frame.nmpc_command, 0),
             Entry("u_nmpc_omega", wm, "rad/s", Frame.nmpc_command, 1),
         ]
+    if config.held_correction:
+        entries += [
+            Entry("c_held_v", 1.0, "1", Frame.held_correction, 0),
+            Entry("c_held_omega", 1.0, "1", Frame.held_correction, 1),
+        ]
     if config.privileged_critic:
         entries += [
             Entry(f"privileged_{name}", scale, unit, Frame.privileged, j)
@@ -535,8 +556,9 @@ def observation_entries(config: ObservationConfig, limits: InputLimits) -> list[
     Entry i of the observation is ``clip(q_i / scale_i, -1, 1)`` for the quantity named
     ``name`` (in ``unit``); ``config.size`` of them, the EKF-correction terms (``c_s`` ...
     ``c_omega``), the error tails (``int_e_*``, ``rate_e_*``), the NMPC command (``u_nmpc_v``,
-    ``u_nmpc_omega``) and the critic-only entries (``privileged_*``, zero in a deployed
-    agent's input) included where the config has them.
+    ``u_nmpc_omega``), the held correction (``c_held_v``, ``c_held_omega``) and the
+    critic-only entries (``privileged_*``, zero in a deployed agent's input) included where
+    the config has them.
     """
     return layout(config, limits).sidecar()
 
@@ -578,10 +600,12 @@ def build_observation(
     -------
     ndarray (config.size,), float32, in [-1, 1].
     """
-    if (config.ekf_correction and correction is None) or config.error_memory:
+    stateful = config.error_memory or config.held_correction
+    if (config.ekf_correction and correction is None) or stateful:
         raise ValueError(
-            "this observation has ekf_correction, error_integral or error_rate terms, which "
-            "need the previous step: build it with learning.env.observations.ObservationBuilder"
+            "this observation has ekf_correction, error_integral, error_rate or "
+            "held_correction terms, which need the previous step: build it with "
+            "learning.env.observations.ObservationBuilder"
         )
     return layout(config, limits).values(
         _one_robot(config, t, estimate, sample, prev_action, correction, truth, nmpc_command)
@@ -736,14 +760,28 @@ class ObservationBuilder:
         self._previous = self._previous_errors = None
 
     def __call__(
-        self, t: float, estimate, sample, prev_action, truth=None, nmpc_command=None, applied=None
+        self,
+        t: float,
+        estimate,
+        sample,
+        prev_action,
+        truth=None,
+        nmpc_command=None,
+        applied=None,
+        held=None,
     ) -> np.ndarray:
         """The observation at ``t`` (s); ``prev_action`` is the action applied since the
         previous call (zeros after a reset); ``truth`` fills the privileged entries,
         ``nmpc_command`` the NMPC's. ``applied`` is the input (m/s, rad/s) applied since the
         previous call where it is not ``prev_action`` times the limits (a residual agent's:
-        the NMPC's command plus the correction); the EKF correction predicts with it. Other
-        arguments as :func:`build_observation`."""
+        the NMPC's command plus the correction); the EKF correction predicts with it.
+        ``held`` is the correction an integrated residual agent holds (2 floats), required
+        by the ``held_correction`` tail. Other arguments as :func:`build_observation`."""
+        if self.config.held_correction and held is None:
+            raise ValueError(
+                "this observation has the held_correction tail: pass the correction the "
+                "integrated residual agent holds (learning.env.residual)"
+            )
         correction = None
         if self.config.ekf_correction:
             correction = (0.0,) * CORRECTION_SIZE
@@ -764,6 +802,8 @@ class ObservationBuilder:
         frame = _one_robot(
             self.config, t, estimate, sample, prev_action, correction, truth, nmpc_command
         )
+        if self.config.held_correction:
+            frame.held = (float(held[0]), float(held[1]))
         if self.config.error_memory:
             self._error_tails(frame, float(t))
         return self._layout.values(frame)

@@ -1,17 +1,28 @@
 """The residual agents' environment: the NMPC's command plus a bounded learned correction.
 
-With ``EnvConfig.residual`` set (a :class:`ResidualConfig`), the input applied over a step is
+With ``EnvConfig.residual`` set (a :class:`ResidualConfig`), the input applied over step k is
 
-    u = clip(u_base + bound * a * u_scale, -u_scale, u_scale)        (m/s, rad/s)
+    u_k = clip(u_base,k + bound * c_k * u_scale, -u_scale, u_scale)        (m/s, rad/s)
 
-with ``u_base`` the base controller's command, ``a`` in [-1, 1]^2 the agent's action,
+with ``u_base`` the base controller's command, ``c_k`` in [-1, 1]^2 the correction,
 ``u_scale = (v_max, omega_max)`` the nominal input limits and ``bound`` a fraction of them:
 before the limit clip, ``|u_v - u_base,v| <= bound * v_max`` and
-``|u_omega - u_base,omega| <= bound * omega_max`` (:func:`applied_input`). A zero action
-applies the base command exactly, so a residual agent whose actor starts at zero starts as
-the NMPC. The reward adds a penalty on the correction (:func:`with_correction_penalty`),
+``|u_omega - u_base,omega| <= bound * omega_max`` (:func:`applied_input`). The correction
+comes from the agent's action ``a_k`` in [-1, 1]^2 in one of two modes (:func:`correction`):
 
-    r_correction = -penalty * (a_v^2 + a_omega^2),
+- ``direct``: ``c_k = a_k``, the action is the correction of this period;
+- ``integrated``: ``c_k = clip(c_{k-1} + rate * a_k, -1, 1)`` with ``c_0 = 0`` at an
+  episode's start, the action is the correction's change, and the observation carries
+  ``c_{k-1}`` (the ``held_correction`` tail, :mod:`learning.env.observations`). A correction
+  then lasts until the agent moves it, so one action's effect on the return is that of a
+  correction held for many periods instead of one: the direct mode's one-period effect was
+  below what its critic resolves (docs/hybrids.md).
+
+Either way a zero action keeps the correction at zero and applies the base command exactly,
+so a residual agent whose actor starts at zero starts as the NMPC. The reward adds a penalty
+on the correction (:func:`with_correction_penalty`),
+
+    r_correction = -penalty * (c_v^2 + c_omega^2),
 
 so that a correction the critic cannot tell from noise is not worth making: without it the
 second residual run's actor went to a = (+1, ~0), 0.2 m/s faster than the NMPC asks, where
@@ -44,6 +55,9 @@ from plant.params import InputLimits, ModelParams
 #: The base controllers a residual agent can correct.
 BASES = {"nmpc": "the nominal NMPC (controllers.nmpc), one real-time iteration a period"}
 
+#: How an action becomes the correction (module docstring).
+MODES = ("direct", "integrated")
+
 
 @dataclass(frozen=True)
 class ResidualConfig:
@@ -57,14 +71,22 @@ class ResidualConfig:
         The correction's bound as a fraction of each input's limit, in (0, 1]: 0.2 lets the
         agent move u_v by up to 0.2 v_max and u_omega by up to 0.2 omega_max.
     penalty : float
-        Reward penalty per step on the squared action, >= 0 (module docstring): at 0.05 a
-        full correction on both inputs costs 0.1 per step, a thirtieth of the reward's
+        Reward penalty per step on the squared correction, >= 0 (module docstring): at 0.05
+        a full correction on both inputs costs 0.1 per step, a thirtieth of the reward's
         maximum of 3, and one of a tenth of the bound 0.001.
+    mode : str
+        A key of :data:`MODES`: ``direct`` (the action is the correction) or ``integrated``
+        (the action moves a held correction by ``rate`` per step).
+    rate : float
+        The integrated mode's largest change of the correction per step, in (0, 1] (a
+        fraction of the bound): at 0.1 a full correction builds up in 10 steps (1 s).
     """
 
     base: str = "nmpc"
     bound: float = 0.2
     penalty: float = 0.05
+    mode: str = "direct"
+    rate: float = 0.1
 
     def __post_init__(self) -> None:
         if self.base not in BASES:
@@ -81,6 +103,20 @@ class ResidualConfig:
             raise ValueError(f"residual penalty must be a number >= 0, got {penalty!r}")
         if not (math.isfinite(penalty) and penalty >= 0.0):
             raise ValueError(f"residual penalty must be a finite number >= 0, got {penalty}")
+        if self.mode not in MODES:
+            raise ValueError(f"residual mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        rate = self.rate
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)):
+            raise ValueError(f"residual rate must be a number in (0, 1], got {rate!r}")
+        if not (math.isfinite(rate) and 0.0 < rate <= 1.0):
+            raise ValueError(
+                f"residual rate must be in (0, 1] (a fraction of the bound per step), got {rate}"
+            )
+
+    @property
+    def integrated(self) -> bool:
+        """Whether the action moves a held correction (the observation then carries it)."""
+        return self.mode == "integrated"
 
 
 def base_controller(config: ResidualConfig, params: ModelParams):
@@ -97,12 +133,22 @@ def applied_input(u_base, action, bound: float, limits: InputLimits) -> np.ndarr
     return np.clip(np.asarray(u_base) + bound * np.asarray(action) * scale, -scale, scale)
 
 
-def with_correction_penalty(terms: dict, config: ResidualConfig, action) -> dict:
-    """``terms`` (:func:`learning.env.reward.reward_terms` of one robot, or of N) with the
-    term ``r_correction = -penalty * |a|^2`` of the action ``a`` (2,) or (N, 2) added, and to
-    ``"reward"``."""
+def correction(config: ResidualConfig, held, action) -> np.ndarray:
+    """The correction ``c_k`` in [-1, 1]^2 of the action ``a_k`` (2,) or (N, 2) on the held
+    correction ``c_{k-1}`` of the same shape (module docstring): ``a_k`` in the direct mode,
+    ``clip(c_{k-1} + rate * a_k, -1, 1)`` in the integrated one."""
     action = np.asarray(action, dtype=float)
-    penalty = -config.penalty * np.sum(action * action, axis=-1)
+    if not config.integrated:
+        return action.copy()
+    return np.clip(np.asarray(held, dtype=float) + config.rate * action, -1.0, 1.0)
+
+
+def with_correction_penalty(terms: dict, config: ResidualConfig, correction) -> dict:
+    """``terms`` (:func:`learning.env.reward.reward_terms` of one robot, or of N) with the
+    term ``r_correction = -penalty * |c|^2`` of the correction ``c`` (2,) or (N, 2) added,
+    and to ``"reward"``."""
+    correction = np.asarray(correction, dtype=float)
+    penalty = -config.penalty * np.sum(correction * correction, axis=-1)
     if penalty.ndim == 0:
         penalty = float(penalty)
     return {**terms, "r_correction": penalty, "reward": terms["reward"] + penalty}
@@ -125,18 +171,24 @@ class BaseCommands:
     ----------
     command : ndarray (N, 2)
         Each robot's latest base command ``u_base`` (m/s, rad/s), from :meth:`solve`.
+    held : ndarray (N, 2)
+        Each robot's latest correction ``c`` in [-1, 1]^2 (:func:`correction`), zero after a
+        reset.
     """
 
     def __init__(self, config: ResidualConfig, n: int, params: ModelParams, dt: float = 0.1):
         self.config, self.limits, self.dt = config, params.limits, dt
         self.controllers = [base_controller(config, params) for _ in range(n)]
         self.command = np.zeros((n, 2))
+        self.held = np.zeros((n, 2))
 
     def reset(self, rows) -> None:
-        """A new episode for the robots ``rows`` (indices): their base controllers forget."""
+        """A new episode for the robots ``rows`` (indices): their base controllers forget,
+        their corrections return to zero."""
         for k in rows:
             self.controllers[k].reset()
             self.command[k] = 0.0
+            self.held[k] = 0.0
 
     def solve(self, rows, t, estimate, covariance, references) -> np.ndarray:
         """The base commands (len(rows), 2) of the robots ``rows`` at their reference times
@@ -148,6 +200,7 @@ class BaseCommands:
         return self.command[rows]
 
     def applied(self, actions) -> np.ndarray:
-        """The inputs (N, 2) of the actions (N, 2) on the latest commands
-        (:func:`applied_input`)."""
-        return applied_input(self.command, actions, self.config.bound, self.limits)
+        """The inputs (N, 2) of the actions (N, 2) on the latest commands: the corrections
+        (:func:`correction`, kept in :attr:`held`) added by :func:`applied_input`."""
+        self.held = correction(self.config, self.held, actions)
+        return applied_input(self.command, self.held, self.config.bound, self.limits)

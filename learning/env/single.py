@@ -100,7 +100,7 @@ class SSMRTrackingEnv(gym.Env):
         wheels = WheelSlip(*(field.tolist() for field in out.wheels))
         info = reward_terms(self.config.reward, state, ref, out.u.tolist(), wheels, self._potential)
         if self._base is not None:
-            info = with_correction_penalty(info, self.config.residual, action)
+            info = with_correction_penalty(info, self.config.residual, self._base.held[0])
         self._potential = info["potential"]
         distance, terminated, truncated, reward = outcome(
             self.config, state, ref, out.t, info["reward"]
@@ -125,6 +125,7 @@ class SSMRTrackingEnv(gym.Env):
         if self._base is None:
             return self._observation(t, out.estimate, self._sample, self._prev_action, truth)
         command = self._base.solve([0], [t], [out.estimate], [out.covariance], [self.reference])
+        held = self._base.held[0] if self.config.observation.held_correction else None
         return self._observation(
-            t, out.estimate, self._sample, self._prev_action, truth, command[0], applied=out.u
+            t, out.estimate, self._sample, self._prev_action, truth, command[0], out.u, held
         )

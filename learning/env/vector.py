@@ -164,7 +164,7 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         wheels = WheelSlip(*(field.T for field in out.wheels))
         terms = reward_terms(self.config.reward, state, ref, out.u.T, wheels, self._potential)
         if self._base is not None:
-            terms = with_correction_penalty(terms, self.config.residual, actions)
+            terms = with_correction_penalty(terms, self.config.residual, self._base.held)
         self._potential = terms["potential"]
         distance, terminated, truncated, reward = outcome(
             self.config, state, ref, out.t, terms["reward"]
@@ -271,6 +271,8 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
             solved = self._base.solve(rows, t, estimate_rows, covariance_rows, self.references)
             command = solved.T
         frame = Frame(estimate, ref, preview, prev_action, correction, truth, command)
+        if config.held_correction:
+            frame.held = self._base.held[rows].T
         if self._errors is not None:
             self._errors.observe(frame, self._t0[rows] + out.t[rows], rows)
         return self._layout.values(frame)
