@@ -62,6 +62,11 @@ VEC_ENVS = ("dummy", "batched")
 #: old one), not both.
 RENAMED_KEYS = {"train": {"vec_backend": "vec_env"}}
 
+#: The grounds of the periodic evaluations (``TrainSettings.eval_conditions``): ``nominal``,
+#: the nominal plant on flat ground; ``memory``, the suite's memory test (slippery uneven
+#: ground, true b1 and b2 at 1.25 times the nominal; :mod:`learning.training.evaluation`).
+EVAL_CONDITIONS = ("nominal", "memory")
+
 
 @dataclass(frozen=True)
 class TrainSettings:
@@ -83,7 +88,11 @@ class TrainSettings:
     eval_freq : int
         Environment steps between tracking evaluations.
     eval_seeds : tuple of int
-        Seeds of each periodic evaluation (nominal lemniscate and square, EKF in the loop).
+        Seeds of each periodic evaluation (lemniscate and square, EKF in the loop).
+    eval_conditions : tuple of str
+        The grounds of each periodic evaluation, names of :data:`EVAL_CONDITIONS`
+        (default: nominal only); the best checkpoint minimises the mean of their scores
+        (:func:`learning.training.evaluation.score`).
     final_seeds : tuple of int
         Seeds of the final evaluation of the best checkpoint (the manifest's table).
     lemniscate_duration, square_duration : float
@@ -103,6 +112,7 @@ class TrainSettings:
     vec_env: str = "dummy"
     eval_freq: int = 10_000
     eval_seeds: tuple[int, ...] = (0,)
+    eval_conditions: tuple[str, ...] = ("nominal",)
     final_seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
     lemniscate_duration: float = Lemniscate().duration
     square_duration: float = round(Square().duration, 1)  # one control period: 3333 steps
@@ -119,6 +129,16 @@ class TrainSettings:
             raise ValueError(f"vec_env must be one of {VEC_ENVS}, got {self.vec_env!r}")
         if not self.eval_seeds or not self.final_seeds or not self.check_seeds:
             raise ValueError("eval_seeds, final_seeds and check_seeds must not be empty")
+        unknown = [c for c in self.eval_conditions if c not in EVAL_CONDITIONS]
+        if (
+            unknown
+            or not self.eval_conditions
+            or len(set(self.eval_conditions)) < len(self.eval_conditions)
+        ):
+            raise ValueError(
+                f"eval_conditions must be distinct names of {', '.join(EVAL_CONDITIONS)}, "
+                f"got {list(self.eval_conditions)}"
+            )
         # every evaluation scores the position error after the settle time: a shorter run
         # would train to the end and then fail with no samples to score
         for name in ("lemniscate_duration", "square_duration", "check_duration"):

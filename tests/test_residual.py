@@ -299,17 +299,20 @@ def test_a_tiny_training_runs_saves_loads_and_exports_the_correction(tmp_path):
     path = tmp_path / "td3_residual.yaml"
     data = tiny_residual_config(tmp_path)
     data["env"]["observation"] = {"privileged_critic": True, "ekf_correction": True}
+    data["env"]["residual"]["mode"] = "integrated"  # the shipped configs' mode
     path.write_text(yaml.safe_dump(data))
     out = tmp_path / "run"
     argv = ["--agent", "td3_residual", "--config", str(path), "--out", str(out)]
     assert main([*argv, "--workdir", str(tmp_path / "work")]) == 0
     controller = LearnedController.from_checkpoint(out, expect_agent="td3_residual", trust=True)
-    assert controller.residual == ResidualConfig(bound=0.2)
+    assert controller.residual == ResidualConfig(bound=0.2, mode="integrated")
     onnx_path, sidecar_path = export_checkpoint(out, expect_agent="td3_residual", trust=True)
     sidecar = json.loads(sidecar_path.read_text())
     assert sidecar["residual"]["base"] == "nmpc" and sidecar["residual"]["bound"] == 0.2
+    assert sidecar["residual"]["mode"] == "integrated"
     names = [entry["name"] for entry in sidecar["observation"]["entries"]]
     assert names.index("u_nmpc_omega") == names.index("u_nmpc_v") + 1
+    assert names.index("c_held_v") == names.index("u_nmpc_omega") + 1
     assert names.index("u_nmpc_v") < names.index("privileged_true_e_s")
     policy = OnnxPolicy.from_checkpoint(out, "td3_residual")
     rng = np.random.default_rng(0)
@@ -390,17 +393,21 @@ def test_a_residual_run_config_round_trips_with_the_nmpc_command_tail(tmp_path):
 
 
 def test_the_shipped_residual_configs_are_the_fair_fight_configs_plus_the_residual():
-    """Everything but the agent, the residual section, the budget and the actor's start
-    (later, slower, after a longer random start) is the base agent's fair-fight config
+    """Everything but the agent, the residual section (integrated), the budget, the memory
+    ground in the evaluations and the actor's start (later, slower, after a longer random
+    start) is the base agent's fair-fight config
     (learning/configs/paths/<base>.yaml), as the files say."""
     from learning.config import CONFIG_DIR, load_run_config
 
     for agent, base in RESIDUAL_AGENTS.items():
         config = load_run_config(CONFIG_DIR / f"{agent}.yaml")
-        assert config.agent == agent and config.env.residual == ResidualConfig(penalty=0.5)
+        integrated = ResidualConfig(mode="integrated", rate=0.1, penalty=0.1)
+        assert config.agent == agent and config.env.residual == integrated
         assert config.env.observation.privileged_critic and config.train.total_steps == 300_000
         fair = load_run_config(CONFIG_DIR / "paths" / f"{base}.yaml")
-        observation = dataclasses.replace(config.env.observation, nmpc_command=False)
+        observation = dataclasses.replace(
+            config.env.observation, nmpc_command=False, held_correction=False
+        )
         assert observation == fair.env.observation
         assert (
             dataclasses.replace(config.env, residual=None, observation=fair.env.observation)
@@ -408,8 +415,10 @@ def test_the_shipped_residual_configs_are_the_fair_fight_configs_plus_the_residu
         )
         start = dict(actor_learning_rate=1e-4, learning_starts=10_000, actor_start=30_000)
         assert config.algorithm == dataclasses.replace(fair.algorithm, **start)
-        assert dataclasses.replace(config.train, total_steps=1, eval_freq=1) == (
-            dataclasses.replace(fair.train, total_steps=1, eval_freq=1)
+        assert config.train.eval_conditions == ("nominal", "memory")
+        budget = dict(total_steps=1, eval_freq=1, eval_conditions=("nominal",))
+        assert dataclasses.replace(config.train, **budget) == (
+            dataclasses.replace(fair.train, **budget)
         )
 
 

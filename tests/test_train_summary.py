@@ -3,12 +3,26 @@ and a progress bar over the final evaluation."""
 
 from __future__ import annotations
 
+import csv
 import json
+import math
+
+import numpy as np
+import pytest
 
 from controllers import registry
 from learning.config import AGENT_DIR, TrainSettings
-from learning.training.evaluation import evaluate_metrics, score
+from learning.training.evaluation import (
+    condition_plant,
+    evaluate,
+    evaluate_metrics,
+    mean_score,
+    score,
+)
 from learning.training.train import main, run_summary
+from plant.interface import PlantConfig
+from plant.params import ModelParams
+from plant.terrain import Terrain
 from tests.conftest import write_tiny_config
 
 
@@ -54,3 +68,50 @@ def test_a_training_run_ends_with_its_summary(tmp_path, capsys):
     assert f"wrote {out}/" in printed.out and "next:" in printed.out
     assert not printed.out.rstrip().endswith("}")  # a summary, not the last JSON progress row
     assert "final evaluation, mean action" in printed.err
+
+
+def test_the_score_over_grounds_is_the_mean_of_their_scores():
+    assert mean_score({"nominal": 0.2, "memory": 0.6}) == pytest.approx(0.4, abs=1e-15)
+    assert mean_score({"nominal": 0.2, "memory": math.inf}) == math.inf
+    with pytest.raises(ValueError, match="eval_conditions must be distinct names of nominal"):
+        TrainSettings(eval_conditions=("nominal", "mud"))
+    with pytest.raises(ValueError, match="eval_conditions must be distinct"):
+        TrainSettings(eval_conditions=("memory", "memory"))
+
+
+def test_the_memory_ground_is_the_suites_memory_test():
+    """Slippery uneven ground from t = 0, true b1 and b2 at 1.25x, nominal model in the EKF;
+    the same PI run tracks worse there than on the nominal plant."""
+    plant = condition_plant("memory")
+    nominal = ModelParams()
+    np.testing.assert_allclose(plant.params.beta[:2], 1.25 * np.asarray(nominal.beta[:2]))
+    np.testing.assert_array_equal(plant.params.beta[2:], nominal.beta[2:])
+    assert plant.estimator_params == nominal
+    assert plant.terrain == Terrain.transitions((0.0,), ("slippery_uneven",))
+    assert condition_plant("nominal") == PlantConfig()
+    runs = {
+        c: evaluate(
+            registry.make("pi"), [0], {"lemniscate": 30.0, "square": 30.0}, condition_plant(c)
+        )
+        for c in ("nominal", "memory")
+    }
+    assert runs["memory"]["lemniscate"][0] > 1.5 * runs["nominal"]["lemniscate"][0]
+
+
+def test_a_training_evaluated_on_both_grounds_scores_their_mean(tmp_path):
+    out = tmp_path / "run"
+    config = write_tiny_config(tmp_path, "td3", eval_conditions=["nominal", "memory"])
+    assert main(["--agent", "td3", "--config", str(config), "--out", str(out)]) == 0
+    with (out / "evaluations.csv").open(newline="") as file:
+        rows = list(csv.DictReader(file))
+    assert len(rows) == 2
+    for row in rows:
+        ratios = {
+            prefix: max(
+                float(row[f"{prefix}lemniscate_pos_rmse"]) / 0.15,
+                float(row[f"{prefix}square_pos_rmse"]) / 0.30,
+            )
+            for prefix in ("", "memory_")
+        }
+        assert float(row["score"]) == pytest.approx(sum(ratios.values()) / 2, rel=1e-5)
+        assert float(row["memory_lemniscate_pos_rmse"]) != float(row["lemniscate_pos_rmse"])

@@ -9,6 +9,9 @@ train:
   n_envs: 16
   vec_env: batched
   eval_freq: 30000
+  eval_conditions: [nominal, memory]   # RESIDUAL: the best checkpoint is chosen on the
+                                       # suite's memory ground too, where a correction has
+                                       # something to correct (docs/hybrids.md)
 env:
   randomization: randomized
   observation:
@@ -18,11 +21,14 @@ env:
     error_rate: true
     privileged_critic: true
   episode_length: 60.0
-  residual:                  # RESIDUAL: u = clip(u_nmpc + bound a (v_max, omega_max))
+  residual:                  # RESIDUAL: u = clip(u_nmpc + bound c (v_max, omega_max))
     base: nmpc               # the nominal NMPC, one real-time iteration a period
     bound: 0.2               # |u - u_nmpc| <= 0.2 v_max, 0.2 omega_max
-    penalty: 0.5             # r -= 0.5 |a|^2 a step: at 0.05 the actor still drifted to
-                             # a_v = +0.93, 0.19 m/s over the NMPC (docs/hybrids.md)
+    mode: integrated         # c = clip(c_prev + rate a): the action moves a held correction;
+                             # a one-period correction (mode: direct) was below what the
+                             # critic resolves in four runs (docs/hybrids.md)
+    rate: 0.1                # a full correction builds up in 1 s
+    penalty: 0.1             # r -= 0.1 |c|^2 a step (the held correction's cost)
   distribution:
     heading_offset_step: 0.15
     paths:

@@ -3,9 +3,11 @@
 Every number comes from :func:`sim.runner.run_episode` (the loop of all metrics) with
 the agent behind :class:`learning.deploy.controller.LearnedController`, on the nominal lemniscate
 (A = 4 m, 168 s) and the nominal square (5 m, 0.6 m/s, 333.3 s), nominal plant, flat ground,
-the EKF in the loop. The metric is the position RMSE after the 10-s settle time
-(``pos_rmse`` of :func:`analysis.metrics.compute_metrics`, m); :func:`evaluate_metrics`
-returns any of that function's metrics (e.g. ``tvu``, the inputs' total variation).
+the EKF in the loop; a run config's ``train.eval_conditions`` adds the ``memory`` ground to
+the periodic evaluations (:func:`condition_plant`). The metric is the position RMSE
+after the 10-s settle time (``pos_rmse`` of :func:`analysis.metrics.compute_metrics`, m);
+:func:`evaluate_metrics` returns any of that function's metrics (e.g. ``tvu``, the inputs'
+total variation).
 
 Action modes: every agent is evaluated on its mean action (``deterministic=True``); a
 stochastic agent (``AgentSpec.stochastic``: PPO, SAC and their LSTM versions) also on
@@ -40,10 +42,25 @@ from learning.config import TrainSettings
 from learning.deploy.controller import CheckpointError, LearnedController
 from learning.deploy.integrity import TRUST_HELP, TRUST_OPTION
 from plant.interface import PlantConfig
+from plant.params import ModelParams
+from plant.terrain import Terrain
 from sim.references import Lemniscate, Square
 from sim.runner import run_episode
 
 SCENARIOS = ("lemniscate", "square")
+
+
+def condition_plant(condition: str) -> PlantConfig:
+    """The plant of an evaluation ground (:data:`learning.config.EVAL_CONDITIONS`):
+    ``nominal``, the default :class:`PlantConfig`; ``memory``, the suite's memory test,
+    slippery uneven ground from t = 0 with the true b1, b2 at 1.25 times the nominal (the
+    EKF and the controllers keep the nominal model)."""
+    if condition == "nominal":
+        return PlantConfig()
+    if condition == "memory":
+        terrain = Terrain.transitions((0.0,), ("slippery_uneven",))
+        return PlantConfig(params=ModelParams().scaled(1.25), terrain=terrain)
+    raise ValueError(f"unknown evaluation condition {condition!r}")
 
 
 def nominal_references() -> dict:
@@ -135,6 +152,13 @@ def evaluate_action_modes(
     return results
 
 
+def mean_score(scores: dict[str, float]) -> float:
+    """The checkpoint score over evaluation grounds: the mean of each ground's
+    :func:`score`, ``{condition: score}``; inf if any is."""
+    value = sum(scores.values()) / len(scores)
+    return value if math.isfinite(value) else math.inf
+
+
 def score(results: dict[str, list[float]], settings: TrainSettings) -> float:
     """The tracking score that picks the best checkpoint (``score`` and ``best_score`` in
     ``evaluations.csv``, ``best_score`` in ``manifest.json``), dimensionless::
@@ -160,8 +184,10 @@ def durations(settings: TrainSettings) -> dict[str, float]:
 class TrackingEvalCallback(BaseCallback):
     """Evaluate tracking every ``settings.eval_freq`` steps, keep the best checkpoint.
 
-    Each evaluation runs ``settings.eval_seeds`` on both scenarios (mean action), logs
-    ``eval/<scenario>_pos_rmse`` (worst seed) and ``eval/score`` (:func:`score`), appends a
+    Each evaluation runs ``settings.eval_seeds`` on both scenarios (mean action) on each
+    ground of ``settings.eval_conditions``, logs ``eval/<scenario>_pos_rmse`` (worst seed;
+    ``eval/memory_<scenario>_pos_rmse`` on the memory ground) and ``eval/score`` (the
+    :func:`mean_score` of the grounds' :func:`score`), appends a
     row to ``history_csv``, saves the model to ``last_path`` and, when the score improves,
     to ``best_path``. A row holds the environment steps, the training ``episodes``
     completed so far (counted from the Monitor's episode ends), the training wall time, the
@@ -240,8 +266,14 @@ class TrackingEvalCallback(BaseCallback):
         controller = LearnedController(
             self.model, self.observation, name=self.name, residual=self.residual
         )
-        results = evaluate(controller, self.settings.eval_seeds, durations(self.settings))
-        value = score(results, self.settings)
+        scores, results = {}, {}
+        for condition in self.settings.eval_conditions:
+            plant = condition_plant(condition)
+            results[condition] = evaluate(
+                controller, self.settings.eval_seeds, durations(self.settings), plant
+            )
+            scores[condition] = score(results[condition], self.settings)
+        value = mean_score(scores)
         mean_return = float(np.mean(self._returns)) if self._returns else math.nan
         self._returns = []
         row = {
@@ -251,7 +283,9 @@ class TrackingEvalCallback(BaseCallback):
             "mean_episode_reward": mean_return,
             "score": value,
         }
-        row.update({f"{k}_pos_rmse": max(v) for k, v in results.items()})
+        for condition, by_reference in results.items():
+            prefix = "" if condition == "nominal" else f"{condition}_"
+            row.update({f"{prefix}{k}_pos_rmse": max(v) for k, v in by_reference.items()})
         for key, val in row.items():
             if key not in ("steps", "episodes", "wall_s", "mean_episode_reward"):
                 self.logger.record(f"eval/{key}", val)
