@@ -149,15 +149,34 @@ def test_backend_is_still_accepted_for_execution():
     assert nmpc.execution == "interpreted" and nmpc.scheme == "rti" and nmpc.qpsol == "daqp"
 
 
+def linearised_cost(nmpc: NMPCController):
+    """``(x0, p, x) -> |r(x0) + J_r(x0) (x - x0)|^2``: the Gauss-Newton QP's objective at a
+    real-time iteration's result ``x`` from the plan ``x0`` (both QPs minimise it)."""
+    nlp, residuals = nmpc._build_nlp()
+    w, p = nlp["x"], nlp["p"]
+    terms = ca.Function("r", [w, p], [residuals, ca.jacobian(residuals, w)])
+
+    def cost(x0, params, x) -> float:
+        r, jac = (np.asarray(v) for v in terms(x0, params))
+        return float(np.sum((r.ravel() + jac @ (np.ravel(x) - np.ravel(x0))) ** 2))
+
+    return cost
+
+
 def test_condensed_qp_gives_the_sparse_qp_step():
     """The default RTI eliminates the states and solves a dense QP (DAQP) over the inputs;
     the sparse QP over states and inputs (qrqp) must give the same step, plan for plan.
 
     Plans are taken from a closed loop with a noisy estimate (the EKF on mud), so that the
     steps are not the trivial ones of a converged plan; the two QP solvers' tolerances are
-    of the order 1e-9, so 1e-6 is tight against any error of the elimination."""
+    of the order 1e-9, so 1e-6 is tight against any error of the elimination. Where the
+    steps differ, qrqp has stopped at a feasible point that is not the optimum (it reports
+    "converged" for a feasible step; on a few plans of some noise realisations it stalls on
+    a degenerate active set): the dense step must then have the lower QP objective, never
+    the higher one. Both steps satisfy the linearised constraints either way."""
     dense = NMPCController(NOMINAL, execution="interpreted")
     sparse = NMPCController(NOMINAL, execution="interpreted", qpsol="qrqp")
+    cost = linearised_cost(dense)
     plans = []
     solve = dense._solve_primary
 
@@ -167,14 +186,18 @@ def test_condensed_qp_gives_the_sparse_qp_step():
 
     dense._solve_primary = capture
     run_episode(dense, Lemniscate(), MUD, seed=2, duration=6.0)
-    compared = 0
+    same = 0
     for args in plans[1:]:
         a, b = dense._solver(**args), sparse._solver(**args)
-        if int(b["converged"]):
-            assert int(a["converged"])
-            np.testing.assert_allclose(np.ravel(a["x"]), np.ravel(b["x"]), atol=1e-6)
-            compared += 1
-    assert compared >= 0.9 * (len(plans) - 1)
+        assert int(a["converged"])
+        if not int(b["converged"]):
+            continue
+        if np.allclose(np.ravel(a["x"]), np.ravel(b["x"]), rtol=0, atol=1e-6):
+            same += 1
+            continue
+        cost_dense, cost_sparse = (cost(args["x0"], args["p"], r["x"]) for r in (a, b))
+        assert cost_dense <= cost_sparse + 1e-9 * (1.0 + cost_sparse)
+    assert same >= 0.9 * (len(plans) - 1)
 
 
 @pytest.mark.parametrize("reference", [Lemniscate(), Square()], ids=lambda r: r.name)
