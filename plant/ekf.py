@@ -58,13 +58,13 @@ class EKFConfig:
     predict_substeps : int
         RK4 sub-steps of the mean prediction (2 of 0.05 s: the speed loops' time constant
         is about 0.25 s, so the one-period error is below 1e-5 of the state).
-    algebra : {"filterpy", "fast"}
-        Linear algebra of the update. "filterpy" (default) is the reference. "fast" is the
-        same update through one small Cholesky factor, in about half the time per update
-        and equal to filterpy to about 1e-15 over a 333-s run; it is not the default
-        because the NMPC's solver, in the quick suite's golden run, fails once on the
-        reference's last bits and not on the fast path's (regenerate that golden to
-        switch).
+    algebra : {"fast", "filterpy"}
+        Linear algebra of the update. "fast" (default) is the update through one small
+        Cholesky factor, in about half the time per update (a 100-s PI run in the loop:
+        0.65 s against 0.81 s) and equal to filterpy to about 1e-15 over a 333-s run;
+        "filterpy" is the reference it is tested against. The classical goldens hold
+        with either; the quick suite's golden was regenerated on the switch (one NMPC
+        solve on the reference's last bits fails where the fast path's does not).
     """
 
     process_std: tuple = (0.02, 0.02, 0.01, 0.02, 0.03, 0.0002)
@@ -72,7 +72,7 @@ class EKFConfig:
     gate: bool = True
     max_rejections: int = 10
     predict_substeps: int = 2
-    algebra: str = "filterpy"
+    algebra: str = "fast"
 
     def __post_init__(self) -> None:
         if self.algebra not in EKF_ALGEBRAS:
