@@ -115,3 +115,7 @@ def test_a_training_evaluated_on_both_grounds_scores_their_mean(tmp_path):
         }
         assert float(row["score"]) == pytest.approx(sum(ratios.values()) / 2, rel=1e-5)
         assert float(row["memory_lemniscate_pos_rmse"]) != float(row["lemniscate_pos_rmse"])
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert "the mean over the grounds nominal, memory of the largest" in run_summary(
+        out, tmp_path / "work", manifest
+    )

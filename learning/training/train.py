@@ -159,8 +159,9 @@ def run_summary(out: Path, workdir: Path, manifest: dict) -> str:
 
     The best *score* that chose ``model.zip`` is
     :func:`learning.training.evaluation.score`: the largest ratio pos_rmse / target over
-    the evaluation seeds and both references, dimensionless (<= 1: every target met). It
-    is not the tuner's objective, the worst pos_rmse itself in m.
+    the evaluation seeds and both references, dimensionless (<= 1: every target met), or
+    the mean of that over the grounds of ``train.eval_conditions`` where there are several.
+    It is not the tuner's objective, the worst pos_rmse itself in m.
     """
     evaluation, train = manifest["evaluation"], manifest["config"]["train"]
     agent, seeds = manifest["agent"], evaluation["seeds"]
@@ -176,9 +177,12 @@ def run_summary(out: Path, workdir: Path, manifest: dict) -> str:
         lines.append(
             f"{name:<11}  {worst:7.4f}  {target:7.4f}  {'yes' if worst <= target else 'no'}"
         )
+    grounds = train.get("eval_conditions", ["nominal"])
+    meaning = "the largest pos_rmse / target over the periodic evaluations' seeds and references"
+    if len(grounds) > 1:
+        meaning = f"the mean over the grounds {', '.join(grounds)} of {meaning}"
     lines += [
-        f"best score {manifest['best_score']:.3f} (the largest pos_rmse / target over the "
-        "periodic evaluations' seeds and references; <= 1 meets every target)",
+        f"best score {manifest['best_score']:.3f} ({meaning}; <= 1 meets every target)",
         "",
         f"wrote {out}/ ({', '.join(RUN_FILES)})",
         f"logs, last checkpoint and replay buffer in {workdir}/",
