@@ -41,7 +41,7 @@ def test_the_summary_of_a_shipped_agent_s_manifest_says_its_numbers():
         "0.1500",
         "yes" if worst["lemniscate"] <= 0.15 else "no",
     ]
-    assert f"wrote {folder}/ (model.zip, config.yaml, evaluations.csv, manifest.json)" in text
+    assert f"wrote {folder}/ (model.zip, config.yaml, manifest.json, evaluations.csv)" in text
     assert f"python -m scenarios.lemniscate --controller {folder}" in text
     assert f"python -m learning.export --agent td3 --checkpoint {folder}" in text
 

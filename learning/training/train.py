@@ -53,6 +53,7 @@ from learning.algos.table import TRAINABLE
 from learning.config import CONFIG_DIR, VEC_ENVS, ConfigError, RunConfig, load_run_config
 from learning.deploy.integrity import CheckpointError, read_manifest, verify
 from learning.training.run_folder import (
+    RUN_FILES,
     check_resumable,
     claim_output,
     claim_workdir,
@@ -149,9 +150,6 @@ def resumed_run(args) -> tuple[RunConfig, Path, Path, dict]:
 
 
 #: What a finished run leaves in its ``--out`` folder.
-RUN_FILES = ("model.zip", "config.yaml", "evaluations.csv", "manifest.json")
-
-
 def run_summary(out: Path, workdir: Path, manifest: dict) -> str:
     """The end of a finished run: a table (agent, env steps, wall and CPU time, and per
     reference the final evaluation's worst pos_rmse over its seeds against the target),
