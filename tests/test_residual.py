@@ -392,6 +392,25 @@ def test_a_residual_run_config_round_trips_with_the_nmpc_command_tail(tmp_path):
     assert load_run_config(save_run_config(integrated, tmp_path / "i.yaml")) == integrated
 
 
+@pytest.mark.parametrize(
+    "name, change", [("penalty03", dict(penalty=0.3)), ("rate03", dict(rate=0.3))]
+)
+def test_each_residual_ablation_changes_one_setting_of_td3_residual(name, change):
+    """learning/configs/ablation/td3_residual_<name>.yaml is td3_residual.yaml but for the
+    one residual setting its header names."""
+    from learning.config import CONFIG_DIR, load_run_config
+
+    shipped = load_run_config(CONFIG_DIR / "td3_residual.yaml")
+    ablation = load_run_config(CONFIG_DIR / "ablation" / f"td3_residual_{name}.yaml")
+    assert ablation.env.residual == dataclasses.replace(shipped.env.residual, **change)
+    assert dataclasses.replace(ablation.env, residual=shipped.env.residual) == shipped.env
+    assert (ablation.agent, ablation.train, ablation.algorithm) == (
+        shipped.agent,
+        shipped.train,
+        shipped.algorithm,
+    )
+
+
 def test_the_shipped_residual_configs_are_the_fair_fight_configs_plus_the_residual():
     """Everything but the agent, the residual section (integrated), the budget, the memory
     ground in the evaluations and the actor's start (later, slower, after a longer random
