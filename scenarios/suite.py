@@ -466,6 +466,30 @@ def load_cached(tasks: list[Task], store: OutputFolder) -> tuple[dict[str, dict]
     return rows, todo
 
 
+#: A control step's compute besides the plant's and the EKF's, in their step's units, for
+#: the schedule only: the NMPC's QP (about 0.4 ms against the plant's 0.25), the adaptive
+#: NMPC's QP and slip EKF (0.9 ms), a residual agent's NMPC and network, any other agent's
+#: network (0.2-0.4 ms; ``python -m benchmarks``); a feedback law's is next to nothing.
+STEP_COST = {"nmpc": 2.0, "nmpc_adaptive": 4.0, "residual": 3.0, "learned": 1.0, "feedback": 0.0}
+
+
+def run_cost(task: Task) -> float:
+    """A run's expected compute in plant steps: duration x (1 + :data:`STEP_COST` of its
+    controller); a controller given by a spec (a user's) counts as a learned agent."""
+    name = task.controller
+    if name in STEP_COST:
+        step = STEP_COST[name]
+    elif task.spec:
+        step = STEP_COST["learned"]
+    elif registry.kind(name) == "classical":
+        step = STEP_COST["feedback"]
+    elif "residual" in registry.agent_of(name):
+        step = STEP_COST["residual"]
+    else:
+        step = STEP_COST["learned"]
+    return task.variant.duration * (1.0 + step)
+
+
 def execute(tasks: list[Task], rows: dict, todo: list[Task], out: Path, backend) -> dict:
     """Run ``todo`` (the tasks not yet cached) on ``backend`` (:mod:`harness.executors`),
     with a progress bar; returns all rows (``rows``, the cached ones, and the new).
@@ -479,8 +503,7 @@ def execute(tasks: list[Task], rows: dict, todo: list[Task], out: Path, backend)
     )
     if not todo:
         return rows
-    # slowest first (long runs, NMPC, recurrent agents) so the pool finishes together
-    todo.sort(key=lambda t: -(t.variant.duration * (3 if t.controller == "nmpc" else 1)))
+    todo.sort(key=run_cost, reverse=True)  # slowest first, so the pool finishes together
     # absolute: a Ray worker does not run in this process's working directory
     results = backend.map_unordered(partial(run_task, out=str(out.resolve())), todo)
     for key, row in tqdm(results, total=len(todo), desc="suite", unit="run"):

@@ -4,6 +4,7 @@ runs); ``python -m tests.golden.regenerate --suite`` rewrites its golden values.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -179,3 +180,19 @@ def test_a_hybrid_s_training_seeds_run_and_reach_the_tables(tmp_path):
     assert ran == {"nmpc_distilled", "nmpc_distilled_seed1", "nmpc_distilled_seed2"}
     table = (out / "tables" / "training_seeds.md").read_text()
     assert "| nmpc_distilled | 3 |" in table.replace("| lemniscate | nominal ", "")
+
+
+def test_the_schedule_runs_the_costliest_runs_first():
+    """run_cost: a run's duration x (1 + its controller's step cost): on the same test the
+    adaptive NMPC before a residual agent before the NMPC before an agent before PI, and a
+    test twice as long doubles a run's cost."""
+    argv = ["--controllers", "pi,td3,nmpc,nmpc_adaptive,td3_residual", "--tests", "lemniscate"]
+    tasks, _ = suite.plan(suite.parse_args([*argv, "--seeds", "1"]))
+    named = [t for t in tasks if t.controller in argv[1].split(",")]  # no training seeds
+    order = [t.controller for t in sorted(named, key=suite.run_cost, reverse=True)]
+    assert order == ["nmpc_adaptive", "td3_residual", "nmpc", "td3", "pi"]
+    pi = next(t for t in tasks if t.controller == "pi")
+    longer = dataclasses.replace(
+        pi, variant=dataclasses.replace(pi.variant, duration=2 * pi.variant.duration)
+    )
+    assert suite.run_cost(longer) == 2 * suite.run_cost(pi) == 2 * pi.variant.duration
