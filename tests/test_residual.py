@@ -393,11 +393,11 @@ def test_a_residual_run_config_round_trips_with_the_nmpc_command_tail(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "name, change", [("penalty03", dict(penalty=0.3)), ("rate03", dict(rate=0.3))]
+    "name, change", [("penalty03", dict(penalty=0.3, rate=0.1)), ("rate01", dict(rate=0.1))]
 )
-def test_each_residual_ablation_changes_one_setting_of_td3_residual(name, change):
+def test_each_residual_ablation_changes_only_what_its_header_names(name, change):
     """learning/configs/ablation/td3_residual_<name>.yaml is td3_residual.yaml but for the
-    one residual setting its header names."""
+    residual settings its header names."""
     from learning.config import CONFIG_DIR, load_run_config
 
     shipped = load_run_config(CONFIG_DIR / "td3_residual.yaml")
@@ -420,7 +420,7 @@ def test_the_shipped_residual_configs_are_the_fair_fight_configs_plus_the_residu
 
     for agent, base in RESIDUAL_AGENTS.items():
         config = load_run_config(CONFIG_DIR / f"{agent}.yaml")
-        integrated = ResidualConfig(mode="integrated", rate=0.1, penalty=0.1)
+        integrated = ResidualConfig(mode="integrated", rate=0.3, penalty=0.1)
         assert config.agent == agent and config.env.residual == integrated
         assert config.env.observation.privileged_critic and config.train.total_steps == 300_000
         fair = load_run_config(CONFIG_DIR / "paths" / f"{base}.yaml")

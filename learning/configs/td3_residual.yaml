@@ -27,7 +27,8 @@ env:
     mode: integrated         # c = clip(c_prev + rate a): the action moves a held correction;
                              # a one-period correction (mode: direct) was below what the
                              # critic resolves in four runs (docs/hybrids.md)
-    rate: 0.1                # a full correction builds up in 1 s
+    rate: 0.3                # a full correction builds up in 0.33 s (at 0.1, in 1 s, the
+                             # nominal square lost more at its corners: docs/hybrids.md)
     penalty: 0.1             # r -= 0.1 |c|^2 a step (the held correction's cost)
   distribution:
     heading_offset_step: 0.15

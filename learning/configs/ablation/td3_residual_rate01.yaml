@@ -1,5 +1,6 @@
 # Residual ablation: learning/configs/td3_residual.yaml with a held correction that moves
-# three times as fast, rate 0.3 instead of 0.1 (docs/hybrids.md, "The integrated correction").
+# a third as fast, rate 0.1 instead of 0.3: the first integrated run's setting
+# (docs/hybrids.md, "The integrated correction").
 agent: td3_residual
 seed: 0
 train:
@@ -25,7 +26,7 @@ env:
     mode: integrated         # c = clip(c_prev + rate a): the action moves a held correction;
                              # a one-period correction (mode: direct) was below what the
                              # critic resolves in four runs (docs/hybrids.md)
-    rate: 0.3                # ABLATION: a full correction builds up in 0.33 s (0.1)
+    rate: 0.1                # ABLATION: a full correction builds up in 1 s (0.3)
     penalty: 0.1             # r -= 0.1 |c|^2 a step (the held correction's cost)
   distribution:
     heading_offset_step: 0.15
