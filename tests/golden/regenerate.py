@@ -24,7 +24,10 @@ def classical() -> tuple[dict, Path]:
 
 def quick_suite(controllers: str | None = None) -> tuple[dict, Path]:
     """Run the quick suite in a temporary folder and keep the checked metrics of every run;
-    with ``controllers`` (comma-separated), run only theirs and keep the file's other runs."""
+    with ``controllers`` (comma-separated), run only theirs and keep the file's other runs.
+
+    Only the runs of the whole quick suite's plan are kept: a training seed named on its own
+    (``td3_residual_seed1``) runs on every test, its line only on the seed tests."""
     from scenarios import suite
 
     path = Path(__file__).with_name("suite_quick.json")
@@ -32,9 +35,10 @@ def quick_suite(controllers: str | None = None) -> tuple[dict, Path]:
     with tempfile.TemporaryDirectory() as tmp:
         assert suite.main(["--quick", "--no-plot", "--output", tmp, *selection]) == 0
         rows = {p.stem: json.loads(p.read_text()) for p in Path(tmp, "cache").glob("*.json")}
+    planned = {task.key for task in suite.plan(suite.parse_args(["--quick"]))[0]}
     golden = json.loads(path.read_text()) if controllers else {}
     golden.update({key: {m: row[m] for m in CHECKED} for key, row in rows.items()})
-    return golden, path
+    return {key: golden[key] for key in sorted(golden) if key in planned}, path
 
 
 def main(argv=None) -> None:
