@@ -91,13 +91,7 @@ class ResidualConfig:
     def __post_init__(self) -> None:
         if self.base not in BASES:
             raise ValueError(f"residual base must be one of {', '.join(BASES)}, got {self.base!r}")
-        bound = self.bound
-        if isinstance(bound, bool) or not isinstance(bound, (int, float)):
-            raise ValueError(f"residual bound must be a number in (0, 1], got {bound!r}")
-        if not (math.isfinite(bound) and 0.0 < bound <= 1.0):
-            raise ValueError(
-                f"residual bound must be in (0, 1] (a fraction of each input's limit), got {bound}"
-            )
+        _check_fraction("bound", self.bound, "a fraction of each input's limit")
         penalty = self.penalty
         if isinstance(penalty, bool) or not isinstance(penalty, (int, float)):
             raise ValueError(f"residual penalty must be a number >= 0, got {penalty!r}")
@@ -105,18 +99,20 @@ class ResidualConfig:
             raise ValueError(f"residual penalty must be a finite number >= 0, got {penalty}")
         if self.mode not in MODES:
             raise ValueError(f"residual mode must be one of {', '.join(MODES)}, got {self.mode!r}")
-        rate = self.rate
-        if isinstance(rate, bool) or not isinstance(rate, (int, float)):
-            raise ValueError(f"residual rate must be a number in (0, 1], got {rate!r}")
-        if not (math.isfinite(rate) and 0.0 < rate <= 1.0):
-            raise ValueError(
-                f"residual rate must be in (0, 1] (a fraction of the bound per step), got {rate}"
-            )
+        _check_fraction("rate", self.rate, "a fraction of the bound per step")
 
     @property
     def integrated(self) -> bool:
         """Whether the action moves a held correction (the observation then carries it)."""
         return self.mode == "integrated"
+
+
+def _check_fraction(name: str, value, meaning: str) -> None:
+    """Raise ValueError unless the residual setting ``name`` is a number in (0, 1]."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"residual {name} must be a number in (0, 1], got {value!r}")
+    if not (math.isfinite(value) and 0.0 < value <= 1.0):
+        raise ValueError(f"residual {name} must be in (0, 1] ({meaning}), got {value}")
 
 
 def base_controller(config: ResidualConfig, params: ModelParams):
