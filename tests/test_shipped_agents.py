@@ -39,8 +39,11 @@ TARGETED = [n for n in REGISTERED if not n.endswith(("_seed1", "_seed2"))]
 #: Recorded as ``-dirty``: td3_paths's run completed (its manifest's last write, which took
 #: the commit then) while the tree held uncommitted documentation edits (docs/training.md);
 #: nmpc_distilled_lstm started at 3fc252d while the residual configs' penalty edit, committed
-#: next as c6c47d5 and nothing a distillation reads, was uncommitted.
-RECORDED_DIRTY = {"td3_paths", "nmpc_distilled_lstm"}
+#: next as c6c47d5 and nothing a distillation reads, was uncommitted. ddpg_flat, td3_flat
+#: (at 6812d72) and ppo_lstm_flat (at ee0dff0) were trained on 2026-12-13 from trees whose
+#: uncommitted edits no record keeps; what vouches for them is that the slow tier reproduces
+#: each one's full evaluation from today's code (test_shipped_agent_reproduces_its_full_evaluation).
+RECORDED_DIRTY = {"td3_paths", "nmpc_distilled_lstm", "ddpg_flat", "td3_flat", "ppo_lstm_flat"}
 TOLERANCE = {"rel": 0.02, "abs": 2e-3}  # m: 2 % or 2 mm, whichever is larger
 #: Weights, targets and Adam state, no replay buffer: the robust td3_lstm takes 412 kB, the
 #: fair fight's (a 67-entry critic input with the privileged entries, windows of 32) 596 kB.
@@ -108,13 +111,15 @@ def test_shipped_agent_reproduces_its_full_evaluation(name):
 
 
 def test_each_version_was_trained_as_its_name_says(name):
-    """``<agent>`` and ``<agent>_seed<N>``: the randomized distribution, seed 0 or N, from a
-    clean tree; ``<agent>_flat``: the paper's flat distribution; ``<agent>_paths``,
-    ``<agent>_paths_seed<N>`` and the hybrids: the randomized distribution on the path
-    family, seed 0 or N."""
+    """Every version from a clean tree (but RECORDED_DIRTY's); ``<agent>`` and
+    ``<agent>_seed<N>``: the randomized distribution, seed 0 or N; ``<agent>_flat``: the
+    paper's flat distribution; ``<agent>_paths``, ``<agent>_paths_seed<N>`` and the hybrids:
+    the randomized distribution on the path family, seed 0 or N."""
     manifest = _manifest(name)
     config = load_run_config(AGENT_DIR / name / "config.yaml")
     randomization = config.env.randomization.name
+    if name not in RECORDED_DIRTY:
+        assert not manifest["git_commit"].endswith("-dirty")
     on_paths = "_paths" in name or name in registry.names(kind="hybrid", versions=True)
     assert (config.env.distribution.paths is not None) == on_paths
     if name.endswith("_flat"):
@@ -122,8 +127,6 @@ def test_each_version_was_trained_as_its_name_says(name):
         return
     assert randomization == "randomized"
     assert manifest["seed"] == (int(name.rsplit("_seed", 1)[1]) if "_seed" in name else 0)
-    if name not in RECORDED_DIRTY:
-        assert not manifest["git_commit"].endswith("-dirty")
 
 
 def _config_it_trains_from(folder) -> object:
