@@ -30,13 +30,15 @@ def test_stochastic_agents_are_the_gaussian_ones():
     assert action_modes("td3") == {"mean": True}
 
 
-@pytest.mark.parametrize("agent", ["sac", "td3_lstm", "ppo_lstm"])
+@pytest.mark.parametrize(
+    "agent", [pytest.param("sac", marks=pytest.mark.slow), "td3_lstm", "ppo_lstm"]
+)
 def test_the_mean_mode_is_the_shipped_adapter_exactly(agent):
     ours = evaluate(LearnedController.from_checkpoint(AGENT_DIR / agent), [0], SHORT)
     assert ours == evaluate(registry.make(agent, runtime="torch"), [0], SHORT)
 
 
-@pytest.mark.parametrize("agent", ["sac", "ppo_lstm"])
+@pytest.mark.parametrize("agent", ["sac", pytest.param("ppo_lstm", marks=pytest.mark.slow)])
 def test_sampled_actions_are_seeded_rougher_and_leave_torch_alone(agent):
     controller = LearnedController.from_checkpoint(AGENT_DIR / agent, deterministic=False)
     torch.manual_seed(123)

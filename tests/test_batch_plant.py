@@ -122,9 +122,13 @@ def single_runs():
 
 @pytest.mark.parametrize(
     "kernel",
-    # NumPy in the slow tier: the fast tier runs the default kernel here, and the two
-    # kernels against each other over 300 steps of the same batch.
-    [pytest.param("numpy", marks=pytest.mark.slow), pytest.param("numba", marks=needs_numba)],
+    # Both in the slow tier (about 14 s for the default kernel): the fast tier runs the two
+    # kernels against each other over 300 steps of one batch, and the vector env's robot k
+    # against the single env (tests/test_vec_env.py).
+    [
+        pytest.param("numpy", marks=pytest.mark.slow),
+        pytest.param("numba", marks=[needs_numba, pytest.mark.slow]),
+    ],
 )
 def test_batch_robot_k_reproduces_the_single_plant_over_a_square_run(single_runs, kernel):
     configs, traces, events = single_runs

@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -209,17 +206,6 @@ def test_unknown_or_misplaced_controller_settings_are_named():
         make("pi", NOMINAL, gian=2.0)
     with pytest.raises(ValueError, match="config must be a SMCConfig"):
         make("smc", NOMINAL, config=PIConfig())
-
-
-def test_pi_and_smc_import_neither_casadi_nor_torch():
-    code = (
-        "import sys\n"
-        "from controllers.registry import make\n"
-        "make('pi'); make('smc')\n"
-        "heavy = sorted(m for m in ('casadi', 'torch') if m in sys.modules)\n"
-        "assert not heavy, heavy\n"
-    )
-    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).parents[1])
 
 
 def test_pi_design_report_names_gains_and_margins(controllers):

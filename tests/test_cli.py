@@ -49,6 +49,7 @@ def test_square_smoke_writes_everything(tmp_path):
     assert "± " in (out / "summary.md").read_text()
 
 
+@pytest.mark.slow
 def test_default_output_folder_is_new_under_runs(tmp_path):
     for _ in range(2):
         result = _run(

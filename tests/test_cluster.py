@@ -119,6 +119,7 @@ def test_two_tuners_on_one_journal_share_the_study(tiny, tmp_path):
     assert len({t.user_attrs["folder"] for t in trials}) == 4
 
 
+@pytest.mark.slow
 def test_two_studies_on_one_out_keep_their_own_trials_and_best_config(tiny, tmp_path):
     config, space = tiny
     for name in ("study-a", "study-b"):

@@ -153,6 +153,7 @@ def test_suite_terrain_applies_to_the_default_ground_tests_only(tmp_path):
         assert tests[name] == plain[name]
 
 
+@pytest.mark.slow
 def test_suite_with_a_terrain_file_is_another_suite(tmp_path, capsys):
     out = tmp_path / "s"
     argv = ["--quick", "--tests", "square", "--controllers", "pi", "--workers", "1"]

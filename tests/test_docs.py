@@ -39,7 +39,12 @@ PAGES = [README, ROOT / "benchmarks" / "README.md"] + sorted(
 README_MAX_LINES = 250
 #: Pages whose python blocks run in the slow tier, and why: measured 10.7 s on the idle
 #: 2-core machine, over 20 s when it is shared.
-SLOW_PAGES = {ROOT / "docs" / "adding_an_agent.md": "trains A2C and evaluates it"}
+SLOW_PAGES = {
+    ROOT / "docs" / "adding_an_agent.md": "trains A2C and evaluates it",
+    ROOT / "docs" / "deployment.md": "exports agents to ONNX and runs them (about 9 s)",
+    ROOT / "docs" / "hybrids.md": "runs the residual agent's closed loop (about 4 s)",
+    ROOT / "docs" / "robustness.md": "runs a robustness sweep (about 4 s)",
+}
 
 FENCE = re.compile(r"^```([\w+-]*)[^\n]*\n(.*?)^```[ \t]*$", re.MULTILINE | re.DOTALL)
 FILE_MARKER = re.compile(r"^#\s*file:\s*(\S+)\s*$")

@@ -68,8 +68,15 @@ def record(name: str, steps: int = N_OBS, seed: int = 0):
     return observations, starts, actions
 
 
+#: The fast tier's exports: an MLP actor and both kinds of recurrent graph (PPO-LSTM's state,
+#: the off-policy window); the other five (about 2 s each) in the slow tier.
+FAST_EXPORTS = ("td3", "ppo_lstm", "td3_lstm")
+
+
 @deploy
-@pytest.mark.parametrize("name", SHIPPED)
+@pytest.mark.parametrize(
+    "name", [n if n in FAST_EXPORTS else pytest.param(n, marks=pytest.mark.slow) for n in SHIPPED]
+)
 def test_onnxruntime_acts_as_torch_on_recorded_observations(name):
     observations, starts, torch_actions = record(name)
     assert starts.sum() >= 2, "the recording must cross an episode start"
@@ -146,6 +153,7 @@ def test_observation_entries_give_each_entry_its_quantity_and_scale(layout):
 
 
 @deploy
+@pytest.mark.slow
 def test_export_command_rebuilds_the_shipped_recurrent_ppo_graph(tmp_path, capsys):
     """A fresh export of ppo_lstm (the graph with the most inputs) acts as the shipped file."""
     from learning.deploy.export import main

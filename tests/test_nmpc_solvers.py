@@ -200,7 +200,11 @@ def test_condensed_qp_gives_the_sparse_qp_step():
     assert same >= 0.9 * (len(plans) - 1)
 
 
-@pytest.mark.parametrize("reference", [Lemniscate(), Square()], ids=lambda r: r.name)
+@pytest.mark.parametrize(
+    "reference",
+    [pytest.param(Lemniscate(), marks=pytest.mark.slow), Square()],  # corners: the fast tier
+    ids=lambda r: r.name,
+)
 def test_real_time_iteration_tracks_like_the_converged_sqp(reference):
     """One QP per period from the shifted plan: pos_rmse within 2 % of the SQP's (EKF)."""
     rows = {}

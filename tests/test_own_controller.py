@@ -137,6 +137,7 @@ def test_two_items_with_one_table_name_are_refused(tmp_path, capsys, own_file):
     assert status == 2 and "would both be called 'Gentle'" in err
 
 
+@pytest.mark.slow
 def test_a_class_in_main_is_redone_every_time_and_says_why(tmp_path):
     script = tmp_path / "script.py"
     out = tmp_path / "run"

@@ -181,7 +181,9 @@ SMOKE = {
 
 @pytest.mark.parametrize(
     "agent",
-    ["td3", pytest.param("td3_lstm", marks=pytest.mark.slow)],  # the keys of SMOKE
+    # the slow tier: about 7 s each; the fast tier trains every agent with the critic
+    # (test_every_agent_trains_with_the_privileged_critic_and_every_tail)
+    [pytest.param(a, marks=pytest.mark.slow) for a in ("td3", "td3_lstm")],  # SMOKE's keys
 )
 def test_two_thousand_steps_with_a_privileged_critic_on_randomized_ground(tmp_path, agent):
     data = {

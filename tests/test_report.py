@@ -110,6 +110,7 @@ def test_the_safety_table_holds_the_runs_values(small_suite):
         assert float(cells[8]) == pytest.approx(row["pos_cvar95"], rel=5e-3)
 
 
+@pytest.mark.slow
 def test_the_same_command_again_rewrites_the_report(small_suite, capsys):
     out, report = small_suite
     report.write_text(report.read_text() + "\nstale line\n")

@@ -43,6 +43,8 @@ SCALE = np.array([LIMITS.v_max, LIMITS.omega_max])
 SHORT = EnvConfig(episode_length=3.0, residual=ResidualConfig())
 #: The same with the integrated correction.
 SHORT_INTEGRATED = EnvConfig(episode_length=3.0, residual=ResidualConfig(mode="integrated"))
+#: Both modes, the direct one in the slow tier (the configs default to the integrated one).
+MODES = [pytest.param(SHORT, marks=pytest.mark.slow), SHORT_INTEGRATED]
 
 
 def residual_model(agent: str, config: EnvConfig = SHORT, seed: int = 0):
@@ -237,7 +239,7 @@ def test_a_residual_agent_starts_at_the_zero_correction(agent):
         start = np.zeros(1, dtype=bool)
 
 
-@pytest.mark.parametrize("config", [SHORT, SHORT_INTEGRATED], ids=["direct", "integrated"])
+@pytest.mark.parametrize("config", MODES, ids=["direct", "integrated"])
 def test_a_zero_correction_is_the_nmpc_exactly_in_a_closed_loop_run(config):
     model = residual_model("td3_residual", config)
     controller = LearnedController(
@@ -253,7 +255,7 @@ def test_a_zero_correction_is_the_nmpc_exactly_in_a_closed_loop_run(config):
     assert np.ptp(runs[1].column("u_omega")) > 0.5  # the NMPC steered: not a trivial trace
 
 
-@pytest.mark.parametrize("config", [SHORT, SHORT_INTEGRATED], ids=["direct", "integrated"])
+@pytest.mark.parametrize("config", MODES, ids=["direct", "integrated"])
 def test_the_vector_envs_robot_k_is_the_single_env_seeded_alike(config):
     n, seed = 2, 5
     envs = SSMRTrackingVectorEnv(n, config)

@@ -253,6 +253,7 @@ def _fake_sweep(folder):
     (folder / "robustness.json").write_text(json.dumps({"command": "python -m x --y"}))
 
 
+@pytest.mark.slow
 def test_the_suite_report_shows_a_finished_sweep(tmp_path):
     _fake_sweep(tmp_path / "sweep")
     report = tmp_path / "report" / "results.md"

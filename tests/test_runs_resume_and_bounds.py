@@ -206,6 +206,7 @@ def test_cli_failed_run_keeps_the_finished_ones(tmp_path, monkeypatch, capsys):
     assert "1 to run" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_long_runs_report_progress(tmp_path, capsys):
     out = str(tmp_path / "run")
     assert (
@@ -224,6 +225,7 @@ def _start_long_suite(out: Path) -> tuple[subprocess.Popen, list[int]]:
     return proc, _children(proc.pid)
 
 
+@pytest.mark.slow
 def test_suite_ctrl_c_stops_within_seconds_and_workers_exit(tmp_path):
     proc, workers = _start_long_suite(tmp_path / "suite")
     assert workers
@@ -310,6 +312,7 @@ def test_suite_counts_repeated_names_once(small_suite):
     assert len(tables.read_metrics_csv(out / "metrics.csv")) == 1
 
 
+@pytest.mark.slow
 def test_narrower_selection_keeps_every_cached_run_in_the_tables(small_suite, tmp_path):
     out, _ = small_suite
     wide = tmp_path / "wide"
@@ -349,6 +352,7 @@ def test_corrupt_cache_entry_is_named_and_recomputed(small_suite, capsys):
     assert json.loads(entry.read_text())["pos_rmse"] == pytest.approx(good["pos_rmse"], rel=1e-9)
 
 
+@pytest.mark.slow
 def test_stale_cache_entry_is_recomputed(small_suite, capsys):
     out, argv = small_suite
     entry = next((out / "cache").glob("*.json"))
@@ -397,6 +401,7 @@ def test_suite_force_without_a_record_refuses_and_names_the_files(tmp_path, caps
     assert not (folder / "cache").exists()
 
 
+@pytest.mark.slow
 def test_a_copied_cache_entry_counts_once(small_suite, tmp_path, capsys):
     """A cache entry copied under another name is the same run: read only if suite.json
     lists it, and counted by its content, so the table shows n = 1."""
@@ -421,8 +426,9 @@ def test_a_copied_cache_entry_counts_once(small_suite, tmp_path, capsys):
     "change, reason",
     [
         ({"pos_rmse": [0.1, 0.2]}, "metric 'pos_rmse' is [0.1, 0.2], not a number"),
-        ({"seed": "0"}, "'seed' missing or not int"),
-        ({"extra": {"a": 1}}, "'extra' is a dict"),
+        # the other two shapes in the slow tier: the same code path, about 5 s each
+        pytest.param({"seed": "0"}, "'seed' missing or not int", marks=pytest.mark.slow),
+        pytest.param({"extra": {"a": 1}}, "'extra' is a dict", marks=pytest.mark.slow),
     ],
 )
 def test_a_cache_entry_of_the_wrong_shape_is_named_and_recomputed(

@@ -94,9 +94,18 @@ def test_manifest_meets_the_tracking_targets_in_every_seed(targeted):
         assert max(evaluation[scenario]) <= target, (scenario, evaluation[scenario])
 
 
-def test_shipped_agent_reproduces_its_check_runs(name):
-    check = _manifest(name)["check"]
-    controller = registry.make(name)
+#: The fast tier reruns the check of each agent's own version; the training seeds' (another
+#: draw of the same code path, about 25 s together) run in the slow tier.
+CHECKED = [
+    pytest.param(n, marks=pytest.mark.slow) if n.endswith(("_seed1", "_seed2")) else n
+    for n in REGISTERED
+]
+
+
+@pytest.mark.parametrize("version", CHECKED)
+def test_shipped_agent_reproduces_its_check_runs(version):
+    check = _manifest(version)["check"]
+    controller = registry.make(version)
     results = evaluate(controller, check["seeds"], check["durations_s"])
     for scenario in ("lemniscate", "square"):
         assert results[scenario] == pytest.approx(check[scenario], **TOLERANCE), scenario

@@ -38,7 +38,11 @@ def _train(tmp_path, agent, *extra):
     return main([*args, "--workdir", str(work), *extra]), out, work
 
 
-@pytest.mark.parametrize("agent", MLP_AGENTS)
+@pytest.mark.parametrize(
+    # the fast tier: an on-policy and an off-policy agent; DDPG and SAC (2-4 s each) slow
+    "agent",
+    [a if a in ("ppo", "td3") else pytest.param(a, marks=pytest.mark.slow) for a in MLP_AGENTS],
+)
 def test_train_save_load_and_act_through_the_adapter(tmp_path, agent):
     status, out, work = _train(tmp_path, agent)
     assert status == 0

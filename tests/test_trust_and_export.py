@@ -19,10 +19,8 @@ pytest.importorskip("onnxscript")
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize(
-    "agent",
-    ["td3", pytest.param("ppo_lstm", marks=pytest.mark.slow)],  # ~12 s each
-)
+@pytest.mark.slow  # ~12-16 s each
+@pytest.mark.parametrize("agent", ["td3", "ppo_lstm"])
 def test_two_exports_are_byte_identical_and_equal_the_shipped_file(agent, tmp_path):
     from learning.deploy.export import export_checkpoint
 

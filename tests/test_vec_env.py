@@ -258,9 +258,10 @@ def test_sb3_adapter_matches_dummy_vec_env_of_monitored_single_envs():
     assert batched.get_attr("episode_index", indices=[2]) == dummy.get_attr("episode_index", [2])
 
 
-#: One off-policy LSTM agent and PPO-LSTM run by default (the MLP agents train on batched
-#: envs in the slow tier; the fast tier trains each of them in tests/test_training_command.py).
-_DEFAULT = ("td3_lstm", "ppo_lstm")
+#: One off-policy LSTM agent runs in the fast tier; PPO-LSTM (about 8 s) and the MLP agents
+#: train on batched envs in the slow tier (the fast tier trains each MLP agent in
+#: tests/test_training_command.py).
+_DEFAULT = ("td3_lstm",)
 
 
 @pytest.mark.parametrize(
