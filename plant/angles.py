@@ -32,5 +32,10 @@ def wrap_angle(angle):
         A float for a float (the per-step fast path), else an array of ``angle``'s shape.
     """
     if isinstance(angle, float):
-        return math.pi - (math.pi - angle) % TWO_PI
+        return wrap_scalar(angle)
     return np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), TWO_PI)
+
+
+def wrap_scalar(angle: float) -> float:
+    """:func:`wrap_angle` of one float (plain arithmetic, so numba compiles it too)."""
+    return math.pi - (math.pi - angle) % TWO_PI

@@ -231,6 +231,23 @@ if AVAILABLE:
     )
 
 
+def compile_function(function, helpers=()):
+    """``function`` compiled by numba and cached on disk (as the RK4 kernels), with the plain
+    functions it calls by name, ``helpers``, compiled inline into it; the helpers stay plain
+    Python functions too. Raises ImportError without numba.
+
+    numba keys the on-disk cache by the file of ``function``: a change there recompiles,
+    a change of a helper defined in another file does not (clear ``__pycache__``).
+    """
+    if not AVAILABLE:
+        raise ImportError(
+            "compiled kernels need the optional 'fast' extra: pip install 'ssmr-tracking[fast]'"
+        )
+    for helper in helpers:
+        _inline(helper)
+    return _cached(function)
+
+
 def resolve(kernel: str) -> str:
     """The RK4 kernel to use: "auto" gives "numba" when it is installed, else "numpy"."""
     if kernel == "auto":

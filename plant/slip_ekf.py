@@ -39,13 +39,16 @@ stacked update.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from plant.dynamics import model_coefficients, rk4_step_scalar
-from plant.ekf import block_diagonal, inside_gate, measurement_jacobians, wrap_angle
+from plant import kernels
+from plant.angles import wrap_scalar
+from plant.dynamics import model_coefficients, scalar_stepper
+from plant.ekf import CHI2_99, mahalanobis2, measurement_jacobians, wrap_angle
 from plant.params import ModelParams
 from plant.sensors import SENSOR_DIMS, Measurement, SensorConfig
 
@@ -105,7 +108,14 @@ class SlipEKFConfig:
 
 class SlipEKF:
     """Slip-augmented EKF. Build, ``start(estimate, covariance)``, then each period
-    ``predict(u)`` and ``update(measurements)``; read ``state`` and ``slip``."""
+    ``predict(u)`` and ``update(measurements)``; read ``state`` and ``slip``.
+
+    ``kernel`` ("auto", "numpy" or "numba", :func:`plant.kernels.resolve`) runs the filter's
+    two steps, :func:`propagate_covariance` and :func:`fuse_samples`, interpreted or
+    compiled by numba (the optional ``fast`` extra; "auto" takes it when installed). Both
+    run the same functions; the compiled one takes about a tenth of the time and agrees to
+    rounding (its matrix products sum in another order).
+    """
 
     def __init__(
         self,
@@ -113,25 +123,22 @@ class SlipEKF:
         sensors: SensorConfig | None = None,
         config: SlipEKFConfig | None = None,
         dt: float = 0.1,
+        kernel: str = "auto",
     ) -> None:
         self.config = config or SlipEKFConfig()
         sensors = sensors or SensorConfig()
-        padding = {name: np.zeros((rows, DIM - 6)) for name, rows in SENSOR_DIMS.items()}
-        self._h = {
-            name: np.hstack([h, padding[name]])
-            for name, h in measurement_jacobians(params.geometry.half_track).items()
-        }
-        self._r = {
-            name: np.eye(SENSOR_DIMS[name]) * spec.noise_std**2
-            for name, spec in sensors.specs().items()
-        }
+        self.kernel = kernels.resolve(kernel)
+        self._propagate, self._fuse = filter_steps(self.kernel)
+        self._rk4 = scalar_stepper(params, self.kernel)
+        self._coefficients = tuple(float(c) for c in model_coefficients(params.beta))
+        self._h, self._r = sensor_tables(params.geometry.half_track, sensors)
         self._q = np.diag(np.square(self.config.process_std))
         self.params = params
         self.dt = dt
         self.z = np.zeros(DIM)
         self.p = np.eye(DIM)
         self.rejected = 0
-        self._streak = dict.fromkeys(SENSOR_DIMS, 0)
+        self._streak = np.zeros(len(SENSORS), dtype=np.int64)
 
     def start(self, estimate, covariance) -> None:
         """Start from a robot-state estimate (5,) and its covariance (5, 5); no slip."""
@@ -145,7 +152,7 @@ class SlipEKF:
         )
         self.p[5:, 5:] = np.diag(np.square(self.config.initial_slip_std))
         self.rejected = 0
-        self._streak = dict.fromkeys(SENSOR_DIMS, 0)
+        self._streak[:] = 0
 
     @property
     def state(self) -> np.ndarray:
@@ -167,89 +174,134 @@ class SlipEKF:
         """Propagate over one period with the applied input u = [u_v, u_omega].
 
         Mean: RK4 of the slip-aware model (``predict_substeps`` sub-steps), disturbances
-        held. Covariance: ``P <- F P F' + Q`` with ``F = sum_{n<=4} (A dt)^n / n!`` and A the
-        continuous Jacobian (:func:`continuous_jacobian`) at the current estimate.
+        held. Covariance: :func:`propagate_covariance` at the current estimate.
         """
         z = self.z.tolist()  # Python floats: scalar arithmetic is much faster
         slip = (z[6], z[7], z[8], 0.0, z[9], z[10])
-        nxt = rk4_step_scalar(
-            z[:5],
-            (float(u[0]), float(u[1])),
-            self.params,
-            slip,
-            self.dt,
-            self.config.predict_substeps,
-        )
-        ad = continuous_jacobian(z, self.params) * self.dt
-        ad2 = ad @ ad
-        f = np.eye(DIM) + ad + ad2 @ (np.eye(DIM) / 2.0 + ad / 6.0 + ad2 / 24.0)
+        u = (float(u[0]), float(u[1]))
+        nxt = self._rk4(tuple(z[:5]), u, slip, self.dt, self.config.predict_substeps)
+        x_c = self.params.x_c
+        self.p = self._propagate(self.z, self.p, self._coefficients, x_c, self._q, self.dt)
         self.z[:5] = nxt
         self.z[2] = wrap_angle(float(self.z[2]))
-        self.p = f @ self.p @ f.T + self._q
 
     def update(self, measurements: list[Measurement]) -> int:
-        """Gate each sample, fuse the accepted ones; returns how many were accepted.
-
-        Every sample is gated against the prior (its block of ``S = H P H' + R``, stacked
-        over all samples of the period), then the accepted rows are fused at once.
-        """
+        """Gate each sample, fuse the accepted ones (:func:`fuse_samples`); returns how many
+        were accepted."""
         if not measurements:
             return 0
-        linear = [self._linearised(m) for m in measurements]
-        h = np.vstack([h for h, _ in linear])
-        y = np.concatenate([resid for _, resid in linear])
-        r = block_diagonal([self._r[m.sensor] for m in measurements])
-        ph = self.p @ h.T
-        s = h @ ph + r
-        keep, row, accepted = [], 0, 0
-        for m, (_, resid) in zip(measurements, linear):
-            rows = range(row, row + len(resid))
-            row += len(resid)
-            block = s[rows.start : rows.stop, rows.start : rows.stop]
-            if self.config.gate and not inside_gate(resid, block):
-                if self._streak[m.sensor] < self.config.max_rejections:
-                    self._streak[m.sensor] += 1
-                    self.rejected += 1
-                    continue
-            self._streak[m.sensor] = 0
-            keep.extend(rows)
-            accepted += 1
-        if len(keep) < len(y):
-            if not keep:
-                return 0
-            ph, s, y = ph[:, keep], s[np.ix_(keep, keep)], y[keep]
-        self._fuse(ph, s, y)
+        ids = np.array([_SENSOR_INDEX[m.sensor] for m in measurements], dtype=np.int64)
+        values = np.array([(*m.z.tolist(), 0.0)[:2] for m in measurements])
+        low, high = self.config.slip_ratio_bounds
+        accepted, rejected, self.z, self.p = self._fuse(
+            self.z, self.p, ids, values, self._h, self._r, self._streak,
+            self.config.gate, self.config.max_rejections, low, high,
+        )  # fmt: skip
+        self.rejected += rejected
         return accepted
 
-    def _linearised(self, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
-        """Jacobian H and residual z - h(z_hat) of one sample (the gyro's h is bilinear)."""
-        h = self._h[m.sensor]
-        if m.sensor == "gyro":
-            omega, i_yaw = self.z[_OMEGA], self.z[_I_YAW]
-            h = h.copy()
-            h[0, _OMEGA] = 1.0 - i_yaw
-            h[0, _I_YAW] = -omega
-            predicted = np.array([(1.0 - i_yaw) * omega + self.z[_BIAS]])
+
+#: The sensors in the order of the filter's tables (:func:`sensor_tables`).
+SENSORS = tuple(SENSOR_DIMS)
+_SENSOR_INDEX = {name: k for k, name in enumerate(SENSORS)}
+_GYRO, _HEADING = SENSORS.index("gyro"), SENSORS.index("heading")
+#: Chi-square 99 % gate by the number of axes of a sample (index 0 unused).
+_CHI2 = np.array([0.0, CHI2_99[1], CHI2_99[2]])
+
+
+def sensor_tables(half_track: float, sensors: SensorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """``(H, R)``, one slab per sensor of :data:`SENSORS`: H (4, 2, 11) the Jacobian of its
+    axes over the filter state (the gyro's row at zero slip; :func:`fuse_samples` sets its
+    bilinear entries), R (4, 2, 2) its noise covariance; a one-axis sensor fills row 0."""
+    h = np.zeros((len(SENSORS), 2, DIM))
+    r = np.zeros((len(SENSORS), 2, 2))
+    jacobians, specs = measurement_jacobians(half_track), sensors.specs()
+    for k, name in enumerate(SENSORS):
+        dim = SENSOR_DIMS[name]
+        h[k, :dim, :6] = jacobians[name]
+        r[k, :dim, :dim] = np.eye(dim) * specs[name].noise_std ** 2
+    return h, r
+
+
+def propagate_covariance(z, p, coefficients, x_c, q, dt):
+    """``P <- F P F' + Q`` over one period, with ``F = sum_{n<=4} (A dt)^n / n!`` and A the
+    continuous Jacobian (:func:`jacobian_into`) at the filter state ``z``."""
+    a = np.zeros((DIM, DIM))
+    jacobian_into(a, z, coefficients, x_c)
+    ad = a * dt
+    ad2 = ad @ ad
+    eye = np.eye(DIM)
+    f = eye + ad + ad2 @ (eye / 2.0 + ad / 6.0 + ad2 / 24.0)
+    return f @ p @ f.T + q
+
+
+def fuse_samples(z, p, ids, values, h_table, r_table, streak, gate, max_rejections, low, high):
+    """One stacked update with the period's samples; returns ``(accepted, rejected, z, p)``.
+
+    Sample k is sensor ``ids[k]`` of :data:`SENSORS` with value ``values[k, :dim]``. Its
+    residual is ``y = z_k - h(z_hat)`` (the gyro's ``h = (1 - i_yaw) omega + b_g`` is
+    bilinear, its H row ``[.., 1 - i_yaw (omega), .., -omega (i_yaw), ..]``; the heading's
+    residual is wrapped), gated against its block of ``S = H P H' + R``: the squared
+    Mahalanobis distance :func:`plant.ekf.mahalanobis2` at most the chi-square 99 % value,
+    unless its sensor's ``streak`` of rejections (updated in place) has reached
+    ``max_rejections``. The accepted rows are fused at once, ``K = P H' S^-1``,
+    ``z += K y``, ``P -= K H P`` (symmetrised); psi is wrapped and the slip ratios clipped
+    to ``[low, high]``.
+    """
+    n = 0
+    for k in range(ids.shape[0]):
+        n += SENSOR_ROWS[ids[k]]
+    h, y, r = np.zeros((n, DIM)), np.zeros(n), np.zeros((n, n))
+    first = np.zeros(ids.shape[0] + 1, dtype=np.int64)
+    for k in range(ids.shape[0]):
+        sensor, row = ids[k], first[k]
+        dim = SENSOR_ROWS[sensor]
+        first[k + 1] = row + dim
+        h[row : row + dim] = h_table[sensor, :dim]
+        r[row : row + dim, row : row + dim] = r_table[sensor, :dim, :dim]
+        if sensor == _GYRO:
+            h[row, _OMEGA], h[row, _I_YAW] = 1.0 - z[_I_YAW], -z[_OMEGA]
+            y[row] = values[k, 0] - ((1.0 - z[_I_YAW]) * z[_OMEGA] + z[_BIAS])
         else:
-            predicted = h @ self.z
-        resid = np.asarray(m.z, float) - predicted
-        if m.sensor == "heading":
-            resid = wrap_angle(resid)
-        return h, resid
+            for axis in range(dim):
+                y[row + axis] = values[k, axis] - h[row + axis] @ z
+        if sensor == _HEADING:
+            y[row] = wrap_scalar(y[row])
+    ph = p @ h.T
+    s = h @ ph + r
+    keep = np.zeros(n, dtype=np.bool_)
+    accepted = rejected = 0
+    for k in range(ids.shape[0]):
+        sensor, a, b = ids[k], first[k], first[k + 1]
+        outside = gate and mahalanobis2(y[a:b], s[a:b, a:b]) > _CHI2[b - a]
+        if outside and streak[sensor] < max_rejections:
+            streak[sensor] += 1
+            rejected += 1
+            continue
+        streak[sensor] = 0
+        keep[a:b] = True
+        accepted += 1
+    if accepted == 0:
+        return 0, rejected, z, p
+    if accepted < ids.shape[0]:
+        rows = np.flatnonzero(keep)
+        ph, s, y = ph[:, rows], s[rows][:, rows], y[rows]
+    gain = np.linalg.solve(s, ph.T).T
+    z = z + gain @ y
+    z[2] = wrap_scalar(z[2])
+    for k in (6, 7):
+        z[k] = min(max(z[k], low), high)
+    p = p - gain @ ph.T
+    return accepted, rejected, z, 0.5 * (p + p.T)
 
-    def _fuse(self, ph: np.ndarray, s: np.ndarray, y: np.ndarray) -> None:
-        """``K = P H' S^-1``, ``z += K y``, ``P -= K H P`` (symmetrised); wraps psi and clips
-        the slip ratios. ``ph`` is ``P H'`` and ``s`` is ``H P H' + R`` of the fused rows."""
-        gain = np.linalg.solve(s, ph.T).T
-        self.z = self.z + gain @ y
-        self.z[2] = wrap_angle(float(self.z[2]))
-        self.z[6:8] = np.clip(self.z[6:8], *self.config.slip_ratio_bounds)
-        p = self.p - gain @ ph.T
-        self.p = 0.5 * (p + p.T)
+
+#: The number of axes of each sensor of :data:`SENSORS`.
+SENSOR_ROWS = np.array([SENSOR_DIMS[name] for name in SENSORS], dtype=np.int64)
 
 
-def continuous_jacobian(z, params: ModelParams) -> np.ndarray:
-    """``A = df/dz`` (11 x 11) of the filter's model at ``z`` (the disturbances are constant).
+def jacobian_into(a, z, coefficients, x_c) -> None:
+    """Write ``A = df/dz`` (11 x 11) of the filter's model at ``z`` into the zero matrix
+    ``a`` (the disturbances are constant); ``coefficients`` of :func:`model_coefficients`.
 
     With ``u_g = (1 - i) v``, ``r_g = (1 - i_yaw) omega``, ``w_g = x_c r_g + v_d``:
     ``x' = u_g cos psi - w_g sin psi``, ``y' = u_g sin psi + w_g cos psi``, ``psi' = r_g``,
@@ -257,17 +309,34 @@ def continuous_jacobian(z, params: ModelParams) -> np.ndarray:
     ``omega' = -a5 v omega - a6 omega + a_w u_omega + d_omega`` (Alcayaga et al. 2025, Eq. 10,
     with slip).
     """
-    _, _, psi, v, omega, _, i_long, i_yaw, v_d, _, _ = z
-    a3, a4, _, a5, a6, _ = model_coefficients(params.beta)
-    x_c = params.x_c
+    psi, v, omega, i_long, i_yaw, v_d = z[2], z[3], z[4], z[6], z[7], z[8]
+    a3, a4, a5, a6 = coefficients[0], coefficients[1], coefficients[3], coefficients[4]
     c, s = math.cos(psi), math.sin(psi)
     u_g, w_g = (1.0 - i_long) * v, x_c * (1.0 - i_yaw) * omega + v_d
-    a = np.zeros((DIM, DIM))
-    a[0, 2:5] = (-u_g * s - w_g * c, (1.0 - i_long) * c, -x_c * (1.0 - i_yaw) * s)
-    a[0, 6:9] = (-v * c, x_c * omega * s, -s)
-    a[1, 2:5] = (u_g * c - w_g * s, (1.0 - i_long) * s, x_c * (1.0 - i_yaw) * c)
-    a[1, 6:9] = (-v * s, -x_c * omega * c, c)
+    a[0, 2], a[0, 3], a[0, 4] = -u_g * s - w_g * c, (1.0 - i_long) * c, -x_c * (1.0 - i_yaw) * s
+    a[0, 6], a[0, 7], a[0, 8] = -v * c, x_c * omega * s, -s
+    a[1, 2], a[1, 3], a[1, 4] = u_g * c - w_g * s, (1.0 - i_long) * s, x_c * (1.0 - i_yaw) * c
+    a[1, 6], a[1, 7], a[1, 8] = -v * s, -x_c * omega * c, c
     a[2, 4], a[2, 7] = 1.0 - i_yaw, -omega
-    a[3, 3:5], a[3, 9] = (-a4, 2.0 * a3 * omega), 1.0
-    a[4, 3:5], a[4, 10] = (-a5 * omega, -a5 * v - a6), 1.0
+    a[3, 3], a[3, 4], a[3, 9] = -a4, 2.0 * a3 * omega, 1.0
+    a[4, 3], a[4, 4], a[4, 10] = -a5 * omega, -a5 * v - a6, 1.0
+
+
+def continuous_jacobian(z, params: ModelParams) -> np.ndarray:
+    """``A = df/dz`` (11 x 11) of the filter's model at ``z`` (:func:`jacobian_into`)."""
+    a = np.zeros((DIM, DIM))
+    jacobian_into(a, np.asarray(z, float), model_coefficients(params.beta), params.x_c)
     return a
+
+
+@functools.cache
+def filter_steps(kernel: str) -> tuple:
+    """``(propagate_covariance, fuse_samples)`` as they run under ``kernel``: the functions
+    themselves for "numpy", compiled by numba (cached on disk) for "numba"."""
+    if kernel != "numba":
+        return propagate_covariance, fuse_samples
+    helpers = (jacobian_into, wrap_scalar, mahalanobis2)
+    return (
+        kernels.compile_function(propagate_covariance, helpers),
+        kernels.compile_function(fuse_samples, helpers),
+    )

@@ -18,6 +18,7 @@ from controllers import registry
 from controllers.base import ControllerInput
 from controllers.nmpc import NMPCController
 from controllers.nmpc_adaptive import AdaptiveNMPCController
+from plant import kernels
 from plant.dynamics import casadi_rhs, rk4_step_scalar
 from plant.interface import Plant, PlantConfig
 from plant.params import ModelParams
@@ -121,6 +122,39 @@ def test_slip_ekf_recovers_constant_slip_from_nearly_noise_free_sensors():
     assert np.all(error <= [0.01, 0.01, 0.005]), error
     assert ekf.z[5] == pytest.approx(0.01, abs=1e-3)
     np.testing.assert_allclose(ekf.state, out.state, atol=0.01)
+
+
+def _estimator_history(kernel: str, seed: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """States, covariances and the rejection count of nmpc_adaptive's slip EKF run by
+    ``kernel`` over 30 s of the square on mud (true beta +25 %)."""
+    controller = registry.make("nmpc_adaptive", NOMINAL)
+    controller.estimator = SlipEKF(NOMINAL, kernel=kernel)
+    states, covariances = [], []
+    update = controller.estimator.update
+
+    def recording_update(measurements):
+        accepted = update(measurements)
+        states.append(controller.estimator.z.copy())
+        covariances.append(controller.estimator.p.copy())
+        return accepted
+
+    controller.estimator.update = recording_update
+    config = PlantConfig(params=NOMINAL.scaled(1.25), terrain=Terrain(base=preset("mud")))
+    run_episode(controller, Square(), config, seed, 30.0)
+    return np.array(states), np.array(covariances), controller.estimator.rejected
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="numba (the 'fast' extra)")
+def test_the_compiled_slip_ekf_is_the_interpreted_one_to_rounding():
+    """The same functions run by numba and by Python: over a closed loop with gated
+    samples (the NMPC acts on the estimate, so a difference would feed back), the states
+    and covariances agree to 1e-10 (measured: 1.1e-16 per period on recorded samples; the
+    loop's feedback leaves them within a few 1e-15) and the same samples are rejected."""
+    z_numpy, p_numpy, rejected_numpy = _estimator_history("numpy", 0)
+    z_numba, p_numba, rejected_numba = _estimator_history("numba", 0)
+    assert rejected_numpy == rejected_numba > 0
+    np.testing.assert_allclose(z_numba, z_numpy, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(p_numba, p_numpy, rtol=0, atol=1e-10)
 
 
 def test_slip_ekf_config_rejects_bad_values():
