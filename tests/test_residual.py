@@ -73,12 +73,16 @@ def test_the_hybrids_are_named_apart_from_the_papers_eight():
     assert {spec_module(name) for name in DISTILLED_AGENTS} == {"learning.algos.distilled"}
 
 
-def test_a_hybrid_without_a_shipped_checkpoint_names_it_and_the_training_command():
+def test_a_hybrid_without_a_shipped_checkpoint_names_it_and_the_training_command(
+    monkeypatch, tmp_path
+):
+    """With an empty agents folder (so the test holds whichever hybrids are shipped)."""
+    monkeypatch.setattr("learning.deploy.controller.AGENT_DIR", tmp_path / "agents")
     with pytest.raises(CheckpointError) as error:
         registry.make("td3_lstm_residual")
     message = str(error.value)
-    assert "learning/agents/td3_lstm_residual/model.zip" in message
-    assert "python -m learning.train --agent td3_lstm_residual" in message
+    assert f"{tmp_path / 'agents' / 'td3_lstm_residual' / 'model.zip'} is missing" in message
+    assert "python -m learning.train --agent td3_lstm_residual --out" in message
     with pytest.raises(CheckpointError, match="--agent td3_lstm_residual --seed 1 --out"):
         registry.make("td3_lstm_residual_seed1")
 
