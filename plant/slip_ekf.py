@@ -32,7 +32,7 @@ are observable while the robot moves (i from the fix against the encoders' speed
 from the heading against the encoders' turning speed, v_d from the sideways motion); when
 it stands still they stop being observable and their variance grows by the random walk.
 
-Gating is the base EKF's (:func:`plant.ekf.inside_gate`, chi-square 99 %, re-anchoring
+Gating is the base EKF's (:func:`plant.ekf.mahalanobis2`, chi-square 99 %, re-anchoring
 after ``max_rejections`` consecutive rejections); accepted samples are fused in one
 stacked update.
 """
@@ -204,6 +204,8 @@ class SlipEKF:
 #: The sensors in the order of the filter's tables (:func:`sensor_tables`).
 SENSORS = tuple(SENSOR_DIMS)
 _SENSOR_INDEX = {name: k for k, name in enumerate(SENSORS)}
+#: The number of axes of each sensor of :data:`SENSORS`.
+SENSOR_ROWS = np.array([SENSOR_DIMS[name] for name in SENSORS], dtype=np.int64)
 _GYRO, _HEADING = SENSORS.index("gyro"), SENSORS.index("heading")
 #: Chi-square 99 % gate by the number of axes of a sample (index 0 unused).
 _CHI2 = np.array([0.0, CHI2_99[1], CHI2_99[2]])
@@ -293,10 +295,6 @@ def fuse_samples(z, p, ids, values, h_table, r_table, streak, gate, max_rejectio
         z[k] = min(max(z[k], low), high)
     p = p - gain @ ph.T
     return accepted, rejected, z, 0.5 * (p + p.T)
-
-
-#: The number of axes of each sensor of :data:`SENSORS`.
-SENSOR_ROWS = np.array([SENSOR_DIMS[name] for name in SENSORS], dtype=np.int64)
 
 
 def jacobian_into(a, z, coefficients, x_c) -> None:
