@@ -422,6 +422,7 @@ print(sum(stats.cache_hits.values()), sum(stats.cache_misses.values()), repr(out
 
 
 @needs_numba
+@pytest.mark.slow  # two fresh processes, about 5 s: how fast a kernel loads, not what it computes
 def test_a_second_process_loads_the_compiled_kernel_from_the_disk_cache(tmp_path):
     """The first process compiles and writes the cache; a fresh one loads it (a hit, no
     miss: the cache key, the pickled closure of the kernel, is the same in every process)."""
