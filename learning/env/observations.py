@@ -99,7 +99,7 @@ import numpy as np
 from learning.env.ops import ops_of
 from plant import kernels
 from plant.angles import wrap_angle
-from plant.dynamics import rk4_step_scalar
+from plant.dynamics import NO_SLIP, model_coefficients, rk4_step_rows, rk4_step_scalar
 from plant.ekf import EKFConfig
 from plant.params import InputLimits, ModelParams
 
@@ -662,6 +662,72 @@ def ekf_correction(previous, estimate, u, dt: float, params: ModelParams, subste
     previous, u = tuple(previous[:5]), (float(u[0]), float(u[1]))
     p = rk4_step_scalar(previous, u, params, dt=dt, substeps=substeps, kernel=RK4_KERNEL)
     return tuple(correction_terms(p, tuple(map(float, estimate[:5]))))
+
+
+class CorrectionMemory:
+    """The ``ekf_correction`` terms of N robots (arrays): :func:`ekf_correction` per robot,
+    zeros at a robot's first step after :meth:`reset`; :class:`ObservationBuilder` keeps
+    the same memory for one robot.
+
+    The prediction is ``p = RK4(previous, u; nominal, dt, substeps)`` for all robots in one
+    batched call (:func:`plant.dynamics.rk4_step_rows`), ``previous`` each robot's estimate
+    at its previous step and ``u`` the input applied since.
+
+    Parameters
+    ----------
+    n : int
+        Robots.
+    dt : float
+        The control period, s (every robot's).
+    kernel : str
+        The RK4 implementation (:func:`plant.kernels.resolve`'s result).
+    nominal : ModelParams, optional
+        The predicting model (default: nominal, as the controllers').
+    predict_substeps : int, optional
+        RK4 sub-steps (default: the EKF's).
+    """
+
+    def __init__(
+        self,
+        n: int,
+        dt: float,
+        kernel: str,
+        nominal: ModelParams | None = None,
+        predict_substeps: int | None = None,
+    ):
+        nominal = nominal or ModelParams()
+        self.dt, self.kernel = dt, kernel
+        self.substeps = predict_substeps or EKFConfig().predict_substeps
+        self._coefficients = np.tile(np.array(model_coefficients(nominal.beta))[:, None], n)
+        self._x_c = np.full(n, nominal.x_c)
+        self._no_slip = np.tile(np.array(NO_SLIP, dtype=float)[:, None], n)
+        self._previous = np.zeros((n, 5))
+        self._started = np.zeros(n, dtype=bool)
+
+    def reset(self, rows) -> None:
+        """Start new episodes for the robots ``rows`` (indices or a mask)."""
+        self._started[rows] = False
+
+    def observe(self, rows: np.ndarray, estimate: np.ndarray, u: np.ndarray) -> list:
+        """The correction (5 components, each (M,): m, m, rad, m/s, rad/s) of the robots
+        ``rows`` (indices) with estimates ``estimate`` (5, M) after the inputs ``u`` (2, M;
+        m/s, rad/s); remembers the estimates."""
+        m = len(rows)
+        predicted = rk4_step_rows(
+            self._previous[rows].T.copy(),
+            np.ascontiguousarray(u),
+            np.ascontiguousarray(self._coefficients[:, :m]),
+            self._x_c[:m],
+            np.ascontiguousarray(self._no_slip[:, :m]),
+            self.dt,
+            self.substeps,
+            self.kernel,
+        )
+        started = self._started[rows]
+        correction = [np.where(started, c, 0.0) for c in correction_terms(predicted, estimate)]
+        self._previous[rows] = estimate.T
+        self._started[rows] = True
+        return correction
 
 
 def error_tails(error, previous, integral, dt, time_constant: float) -> tuple[list, list]:

@@ -49,13 +49,11 @@ from learning.env.episode import (
     outcome,
     patch_fields,
 )
-from learning.env.observations import ErrorMemory, Frame, Truth, correction_terms, layout
+from learning.env.observations import CorrectionMemory, ErrorMemory, Frame, Truth, layout
 from learning.env.randomization import EpisodeConditions
 from learning.env.residual import BaseCommands, with_correction_penalty
 from learning.env.reward import TERMS, potential, reward_terms
 from plant.batch import BatchPlant
-from plant.dynamics import NO_SLIP, model_coefficients, rk4_step_rows
-from plant.ekf import EKFConfig
 from plant.params import ModelParams
 from plant.terrain import WheelSlip
 
@@ -103,10 +101,7 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
         # the EKF correction's prediction: the nominal model, as ObservationBuilder's
-        self._nominal_coefficients = np.tile(np.array(model_coefficients(nominal.beta))[:, None], n)
-        self._nominal_x_c = np.full(n, nominal.x_c)
-        self._no_slip = np.tile(np.array(NO_SLIP, dtype=float)[:, None], n)
-        self._predict_substeps = EKFConfig().predict_substeps
+        self._corrections = CorrectionMemory(n, self._plants.dt, self._plants.kernel, nominal)
         start = self.config.distribution.curriculum_start_episode
         self.episode_index = np.full(n, start, dtype=np.int64)
         self._rngs = [seeding.np_random(None)[0] for _ in range(n)]
@@ -116,8 +111,6 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         self._potential = np.zeros(n)
         self._prev_action = np.zeros((n, 2))
         self._prev_input = np.zeros((n, 2))  # the inputs applied, m/s and rad/s
-        self._previous_estimate = np.zeros((n, 5))
-        self._has_previous = np.zeros(n, dtype=bool)
         self._errors = None  # the memory of the error tails, if the layout has them
         if observation.error_memory:
             self._errors = ErrorMemory(observation.integral_time, n)
@@ -226,7 +219,7 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         self.episode_index[mask] += 1
         self._prev_action[mask] = 0.0
         self._prev_input[mask] = 0.0
-        self._has_previous[mask] = False
+        self._corrections.reset(mask)
         if self._errors is not None:
             self._errors.reset(mask)
         if self._base is not None:
@@ -254,7 +247,9 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         their references ``ref`` and ``preview`` (:meth:`_reference`)."""
         config = self.config.observation
         estimate = out.estimate[rows].T
-        correction = self._correction(rows, estimate) if config.ekf_correction else None
+        correction = None
+        if config.ekf_correction:
+            correction = self._corrections.observe(rows, estimate, self._prev_input[rows].T)
         truth = None
         if config.privileged_critic:
             truth = Truth(
@@ -276,28 +271,6 @@ class SSMRTrackingVectorEnv(gym.vector.VectorEnv):
         if self._errors is not None:
             self._errors.observe(frame, self._t0[rows] + out.t[rows], rows)
         return self._layout.values(frame)
-
-    def _correction(self, rows: np.ndarray, estimate: np.ndarray) -> list:
-        """The EKF correction of the envs ``rows`` (components): each estimate (5, M)
-        against the nominal RK4 prediction from its previous estimate under the action
-        applied since (zeros at an episode's first step); remembers the estimate."""
-        m = len(rows)
-        u = self._prev_input[rows].T.copy()
-        predicted = rk4_step_rows(
-            self._previous_estimate[rows].T.copy(),
-            u,
-            np.ascontiguousarray(self._nominal_coefficients[:, :m]),
-            self._nominal_x_c[:m],
-            np.ascontiguousarray(self._no_slip[:, :m]),
-            self._plants.dt,
-            self._predict_substeps,
-            self._plants.kernel,
-        )
-        started = self._has_previous[rows]
-        correction = [np.where(started, c, 0.0) for c in correction_terms(predicted, estimate)]
-        self._previous_estimate[rows] = estimate.T
-        self._has_previous[rows] = True
-        return correction
 
     def _ground(self, patch: np.ndarray) -> np.ndarray:
         """The fields of the patches ``patch`` (indices into the plant's patches), (M, 5)."""
