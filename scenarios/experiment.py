@@ -24,7 +24,7 @@ from controllers import registry
 from harness.commands import ROOT
 from plant.interface import PlantConfig
 from plant.params import ModelParams
-from sim.runner import run_episode
+from sim.runner import Robot, can_batch, run_batch, run_episode
 
 
 @dataclass(frozen=True)
@@ -92,12 +92,45 @@ def run_one(
         scenario=experiment.name,
         progress=progress,
     )
+    return score_run(trace, experiment), trace
+
+
+def run_together(runs) -> list[tuple[dict, Trace]]:
+    """:func:`run_one` of each ``(controller, experiment, seed)`` of ``runs``, in order:
+    the runs whose controller can drive a batch under its experiment's plant as one batched
+    episode (:func:`sim.runner.run_batch`, the same rows to rounding), the others one after
+    another. The experiments must share one reference and duration (ValueError otherwise).
+    """
+    runs = list(runs)
+    first = runs[0][1]
+    for _, experiment, _ in runs:
+        same = (experiment.reference.name, experiment.duration)
+        if same != (first.reference.name, first.duration):
+            raise ValueError(
+                f"runs together need one reference and duration, got {experiment.name} "
+                f"beside {first.name}"
+            )
+    results: list = [None] * len(runs)
+    batched = [k for k, (c, experiment, _) in enumerate(runs) if can_batch(c, experiment.plant)]
+    if len(batched) > 1:
+        robots = [Robot(runs[k][0], runs[k][1].plant, runs[k][2], runs[k][1].name) for k in batched]
+        traces = run_batch(robots, first.reference, first.duration)
+        for k, trace in zip(batched, traces, strict=True):
+            results[k] = (score_run(trace, runs[k][1]), trace)
+    for k, (controller, experiment, seed) in enumerate(runs):
+        if results[k] is None:
+            results[k] = run_one(controller, experiment, seed)
+    return results
+
+
+def score_run(trace: Trace, experiment: Experiment) -> dict:
+    """The metric row of one run's ``trace`` under ``experiment`` (its labels, its extra
+    metrics and its settle time)."""
     extra = dict(experiment.labels)
     if experiment.extra_metrics is not None:
         extra.update(experiment.extra_metrics(trace))
     limits = experiment.plant.params.limits
-    row = compute_metrics(trace, experiment.settle_time, experiment.paper_units, extra, limits)
-    return row, trace
+    return compute_metrics(trace, experiment.settle_time, experiment.paper_units, extra, limits)
 
 
 #: Sources that determine every run (the plant, the classical laws, the loop, the metrics,

@@ -181,6 +181,13 @@ def parse_args(argv=None):
         "curves the report's robustness section shows",
     )
     parser.add_argument(
+        "--unbatched",
+        action="store_true",
+        help="run every seed on its own; by default a learned agent's seeds of one variant run "
+        "as one batched episode (the same metrics to rounding, faster; each robot's step_ms "
+        "is then its own policy call plus its share of the batched observation)",
+    )
+    parser.add_argument(
         "--force",
         action="store_true",
         help="start over: remove the files suite.json lists from --output (never others) "
@@ -340,37 +347,54 @@ def check_report(report: Path | None, output: Path, force: bool) -> None:
         )
 
 
-def run_task(task: Task, out: str) -> tuple[str, dict]:
-    """Worker: one run (through :func:`scenarios.experiment.run_one`, as the CLIs run), its
-    metrics row cached with the code fingerprint (and its trace kept for seed 0). A failure
-    is raised again as a RuntimeError naming the run."""
+def run_tasks(tasks: list[Task], out: str) -> list[tuple[str, dict]]:
+    """Worker: the runs of one controller on one variant, one per seed, through
+    :func:`scenarios.experiment.run_seeds` (one batched episode where the controller can
+    drive its seeds at once, else one run after another, as the CLIs run); each run's
+    metrics row is cached with the code fingerprint (and its trace kept for seed 0). A
+    failure is raised again as a RuntimeError naming the runs."""
     try:
-        return _run_task(task, Path(out))
+        return _run_tasks(tasks, Path(out))
     except Exception as err:
-        raise RuntimeError(f"run {task.key} failed ({type(err).__name__}: {err})") from None
+        runs = tasks[0].key if len(tasks) == 1 else f"{tasks[0].key} (and {len(tasks) - 1} more)"
+        raise RuntimeError(f"run {runs} failed ({type(err).__name__}: {err})") from None
 
 
-def _run_task(task: Task, out: Path) -> tuple[str, dict]:
+def _run_tasks(tasks: list[Task], out: Path) -> list[tuple[str, dict]]:
     import torch
 
-    from scenarios.experiment import run_one
+    from scenarios.experiment import run_together
 
     torch.set_num_threads(1)
+    experiments: dict[Variant, object] = {}
+    runs = []
+    for task in tasks:
+        if task.variant not in experiments:
+            experiments[task.variant] = task.variant.experiment(task.seed)
+        runs.append((_controller(task), experiments[task.variant], task.seed))
+    tic = time.perf_counter()
+    results = run_together(runs)
+    wall_s = (time.perf_counter() - tic) / len(tasks)  # each run's share
+    done = []
+    for task, (row, trace) in zip(tasks, results, strict=True):
+        row["wall_s"] = wall_s
+        if task.save_trace:
+            path = out / task.trace_file
+            path.parent.mkdir(parents=True, exist_ok=True)
+            trace.to_csv(path)
+        # atomic: an interrupted write never leaves a half cache entry
+        write_atomic(out / task.cache_file, json.dumps({**row, "fingerprint": task.fingerprint}))
+        done.append((task.key, row))
+    return done
+
+
+def _controller(task: Task):
+    """The task's controller, built once per worker process."""
     if task.controller not in _CONTROLLERS:
         spec = registry.resolve(task.spec or task.controller)
         options = {"trust": task.trust} if spec.checkpoint else {}
         _CONTROLLERS[task.controller] = registry.build(spec, **options)
-    v = task.variant
-    tic = time.perf_counter()
-    row, trace = run_one(_CONTROLLERS[task.controller], v.experiment(task.seed), task.seed)
-    row["wall_s"] = time.perf_counter() - tic
-    if task.save_trace:
-        path = out / task.trace_file
-        path.parent.mkdir(parents=True, exist_ok=True)
-        trace.to_csv(path)
-    # atomic: an interrupted write never leaves a half cache entry
-    write_atomic(out / task.cache_file, json.dumps({**row, "fingerprint": task.fingerprint}))
-    return task.key, row
+    return _CONTROLLERS[task.controller]
 
 
 def read_cache_entry(path: Path) -> tuple[dict | None, str]:
@@ -490,9 +514,13 @@ def run_cost(task: Task) -> float:
     return task.variant.duration * (1.0 + step)
 
 
-def execute(tasks: list[Task], rows: dict, todo: list[Task], out: Path, backend) -> dict:
+def execute(
+    tasks: list[Task], rows: dict, todo: list[Task], out: Path, backend, batch: bool = True
+) -> dict:
     """Run ``todo`` (the tasks not yet cached) on ``backend`` (:mod:`harness.executors`),
-    with a progress bar; returns all rows (``rows``, the cached ones, and the new).
+    with a progress bar; returns all rows (``rows``, the cached ones, and the new). With
+    ``batch``, a worker gets every seed of one controller on one variant at once
+    (:func:`worker_groups`).
 
     Ctrl-C (KeyboardInterrupt) or a failed run stops the workers at once (queued runs are
     dropped, finished ones stay cached) and is raised again for :func:`main` to report.
@@ -503,12 +531,51 @@ def execute(tasks: list[Task], rows: dict, todo: list[Task], out: Path, backend)
     )
     if not todo:
         return rows
-    todo.sort(key=run_cost, reverse=True)  # slowest first, so the pool finishes together
+    groups = worker_groups(todo, batch)
     # absolute: a Ray worker does not run in this process's working directory
-    results = backend.map_unordered(partial(run_task, out=str(out.resolve())), todo)
-    for key, row in tqdm(results, total=len(todo), desc="suite", unit="run"):
-        rows[key] = row
+    results = backend.map_unordered(partial(run_tasks, out=str(out.resolve())), groups)
+    with tqdm(total=len(todo), desc="suite", unit="run") as bar:
+        for done in results:
+            rows.update(done)
+            bar.update(len(done))
     return rows
+
+
+#: The most runs a worker drives as one batched episode: enough that the batched plant's
+#: per-call cost is shared out (at 60 robots it is about a tenth of one robot's step), few
+#: enough that the workers share a suite's learned runs and a finished batch is cached soon.
+BATCH_RUNS = 60
+
+
+def worker_groups(todo: list[Task], batch: bool = True) -> list[list[Task]]:
+    """The runs each worker call gets, the costliest first (:func:`run_cost`), so that the
+    pool finishes together. With ``batch``, the runs that can join a batched episode
+    (:func:`batchable`) on one reference and duration go together, up to
+    :data:`BATCH_RUNS` at a time (:func:`scenarios.experiment.run_together`), and every
+    other controller's seeds of one variant together; else each run alone."""
+    if not batch:
+        return sorted(([task] for task in todo), key=lambda g: run_cost(g[0]), reverse=True)
+    grouped: dict[tuple, list[Task]] = {}
+    for task in todo:
+        v = task.variant
+        key = ("batch", v.reference, v.duration) if batchable(task) else (task.controller, v)
+        grouped.setdefault(key, []).append(task)
+    groups = []
+    for key, tasks in grouped.items():
+        size = BATCH_RUNS if key[0] == "batch" else len(tasks)
+        groups += [tasks[k : k + size] for k in range(0, len(tasks), size)]
+    return sorted(groups, key=lambda g: sum(map(run_cost, g)), reverse=True)
+
+
+def batchable(task: Task) -> bool:
+    """Whether a run can join other controllers' runs in a batched episode: a registered
+    learned agent's, not a residual one's (its NMPC solves per robot), on a variant without
+    disturbances (the batched plant models none). The worker checks the built controller
+    again (:func:`sim.runner.can_batch`)."""
+    if task.spec or task.variant.disturbances:
+        return False
+    name = task.controller
+    return registry.kind(name) != "classical" and "residual" not in registry.agent_of(name)
 
 
 def cached_rows(
@@ -574,7 +641,7 @@ def run_suite(store: OutputFolder, tasks, rows, todo, backend, settings, args, s
     out = store.folder
     tic = time.perf_counter()
     try:
-        execute(tasks, rows, todo, out, backend)
+        execute(tasks, rows, todo, out, backend, batch=not args.unbatched)
     except KeyboardInterrupt:
         cached = sum(
             t.cache_file in store.record["files"] and (out / t.cache_file).is_file() for t in tasks

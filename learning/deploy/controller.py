@@ -42,6 +42,7 @@ from controllers.agents import DISTILLED_AGENTS, training_line
 from controllers.base import ControllerInput
 from learning.algos.table import UnknownAgentError, get_spec
 from learning.config import ConfigError, load_env_config, load_run_config
+from learning.deploy.batch import LearnedBatch
 from learning.deploy.integrity import (
     AGENT_DIR,
     CheckpointError,
@@ -223,6 +224,14 @@ class LearnedController:
         self._applied = self._base.apply(command, self._prev_action)
         self.solver_failures = self._base.solver_failures
         return self._applied
+
+    def batch(self, n: int, dt: float) -> LearnedBatch | None:
+        """This agent driving ``n`` robots at once with control period ``dt`` (s), for
+        :func:`sim.runner.run_episodes` (:mod:`learning.deploy.batch`); None where it cannot
+        be batched: a residual agent (its base NMPC solves per robot) or a stochastic one."""
+        if self._base is not None or not self.deterministic:
+            return None
+        return LearnedBatch(self.model, self.observation, self._builder, n, dt)
 
     @contextmanager
     def _own_torch_stream(self):
