@@ -431,6 +431,16 @@ def write_tables(rows_by_test: dict, folder: Path) -> dict[str, list]:
     return groups
 
 
+#: What the compute-time section's figures are.
+COMPUTE_NOTE = (
+    "Wall time of one control step (ms) on the machine and under the load the suite ran on. "
+    "A learned agent's runs (not the residual ones) ran as batched episodes: a robot's step "
+    "is then its own policy call plus its share of the batched observation, less than one "
+    "robot's act() alone; `python -m benchmarks.bench_inference` times that one-robot step "
+    "(`--unbatched` runs the suite so)."
+)
+
+
 def compute_time_table(rows: list[dict]) -> str:
     g = tables.aggregate(rows, metrics=("step_ms_median", "step_ms_p95", "solver_failures"))
     return tables.render_markdown(g, ("step_ms_median", "step_ms_p95", "solver_failures"))
@@ -927,7 +937,8 @@ def write_report(
         "Learned and classical together",
         "The hybrid agents (residual TD3 on the NMPC's command, policies distilled from the "
         "adaptive NMPC; docs/hybrids.md) beside the classical controllers and the paper's "
-        "agent with the lowest nominal pos_rmse: mean ± std over the runs.",
+        "agent with the lowest nominal pos_rmse: mean ± std over the runs; step_ms as in "
+        "the section on compute time.",
         hybrid_table(rows_by_test),
     )
     lines += section(
@@ -972,7 +983,7 @@ def write_report(
             action_modes_table(),
         )
     lines += ablations_section(path.parent / "ablations.md")
-    lines += section("Compute time per control step", "", compute_time_table(rows))
+    lines += section("Compute time per control step", COMPUTE_NOTE, compute_time_table(rows))
     lines += section("Oracle ablation", "", oracle_ablation(rows_by_test))
     lines += [
         "Full tables with every paper metric (IAE, ISE, ITAE, ITSE of position, "
