@@ -30,12 +30,17 @@ COMPARED = ("x", "y", "psi", "v", "omega", "x_hat", "y_hat", "psi_hat", "u_v", "
 @pytest.fixture(scope="module")
 def agents():
     """One agent of each policy kind: feed-forward, windowed LSTM (off-policy), recurrent
-    PPO; all with the EKF-correction and error-tail terms; plus a flat (paper layout) one."""
+    PPO, all with the EKF-correction and error-tail terms, and a flat-trained one; on
+    onnxruntime (robots in one predict_rows call) and one on torch (robot by robot)."""
     names = ("td3_paths", "td3_lstm_paths", "ppo_lstm_paths", "ddpg_flat")
-    return {name: registry.build(registry.resolve(name)) for name in names}
+    built = {name: registry.build(registry.resolve(name)) for name in names}
+    built["ddpg_flat_torch"] = registry.build(registry.resolve("ddpg_flat"), runtime="torch")
+    return built
 
 
-@pytest.mark.parametrize("name", ["td3_paths", "td3_lstm_paths", "ppo_lstm_paths", "ddpg_flat"])
+@pytest.mark.parametrize(
+    "name", ["td3_paths", "td3_lstm_paths", "ppo_lstm_paths", "ddpg_flat", "ddpg_flat_torch"]
+)
 def test_a_batched_episode_is_the_one_run_loop_for_every_seed(agents, name):
     controller = agents[name]
     reference, seeds = Square(), [0, 3, 7]
@@ -147,3 +152,15 @@ def test_batched_and_unbatched_suites_agree(tmp_path):
     for key, row in rows[False].items():
         for metric in ("pos_rmse", "pos_iae", "tvu"):
             assert float(row[metric]) == pytest.approx(float(rows[True][key][metric]), rel=1e-6)
+
+
+def test_an_exported_policy_refuses_rows_of_the_wrong_shape_or_not_finite(agents):
+    policy = agents["td3_paths"].model
+    good = np.zeros((3, policy.obs_dim), np.float32)
+    actions, _ = policy.predict_rows(good)
+    assert actions.shape == (3, 2)
+    with pytest.raises(ValueError, match="shape"):
+        policy.predict_rows(good[:, 1:])
+    good[1, 4] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        policy.predict_rows(good)

@@ -5,9 +5,11 @@ for :func:`sim.runner.run_episodes`: each step it builds the B observations over
 (the observation table of :mod:`learning.env.observations` with
 :class:`~learning.env.observations.CorrectionMemory` and
 :class:`~learning.env.observations.ErrorMemory`, as the vector env builds them), then asks
-the policy for each robot's action with that robot's own memory. The policy is called once
-per robot because the exported ONNX graphs take one robot (batch 1); robot k's observation,
-memory and action are those of ``LearnedController`` in a run with seed k, to rounding.
+the policy for each robot's action with that robot's own memory: an exported policy through
+``OnnxPolicy.predict_rows`` (one session call per robot, since the graphs take one robot, and
+a windowed agent's windows pushed for all at once), a torch one robot by robot. Robot k's
+observation, memory and action are those of ``LearnedController`` in a run with seed k, to
+rounding.
 
 Only what the one-run controller does without a base controller or sampling is batched:
 ``LearnedController.batch`` returns None for a residual agent (its base NMPC solves per
@@ -71,7 +73,8 @@ class LearnedBatch:
         """Start every robot's episode: no previous action, estimate, errors or memory."""
         rows = np.arange(self.n)
         self._prev_action = np.zeros((self.n, 2))
-        self._states = [None] * self.n
+        self._states = None  # an exported policy's memory of all robots
+        self._memory = [None] * self.n  # a policy's memory, robot by robot
         self._started = False
         for memory in (self._corrections, self._errors):
             if memory is not None:
@@ -83,20 +86,35 @@ class LearnedBatch:
         tic = time.perf_counter()
         observations = self._observations(t, np.asarray(estimates, dtype=float), reference)
         shared_ms = (time.perf_counter() - tic) * 1e3 / self.n
-        step_ms = np.empty(self.n)
+        if hasattr(self.model, "predict_rows"):  # an exported policy: B robots in one call
+            tic = time.perf_counter()
+            starts = np.full(self.n, not self._started)
+            actions, self._states = self.model.predict_rows(observations, self._states, starts)
+            step_ms = np.full(self.n, (time.perf_counter() - tic) * 1e3 / self.n + shared_ms)
+        else:
+            actions, step_ms = self._each_robot(observations, shared_ms)
+        self._started = True
+        self._prev_action = np.clip(
+            np.asarray(actions, dtype=float).reshape(self.n, -1)[:, :2], -1, 1
+        )
+        return self._prev_action * self._u_scale, step_ms
+
+    def _each_robot(self, observations: np.ndarray, shared_ms: float):
+        """The actions (B, 2) of a policy that takes one robot a call, and each robot's
+        time (ms): its call plus ``shared_ms``."""
+        actions, step_ms = np.empty((self.n, 2)), np.empty(self.n)
         starts = np.array([not self._started])
         for k in range(self.n):
             tic = time.perf_counter()
-            action, self._states[k] = self.model.predict(
+            action, self._memory[k] = self.model.predict(
                 observations[k : k + 1],
-                state=self._states[k],
+                state=self._memory[k],
                 episode_start=starts,
                 deterministic=True,
             )
             step_ms[k] = (time.perf_counter() - tic) * 1e3 + shared_ms
-            self._prev_action[k] = np.clip(np.asarray(action, dtype=float).reshape(-1)[:2], -1, 1)
-        self._started = True
-        return self._prev_action * self._u_scale, step_ms
+            actions[k] = np.asarray(action, dtype=float).reshape(-1)[:2]
+        return actions, step_ms
 
     def _observations(self, t: float, estimates: np.ndarray, reference) -> np.ndarray:
         """(B, size) observations: the reference (and preview) sampled once, shared."""

@@ -243,6 +243,49 @@ class OnnxPolicy:
             action, state = self._lstm_step(obs, state, starts)
         return (action[0] if single else action), state
 
+    def predict_rows(self, observations, state=None, episode_start=None):
+        """The deterministic actions of B robots, each with its own memory.
+
+        The graph takes one robot, so each robot is one session call; a windowed agent's
+        windows are pushed for all B in one call. ``observations`` (B, obs_dim) in [-1, 1];
+        ``state`` is what the previous call returned (None: every robot starts an episode);
+        ``episode_start`` bool (B,). Returns actions (B, 2) float32 and the state, robot k's
+        the same as :meth:`predict` gives it alone.
+        """
+        obs = np.asarray(observations, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
+            raise ValueError(f"observations must have shape (B, {self.obs_dim}), got {obs.shape}")
+        if not np.all(np.isfinite(obs)):
+            raise ValueError("observations must be finite")
+        n = len(obs)
+        starts = np.ones(n, bool)
+        if state is not None and episode_start is not None:
+            starts = np.asarray(episode_start, bool).reshape(n)
+        if self.kind == "history":
+            if state is None:
+                state = empty_state(n, self._window, self.obs_dim, ACT_DIM)
+            state = push(HistoryState(*state), obs, starts)
+            actions = np.concatenate(
+                [
+                    self._session.run(self._outputs, dict(zip(self._inputs, window)))[0]
+                    for window in zip(state.steps[:, None], state.lengths[:, None])
+                ]
+            )
+            return actions, state._replace(last_action=actions)
+        if self.kind == "lstm":
+            if state is None:
+                state = tuple(np.zeros((n, 1, 1, self._hidden), np.float32) for _ in range(2))
+            h, c = (np.array(s, dtype=np.float32) for s in state)
+            actions = np.empty((n, ACT_DIM), np.float32)
+            for k in range(n):
+                feed = (obs[k : k + 1], h[k], c[k], starts[k : k + 1].astype(np.float32))
+                actions[k], h[k], c[k] = self._session.run(
+                    self._outputs, dict(zip(self._inputs, feed))
+                )
+            return actions, (h, c)
+        rows = [self._session.run(self._outputs, {self._inputs[0]: o[None]})[0] for o in obs]
+        return np.concatenate(rows), None
+
     def _history_step(self, obs, state, starts):
         if state is None:
             state, starts = empty_state(1, self._window, self.obs_dim, ACT_DIM), np.ones(1, bool)
