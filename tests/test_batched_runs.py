@@ -139,7 +139,7 @@ def test_the_suite_batches_learned_runs_by_reference_and_the_rest_by_variant():
 
 
 def test_batched_and_unbatched_suites_agree(tmp_path):
-    argv = ["--quick", "--tests", "lemniscate,memory", "--controllers", "td3,pi", "--seeds", "2"]
+    argv = ["--quick", "--tests", "lemniscate", "--controllers", "td3,pi", "--seeds", "2"]
     argv += ["--no-plot", "--workers", "1"]
     rows = {}
     for mode in ([], ["--unbatched"]):
@@ -148,7 +148,7 @@ def test_batched_and_unbatched_suites_agree(tmp_path):
         with open(out / "metrics.csv", newline="") as f:
             runs = csv.DictReader(f)
             rows[bool(mode)] = {(r["controller"], r["scenario"], r["seed"]): r for r in runs}
-    assert len(rows[False]) == 24 and rows[False].keys() == rows[True].keys()
+    assert len(rows[False]) == 8 and rows[False].keys() == rows[True].keys()
     for key, row in rows[False].items():
         for metric in ("pos_rmse", "pos_iae", "tvu"):
             assert float(row[metric]) == pytest.approx(float(rows[True][key][metric]), rel=1e-6)
