@@ -1,7 +1,7 @@
 """``python -m benchmarks``: every benchmark in one run, written as one Markdown table.
 
-Runs the plant, vector-env, training, gradient-update, NMPC and inference benchmarks one
-after the other,
+Runs the plant, vector-env, training, gradient-update, NMPC, inference and suite (batched
+against one-at-a-time runs) benchmarks one after the other,
 each as its own process (``python -m benchmarks.bench_<name> ...``, so that one's threads,
 JIT caches and imports do not change another's figures), and writes ``benchmarks/results.md``
 (or ``--out``): the commit, the machine (cores, CPU model), the load average before and
@@ -37,6 +37,7 @@ BENCHMARKS = {
     ),
     "nmpc": ([], ["--quick"]),
     "inference": ([], ["--agents", "td3_lstm", "--duration", "5", "--rounds", "1"]),
+    "suite": ([], ["--agents", "td3_paths", "--seeds", "2", "--duration", "20", "--rounds", "1"]),
 }
 #: A benchmark that runs longer than this is stopped and reported as failed, s.
 TIMEOUT_S = {"full": 3600.0, "quick": 300.0}

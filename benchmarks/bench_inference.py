@@ -13,7 +13,7 @@ and scaling the action. The ``predict`` share is timed on its own as well. torch
 one thread, onnxruntime with one intra-op and one inter-op thread (what the CLIs use).
 
 Prints per agent and runtime the median and p99 step time (ms) and the median of
-``predict`` alone, then whether the targets (median <= 1 ms torch, <= 0.2 ms onnxruntime)
+``predict`` alone, then whether the targets (median <= 1 ms torch, <= 0.15 ms onnxruntime)
 hold. Needs the optional extra ``[deploy]`` and the shipped exports
 (``python -m learning.export --agent NAME``).
 """
@@ -27,6 +27,7 @@ import time
 import numpy as np
 import torch
 
+from controllers.agents import DISTILLED_AGENTS
 from learning.algos.table import AGENTS
 from learning.deploy.controller import AGENT_DIR, LearnedController
 from plant.interface import PlantConfig
@@ -34,7 +35,11 @@ from sim.references import Square
 from sim.runner import run_episode
 
 RUNTIMES = ("torch", "onnx")
-TARGET_MS = {"torch": 1.0, "onnx": 0.2}
+#: The pipeline issue's targets: every learned agent at most 0.15 ms through onnxruntime,
+#: observation included (the paper-era target of 1 ms with torch beside it).
+TARGET_MS = {"torch": 1.0, "onnx": 0.15}
+#: The eight paper agents, their fair-fight versions and the distilled policies.
+DEFAULT_AGENTS = (*AGENTS, *(f"{a}_paths" for a in AGENTS), *DISTILLED_AGENTS)
 
 
 class TimedModel:
@@ -76,10 +81,15 @@ def measure(agent: str, duration: float, rounds: int) -> dict[str, dict[str, flo
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--agents", nargs="+", default=list(AGENTS), choices=list(AGENTS))
+    parser.add_argument(
+        "--agents", nargs="+", default=list(DEFAULT_AGENTS), help="shipped versions to time"
+    )
     parser.add_argument("--duration", type=float, default=100.0, help="s of square per run")
     parser.add_argument("--rounds", type=int, default=2, help="runs per agent and runtime")
     args = parser.parse_args(argv)
+    missing = [a for a in args.agents if not (AGENT_DIR / a / "manifest.json").is_file()]
+    if missing:
+        parser.error(f"not shipped in {AGENT_DIR}: {', '.join(missing)}")
     torch.set_num_threads(1)
     print(
         f"control step of each learned controller on the square: {args.rounds} x "
@@ -88,7 +98,7 @@ def main(argv=None) -> int:
         f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}"
     )
     header = (
-        f"{'agent':10s} | {'torch median':>12s} {'p99':>7s} {'predict':>8s} | "
+        f"{'agent':22s} | {'torch median':>12s} {'p99':>7s} {'predict':>8s} | "
         f"{'onnx median':>11s} {'p99':>7s} {'predict':>8s} |  (ms)"
     )
     print(header)
@@ -98,7 +108,7 @@ def main(argv=None) -> int:
         r = measure(agent, args.duration, args.rounds)
         t, o = r["torch"], r["onnx"]
         print(
-            f"{agent:10s} | {t['median']:12.3f} {t['p99']:7.3f} {t['predict']:8.3f} | "
+            f"{agent:22s} | {t['median']:12.3f} {t['p99']:7.3f} {t['predict']:8.3f} | "
             f"{o['median']:11.3f} {o['p99']:7.3f} {o['predict']:8.3f} |"
         )
         for runtime in RUNTIMES:

@@ -36,7 +36,7 @@ def quick_results(tmp_path_factory) -> str:
     return out.read_text()
 
 
-@pytest.mark.slow  # the quick run of all five benchmarks: about 35 s
+@pytest.mark.slow  # the quick run of every benchmark: about 45 s
 def test_header_names_the_commit_machine_and_load(quick_results):
     lines = quick_results.splitlines()
     assert lines[0] == MARKER
@@ -50,7 +50,7 @@ def test_header_names_the_commit_machine_and_load(quick_results):
     assert fields["mode"].startswith("quick")
 
 
-@pytest.mark.slow  # the quick run of all five benchmarks: about 35 s
+@pytest.mark.slow  # the quick run of every benchmark: about 45 s
 def test_one_finished_row_per_benchmark_in_order(quick_results):
     rows = [line for line in quick_results.splitlines() if line.startswith("| ")][1:]
     cells = [[cell.strip() for cell in row.strip("|").split(" | ")] for row in rows]
