@@ -34,7 +34,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
-from rliable import library, metrics
+from rliable import library
 
 BOOTSTRAP_REPS = 2000
 """Bootstrap resamples per interval: rliable's default for performance profiles, and
@@ -72,7 +72,30 @@ def iqm(scores) -> float:
     """Interquartile mean of all ``scores`` (any shape), rliable's ``aggregate_iqm``: the
     mean of the sorted values with floor(n / 4) trimmed from each end; NaN if empty."""
     scores = np.asarray(scores, dtype=float)
-    return float(metrics.aggregate_iqm(scores)) if scores.size else math.nan
+    return _iqm(scores) if scores.size else math.nan
+
+
+def _iqm(scores: np.ndarray) -> float:
+    """rliable's ``aggregate_iqm`` (``scipy.stats.trim_mean(scores, 0.25, axis=None)``) by
+    the same partition and mean, without scipy's per-call argument handling: it runs once per
+    bootstrap resample, 2,000 times an interval, where that handling cost half a millisecond
+    a call (most of a report's time)."""
+    flat = scores.ravel()
+    cut = int(0.25 * flat.size)
+    kept = np.partition(flat, (cut, flat.size - cut - 1))[cut : flat.size - cut]
+    return float(np.mean(kept))
+
+
+def _improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """rliable's ``probability_of_improvement`` of two (runs x tasks) matrices, higher
+    better: per task the Mann-Whitney U of X against Y over n_x n_y, ``mean([x > y] +
+    [x = y] / 2)`` over every pair of runs, averaged over the tasks; counted directly rather
+    than through scipy's ``mannwhitneyu`` (the same numbers, a hundred times faster per
+    bootstrap resample)."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    greater = (x[:, None, :] > y[None, :, :]).mean(axis=(0, 1))
+    ties = (x[:, None, :] == y[None, :, :]).mean(axis=(0, 1))
+    return float(np.mean(greater + ties / 2))
 
 
 def score_matrix(
@@ -107,7 +130,7 @@ def iqm_interval(
     with seeded(seed):
         point, interval = library.get_interval_estimates(
             {"scores": scores},
-            lambda s: np.array([metrics.aggregate_iqm(s)]),
+            lambda s: np.array([_iqm(s)]),
             reps=reps,
             confidence_interval_size=confidence,
         )
@@ -124,11 +147,7 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray, lower_is_better: bo
     """P(X better than Y) of two (runs x tasks) matrices over the same tasks, averaged over
     the tasks (rliable's ``probability_of_improvement``): P(X < Y) + P(X = Y) / 2 per task
     for errors (``lower_is_better``), P(X > Y) + P(X = Y) / 2 otherwise."""
-    return float(
-        metrics.probability_of_improvement(
-            _oriented(x, lower_is_better), _oriented(y, lower_is_better)
-        )
-    )
+    return _improvement(_oriented(x, lower_is_better), _oriented(y, lower_is_better))
 
 
 def improvement_interval(
@@ -145,7 +164,7 @@ def improvement_interval(
     with seeded(seed):
         point, interval = library.get_interval_estimates(
             {"pair": pair},
-            lambda a, b: np.array([metrics.probability_of_improvement(a, b)]),
+            lambda a, b: np.array([_improvement(a, b)]),
             reps=reps,
             confidence_interval_size=confidence,
         )

@@ -127,3 +127,19 @@ def test_plot_performance_profiles_writes_a_figure(tmp_path):
     curves = {"pi": (taus, np.vstack([taus * 0.9, taus]))}
     path = plot_performance_profiles(curves, taus, tmp_path / "profile.png", "pos_rmse (m)")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("shape", [(5, 2), (15, 4), (7, 1)])
+def test_our_iqm_and_improvement_are_rliable_s_own(shape):
+    """The fast IQM and probability of improvement that the bootstraps call equal rliable's
+    ``aggregate_iqm`` and ``probability_of_improvement`` (scipy's trim_mean and
+    mannwhitneyu), ties included: the intervals are rliable's, only faster."""
+    from rliable import metrics
+
+    rng = np.random.default_rng(sum(shape))
+    x = np.round(rng.normal(size=shape), 1)  # rounded: ties within and across samples
+    y = np.round(rng.normal(0.3, 1.0, size=(shape[0] + 2, shape[1])), 1)
+    assert statistics._iqm(x) == pytest.approx(float(metrics.aggregate_iqm(x)), abs=1e-15)
+    want = float(metrics.probability_of_improvement(x, y))
+    assert statistics._improvement(x, y) == pytest.approx(want, abs=1e-15)
+    assert iqm_interval(x, reps=50) == iqm_interval(x, reps=50)
