@@ -547,14 +547,13 @@ def test_export_never_writes_over_a_checkpoints_files(target, td3_copy, capsys):
 
 
 def test_every_shipped_export_is_recorded_in_its_manifest():
-    """Every shipped folder but the study's extra training seeds has an export (the
-    agents, their flat and paths versions, the paths versions' seeds, the hybrids), and its
-    manifest records the export's hashes."""
+    """Every shipped folder has an export (the agents, their training seeds, their flat and
+    paths versions, the hybrids: all run on onnxruntime by default), and its manifest
+    records the export's hashes."""
     folders = [f for f in sorted(AGENT_DIR.iterdir()) if f.is_dir()]
     exported = [f for f in folders if (f / "policy.onnx").is_file()]
-    study_seeds = {f"{agent}_{seed}" for agent in AGENTS for seed in SEED_SUFFIXES}
-    assert [f.name for f in exported] == [f.name for f in folders if f.name not in study_seeds]
-    assert len(exported) >= 16
+    assert [f.name for f in exported] == [f.name for f in folders]
+    assert len(exported) >= len(AGENTS) * (1 + len(SEED_SUFFIXES))
     for folder in exported:
         hashes = json.loads((folder / "manifest.json").read_text())["integrity"]["sha256"]
         for name in ("policy.onnx", "policy.json"):
