@@ -183,7 +183,7 @@ def parse_args(argv=None):
     parser.add_argument(
         "--unbatched",
         action="store_true",
-        help="run every seed on its own; by default a learned agent's seeds of one variant run "
+        help="run every run on its own; by default up to 60 learned runs of one reference run "
         "as one batched episode (the same metrics to rounding, faster; each robot's step_ms "
         "is then its own policy call plus its share of the batched observation)",
     )
@@ -348,11 +348,11 @@ def check_report(report: Path | None, output: Path, force: bool) -> None:
 
 
 def run_tasks(tasks: list[Task], out: str) -> list[tuple[str, dict]]:
-    """Worker: the runs of one controller on one variant, one per seed, through
-    :func:`scenarios.experiment.run_seeds` (one batched episode where the controller can
-    drive its seeds at once, else one run after another, as the CLIs run); each run's
-    metrics row is cached with the code fingerprint (and its trace kept for seed 0). A
-    failure is raised again as a RuntimeError naming the runs."""
+    """Worker: one group of :func:`worker_groups` through
+    :func:`scenarios.experiment.run_together` (the learned runs as one batched episode, the
+    others one after another, as the CLIs run them); each run's metrics row is cached with
+    the code fingerprint (and its trace kept for seed 0). A failure is raised again as a
+    RuntimeError naming the runs."""
     try:
         return _run_tasks(tasks, Path(out))
     except Exception as err:
@@ -518,9 +518,9 @@ def execute(
     tasks: list[Task], rows: dict, todo: list[Task], out: Path, backend, batch: bool = True
 ) -> dict:
     """Run ``todo`` (the tasks not yet cached) on ``backend`` (:mod:`harness.executors`),
-    with a progress bar; returns all rows (``rows``, the cached ones, and the new). With
-    ``batch``, a worker gets every seed of one controller on one variant at once
-    (:func:`worker_groups`).
+    with a progress bar; returns all rows (``rows``, the cached ones, and the new). Each
+    worker call gets one group of :func:`worker_groups` (with ``batch``, many learned runs as
+    one batched episode).
 
     Ctrl-C (KeyboardInterrupt) or a failed run stops the workers at once (queued runs are
     dropped, finished ones stay cached) and is raised again for :func:`main` to report.
