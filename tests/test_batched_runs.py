@@ -164,3 +164,19 @@ def test_an_exported_policy_refuses_rows_of_the_wrong_shape_or_not_finite(agents
     good[1, 4] = np.nan
     with pytest.raises(ValueError, match="finite"):
         policy.predict_rows(good)
+
+
+@pytest.mark.parametrize("name", ["td3_lstm_paths", "ppo_lstm_paths"])
+def test_rows_without_episode_starts_go_on_as_predict_does(agents, name):
+    """A recurrent exported policy's state carries on when no episode_start is given, in
+    predict_rows as in predict; robot k's actions are predict's for robot k alone."""
+    policy = agents[name].model
+    rng = np.random.default_rng(3)
+    steps = rng.uniform(-1, 1, (4, 2, policy.obs_dim)).astype(np.float32)
+    rows_state = None
+    singles = [None, None]
+    for obs in steps:
+        actions, rows_state = policy.predict_rows(obs, rows_state)
+        for k in range(2):
+            single, singles[k] = policy.predict(obs[k], singles[k])
+            np.testing.assert_allclose(actions[k], single, atol=1e-6)

@@ -249,8 +249,9 @@ class OnnxPolicy:
         The graph takes one robot, so each robot is one session call; a windowed agent's
         windows are pushed for all B in one call. ``observations`` (B, obs_dim) in [-1, 1];
         ``state`` is what the previous call returned (None: every robot starts an episode);
-        ``episode_start`` bool (B,). Returns actions (B, 2) float32 and the state, robot k's
-        the same as :meth:`predict` gives it alone.
+        ``episode_start`` bool (B,), True where a robot starts one (default: none does).
+        Returns actions (B, 2) float32 and the state, robot k's the same as :meth:`predict`
+        gives it alone.
         """
         obs = np.asarray(observations, dtype=np.float32)
         if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
@@ -258,8 +259,11 @@ class OnnxPolicy:
         if not np.all(np.isfinite(obs)):
             raise ValueError("observations must be finite")
         n = len(obs)
-        starts = np.ones(n, bool)
-        if state is not None and episode_start is not None:
+        if state is None:
+            starts = np.ones(n, bool)
+        elif episode_start is None:  # as predict: a state without starts goes on
+            starts = np.zeros(n, bool)
+        else:
             starts = np.asarray(episode_start, bool).reshape(n)
         if self.kind == "history":
             if state is None:
